@@ -1,0 +1,157 @@
+"""Test-wide ROS isolation and process hygiene.
+
+Every test gets its own ROS_DOMAIN_ID, localhost-only discovery and a temporary ROS_LOG_DIR, so
+tests neither see each other's graphs nor write to ~/.ros. Processes started through the
+`processes` fixture are killed (whole process group) when the test ends, pass or fail.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+import re
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Iterator
+
+import pytest
+
+# Start from the pid so that concurrent pytest runs on one machine rarely share a domain.
+_domain_ids = itertools.count(os.getpid() % 232)
+
+
+@pytest.fixture(autouse=True)
+def ros_isolation(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
+    """Give the test a private ROS 2 domain, localhost discovery and a temp log dir."""
+    domain = 1 + next(_domain_ids) % 231
+    monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+    monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)
+    (tmp_path / "ros_log").mkdir(exist_ok=True)
+    monkeypatch.setenv("ROS_LOG_DIR", str(tmp_path / "ros_log"))
+    monkeypatch.setenv("ROS_HOME", str(tmp_path / "ros_home"))
+    monkeypatch.setenv("PYTHONUNBUFFERED", "1")
+    yield domain
+
+
+class ProcessGroup:
+    """Processes a test started; each in its own session so its children die with it."""
+
+    def __init__(self, log_dir: Path) -> None:
+        self.log_dir = log_dir
+        self.procs: list[tuple[subprocess.Popen, Path]] = []
+
+    def start(self, args: list[str], name: str | None = None, **kwargs) -> subprocess.Popen:
+        """Start `args` with output to a log file; returns the Popen."""
+        name = name or Path(args[0]).name
+        log = self.log_dir / f"{name}-{len(self.procs)}.log"
+        out = open(log, "wb")
+        proc = subprocess.Popen(args, stdout=out, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                start_new_session=True, **kwargs)
+        out.close()
+        self.procs.append((proc, log))
+        return proc
+
+    def start_python(self, code_or_module: str, *args: str, module: bool = False, **kwargs) -> subprocess.Popen:
+        """Start a Python child running a module (`module=True`) or a code string."""
+        argv = [sys.executable, "-m", code_or_module] if module else [sys.executable, "-c", code_or_module]
+        return self.start(argv + list(args), name=code_or_module.split()[0] if module else "python", **kwargs)
+
+    def output(self, proc: subprocess.Popen) -> str:
+        """Everything the process printed so far."""
+        for p, log in self.procs:
+            if p is proc:
+                return log.read_text(errors="replace")
+        raise KeyError("not one of this group's processes")
+
+    def wait_for_output(self, proc: subprocess.Popen, pattern: str, timeout: float = 20.0) -> re.Match:
+        """Wait until the process prints a line matching `pattern`; fail with its output otherwise."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            text = self.output(proc)
+            m = re.search(pattern, text)
+            if m:
+                return m
+            if proc.poll() is not None:
+                break
+            time.sleep(0.05)
+        raise AssertionError(f"no output matching {pattern!r} (exit code {proc.poll()}):\n{self.output(proc)}")
+
+    def stop(self, proc: subprocess.Popen, timeout: float = 10.0) -> int:
+        """SIGINT like Ctrl-C, then SIGTERM, then SIGKILL; returns the exit code."""
+        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            if proc.poll() is not None:
+                break
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                break
+            try:
+                proc.wait(wait)
+            except subprocess.TimeoutExpired:
+                continue
+        # Children of the process that outlived it still hold the group: end them too.
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            pass
+        return proc.wait()
+
+    def stop_all(self) -> None:
+        """Stop every process of the group."""
+        for proc, _ in self.procs:
+            self.stop(proc, timeout=5.0)
+
+
+@pytest.fixture
+def processes(tmp_path: Path) -> Iterator[ProcessGroup]:
+    """Start processes that are always cleaned up at the end of the test."""
+    (tmp_path / "proc_logs").mkdir(exist_ok=True)
+    group = ProcessGroup(tmp_path / "proc_logs")
+    yield group
+    group.stop_all()
+
+
+class RosHarness:
+    """An rclpy context with a node spun by a background executor, for talking to other processes."""
+
+    def __init__(self) -> None:
+        import rclpy
+        from rclpy.executors import MultiThreadedExecutor
+
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = rclpy.create_node("test_harness", context=self.context)
+        self.executor = MultiThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._thread.start()
+
+    def wait_until(self, predicate, timeout: float = 20.0, what: str = "condition") -> None:
+        """Poll `predicate` until true or fail naming `what`."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if predicate():
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+    def close(self) -> None:
+        """Shut down in the order that does not abort (executor, thread, node, context)."""
+        import rclpy
+
+        self.executor.shutdown()
+        self._thread.join(timeout=5.0)
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+@pytest.fixture
+def ros() -> Iterator[RosHarness]:
+    """An in-test rclpy node with a spinning executor, torn down safely."""
+    harness = RosHarness()
+    yield harness
+    harness.close()

@@ -1,0 +1,26 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ct_capture</name>
+  <version>0.1.0</version>
+  <description>Turntable (Dynamixel XM430) and RealSense D415 nodes, the Scan action recording ROS 2 bags, and a simulated rig.</description>
+  <maintainer email="maintainers@contact-tracing.invalid">Contact Tracing maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>ct_interfaces</exec_depend>
+  <exec_depend>ct_mesh</exec_depend>
+  <exec_depend>sensor_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+  <exec_depend>python3-dynamixel-sdk</exec_depend>
+  <exec_depend>python3-pyrealsense2-pip</exec_depend>
+  <exec_depend>python3-rosbags-pip</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

@@ -1,0 +1,23 @@
+from setuptools import find_packages, setup
+
+package_name = "ct_capture"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="Contact Tracing maintainers",
+    maintainer_email="maintainers@contact-tracing.invalid",
+    description="Turntable (Dynamixel XM430) and RealSense D415 nodes, the Scan action recording ROS 2 bags, and a simulated rig.",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+        ],
+    },
+)

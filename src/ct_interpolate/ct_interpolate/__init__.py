@@ -1,0 +1,1 @@
+"""Contact patch interpolation along edge-flip surface geodesics, with an Interpolate service and a ContactFrame stream."""
