@@ -22,6 +22,9 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "ct-demo = ct.demo:main",
+            "ct-scan-rig = ct.run:scan_rig",
+            "ct-bench = ct.bench:main",
         ],
     },
 )

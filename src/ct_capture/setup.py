@@ -18,6 +18,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "turntable_node = ct_capture.turntable_node:main",
+            "camera_node = ct_capture.camera_node:main",
+            "scan_node = ct_capture.scan_node:main",
+            "ct-bench-capture = ct_capture.bench:main",
         ],
     },
 )

@@ -18,6 +18,10 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "interpolation_node = ct_interpolate.node:main",
+            "ct-interpolate = ct_interpolate.cli:main",
+            "ct-replay = ct_interpolate.replay:main",
+            "ct-bench-interpolate = ct_interpolate.bench:main",
         ],
     },
 )

@@ -18,6 +18,9 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
+            "reconstruct_node = ct_reconstruct.node:main",
+            "ct-reconstruct = ct_reconstruct.cli:main",
+            "ct-bench-reconstruct = ct_reconstruct.bench:main",
         ],
     },
 )
