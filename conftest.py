@@ -23,6 +23,20 @@ import pytest
 _domain_ids = itertools.count(os.getpid() % 232)
 
 
+@pytest.fixture(scope="session", autouse=True)
+def no_process_left_behind() -> Iterator[None]:
+    """At the end of the run, kill (and name) any child process a test failed to clean up."""
+    yield
+    try:
+        import psutil
+    except ImportError:
+        return
+    left = psutil.Process().children(recursive=True)
+    for child in left:
+        print(f"\nkilling leftover test process {child.pid}: {' '.join(child.cmdline()[:4])}", file=sys.stderr)
+        child.kill()
+
+
 @pytest.fixture(autouse=True)
 def ros_isolation(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     """Give the test a private ROS 2 domain, localhost discovery and a temp log dir."""
