@@ -14,10 +14,10 @@
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>geometry_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
-  <exec_depend>python3-dynamixel-sdk</exec_depend>
-  <exec_depend>python3-pyrealsense2-pip</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>dynamixel_sdk</exec_depend>
 
+  <!-- potpourri3d, rosbags and pyrealsense2 come from PyPI: requirements.txt installs them (README). -->
   <test_depend>python3-pytest</test_depend>
 
   <export>

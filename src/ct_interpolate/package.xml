@@ -16,9 +16,9 @@
   <exec_depend>builtin_interfaces</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-potpourri3d-pip</exec_depend>
-  <exec_depend>python3-rosbags-pip</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
 
+  <!-- potpourri3d, rosbags and pyrealsense2 come from PyPI: requirements.txt installs them (README). -->
   <test_depend>python3-pytest</test_depend>
 
   <export>
