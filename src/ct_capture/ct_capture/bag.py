@@ -1,0 +1,573 @@
+"""Scan bags: a ROS-free recorder and reader for the ROS 2 bags the Scan action writes.
+
+A scan bag is a rosbag2 folder (version 9, MCAP storage, zstd MCAP chunk compression, metadata.yaml)
+holding the camera topics, the turntable's joint states and one `ct_interfaces/msg/ScanView` per
+completed view (docs/scan-bag.md). Writing takes already-serialised CDR bytes (rclpy subscriptions
+with `raw=True`), so nothing is deserialised on the hot path; a dedicated thread writes them from a
+bounded queue. Reading decodes with the rosbags typestore, so it needs no ROS installation.
+"""
+from __future__ import annotations
+
+import functools
+import os
+import struct
+import sys
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+import yaml
+from rosbags.rosbag2 import Reader, Writer
+from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
+from rosbags.rosbag2.errors import WriterError
+from rosbags.serde import SerdeError
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+if sys.version_info >= (3, 14):
+    from compression import zstd
+else:
+    from backports import zstd
+
+# The bag's topics (the ROS graph contract; the recorder keeps these names even if the node's
+# subscriptions are remapped, so every scan bag reads the same way).
+COLOR_TOPIC = "/camera/color/image_raw"
+DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"
+COLOR_INFO_TOPIC = "/camera/color/camera_info"
+DEPTH_INFO_TOPIC = "/camera/aligned_depth_to_color/camera_info"
+POINTS_TOPIC = "/camera/depth/color/points"
+JOINT_STATES_TOPIC = "/turntable/joint_states"
+VIEWS_TOPIC = "/scan/views"
+
+IMAGE_TYPE = "sensor_msgs/msg/Image"
+CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
+POINTS_TYPE = "sensor_msgs/msg/PointCloud2"
+JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
+SCAN_VIEW_TYPE = "ct_interfaces/msg/ScanView"
+
+# zstd level 1: measured (ct-bench-capture) about 3-5x faster than the default level 3 on colour
+# frames for a few per cent more size; the recorder must sustain ~140 MB/s on a shared core.
+DEFAULT_COMPRESSION_LEVEL = 1
+# About two seconds of 1280x720 colour + depth at 30 fps: absorbs disk hiccups without unbounded memory.
+DEFAULT_QUEUE_BYTES = 320 * 2**20
+# Status written into metadata.yaml custom_data so a reader can tell a complete scan from an interrupted one.
+STATUS_KEY = "ct.status"
+MESSAGE_KEY = "ct.message"
+
+
+class ScanBagError(RuntimeError):
+    """A scan bag cannot be written or read; the message names the folder and the problem."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Types
+# ---------------------------------------------------------------------------------------------
+
+def _store_name() -> Stores:
+    """The newest ROS 2 distribution store of this rosbags (Jazzy is the project's distribution)."""
+    for name in ("ROS2_JAZZY", "ROS2_KILTED", "ROS2_HUMBLE"):
+        if hasattr(Stores, name):
+            return getattr(Stores, name)
+    raise ScanBagError("rosbags has no ROS 2 Jazzy, Kilted or Humble type store")
+
+
+def find_interface_file(package: str, kind: str, name: str) -> Path:
+    """The .msg/.srv/.action text of an interface, from the installed package or the source tree."""
+    relative = Path(package) / kind / f"{name}.{kind}"
+    candidates: list[Path] = []
+    for prefix in filter(None, os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)):
+        candidates.append(Path(prefix) / "share" / relative)
+    candidates.append(Path(sys.prefix) / "share" / relative)
+    try:  # the generated Python package lives in <prefix>/lib/pythonX.Y/site-packages/<package>
+        module = __import__(package)
+        candidates.append(Path(module.__file__).resolve().parents[4] / "share" / relative)
+    except (ImportError, IndexError, TypeError):
+        pass
+    candidates.append(Path(__file__).resolve().parents[2] / relative)  # source tree: src/<package>/msg
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise ScanBagError(f"cannot find {relative}: looked in " + ", ".join(str(p) for p in candidates))
+
+
+@functools.lru_cache(maxsize=1)
+def scan_typestore():
+    """A rosbags typestore with the ROS 2 standard types and ct_interfaces/msg/ScanView registered."""
+    store = get_typestore(_store_name())
+    text = find_interface_file("ct_interfaces", "msg", "ScanView").read_text()
+    store.register(get_types_from_msg(text, SCAN_VIEW_TYPE))
+    return store
+
+
+def cdr_header_stamp(data: bytes | memoryview) -> int:
+    """The header stamp (ns) of a CDR-serialised message that starts with std_msgs/Header."""
+    # CDR: 4-byte encapsulation (byte 1: 1 little endian), then Header.stamp int32 sec, uint32 nanosec.
+    if len(data) < 12:
+        raise ScanBagError(f"CDR message of {len(data)} bytes is too short to hold a header")
+    sec, nanosec = struct.unpack_from("<iI" if data[1] else ">iI", data, 4)
+    return sec * 1_000_000_000 + nanosec
+
+
+def decode_cdr(store, raw: bytes | memoryview, msgtype: str):
+    """Deserialise CDR bytes with a rosbags typestore, accepting the trailing padding rclpy writes."""
+    try:
+        return store.deserialize_cdr(raw, msgtype)
+    except SerdeError as exc:
+        # Fast CDR (rclpy) pads some messages (e.g. JointState) to 8 bytes, one more word than rosbags'
+        # size check allows; the fields themselves decode the same.
+        if "size mismatch" not in str(exc) or len(raw) < 4 or bytes(raw[:1]) != b"\x00":
+            raise
+        msgdef = store.get_msgdef(msgtype)
+        func = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
+        message, pos = func(memoryview(raw)[4:], 0, msgdef.cls, store)
+        if pos + 4 + 8 <= len(raw):
+            raise
+        return message
+
+
+# ---------------------------------------------------------------------------------------------
+# Writer
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class RecorderStats:
+    """What the recorder did: messages offered (delivered), written and dropped, bytes and times."""
+
+    delivered: int = 0
+    written: int = 0
+    dropped: int = 0
+    bytes_delivered: int = 0
+    bytes_written: int = 0
+    write_seconds: float = 0.0  # time the writer thread spent inside rosbags (serialise, compress, disk)
+    wall_seconds: float = 0.0  # from open to close
+    peak_queue_bytes: int = 0
+    per_topic: dict[str, list[int]] = field(default_factory=dict)  # topic -> [delivered, written, dropped]
+
+    @property
+    def write_throughput_mb_s(self) -> float:
+        """Raw (uncompressed) megabytes per second the writer thread can absorb while busy."""
+        return self.bytes_written / 1e6 / self.write_seconds if self.write_seconds > 0 else 0.0
+
+
+class ScanBagWriter:
+    """A new rosbag2 folder (MCAP, zstd chunks) written from raw CDR bytes by a background thread.
+
+    `write()` never blocks: it queues the message or, when the bounded queue is full, drops it and
+    counts the drop. `close()` (also on leaving the `with` block, whatever the reason) writes every
+    queued message, the MCAP summary and metadata.yaml, so what was delivered is readable.
+    """
+
+    def __init__(self, folder: str | os.PathLike, *, compression_level: int = DEFAULT_COMPRESSION_LEVEL,
+                 queue_bytes: int = DEFAULT_QUEUE_BYTES) -> None:
+        self.folder = Path(folder)
+        self.compression_level = int(compression_level)
+        self.queue_bytes = int(queue_bytes)
+        self.stats = RecorderStats()
+        self._bag: Writer | None = None
+        self._typestore = scan_typestore()
+        self._connections: dict[tuple[str, str], object] = {}
+        self._queue: deque = deque()
+        self._queued_bytes = 0
+        self._cond = threading.Condition()
+        self._closing = False
+        self._closed = False
+        self._error: BaseException | None = None
+        self._thread: threading.Thread | None = None
+        self._opened_at = 0.0
+
+    # -- lifecycle ------------------------------------------------------------------------------
+    def open(self) -> "ScanBagWriter":
+        """Create the bag folder (refusing an existing one) and start the writer thread."""
+        if self.folder.exists():
+            raise ScanBagError(f"bag folder {self.folder} exists already: a scan bag is never overwritten")
+        parent = self.folder.parent
+        if not parent.exists():
+            try:
+                parent.mkdir(parents=True)
+            except OSError as exc:
+                raise ScanBagError(f"cannot create output folder {parent}: {exc.strerror or exc}") from exc
+        if not os.access(parent, os.W_OK | os.X_OK):
+            raise ScanBagError(f"output folder {parent} is not writable: cannot create the bag {self.folder.name}")
+        bag = Writer(self.folder, version=9, storage_plugin=StoragePlugin.MCAP)
+        # STORAGE mode = MCAP's own chunk compression (readable by Foxglove and the mcap tools), not
+        # rosbag2 file/message compression.
+        bag.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+        try:
+            bag.open()
+        except (WriterError, OSError) as exc:
+            raise ScanBagError(f"cannot create bag folder {self.folder}: {exc}") from exc
+        storage = bag.storage
+        if hasattr(storage, "compressor"):  # rosbags uses zstd's default level; choose ours (see above)
+            storage.compressor = functools.partial(zstd.compress, level=self.compression_level)
+        self._bag = bag
+        self._opened_at = time.monotonic()
+        self._thread = threading.Thread(target=self._run, name=f"bag-writer:{self.folder.name}", daemon=True)
+        self._thread.start()
+        return self
+
+    def __enter__(self) -> "ScanBagWriter":
+        return self.open() if self._bag is None else self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc is not None and self._bag is not None and STATUS_KEY not in self._custom():
+            self.set_status("interrupted", f"{exc_type.__name__}: {exc}")
+        self.close()
+
+    @property
+    def is_open(self) -> bool:
+        """True between open() and close()."""
+        return self._bag is not None and not self._closed
+
+    def set_custom_data(self, key: str, value: str) -> None:
+        """A key/value pair for metadata.yaml's custom_data (written at close)."""
+        if self._bag is None:
+            raise ScanBagError(f"bag {self.folder} is not open")
+        self._bag.set_custom_data(key, str(value))
+
+    def set_status(self, status: str, message: str = "") -> None:
+        """Record how the scan ended (complete / cancelled / aborted / interrupted) in metadata.yaml."""
+        self.set_custom_data(STATUS_KEY, status)
+        self.set_custom_data(MESSAGE_KEY, message)
+
+    def _custom(self) -> dict[str, str]:
+        return self._bag.custom_data if self._bag is not None else {}
+
+    # -- hot path -------------------------------------------------------------------------------
+    def write(self, topic: str, msgtype: str, timestamp_ns: int, data: bytes | memoryview) -> bool:
+        """Queue one serialised message; False if it was dropped (queue full, closed, or writer failed)."""
+        size = len(data)
+        with self._cond:
+            counts = self.stats.per_topic.setdefault(topic, [0, 0, 0])
+            self.stats.delivered += 1
+            self.stats.bytes_delivered += size
+            counts[0] += 1
+            if self._closing or self._error is not None or self._bag is None \
+                    or self._queued_bytes + size > self.queue_bytes:
+                self.stats.dropped += 1
+                counts[2] += 1
+                return False
+            self._queue.append((topic, msgtype, int(timestamp_ns), data))
+            self._queued_bytes += size
+            self.stats.peak_queue_bytes = max(self.stats.peak_queue_bytes, self._queued_bytes)
+            self._cond.notify()
+        return True
+
+    def _connection(self, topic: str, msgtype: str):
+        key = (topic, msgtype)
+        conn = self._connections.get(key)
+        if conn is None:
+            conn = self._bag.add_connection(topic, msgtype, typestore=self._typestore)
+            self._connections[key] = conn
+        return conn
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._queue and not self._closing:
+                    self._cond.wait()
+                if not self._queue:
+                    return  # closing and drained
+                topic, msgtype, stamp, data = self._queue.popleft()
+            t0 = time.perf_counter()
+            try:
+                if self._error is None:
+                    self._bag.write(self._connection(topic, msgtype), stamp, data)
+            except BaseException as exc:  # disk full, unknown type...: stop writing, report at close
+                self._error = exc
+            busy = time.perf_counter() - t0
+            with self._cond:
+                self._queued_bytes -= len(data)
+                counts = self.stats.per_topic[topic]
+                if self._error is None:
+                    self.stats.written += 1
+                    self.stats.bytes_written += len(data)
+                    self.stats.write_seconds += busy
+                    counts[1] += 1
+                else:
+                    self.stats.dropped += 1
+                    counts[2] += 1
+
+    def pending_bytes(self) -> int:
+        """Bytes queued and not yet written."""
+        with self._cond:
+            return self._queued_bytes
+
+    def close(self) -> RecorderStats:
+        """Write everything queued, then the MCAP summary and metadata.yaml; idempotent."""
+        if self._closed or self._bag is None:
+            return self.stats
+        with self._cond:
+            self._closing = True
+            self._cond.notify_all()
+        if self._thread is not None:
+            self._thread.join()
+        self._closed = True
+        self.stats.wall_seconds = time.monotonic() - self._opened_at
+        if self._error is not None and STATUS_KEY not in self._custom():
+            self.set_status("failed", f"writing stopped: {self._error}")
+        try:
+            self._bag.close()
+        except Exception as exc:
+            raise ScanBagError(f"closing bag {self.folder} failed: {exc}") from exc
+        if self._error is not None:
+            raise ScanBagError(f"writing bag {self.folder} failed after {self.stats.written} messages: "
+                               f"{self._error}") from self._error
+        return self.stats
+
+
+# ---------------------------------------------------------------------------------------------
+# Reader
+# ---------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ScanViewRecord:
+    """One `ScanView` from the bag; angles in radians, stamp in nanoseconds."""
+
+    stamp_ns: int
+    trial_id: str
+    keyframe_name: str
+    view_index: int
+    view_count: int
+    target_angle: float
+    angle: float
+    settled: bool
+    frames_recorded: int
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """Pinhole intrinsics from a sensor_msgs/CameraInfo (pixels), OpenCV convention."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion_model: str = ""
+    distortion: tuple[float, ...] = ()
+    frame_id: str = ""
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """The 3x3 camera matrix K."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+
+@dataclass
+class ScanFrame:
+    """A colour + aligned depth pair; `view_index` is None for frames of a view that did not complete."""
+
+    stamp_ns: int
+    view_index: int | None
+    color: np.ndarray  # (H, W, 3) uint8 RGB
+    depth: np.ndarray  # (H, W) uint16 millimetres (0: no depth) or float32 metres for 32FC1 input
+    intrinsics: CameraIntrinsics | None
+    depth_intrinsics: CameraIntrinsics | None
+    color_frame_id: str = ""
+
+    @property
+    def depth_m(self) -> np.ndarray:
+        """Depth in metres (float32, 0 where unknown)."""
+        if self.depth.dtype == np.uint16:
+            return self.depth.astype(np.float32) * np.float32(0.001)
+        return np.nan_to_num(self.depth.astype(np.float32), nan=0.0)
+
+
+@dataclass
+class JointStateSeries:
+    """The turntable's recorded joint states (joint 'turntable'): stamps ns, radians, rad/s."""
+
+    stamps_ns: np.ndarray
+    positions: np.ndarray
+    velocities: np.ndarray
+
+    def position_at(self, stamp_ns: int) -> float:
+        """Turntable angle (radians) linearly interpolated at a stamp."""
+        if len(self.stamps_ns) == 0:
+            raise ScanBagError("the bag holds no turntable joint states")
+        return float(np.interp(stamp_ns, self.stamps_ns, self.positions))
+
+
+def intrinsics_from_msg(msg) -> CameraIntrinsics:
+    """CameraIntrinsics from a CameraInfo (rosbags or rclpy message: same fields)."""
+    k = [float(v) for v in msg.k]
+    return CameraIntrinsics(width=int(msg.width), height=int(msg.height), fx=k[0], fy=k[4], cx=k[2], cy=k[5],
+                            distortion_model=str(msg.distortion_model), distortion=tuple(float(v) for v in msg.d),
+                            frame_id=str(msg.header.frame_id))
+
+
+def image_to_array(msg) -> np.ndarray:
+    """An Image message's pixels as numpy: rgb8/bgr8/rgba8/bgra8 -> (H,W,3) RGB uint8, 16UC1/mono16 ->
+    (H,W) uint16, 32FC1 -> (H,W) float32."""
+    h, w, step, enc = int(msg.height), int(msg.width), int(msg.step), str(msg.encoding)
+    data = np.frombuffer(memoryview(msg.data), dtype=np.uint8)
+    channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8UC1": 1,
+                "16UC1": 2, "mono16": 2, "32FC1": 4}
+    if enc not in channels:
+        raise ScanBagError(f"image encoding {enc!r} is not supported (rgb8, bgr8, rgba8, bgra8, mono8, 16UC1, "
+                           "mono16, 32FC1)")
+    row = w * channels[enc]
+    if step < row or len(data) < h * step:
+        raise ScanBagError(f"image {w}x{h} {enc}: step {step} and {len(data)} data bytes do not fit")
+    rows = data[: h * step].reshape(h, step)[:, :row]
+    if enc in ("16UC1", "mono16", "32FC1"):
+        dtype = np.dtype(np.uint16 if enc != "32FC1" else np.float32).newbyteorder(">" if msg.is_bigendian else "<")
+        return np.ascontiguousarray(rows).view(dtype).reshape(h, w).astype(dtype.newbyteorder("="))
+    if enc in ("mono8", "8UC1"):
+        return rows.reshape(h, w).copy()
+    pix = rows.reshape(h, w, channels[enc])
+    if enc.startswith("bgr"):
+        pix = pix[..., 2::-1]
+    return np.ascontiguousarray(pix[..., :3])
+
+
+class ScanBagReader:
+    """Read a scan bag without ROS: views, colour + depth frames with intrinsics, joint states."""
+
+    def __init__(self, folder: str | os.PathLike) -> None:
+        self.folder = Path(folder)
+        if not self.folder.is_dir():
+            raise ScanBagError(f"no scan bag folder {self.folder}")
+        meta = self.folder / "metadata.yaml"
+        if not meta.is_file():
+            raise ScanBagError(f"{self.folder} has no metadata.yaml: not a closed rosbag2 bag")
+        with meta.open() as fh:
+            self.metadata = (yaml.safe_load(fh) or {}).get("rosbag2_bagfile_information", {})
+        self.typestore = scan_typestore()
+        try:
+            self._reader = Reader(self.folder)
+            self._reader.open()
+        except Exception as exc:
+            raise ScanBagError(f"cannot open scan bag {self.folder}: {exc}") from exc
+
+    def __enter__(self) -> "ScanBagReader":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Release the bag's files."""
+        self._reader.close()
+
+    # -- metadata -------------------------------------------------------------------------------
+    @property
+    def custom_data(self) -> dict[str, str]:
+        """metadata.yaml custom_data (includes ct.status and ct.message)."""
+        return dict(self.metadata.get("custom_data") or {})
+
+    @property
+    def status(self) -> str:
+        """How the scan ended: complete, cancelled, aborted, interrupted, failed ('' if unknown)."""
+        return self.custom_data.get(STATUS_KEY, "")
+
+    @property
+    def storage_identifier(self) -> str:
+        """rosbag2 storage plugin name (mcap)."""
+        return str(self.metadata.get("storage_identifier", ""))
+
+    def topics(self) -> dict[str, tuple[str, int]]:
+        """topic -> (type, message count)."""
+        return {c.topic: (c.msgtype, c.msgcount) for c in self._reader.connections}
+
+    def _messages(self, *topics: str):
+        conns = [c for c in self._reader.connections if c.topic in topics]
+        # rosbags reads every connection when given none: a topic absent from the bag yields nothing.
+        return self._reader.messages(connections=conns) if conns else iter(())
+
+    def _conns(self, *topics: str):
+        return [c for c in self._reader.connections if c.topic in topics]
+
+    def _decode(self, conn, raw):
+        return decode_cdr(self.typestore, raw, conn.msgtype)
+
+    # -- content --------------------------------------------------------------------------------
+    def views(self) -> list[ScanViewRecord]:
+        """The ScanView records, in recording order."""
+        out = []
+        for conn, _, raw in self._messages(VIEWS_TOPIC):
+            m = self._decode(conn, raw)
+            out.append(ScanViewRecord(
+                stamp_ns=m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec, trial_id=m.trial_id,
+                keyframe_name=m.keyframe_name, view_index=int(m.view_index), view_count=int(m.view_count),
+                target_angle=float(m.target_angle), angle=float(m.angle), settled=bool(m.settled),
+                frames_recorded=int(m.frames_recorded)))
+        return out
+
+    def camera_info(self, topic: str = COLOR_INFO_TOPIC) -> CameraIntrinsics:
+        """The first CameraInfo on `topic` as intrinsics."""
+        for conn, _, raw in self._messages(topic):
+            return intrinsics_from_msg(self._decode(conn, raw))
+        raise ScanBagError(f"scan bag {self.folder} has no {topic}")
+
+    def joint_states(self) -> JointStateSeries:
+        """The turntable joint's position and velocity over the scan."""
+        stamps, pos, vel = [], [], []
+        for conn, _, raw in self._messages(JOINT_STATES_TOPIC):
+            m = self._decode(conn, raw)
+            names = list(m.name)
+            i = names.index("turntable") if "turntable" in names else 0
+            if len(m.position) <= i:
+                continue
+            stamps.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)
+            pos.append(float(m.position[i]))
+            vel.append(float(m.velocity[i]) if len(m.velocity) > i else 0.0)
+        order = np.argsort(np.asarray(stamps, dtype=np.int64), kind="stable")
+        return JointStateSeries(np.asarray(stamps, dtype=np.int64)[order], np.asarray(pos)[order],
+                                np.asarray(vel)[order])
+
+    def frame_count(self) -> int:
+        """Colour images in the bag (each written with its depth)."""
+        return sum(c.msgcount for c in self._conns(COLOR_TOPIC))
+
+    def frames(self, view_index: int | None = None, pair_tolerance_ns: int = 1_000_000) -> Iterator[ScanFrame]:
+        """Colour + depth pairs in stamp order (lazily decoded); only one view's if `view_index` is given."""
+        views = sorted(self.views(), key=lambda v: v.stamp_ns)
+        claimed = [0] * len(views)
+        starts = [v.stamp_ns for v in views]
+        # CameraInfo is small: load it all, then give each frame the latest one recorded before it.
+        infos: dict[str, tuple[list[int], list[CameraIntrinsics]]] = {}
+        for conn, ts, raw in self._messages(COLOR_INFO_TOPIC, DEPTH_INFO_TOPIC):
+            times, values = infos.setdefault(conn.topic, ([], []))
+            times.append(ts)
+            values.append(intrinsics_from_msg(self._decode(conn, raw)))
+
+        def info_at(topic: str, ts: int) -> CameraIntrinsics | None:
+            if topic not in infos:
+                return None
+            times, values = infos[topic]
+            return values[max(0, int(np.searchsorted(times, ts, side="right")) - 1)]
+
+        colors: dict[int, tuple] = {}
+        depths: dict[int, tuple] = {}
+
+        def assign(stamp: int) -> int | None:
+            k = int(np.searchsorted(starts, stamp, side="right")) - 1
+            if k >= 0 and claimed[k] < views[k].frames_recorded:
+                claimed[k] += 1
+                return views[k].view_index
+            return None
+
+        for conn, ts, raw in self._messages(COLOR_TOPIC, DEPTH_TOPIC):
+            stamp = cdr_header_stamp(raw)
+            is_color = conn.topic == COLOR_TOPIC
+            mine, other = (colors, depths) if is_color else (depths, colors)
+            match = next((s for s in other if abs(s - stamp) <= pair_tolerance_ns), None)
+            if match is None:
+                mine[stamp] = (conn, ts, raw)
+                continue
+            partner = other.pop(match)
+            (c_conn, c_ts, c_raw), (d_conn, _, d_raw) = ((conn, ts, raw), partner) if is_color else (partner, (conn, ts, raw))
+            c_stamp = stamp if is_color else match
+            view = assign(c_stamp)
+            if view_index is not None and view != view_index:
+                continue
+            color_msg = self._decode(c_conn, c_raw)
+            yield ScanFrame(stamp_ns=c_stamp, view_index=view, color=image_to_array(color_msg),
+                            depth=image_to_array(self._decode(d_conn, d_raw)),
+                            intrinsics=info_at(COLOR_INFO_TOPIC, c_ts), depth_intrinsics=info_at(DEPTH_INFO_TOPIC, c_ts),
+                            color_frame_id=str(color_msg.header.frame_id))
