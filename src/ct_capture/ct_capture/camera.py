@@ -1,0 +1,484 @@
+"""ROS-free RGB-D camera interface and its backends (RealSense D415, RealSense recording, simulated rig).
+
+Every backend delivers `Frame`s: an RGB colour image and a depth image aligned to it (same pixel
+grid and intrinsics), depth as uint16 millimetres (0 = no depth). The node (`camera_node`) only
+converts these to messages.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+
+#: Metres per depth unit that every backend delivers (millimetres).
+DEPTH_SCALE_M = 0.001
+
+#: librealsense distortion model names -> ROS CameraInfo distortion_model (as realsense-ros maps them).
+_ROS_DISTORTION = {
+    "none": "plumb_bob",
+    "brown_conrady": "plumb_bob",
+    "modified_brown_conrady": "plumb_bob",
+    "inverse_brown_conrady": "plumb_bob",
+    "kannala_brandt4": "equidistant",
+    "ftheta": "equidistant",
+}
+
+
+class CameraError(RuntimeError):
+    """A camera could not be opened or stopped delivering frames; the message says why."""
+
+
+class CameraTimeout(CameraError):
+    """No frame arrived within the timeout."""
+
+
+class EndOfRecording(CameraError):
+    """A playback backend has delivered every frame of its recording."""
+
+
+@dataclass(frozen=True)
+class Intrinsics:
+    """Pinhole intrinsics of the colour camera (depth is aligned to it); pixels, OpenCV convention."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion_model: str = "none"  # librealsense name: none, brown_conrady, inverse_brown_conrady, ...
+    distortion_coeffs: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    depth_scale: float = DEPTH_SCALE_M  # metres per depth unit
+
+    def __post_init__(self) -> None:
+        if self.width <= 0 or self.height <= 0:
+            raise ValueError(f"intrinsics: image size must be positive, got {self.width}x{self.height}")
+        if self.fx <= 0 or self.fy <= 0:
+            raise ValueError(f"intrinsics: focal lengths must be positive, got fx={self.fx} fy={self.fy}")
+        if self.distortion_model not in _ROS_DISTORTION:
+            raise ValueError(f"intrinsics: unknown distortion model {self.distortion_model!r}; "
+                             f"known: {sorted(_ROS_DISTORTION)}")
+        object.__setattr__(self, "distortion_coeffs", tuple(float(c) for c in self.distortion_coeffs))
+
+    @property
+    def K(self) -> np.ndarray:
+        """The 3x3 camera matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def ros_distortion_model(self) -> str:
+        """The CameraInfo distortion_model name for this model ("plumb_bob" or "equidistant")."""
+        return _ROS_DISTORTION[self.distortion_model]
+
+    def resized(self, width: int, height: int) -> "Intrinsics":
+        """The same camera sampled at another resolution (focal lengths and centre scale with it)."""
+        sx, sy = width / self.width, height / self.height
+        # Pixel centres sit at integer coordinates: scale the continuous image plane, not the indices.
+        return Intrinsics(width, height, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
+                          (self.cy + 0.5) * sy - 0.5, self.distortion_model, self.distortion_coeffs,
+                          self.depth_scale)
+
+
+@dataclass
+class Frame:
+    """One colour + aligned depth pair from a camera."""
+
+    color: np.ndarray  # (H, W, 3) uint8 RGB
+    depth: np.ndarray  # (H, W) uint16 millimetres aligned to colour, 0 = invalid
+    timestamp: float  # seconds (camera clock)
+    frame_number: int
+    metadata: dict[str, Any] = field(default_factory=dict)  # backend extras, e.g. the sim's angle
+
+    def __post_init__(self) -> None:
+        if self.color.ndim != 3 or self.color.shape[2] != 3 or self.color.dtype != np.uint8:
+            raise ValueError(f"frame colour must be (H, W, 3) uint8, got {self.color.shape} {self.color.dtype}")
+        if self.depth.shape != self.color.shape[:2] or self.depth.dtype != np.uint16:
+            raise ValueError(f"frame depth must be {self.color.shape[:2]} uint16, got {self.depth.shape} "
+                             f"{self.depth.dtype}")
+
+
+class CameraBackend(Protocol):
+    """What the camera node needs from a camera."""
+
+    def start(self) -> None:
+        """Open the device and start streaming; raises CameraError."""
+
+    def intrinsics(self) -> Intrinsics:
+        """Intrinsics of the colour stream (valid after start)."""
+
+    def wait_for_frame(self, timeout: float = 1.0) -> Frame:
+        """The next frame; timeout in seconds; raises CameraTimeout / EndOfRecording / CameraError."""
+
+    def stop(self) -> None:
+        """Stop streaming and release the device (safe to call twice)."""
+
+
+def deproject(depth: np.ndarray, intrinsics: Intrinsics, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points (N,3) metres of the valid depth pixels, and their (N,2) (row, col) indices."""
+    d = depth[::stride, ::stride]
+    rows, cols = np.nonzero(d)
+    z = d[rows, cols].astype(np.float64) * intrinsics.depth_scale
+    rows, cols = rows * stride, cols * stride
+    x = (cols - intrinsics.cx) / intrinsics.fx * z
+    y = (rows - intrinsics.cy) / intrinsics.fy * z
+    return np.stack([x, y, z], axis=1), np.stack([rows, cols], axis=1)
+
+
+# --------------------------------------------------------------------------------------------------
+# librealsense backends
+
+
+def _rs():
+    """pyrealsense2, imported late so the ROS-free core imports without it."""
+    try:
+        import pyrealsense2 as rs
+    except ImportError as exc:  # pragma: no cover - the venv has it
+        raise CameraError(f"pyrealsense2 is not importable: {exc}") from exc
+    return rs
+
+
+VISUAL_PRESETS = ("custom", "default", "hand", "high_accuracy", "high_density", "medium_density",
+                  "remove_ir_pattern", "edge_enhancement")
+
+
+def _intrinsics_from_rs(intr: Any, depth_scale: float = DEPTH_SCALE_M) -> Intrinsics:
+    """Intrinsics from a pyrealsense2.intrinsics."""
+    return Intrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy, intr.model.name,
+                      tuple(intr.coeffs), depth_scale)
+
+
+def _same_pixel_grid(depth_profile: Any, color_profile: Any) -> bool:
+    """True if depth is already in the colour camera's pixel grid (same intrinsics, identity extrinsics).
+
+    rs.align resamples with pixel footprints, which is not the identity even then; skipping it keeps
+    recordings of already-aligned depth bit-exact.
+    """
+    di = depth_profile.as_video_stream_profile().get_intrinsics()
+    ci = color_profile.as_video_stream_profile().get_intrinsics()
+    same = (di.width, di.height, di.fx, di.fy, di.ppx, di.ppy) == (ci.width, ci.height, ci.fx, ci.fy, ci.ppx, ci.ppy)
+    if not same:
+        return False
+    try:
+        ext = depth_profile.get_extrinsics_to(color_profile)
+    except RuntimeError:
+        return False
+    return np.allclose(np.reshape(ext.rotation, (3, 3)), np.eye(3)) and np.allclose(ext.translation, 0.0)
+
+
+class _PipelineBackend:
+    """Shared librealsense pipeline code: start, align depth to colour, convert framesets to Frames."""
+
+    def __init__(self) -> None:
+        self._pipeline = None
+        self._align = None
+        self._intrinsics: Intrinsics | None = None
+        self._depth_to_mm = 1.0
+        self._playback = None
+        self.device_info: dict[str, str] = {}
+
+    def _configure(self, rs: Any, config: Any) -> None:
+        raise NotImplementedError
+
+    def _after_start(self, rs: Any, profile: Any) -> None:
+        """Hook for device options once streaming."""
+
+    def start(self) -> None:
+        """Open the device and start the pipeline; raises CameraError."""
+        if self._pipeline is not None:
+            return
+        rs = _rs()
+        pipeline = rs.pipeline()
+        config = rs.config()
+        self._configure(rs, config)
+        try:
+            resolved = config.resolve(rs.pipeline_wrapper(pipeline))
+        except RuntimeError as exc:
+            raise CameraError(f"{self._describe()}: cannot configure streams: {exc}") from exc
+        device = resolved.get_device()
+        if device.is_playback():
+            # Before start, or real-time playback races ahead and drops the first frames.
+            device.as_playback().set_real_time(False)
+        try:
+            profile = pipeline.start(config)
+        except RuntimeError as exc:
+            raise CameraError(f"{self._describe()}: cannot start streaming: {exc}") from exc
+        device = profile.get_device()
+        self._playback = device.as_playback() if device.is_playback() else None
+        for key in ("name", "serial_number", "firmware_version", "product_line"):
+            try:
+                self.device_info[key] = device.get_info(getattr(rs.camera_info, key))
+            except RuntimeError:
+                pass
+        try:
+            self._after_start(rs, profile)
+            color = profile.get_stream(rs.stream.color)
+            depth = profile.get_stream(rs.stream.depth)
+            scale = device.first_depth_sensor().get_depth_scale()
+        except RuntimeError as exc:
+            pipeline.stop()
+            raise CameraError(f"{self._describe()}: needs a colour and a depth stream: {exc}") from exc
+        self._depth_to_mm = scale / DEPTH_SCALE_M
+        self._align = None if _same_pixel_grid(depth, color) else rs.align(rs.stream.color)
+        self._intrinsics = _intrinsics_from_rs(color.as_video_stream_profile().get_intrinsics())
+        self._pipeline = pipeline
+
+    def intrinsics(self) -> Intrinsics:
+        """Factory intrinsics of the colour stream."""
+        if self._intrinsics is None:
+            raise CameraError(f"{self._describe()}: not started")
+        return self._intrinsics
+
+    def wait_for_frame(self, timeout: float = 1.0) -> Frame:
+        """The next colour + aligned depth frame."""
+        if self._pipeline is None:
+            raise CameraError(f"{self._describe()}: not started")
+        rs = _rs()
+        try:
+            frames = self._pipeline.wait_for_frames(max(1, int(timeout * 1000)))
+        except RuntimeError as exc:
+            if self._playback is not None and self._playback.current_status() == rs.playback_status.stopped:
+                raise EndOfRecording(f"{self._describe()}: end of recording") from exc
+            raise CameraTimeout(f"{self._describe()}: no frame within {timeout:.2f} s ({exc})") from exc
+        if self._align is not None:
+            frames = self._align.process(frames)
+        color_frame = frames.get_color_frame()
+        depth_frame = frames.get_depth_frame()
+        if not color_frame or not depth_frame:
+            raise CameraError(f"{self._describe()}: frameset without colour or depth")
+        # Copy out of librealsense's buffers so the pipeline can reuse them.
+        color = np.array(np.asanyarray(color_frame.get_data()), dtype=np.uint8, copy=True)
+        depth = np.asanyarray(depth_frame.get_data())
+        if self._depth_to_mm == 1.0:
+            depth = np.array(depth, dtype=np.uint16, copy=True)
+        else:
+            depth = np.clip(np.rint(depth * self._depth_to_mm), 0, 65535).astype(np.uint16)
+        return Frame(color, depth, color_frame.get_timestamp() / 1000.0, int(color_frame.get_frame_number()))
+
+    def stop(self) -> None:
+        """Stop the pipeline (idempotent)."""
+        if self._pipeline is not None:
+            try:
+                self._pipeline.stop()
+            except RuntimeError:
+                pass
+        self._pipeline = None
+        self._playback = None
+        self._align = None
+
+    def _describe(self) -> str:
+        return type(self).__name__
+
+
+class RealSenseBackend(_PipelineBackend):
+    """A live RealSense (D415) through a pyrealsense2 pipeline: colour rgb8 + depth z16, aligned."""
+
+    def __init__(self, serial_number: str = "", width: int = 1280, height: int = 720, fps: int = 30,
+                 visual_preset: str = "high_accuracy", emitter_enabled: bool = True,
+                 context: Any = None) -> None:
+        super().__init__()
+        if visual_preset and visual_preset not in VISUAL_PRESETS:
+            raise CameraError(f"unknown visual_preset {visual_preset!r}; one of {list(VISUAL_PRESETS)}")
+        self.serial_number = str(serial_number or "")
+        self.width, self.height, self.fps = int(width), int(height), int(fps)
+        self.visual_preset = visual_preset
+        self.emitter_enabled = bool(emitter_enabled)
+        self._context = context  # a pyrealsense2.context (tests may pass a stand-in)
+
+    def _describe(self) -> str:
+        return f"RealSense {self.serial_number}" if self.serial_number else "RealSense"
+
+    def connected_serials(self) -> list[str]:
+        """Serial numbers of the connected RealSense devices."""
+        rs = _rs()
+        ctx = self._context if self._context is not None else rs.context()
+        return [dev.get_info(rs.camera_info.serial_number) for dev in ctx.query_devices()]
+
+    def _configure(self, rs: Any, config: Any) -> None:
+        serials = self.connected_serials()
+        if not serials:
+            raise CameraError("no RealSense connected")
+        if self.serial_number and self.serial_number not in serials:
+            raise CameraError(f"serial {self.serial_number} not found; connected: {serials}")
+        config.enable_device(self.serial_number or serials[0])
+        config.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
+        config.enable_stream(rs.stream.depth, self.width, self.height, rs.format.z16, self.fps)
+
+    def _after_start(self, rs: Any, profile: Any) -> None:
+        sensor = profile.get_device().first_depth_sensor()
+        if self.visual_preset and sensor.supports(rs.option.visual_preset):
+            sensor.set_option(rs.option.visual_preset, float(int(getattr(rs.rs400_visual_preset, self.visual_preset))))
+        if sensor.supports(rs.option.emitter_enabled):
+            sensor.set_option(rs.option.emitter_enabled, 1.0 if self.emitter_enabled else 0.0)
+        if sensor.supports(rs.option.depth_units):
+            try:  # deliver millimetres without rescaling where the device allows it
+                sensor.set_option(rs.option.depth_units, DEPTH_SCALE_M)
+            except RuntimeError:
+                pass
+
+
+class PlaybackBackend(_PipelineBackend):
+    """A RealSense recording (.db3 from librealsense 2.58+, .bag from older) played through a pipeline.
+
+    Plays every frame once, not in real time (the consumer sets the pace); then EndOfRecording.
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        super().__init__()
+        self.path = Path(path)
+
+    def _describe(self) -> str:
+        return f"playback {self.path}"
+
+    def _configure(self, rs: Any, config: Any) -> None:
+        if not self.path.is_file():
+            raise CameraError(f"playback file {self.path} does not exist")
+        config.enable_device_from_file(str(self.path), repeat_playback=False)
+
+
+class SimBackend:
+    """Frames rendered by a simulated rig (ct_capture.sim_rig.SimRig) at the angle `angle_source()` gives.
+
+    `angle_source` returns the turntable angle in radians. Frames are paced to `fps` (rendering
+    slower than that simply lowers the rate).
+    """
+
+    def __init__(self, rig: Any, angle_source: Callable[[], float], fps: float = 30.0,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self.rig = rig
+        self.angle_source = angle_source
+        self.fps = float(fps)
+        self._clock = clock
+        self._started = False
+        self._count = 0
+        self._next_time = 0.0
+        self._t0 = 0.0
+
+    def start(self) -> None:
+        """Start the simulated stream."""
+        self._started = True
+        self._t0 = self._next_time = self._clock()
+
+    def intrinsics(self) -> Intrinsics:
+        """The rig camera's intrinsics."""
+        return self.rig.intrinsics
+
+    def wait_for_frame(self, timeout: float = 1.0) -> Frame:
+        """Render the next frame at the current turntable angle."""
+        if not self._started:
+            raise CameraError("sim camera: not started")
+        delay = self._next_time - self._clock()
+        if delay > timeout:
+            time.sleep(timeout)
+            raise CameraTimeout(f"sim camera: no frame within {timeout:.2f} s")
+        if delay > 0:
+            time.sleep(delay)
+        now = self._clock()
+        # Catch up without bursting when rendering is slower than the frame period.
+        self._next_time = max(self._next_time + 1.0 / self.fps, now)
+        frame = self.rig.render(float(self.angle_source()), self._count, time_s=now - self._t0)
+        self._count += 1
+        return frame
+
+    def stop(self) -> None:
+        """Stop the simulated stream."""
+        self._started = False
+
+
+# --------------------------------------------------------------------------------------------------
+# Writing RealSense recordings (from any frames, e.g. the simulated rig's)
+
+
+def write_realsense_recording(path: str | Path, frames: Sequence[Frame], intrinsics: Intrinsics,
+                              fps: int = 30) -> Path:
+    """Record frames into a librealsense recording file (2.59 writes .db3) via a software_device.
+
+    Depth is stored as already aligned to colour (same intrinsics, identity extrinsics), so
+    PlaybackBackend returns it bit-exactly. Refuses to overwrite an existing file.
+    """
+    rs = _rs()
+    path = Path(path)
+    if path.exists():
+        raise CameraError(f"recording {path} already exists; not overwriting it")
+    if not frames:
+        raise CameraError(f"recording {path}: no frames to write")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    w, h = intrinsics.width, intrinsics.height
+    for f in frames:
+        if f.color.shape[:2] != (h, w):
+            raise CameraError(f"recording {path}: frame {f.frame_number} is {f.color.shape[1]}x{f.color.shape[0]}, "
+                              f"intrinsics say {w}x{h}")
+    _write_with_software_device(rs, path, frames, intrinsics, fps)
+    import gc
+
+    gc.collect()  # the recorder finalises the file when its last reference is gone
+    if not path.exists():
+        raise CameraError(f"recording {path}: librealsense wrote no file")
+    return path
+
+
+def _write_with_software_device(rs: Any, path: Path, frames: Sequence[Frame], intrinsics: Intrinsics,
+                                fps: int) -> None:
+    """Push frames through a software_device wrapped in a recorder; every rs object dies on return."""
+    intr = rs.intrinsics()
+    intr.width, intr.height = intrinsics.width, intrinsics.height
+    intr.fx, intr.fy, intr.ppx, intr.ppy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
+    intr.model = getattr(rs.distortion, intrinsics.distortion_model)
+    intr.coeffs = list(intrinsics.distortion_coeffs) + [0.0] * (5 - len(intrinsics.distortion_coeffs))
+
+    device = rs.software_device()
+    device.register_info(rs.camera_info.name, "ct_capture software device (simulated D415)")
+    device.register_info(rs.camera_info.serial_number, "sim")
+    depth_sensor = device.add_sensor("Depth")
+    color_sensor = device.add_sensor("Color")
+    streams = []
+    for uid, (stype, fmt, bpp) in enumerate(((rs.stream.depth, rs.format.z16, 2), (rs.stream.color, rs.format.rgb8, 3))):
+        vs = rs.video_stream()
+        vs.type, vs.index, vs.uid = stype, 0, uid
+        vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = intrinsics.width, intrinsics.height, fps, bpp, fmt
+        vs.intrinsics = intr
+        streams.append(vs)
+    depth_profile = depth_sensor.add_video_stream(streams[0])
+    color_profile = color_sensor.add_video_stream(streams[1])
+    depth_sensor.add_read_only_option(rs.option.depth_units, DEPTH_SCALE_M)
+    identity = rs.extrinsics()  # the default has a zero rotation matrix, not the identity
+    identity.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+    identity.translation = [0.0, 0.0, 0.0]
+    depth_profile.register_extrinsics_to(color_profile, identity)
+    device.create_matcher(rs.matchers.default)
+    recorder = rs.recorder(str(path), device)
+    queue = rs.frame_queue(2 * len(frames) + 2)
+    depth_sensor.open(depth_profile)
+    color_sensor.open(color_profile)
+    depth_sensor.start(queue)
+    color_sensor.start(queue)
+    w = intrinsics.width
+    for f in frames:
+        stamp_ms = f.timestamp * 1000.0
+        for sensor, profile, pixels, bpp in ((depth_sensor, depth_profile, f.depth, 2),
+                                             (color_sensor, color_profile, f.color, 3)):
+            sf = rs.software_video_frame()
+            sf.pixels = np.ascontiguousarray(pixels)
+            sf.bpp, sf.stride = bpp, w * bpp
+            sf.timestamp, sf.frame_number = stamp_ms, int(f.frame_number)
+            sf.domain = rs.timestamp_domain.hardware_clock
+            sf.profile = profile.as_video_stream_profile()
+            if bpp == 2:
+                sf.depth_units = DEPTH_SCALE_M
+            sensor.on_video_frame(sf)
+    # Drain what the sensors delivered so the recorder has seen every frame.
+    deadline = time.monotonic() + 5.0
+    seen = 0
+    while seen < 2 * len(frames) and time.monotonic() < deadline:
+        got = queue.poll_for_frame()
+        if got:
+            seen += 1
+        else:
+            time.sleep(0.005)
+    depth_sensor.stop()
+    color_sensor.stop()
+    depth_sensor.close()
+    color_sensor.close()
+    del recorder, queue, depth_profile, color_profile, depth_sensor, color_sensor, device

@@ -1,0 +1,209 @@
+"""ROS 2 node `camera`: publishes colour, aligned depth, camera info (and optionally a point cloud).
+
+Topic names follow realsense-ros under the `/camera` namespace. The camera itself is a backend from
+ct_capture.camera: `realsense` (live D415), `playback` (a RealSense recording) or `sim` (the
+simulated rig, rendered at the angle `/turntable/joint_states` reports).
+"""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+import time
+
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+
+from ct_capture import images
+from ct_capture.camera import (VISUAL_PRESETS, CameraBackend, CameraError, CameraTimeout, EndOfRecording,
+                               PlaybackBackend, RealSenseBackend, SimBackend)
+
+BACKENDS = ("realsense", "playback", "sim")
+TURNTABLE_JOINT = "turntable"
+
+COLOR_TOPIC = "/camera/color/image_raw"
+DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"
+COLOR_INFO_TOPIC = "/camera/color/camera_info"
+DEPTH_INFO_TOPIC = "/camera/aligned_depth_to_color/camera_info"
+POINTS_TOPIC = "/camera/depth/color/points"
+JOINT_STATES_TOPIC = "/turntable/joint_states"
+
+
+def _descriptor(text: str, kind: int) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, type=kind)
+
+
+class CameraNode(Node):
+    """Streams one camera backend to the realsense-ros style topics."""
+
+    def __init__(self) -> None:
+        super().__init__("camera")
+        S, I, D, B = (ParameterType.PARAMETER_STRING, ParameterType.PARAMETER_INTEGER,
+                      ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_BOOL)
+        params = {
+            "backend": ("sim", S, "realsense (live D415) | playback (RealSense recording file) | sim (simulated rig)"),
+            "serial_number": ("", S, "RealSense serial number; empty = the only connected device"),
+            "playback_file": ("", S, "RealSense recording (.db3/.bag) for backend=playback"),
+            "width": (1280, I, "image width, pixels"),
+            "height": (720, I, "image height, pixels"),
+            "fps": (30, I, "frame rate, frames per second"),
+            "visual_preset": ("high_accuracy", S, f"D415 visual preset: one of {list(VISUAL_PRESETS)}"),
+            "emitter_enabled": (True, B, "IR projector on (better depth on the black paint)"),
+            "publish_pointcloud": (False, B, f"also publish {POINTS_TOPIC} (xyz + rgb)"),
+            "pointcloud_stride": (1, I, "use every n-th pixel row and column for the point cloud"),
+            "frame_id": ("camera_color_optical_frame", S, "frame of colour, aligned depth and points"),
+            "wait_for_device": (False, B, "keep retrying when the camera is missing instead of exiting"),
+            "retry_period": (2.0, D, "seconds between attempts to open a missing camera"),
+            "rig_file": ("", S, "sim: rig yaml; empty = the packaged launch/config/rig_sim.yaml"),
+            "object_mesh": ("", S, "sim: object name (box, lemon, flashlight, ...) or mesh path; empty = rig file's"),
+            "object_keyframe": ("", S, "sim: keyframe (.npz/.ply) whose labels paint the patches; empty = rig file's"),
+            "color_fade": (-1.0, D, "sim: pink signature decay rate, 1/s; negative = the rig file's value"),
+        }
+        for name, (default, kind, text) in params.items():
+            self.declare_parameter(name, default, _descriptor(text, kind))
+        p = {name: self.get_parameter(name).value for name in params}
+        self._params = p
+        if p["backend"] not in BACKENDS:
+            raise CameraError(f"parameter backend={p['backend']!r} is not one of {list(BACKENDS)}")
+        if p["width"] <= 0 or p["height"] <= 0 or p["fps"] <= 0:
+            raise CameraError(f"width/height/fps must be positive, got {p['width']}x{p['height']} @ {p['fps']}")
+        self._frame_id = p["frame_id"]
+        self._angle = 0.0  # radians, the turntable's last reported position (sim)
+        self._have_angle = False
+
+        qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
+        self._color_pub = self.create_publisher(Image, COLOR_TOPIC, qos)
+        self._depth_pub = self.create_publisher(Image, DEPTH_TOPIC, qos)
+        self._color_info_pub = self.create_publisher(CameraInfo, COLOR_INFO_TOPIC, qos)
+        self._depth_info_pub = self.create_publisher(CameraInfo, DEPTH_INFO_TOPIC, qos)
+        self._points_pub = self.create_publisher(PointCloud2, POINTS_TOPIC, qos) if p["publish_pointcloud"] else None
+        if p["backend"] == "sim":
+            self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states, 10)
+
+        self._backend = self._make_backend(p)
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._retry_timer = None
+        self._published = 0
+        try:
+            self._open()
+        except CameraError as exc:
+            if not p["wait_for_device"]:
+                raise
+            self.get_logger().warning(f"{exc}; retrying every {p['retry_period']} s (wait_for_device)")
+            self._retry_timer = self.create_timer(max(0.1, p["retry_period"]), self._retry)
+
+    def _make_backend(self, p: dict) -> CameraBackend:
+        if p["backend"] == "realsense":
+            return RealSenseBackend(p["serial_number"], p["width"], p["height"], p["fps"], p["visual_preset"],
+                                    p["emitter_enabled"])
+        if p["backend"] == "playback":
+            if not p["playback_file"]:
+                raise CameraError("backend=playback needs the playback_file parameter")
+            return PlaybackBackend(p["playback_file"])
+        from ct_capture.sim_rig import SimRig  # the sim pulls in ct_mesh/open3d: only when used
+
+        rig = SimRig.from_yaml(p["rig_file"] or None, object_mesh=p["object_mesh"] or None,
+                               keyframe=p["object_keyframe"] or None, width=p["width"], height=p["height"],
+                               color_fade=p["color_fade"] if p["color_fade"] >= 0 else None)
+        return SimBackend(rig, lambda: self._angle, fps=p["fps"])
+
+    def _open(self) -> None:
+        self._backend.start()
+        intr = self._backend.intrinsics()
+        self._info = images.camera_info_message(intr, frame_id=self._frame_id)
+        self._intrinsics = intr
+        self.get_logger().info(
+            f"camera {self._params['backend']} started: {intr.width}x{intr.height} fx={intr.fx:.1f} fy={intr.fy:.1f} "
+            f"cx={intr.cx:.1f} cy={intr.cy:.1f} {intr.distortion_model}")
+        self._thread = threading.Thread(target=self._capture_loop, name="camera-capture", daemon=True)
+        self._thread.start()
+
+    def _retry(self) -> None:
+        try:
+            self._open()
+        except CameraError as exc:
+            self.get_logger().warning(f"{exc}; retrying")
+            return
+        self._retry_timer.cancel()
+
+    def _on_joint_states(self, msg: JointState) -> None:
+        if TURNTABLE_JOINT in msg.name:
+            position = msg.position[msg.name.index(TURNTABLE_JOINT)]
+            if math.isfinite(position):
+                self._angle = float(position)
+                self._have_angle = True
+
+    def _capture_loop(self) -> None:
+        log = self.get_logger()
+        t_report, n_report = time.monotonic(), 0
+        while not self._stop.is_set():
+            try:
+                frame = self._backend.wait_for_frame(timeout=1.0)
+            except CameraTimeout as exc:
+                log.warning(str(exc))
+                continue
+            except EndOfRecording as exc:
+                log.info(f"{exc}: published {self._published} frames; no more frames will come")
+                return
+            except CameraError as exc:
+                log.error(f"camera failed: {exc}")
+                return
+            try:
+                self._publish(frame)
+            except Exception as exc:  # context shut down under us: stop quietly
+                if self._stop.is_set() or not rclpy.ok(context=self.context):
+                    return
+                raise
+            self._published += 1
+            now = time.monotonic()
+            if now - t_report >= 10.0:
+                log.info(f"publishing at {(self._published - n_report) / (now - t_report):.1f} fps")
+                t_report, n_report = now, self._published
+
+    def _publish(self, frame) -> None:
+        stamp = self.get_clock().now().to_msg()
+        self._info.header.stamp = stamp
+        self._color_pub.publish(images.color_message(frame.color, stamp, self._frame_id))
+        self._depth_pub.publish(images.depth_message(frame.depth, stamp, self._frame_id))
+        self._color_info_pub.publish(self._info)
+        self._depth_info_pub.publish(self._info)
+        if self._points_pub is not None:
+            self._points_pub.publish(images.pointcloud_message(frame.depth, frame.color, self._intrinsics, stamp,
+                                                               self._frame_id, self._params["pointcloud_stride"]))
+
+    def destroy_node(self) -> None:
+        """Stop capturing and release the camera, then destroy the node."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
+        self._backend.stop()
+        super().destroy_node()
+
+
+def main(args=None) -> int:
+    """Run the camera node; exits 1 with the reason when the camera cannot be opened."""
+    rclpy.init(args=args)
+    node = None
+    code = 0
+    try:
+        node = CameraNode()
+        rclpy.spin(node)
+    except CameraError as exc:
+        rclpy.logging.get_logger("camera").error(str(exc))
+        code = 1
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
