@@ -1,0 +1,419 @@
+"""Dynamixel XM430 driver: a small bus interface, its dynamixel-sdk (Protocol 2.0) implementation, and
+named XM430 registers.
+
+The real servo and the simulated rig use the same code: in simulation the XM430 emulator
+(`ct_capture.xm430_emulator`) answers on a pseudo-terminal that `DynamixelBus` opens like a USB adapter.
+"""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Protocol
+
+# -- XM430 facts (ROBOTIS e-manual, XM430-W210) ---------------------------------------------------------
+
+XM430_W210_MODEL_NUMBER = 1020
+TICKS_PER_TURN = 4096  # 0.088 deg per tick
+VELOCITY_UNIT_RPM = 0.229  # Profile Velocity / Present Velocity / Velocity Limit unit
+ACCELERATION_UNIT_RPM2 = 214.577  # Profile Acceleration unit, rev/min^2
+EXTENDED_POSITION_LIMIT = 1_048_575  # Goal Position range in extended position mode: +-256 turns
+OPERATING_MODES = {"position": 3, "extended_position": 4}
+BAUD_RATES = {9600: 0, 57600: 1, 115200: 2, 1_000_000: 3, 2_000_000: 4, 3_000_000: 5, 4_000_000: 6}
+HARDWARE_ERROR_BITS = {
+    0: "input voltage error",
+    2: "overheating error",
+    3: "motor encoder error",
+    4: "electrical shock error",
+    5: "overload error",
+}
+ALERT_BIT = 0x80  # set in every status packet's error byte while Hardware Error Status is not 0
+
+
+@dataclass(frozen=True)
+class Field:
+    """One control-table entry: address, byte size, EEPROM (locked while torque is on), writable, signed."""
+
+    name: str
+    address: int
+    size: int
+    eeprom: bool
+    writable: bool
+    signed: bool = False
+    default: int = 0
+
+
+def _f(name: str, address: int, size: int, access: str, default: int = 0, signed: bool = False) -> Field:
+    return Field(name, address, size, eeprom=address < 64, writable="W" in access, signed=signed, default=default)
+
+
+# The fields the turntable uses plus their neighbours, as in the XM430-W210 e-manual (firmware 4x).
+XM430_CONTROL_TABLE: tuple[Field, ...] = (
+    _f("model_number", 0, 2, "R", XM430_W210_MODEL_NUMBER),
+    _f("model_information", 2, 4, "R"),
+    _f("firmware_version", 6, 1, "R", 48),
+    _f("id", 7, 1, "RW", 1),
+    _f("baud_rate", 8, 1, "RW", 1),
+    _f("return_delay_time", 9, 1, "RW", 250),
+    _f("drive_mode", 10, 1, "RW", 0),
+    _f("operating_mode", 11, 1, "RW", 3),
+    _f("secondary_id", 12, 1, "RW", 255),
+    _f("protocol_type", 13, 1, "RW", 2),
+    _f("homing_offset", 20, 4, "RW", 0, signed=True),
+    _f("moving_threshold", 24, 4, "RW", 10),
+    _f("temperature_limit", 31, 1, "RW", 80),
+    _f("max_voltage_limit", 32, 2, "RW", 160),
+    _f("min_voltage_limit", 34, 2, "RW", 95),
+    _f("pwm_limit", 36, 2, "RW", 885),
+    _f("current_limit", 38, 2, "RW", 1193),
+    _f("velocity_limit", 44, 4, "RW", 330),
+    _f("max_position_limit", 48, 4, "RW", 4095),
+    _f("min_position_limit", 52, 4, "RW", 0),
+    _f("shutdown", 63, 1, "RW", 0b110100),  # overheating, electrical shock, overload turn torque off
+    _f("torque_enable", 64, 1, "RW"),
+    _f("led", 65, 1, "RW"),
+    _f("status_return_level", 68, 1, "RW", 2),
+    _f("registered_instruction", 69, 1, "R"),
+    _f("hardware_error_status", 70, 1, "R"),
+    _f("velocity_i_gain", 76, 2, "RW", 1920),
+    _f("velocity_p_gain", 78, 2, "RW", 100),
+    _f("position_d_gain", 80, 2, "RW", 0),
+    _f("position_i_gain", 82, 2, "RW", 0),
+    _f("position_p_gain", 84, 2, "RW", 800),
+    _f("bus_watchdog", 98, 1, "RW"),
+    _f("goal_pwm", 100, 2, "RW", 885),
+    _f("goal_current", 102, 2, "RW", 1193),
+    _f("goal_velocity", 104, 4, "RW", 0, signed=True),
+    _f("profile_acceleration", 108, 4, "RW"),
+    _f("profile_velocity", 112, 4, "RW"),
+    _f("goal_position", 116, 4, "RW", 0, signed=True),
+    _f("realtime_tick", 120, 2, "R"),
+    _f("moving", 122, 1, "R"),
+    _f("moving_status", 123, 1, "R"),
+    _f("present_pwm", 124, 2, "R", 0, signed=True),
+    _f("present_current", 126, 2, "R", 0, signed=True),
+    _f("present_velocity", 128, 4, "R", 0, signed=True),
+    _f("present_position", 132, 4, "R", 0, signed=True),
+    _f("velocity_trajectory", 136, 4, "R", 0, signed=True),
+    _f("position_trajectory", 140, 4, "R", 0, signed=True),
+    _f("present_input_voltage", 144, 2, "R", 120),
+    _f("present_temperature", 146, 1, "R", 30),
+)
+FIELDS: dict[str, Field] = {f.name: f for f in XM430_CONTROL_TABLE}
+CONTROL_TABLE_SIZE = 147
+
+
+def field_at(address: int) -> Field | None:
+    """The control-table field that starts at `address`, if any."""
+    for f in XM430_CONTROL_TABLE:
+        if f.address == address:
+            return f
+    return None
+
+
+def register_name(address: int, size: int) -> str:
+    """A readable name for a register access, e.g. 'Present Position (132)'."""
+    f = field_at(address)
+    if f is not None and f.size == size:
+        return f"{f.name.replace('_', ' ').title()} ({address})"
+    return f"address {address} ({size} bytes)"
+
+
+def decode_hardware_error(bits: int) -> list[str]:
+    """Names of the Hardware Error Status bits that are set."""
+    names = [name for bit, name in HARDWARE_ERROR_BITS.items() if bits & (1 << bit)]
+    unknown = bits & ~sum(1 << b for b in HARDWARE_ERROR_BITS) & 0xFF
+    if unknown:
+        names.append(f"unknown bits 0x{unknown:02x}")
+    return names
+
+
+def describe_hardware_error(bits: int) -> str:
+    """Hardware Error Status as text, e.g. 'overload error (0x20)'."""
+    if not bits:
+        return "no hardware error"
+    return ", ".join(decode_hardware_error(bits)) + f" (0x{bits:02x})"
+
+
+def to_signed(value: int, size: int) -> int:
+    """Two's-complement interpretation of an unsigned `size`-byte value."""
+    bits = 8 * size
+    return value - (1 << bits) if value & (1 << (bits - 1)) else value
+
+
+def rad_s_to_velocity_units(v: float) -> int:
+    """rad/s -> Profile Velocity units (0.229 rev/min)."""
+    return int(round(v * 60.0 / (2.0 * 3.141592653589793) / VELOCITY_UNIT_RPM))
+
+
+def velocity_units_to_rad_s(units: int) -> float:
+    """Present/Profile Velocity units (0.229 rev/min) -> rad/s."""
+    return units * VELOCITY_UNIT_RPM * 2.0 * 3.141592653589793 / 60.0
+
+
+def rad_s2_to_acceleration_units(a: float) -> int:
+    """rad/s^2 -> Profile Acceleration units (214.577 rev/min^2)."""
+    return int(round(a * 3600.0 / (2.0 * 3.141592653589793) / ACCELERATION_UNIT_RPM2))
+
+
+def acceleration_units_to_rad_s2(units: int) -> float:
+    """Profile Acceleration units (214.577 rev/min^2) -> rad/s^2."""
+    return units * ACCELERATION_UNIT_RPM2 * 2.0 * 3.141592653589793 / 3600.0
+
+
+# -- errors and the bus interface ----------------------------------------------------------------------
+
+
+class DynamixelError(RuntimeError):
+    """A Dynamixel transaction failed: names the port, servo id, register and the SDK's error text."""
+
+    def __init__(self, message: str, port: str = "", servo_id: int | None = None, register: str = "",
+                 detail: str = "", communication: bool = True) -> None:
+        super().__init__(message)
+        self.port = port
+        self.servo_id = servo_id
+        self.register = register
+        self.detail = detail
+        # True: nothing (or garbage) came back; False: the servo answered and refused (error byte).
+        self.communication = communication
+
+
+class ServoBus(Protocol):
+    """A Dynamixel Protocol 2.0 bus: what the turntable needs from a transport."""
+
+    port: str
+
+    def open(self) -> None:
+        """Open the port (idempotent)."""
+
+    def close(self) -> None:
+        """Close the port (idempotent)."""
+
+    def ping(self, servo_id: int) -> int:
+        """Ping a servo; returns its model number."""
+
+    def read(self, servo_id: int, address: int, size: int) -> bytes:
+        """Read `size` bytes of the control table from `address`."""
+
+    def write(self, servo_id: int, address: int, data: bytes) -> None:
+        """Write bytes into the control table at `address` and wait for the status packet."""
+
+    def reboot(self, servo_id: int) -> None:
+        """Reboot the servo (clears Hardware Error Status; RAM back to defaults)."""
+
+    @property
+    def alert(self) -> bool:
+        """The alert bit (hardware error present) of the last status packet."""
+
+
+class DynamixelBus:
+    """`ServoBus` over dynamixel-sdk 4.1 (PortHandler + Protocol 2.0 PacketHandler), thread-safe.
+
+    Communication failures (no or corrupt status packet) are retried `retries` times, then raise
+    `DynamixelError`. A servo that answers with an error byte (range, access, ...) is not retried.
+    """
+
+    def __init__(self, port: str, baud_rate: int = 57600, retries: int = 3, retry_delay: float = 0.005) -> None:
+        if baud_rate not in BAUD_RATES:
+            raise ValueError(f"baud_rate {baud_rate} is not one the XM430 supports: {sorted(BAUD_RATES)}")
+        if retries < 0:
+            raise ValueError(f"retries must be >= 0, got {retries}")
+        self.port = port
+        self.baud_rate = baud_rate
+        self.retries = retries
+        self.retry_delay = retry_delay
+        self._lock = threading.Lock()
+        self._port_handler = None
+        self._packet_handler = None
+        self._alert = False
+
+    @property
+    def alert(self) -> bool:
+        """The alert bit (hardware error present) of the last status packet."""
+        return self._alert
+
+    def open(self) -> None:
+        """Open the serial port at the baud rate; DynamixelError naming the port if that fails."""
+        from dynamixel_sdk import PacketHandler, PortHandler
+
+        with self._lock:
+            if self._port_handler is not None and self._port_handler.is_open:
+                return
+            handler = PortHandler(self.port)
+            try:
+                ok = handler.openPort() and handler.setBaudRate(self.baud_rate)
+            except Exception as exc:  # pyserial raises SerialException / OSError for a missing device
+                raise DynamixelError(f"cannot open Dynamixel port {self.port!r} at {self.baud_rate} baud: {exc}",
+                                     port=self.port, detail=str(exc)) from exc
+            if not ok:
+                raise DynamixelError(f"cannot open Dynamixel port {self.port!r} at {self.baud_rate} baud",
+                                     port=self.port)
+            self._port_handler = handler
+            self._packet_handler = PacketHandler(2.0)
+
+    def close(self) -> None:
+        """Close the serial port (idempotent)."""
+        with self._lock:
+            if self._port_handler is not None and self._port_handler.is_open:
+                try:
+                    self._port_handler.closePort()
+                except OSError:
+                    pass
+            self._port_handler = None
+
+    def ping(self, servo_id: int) -> int:
+        """Ping a servo; returns its model number."""
+        return self._transact("ping", servo_id, "Model Number (ping)",
+                              lambda ph, port: ph.ping(port, servo_id))
+
+    def read(self, servo_id: int, address: int, size: int) -> bytes:
+        """Read `size` bytes of the control table from `address`."""
+        data = self._transact("read", servo_id, register_name(address, size),
+                              lambda ph, port: ph.readTxRx(port, servo_id, address, size))
+        if len(data) != size:
+            raise DynamixelError(
+                f"Dynamixel read of {register_name(address, size)} on {self.port}, id {servo_id}: "
+                f"got {len(data)} bytes instead of {size}", port=self.port, servo_id=servo_id,
+                register=register_name(address, size))
+        return bytes(data)
+
+    def write(self, servo_id: int, address: int, data: bytes) -> None:
+        """Write bytes into the control table at `address` and wait for the status packet."""
+        self._transact("write", servo_id, register_name(address, len(data)),
+                       lambda ph, port: (None,) + tuple(ph.writeTxRx(port, servo_id, address, len(data), list(data))))
+
+    def reboot(self, servo_id: int) -> None:
+        """Reboot the servo (clears Hardware Error Status; RAM back to defaults)."""
+        self._transact("reboot", servo_id, "(reboot)",
+                       lambda ph, port: (None,) + tuple(ph.reboot(port, servo_id)))
+
+    def _transact(self, op: str, servo_id: int, register: str, call):
+        """Run one SDK call with bounded retries on communication errors."""
+        from dynamixel_sdk import COMM_SUCCESS
+
+        last = ""
+        attempts = self.retries + 1
+        for attempt in range(attempts):
+            with self._lock:
+                if self._port_handler is None:
+                    raise DynamixelError(f"Dynamixel port {self.port!r} is not open ({op} of {register}, "
+                                         f"id {servo_id})", port=self.port, servo_id=servo_id, register=register)
+                ph, port = self._packet_handler, self._port_handler
+                try:
+                    value, result, error = call(ph, port)
+                except OSError as exc:  # the adapter went away under us (USB unplugged)
+                    value, result, error, last = None, None, 0, f"port error: {exc}"
+                else:
+                    if result == COMM_SUCCESS:
+                        self._alert = bool(error & ALERT_BIT)
+                        refusal = error & ~ALERT_BIT
+                        if refusal:
+                            text = ph.getRxPacketError(refusal)
+                            raise DynamixelError(
+                                f"Dynamixel {op} of {register} on {self.port}, id {servo_id} was refused by the "
+                                f"servo: {text} (error 0x{error:02x})", port=self.port, servo_id=servo_id,
+                                register=register, detail=text, communication=False)
+                        return value
+                    last = ph.getTxRxResult(result)
+            if attempt + 1 < attempts:
+                time.sleep(self.retry_delay)
+        raise DynamixelError(
+            f"Dynamixel {op} of {register} on {self.port}, id {servo_id} failed after {attempts} attempts: {last} "
+            f"(check power, cable, baud rate {self.baud_rate} and servo id)",
+            port=self.port, servo_id=servo_id, register=register, detail=last)
+
+
+# -- one XM430 on a bus --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class MotionState:
+    """Moving flag, Present Velocity (raw units) and Present Position (ticks) read in one packet."""
+
+    moving: bool
+    velocity: int
+    position: int
+    alert: bool
+
+
+class Xm430:
+    """One XM430 servo on a `ServoBus`, with named registers in control-table units."""
+
+    def __init__(self, bus: ServoBus, servo_id: int) -> None:
+        if not 0 <= servo_id <= 252:
+            raise ValueError(f"servo_id must be 0..252, got {servo_id}")
+        self.bus = bus
+        self.servo_id = servo_id
+
+    def ping(self) -> int:
+        """Model number reported by ping."""
+        return self.bus.ping(self.servo_id)
+
+    def read_field(self, name: str) -> int:
+        """Read a named control-table field as an int (signed where the field is)."""
+        f = FIELDS[name]
+        value = int.from_bytes(self.bus.read(self.servo_id, f.address, f.size), "little")
+        return to_signed(value, f.size) if f.signed else value
+
+    def write_field(self, name: str, value: int) -> None:
+        """Write a named control-table field."""
+        f = FIELDS[name]
+        lo, hi = (-(1 << (8 * f.size - 1)), (1 << (8 * f.size - 1)) - 1) if f.signed else (0, (1 << (8 * f.size)) - 1)
+        if not lo <= value <= hi:
+            raise ValueError(f"{name} value {value} does not fit {f.size} bytes ({lo}..{hi})")
+        self.bus.write(self.servo_id, f.address, int(value).to_bytes(f.size, "little", signed=f.signed))
+
+    def set_torque(self, on: bool) -> None:
+        """Torque Enable on/off."""
+        self.write_field("torque_enable", 1 if on else 0)
+
+    def torque_enabled(self) -> bool:
+        """Torque Enable."""
+        return bool(self.read_field("torque_enable"))
+
+    def set_operating_mode(self, mode: int) -> None:
+        """Operating Mode (EEPROM: torque must be off)."""
+        self.write_field("operating_mode", mode)
+
+    def set_profile(self, velocity_units: int, acceleration_units: int) -> None:
+        """Profile Acceleration then Profile Velocity, in control-table units."""
+        self.write_field("profile_acceleration", acceleration_units)
+        self.write_field("profile_velocity", velocity_units)
+
+    def set_goal_position(self, ticks: int) -> None:
+        """Goal Position, ticks."""
+        self.write_field("goal_position", ticks)
+
+    def present_position(self) -> int:
+        """Present Position, ticks."""
+        return self.read_field("present_position")
+
+    def present_velocity(self) -> int:
+        """Present Velocity, 0.229 rev/min units."""
+        return self.read_field("present_velocity")
+
+    def moving(self) -> bool:
+        """Moving flag."""
+        return bool(self.read_field("moving"))
+
+    def hardware_error_status(self) -> int:
+        """Hardware Error Status bits."""
+        return self.read_field("hardware_error_status")
+
+    def motion_state(self) -> MotionState:
+        """Moving, Present Velocity and Present Position in one read (addresses 122..135)."""
+        start = FIELDS["moving"].address
+        end = FIELDS["present_position"].address + 4
+        raw = self.bus.read(self.servo_id, start, end - start)
+        vel = FIELDS["present_velocity"].address - start
+        pos = FIELDS["present_position"].address - start
+        return MotionState(
+            moving=bool(raw[0]),
+            velocity=int.from_bytes(raw[vel:vel + 4], "little", signed=True),
+            position=int.from_bytes(raw[pos:pos + 4], "little", signed=True),
+            alert=self.bus.alert,
+        )
+
+    def reboot(self) -> None:
+        """Reboot the servo (clears a hardware error)."""
+        self.bus.reboot(self.servo_id)
