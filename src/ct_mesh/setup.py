@@ -19,6 +19,7 @@ setup(
     entry_points={
         "console_scripts": [
             "ct-make-objects = ct_mesh.objects:main",
+            "ct-repair-mesh = ct_mesh.mesh:main",
         ],
     },
 )

@@ -1,0 +1,303 @@
+"""Annotated keyframes: per-vertex hand-part labels at a time stamp, stored as .npz or labelled .ply.
+
+File formats are specified in docs/meshes-and-keyframes.md.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import fileio
+from .mesh import ObjectMesh
+
+NO_CONTACT = -1
+FORMAT_NAME = "ct-keyframe"
+FORMAT_VERSION = 1
+# The paper's hand parts; any other names are allowed too.
+HAND_PARTS = ("palm", "thumb", "index", "middle", "ring", "pinky")
+# Distinct colours for label indices 0, 1, 2, ... (cycled); NO_CONTACT is light grey.
+LABEL_PALETTE = np.array([
+    [228, 26, 28], [55, 126, 184], [77, 175, 74], [152, 78, 163], [255, 127, 0], [255, 217, 47],
+    [166, 86, 40], [247, 129, 191], [0, 190, 190], [120, 120, 255], [140, 200, 60], [90, 90, 90],
+], dtype=np.uint8)
+NO_CONTACT_COLOR = np.array([200, 200, 200], dtype=np.uint8)
+
+
+class KeyframeError(ValueError):
+    """A keyframe that is malformed or does not fit its mesh (the message names the file)."""
+
+
+@dataclass
+class Keyframe:
+    """Per-vertex labels (-1 = no contact, else an index into names) at `time` seconds."""
+
+    labels: np.ndarray  # (V,) int32
+    names: list[str]
+    time: float  # seconds
+    mesh_hash: str = ""  # ObjectMesh.content_hash of the mesh the labels index
+    roots: dict[str, int] = field(default_factory=dict)  # manual patch-root vertex per label name
+    starts: dict[str, tuple[int, int]] = field(default_factory=dict)  # manual IB (start, direction) vertices
+
+    def __post_init__(self) -> None:
+        self.validate()
+
+    def validate(self, source: str = "keyframe") -> None:
+        """Coerce types and raise KeyframeError (prefixed with `source`) if anything is inconsistent."""
+        lab = np.asarray(self.labels)
+        if lab.ndim != 1:
+            raise KeyframeError(f"{source}: labels must be 1-D (one per vertex), got shape {lab.shape}")
+        if lab.size and not np.issubdtype(lab.dtype, np.integer):
+            if not np.all(np.mod(lab, 1) == 0):
+                raise KeyframeError(f"{source}: labels must be integers")
+        self.labels = lab.astype(np.int32)
+        self.names = [str(n) for n in self.names]
+        for n in self.names:
+            if not n or n != n.strip() or "\n" in n:
+                raise KeyframeError(f"{source}: invalid label name {n!r} (non-empty, no surrounding "
+                                    f"spaces or newlines)")
+        if len(set(self.names)) != len(self.names):
+            raise KeyframeError(f"{source}: label names must be unique, got {self.names}")
+        if self.labels.size:
+            lo, hi = int(self.labels.min()), int(self.labels.max())
+            if lo < NO_CONTACT or hi >= len(self.names):
+                raise KeyframeError(f"{source}: labels must be -1 or in [0, {len(self.names)}) "
+                                    f"(names {self.names}), found range [{lo}, {hi}]")
+        try:
+            self.time = float(self.time)
+        except (TypeError, ValueError):
+            raise KeyframeError(f"{source}: time must be a number of seconds, got {self.time!r}") from None
+        if not math.isfinite(self.time):
+            raise KeyframeError(f"{source}: time must be finite, got {self.time}")
+        self.mesh_hash = str(self.mesh_hash or "")
+        nv = len(self.labels)
+        roots = {}
+        for k, v in dict(self.roots).items():
+            if k not in self.names:
+                raise KeyframeError(f"{source}: root override for unknown label {k!r} (names {self.names})")
+            v = int(v)
+            if not 0 <= v < nv:
+                raise KeyframeError(f"{source}: root override {k!r}={v} is not a vertex index in [0, {nv})")
+            roots[str(k)] = v
+        self.roots = roots
+        starts = {}
+        for k, v in dict(self.starts).items():
+            if k not in self.names:
+                raise KeyframeError(f"{source}: start override for unknown label {k!r} (names {self.names})")
+            try:
+                s, d = (int(x) for x in v)
+            except (TypeError, ValueError):
+                raise KeyframeError(f"{source}: start override {k!r} must be a pair (start vertex, "
+                                    f"direction vertex), got {v!r}") from None
+            if not (0 <= s < nv and 0 <= d < nv):
+                raise KeyframeError(f"{source}: start override {k!r}={v} has a vertex outside [0, {nv})")
+            starts[str(k)] = (s, d)
+        self.starts = starts
+
+    @property
+    def vertex_count(self) -> int:
+        """Number of vertices the labels cover."""
+        return len(self.labels)
+
+    def label_index(self, name: str) -> int:
+        """Index of a label name (KeyframeError if absent)."""
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise KeyframeError(f"keyframe at t={self.time}: no label {name!r} (names {self.names})") from None
+
+    def mask(self, name: str) -> np.ndarray:
+        """(V,) bool: vertices carrying label `name`."""
+        return self.labels == self.label_index(name)
+
+    def vertices_of(self, name: str) -> np.ndarray:
+        """Sorted vertex indices carrying label `name`."""
+        return np.flatnonzero(self.mask(name)).astype(np.int64)
+
+    def present_names(self) -> list[str]:
+        """Names that label at least one vertex, in names order."""
+        used = set(np.unique(self.labels[self.labels >= 0]).tolist())
+        return [n for i, n in enumerate(self.names) if i in used]
+
+    def colors(self) -> np.ndarray:
+        """(V,3) uint8 display colours of the labels (see label_colors)."""
+        return label_colors(self.labels)
+
+    def check_mesh(self, mesh: ObjectMesh, source: str = "keyframe") -> None:
+        """Raise KeyframeError if this keyframe does not belong to `mesh` (vertex count or hash)."""
+        if mesh.vertex_count != self.vertex_count:
+            raise KeyframeError(f"{source}: has {self.vertex_count} labels but mesh {mesh.uri or ''} has "
+                                f"{mesh.vertex_count} vertices")
+        if self.mesh_hash and self.mesh_hash != mesh.content_hash:
+            raise KeyframeError(f"{source}: annotated on mesh {self.mesh_hash}, not on {mesh.uri or 'this mesh'} "
+                                f"({mesh.content_hash})")
+
+    @staticmethod
+    def from_masks(masks: dict[str, np.ndarray], time: float, vertex_count: int | None = None,
+                   mesh_hash: str = "") -> "Keyframe":
+        """Build from {name: (V,) bool mask or index array}; overlapping masks raise KeyframeError."""
+        if vertex_count is None:
+            bools = [np.asarray(m) for m in masks.values() if np.asarray(m).dtype == bool]
+            if not bools:
+                raise KeyframeError("from_masks: give vertex_count when masks are index arrays")
+            vertex_count = len(bools[0])
+        labels = np.full(vertex_count, NO_CONTACT, dtype=np.int32)
+        for i, (name, m) in enumerate(masks.items()):
+            m = np.asarray(m)
+            idx = np.flatnonzero(m) if m.dtype == bool else m.astype(np.int64)
+            clash = idx[labels[idx] != NO_CONTACT]
+            if clash.size:
+                raise KeyframeError(f"from_masks: label {name!r} overlaps an earlier label at vertices "
+                                    f"{clash[:5].tolist()}")
+            labels[idx] = i
+        return Keyframe(labels, list(masks), time, mesh_hash)
+
+
+def label_colors(labels: np.ndarray) -> np.ndarray:
+    """(V,3) uint8 colours: LABEL_PALETTE[label % 12], NO_CONTACT_COLOR for -1."""
+    labels = np.asarray(labels)
+    out = LABEL_PALETTE[np.mod(labels, len(LABEL_PALETTE))]
+    out[labels < 0] = NO_CONTACT_COLOR
+    return out
+
+
+# ---------------------------------------------------------------- files
+
+
+def _prepare(keyframe: Keyframe, mesh: ObjectMesh | None, path: Path) -> str:
+    keyframe.validate(str(path))
+    mesh_hash = keyframe.mesh_hash
+    if mesh is not None:
+        keyframe.check_mesh(mesh, str(path))
+        mesh_hash = mesh_hash or mesh.content_hash
+    return mesh_hash
+
+
+def save_keyframe(keyframe: Keyframe, path: str | Path, mesh: ObjectMesh | None = None) -> None:
+    """Write a keyframe as .npz (mesh optional) or as a labelled, coloured .ply of `mesh` (required)."""
+    path = Path(path)
+    ext = path.suffix.lower()
+    if ext not in (".npz", ".ply"):
+        raise KeyframeError(f"{path}: unsupported keyframe format {ext!r} (use .npz or .ply)")
+    mesh_hash = _prepare(keyframe, mesh, path)
+    roots = json.dumps(keyframe.roots, sort_keys=True)
+    starts = json.dumps({k: list(v) for k, v in keyframe.starts.items()}, sort_keys=True)
+    if ext == ".npz":
+        with open(path, "wb") as fh:  # file handle: np.savez would append ".npz" to other names
+            np.savez(fh,
+                     format=np.array(FORMAT_NAME), version=np.array(FORMAT_VERSION, dtype=np.int32),
+                     labels=keyframe.labels.astype(np.int32),
+                     names=np.array(keyframe.names, dtype=np.str_).reshape(len(keyframe.names)),
+                     time=np.array(keyframe.time, dtype=np.float64),
+                     mesh_hash=np.array(mesh_hash), roots=np.array(roots), starts=np.array(starts))
+        return
+    if mesh is None:
+        raise KeyframeError(f"{path}: a .ply keyframe stores the mesh too; pass mesh=")
+    comments = [
+        f"{FORMAT_NAME} {FORMAT_VERSION}",
+        f"ct_time {keyframe.time!r}",
+        f"ct_names {json.dumps(keyframe.names)}",
+        f"ct_mesh_hash {mesh_hash}",
+        f"ct_roots {roots}",
+        f"ct_starts {starts}",
+    ]
+    fileio.write_ply(path, mesh.vertices, mesh.faces, label_colors(keyframe.labels),
+                     {"label": keyframe.labels}, comments)
+
+
+def load_keyframe(path: str | Path) -> Keyframe:
+    """Read a keyframe from .npz or labelled .ply (KeyframeError naming the file if malformed)."""
+    return load_keyframe_with_mesh(path)[0]
+
+
+def load_keyframe_with_mesh(path: str | Path) -> tuple[Keyframe, ObjectMesh | None]:
+    """Read a keyframe and, for .ply files, the mesh stored alongside the labels (None for .npz)."""
+    path = Path(path)
+    if not path.exists():
+        raise KeyframeError(f"{path}: keyframe file does not exist")
+    ext = path.suffix.lower()
+    if ext == ".npz":
+        return _load_npz(path), None
+    if ext == ".ply":
+        return _load_ply(path)
+    raise KeyframeError(f"{path}: unsupported keyframe format {ext!r} (use .npz or .ply)")
+
+
+def _json(text: str, what: str, path: Path):
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise KeyframeError(f"{path}: {what} is not valid JSON: {exc}") from None
+
+
+def _load_npz(path: Path) -> Keyframe:
+    try:
+        z = np.load(path, allow_pickle=False)
+    except Exception as exc:  # zipfile/numpy raise several unrelated types for corrupt files
+        raise KeyframeError(f"{path}: not a readable .npz file: {exc}") from None
+    with z:
+        missing = [k for k in ("labels", "names", "time") if k not in z.files]
+        if missing:
+            raise KeyframeError(f"{path}: missing array(s) {missing} (have {sorted(z.files)})")
+        if "format" in z.files and str(z["format"]) != FORMAT_NAME:
+            raise KeyframeError(f"{path}: format is {str(z['format'])!r}, expected {FORMAT_NAME!r}")
+        if "version" in z.files and int(z["version"]) > FORMAT_VERSION:
+            raise KeyframeError(f"{path}: keyframe format version {int(z['version'])} is newer than "
+                                f"supported ({FORMAT_VERSION})")
+        try:
+            time = float(np.asarray(z["time"]).reshape(()))
+        except (TypeError, ValueError):
+            raise KeyframeError(f"{path}: 'time' must be a single number (seconds)") from None
+        names = [str(n) for n in np.atleast_1d(z["names"]).tolist()]
+        labels = z["labels"]
+        mesh_hash = str(z["mesh_hash"]) if "mesh_hash" in z.files else ""
+        roots = _json(str(z["roots"]), "roots", path) if "roots" in z.files else {}
+        starts = _json(str(z["starts"]), "starts", path) if "starts" in z.files else {}
+    if labels.size and not np.issubdtype(labels.dtype, np.integer):
+        raise KeyframeError(f"{path}: 'labels' must be an integer array, got {labels.dtype}")
+    return _build(path, labels, names, time, mesh_hash, roots, starts)
+
+
+def _build(path, labels, names, time, mesh_hash, roots, starts) -> Keyframe:
+    if not isinstance(roots, dict) or not isinstance(starts, dict):
+        raise KeyframeError(f"{path}: roots and starts must be JSON objects keyed by label name")
+    kf = Keyframe.__new__(Keyframe)
+    kf.labels, kf.names, kf.time, kf.mesh_hash, kf.roots, kf.starts = (
+        labels, names, time, mesh_hash, roots, starts)
+    kf.validate(str(path))
+    return kf
+
+
+def _load_ply(path: Path) -> tuple[Keyframe, ObjectMesh]:
+    try:
+        ply = fileio.read_ply(path)
+    except (fileio.MeshFormatError, ValueError) as exc:
+        raise KeyframeError(str(exc)) from None
+    if "label" not in ply.vertex:
+        raise KeyframeError(f"{path}: PLY has no per-vertex 'label' property (have "
+                            f"{sorted(ply.vertex)})")
+    meta: dict[str, str] = {}
+    for c in ply.comments:
+        key, _, rest = c.partition(" ")
+        meta[key] = rest.strip()
+    for key in ("ct_time", "ct_names"):
+        if key not in meta:
+            raise KeyframeError(f"{path}: missing header comment '{key} ...' (see "
+                                f"docs/meshes-and-keyframes.md)")
+    try:
+        time = float(meta["ct_time"])
+    except ValueError:
+        raise KeyframeError(f"{path}: 'ct_time {meta['ct_time']}' is not a number of seconds") from None
+    names = _json(meta["ct_names"], "ct_names", path)
+    if not isinstance(names, list):
+        raise KeyframeError(f"{path}: ct_names must be a JSON list of strings")
+    v = np.stack([ply.vertex["x"], ply.vertex["y"], ply.vertex["z"]], axis=1).astype(np.float64)
+    mesh = ObjectMesh(v, ply.faces, str(path.resolve()))
+    roots = _json(meta.get("ct_roots", "{}"), "ct_roots", path)
+    starts = _json(meta.get("ct_starts", "{}"), "ct_starts", path)
+    mesh_hash = meta.get("ct_mesh_hash", "") or mesh.content_hash
+    return _build(path, ply.vertex["label"], names, time, mesh_hash, roots, starts), mesh

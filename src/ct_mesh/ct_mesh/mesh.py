@@ -1,0 +1,566 @@
+"""Object meshes: the immutable ObjectMesh, file loading/saving, validation and explicit repair."""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import sys
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import breadth_first_order, connected_components
+from scipy.spatial import cKDTree
+
+from . import fileio
+
+# Bounding-box diagonals outside this range suggest the file is not in metres.
+MAX_DIAGONAL_M = 2.0
+MIN_DIAGONAL_M = 0.005
+_EXAMPLES = 5  # how many offending indices a message lists
+
+
+class MeshError(ValueError):
+    """A mesh that cannot be used as is (the message names the file and every problem)."""
+
+
+@dataclass(frozen=True, eq=False)
+class ObjectMesh:
+    """A triangle mesh in metres; faces counter-clockwise seen from outside. Arrays are read-only."""
+
+    vertices: np.ndarray  # (V,3) float64 metres
+    faces: np.ndarray  # (F,3) int64
+    uri: str = ""
+
+    def __post_init__(self) -> None:
+        v = np.array(self.vertices, dtype=np.float64, copy=True, order="C")
+        f = np.array(self.faces, dtype=np.int64, copy=True, order="C")
+        if f.size == 0:
+            f = f.reshape(0, 3)
+        if v.ndim != 2 or v.shape[1] != 3:
+            raise MeshError(f"{self.uri or 'mesh'}: vertices must have shape (V, 3), got {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3:
+            raise MeshError(f"{self.uri or 'mesh'}: faces must have shape (F, 3), got {f.shape}")
+        if f.size and (f.min() < 0 or f.max() >= len(v)):
+            raise MeshError(
+                f"{self.uri or 'mesh'}: face indices must lie in [0, {len(v)}), "
+                f"found range [{f.min()}, {f.max()}]")
+        v.setflags(write=False)
+        f.setflags(write=False)
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+
+    def __repr__(self) -> str:
+        return f"ObjectMesh(V={len(self.vertices)}, F={len(self.faces)}, uri={self.uri!r})"
+
+    @property
+    def vertex_count(self) -> int:
+        """Number of vertices V."""
+        return len(self.vertices)
+
+    @property
+    def face_count(self) -> int:
+        """Number of faces F."""
+        return len(self.faces)
+
+    @cached_property
+    def _face_cross(self) -> np.ndarray:
+        t = self.vertices[self.faces]
+        return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+
+    @cached_property
+    def face_normals(self) -> np.ndarray:
+        """(F,3) unit face normals (zero for degenerate faces)."""
+        c = self._face_cross
+        n = np.linalg.norm(c, axis=1, keepdims=True)
+        out = np.divide(c, n, out=np.zeros_like(c), where=n > 0)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def face_areas(self) -> np.ndarray:
+        """(F,) face areas in m^2."""
+        out = 0.5 * np.linalg.norm(self._face_cross, axis=1)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def vertex_normals(self) -> np.ndarray:
+        """(V,3) unit vertex normals, area-weighted mean of adjacent face normals."""
+        acc = np.zeros_like(self.vertices)
+        for k in range(3):
+            np.add.at(acc, self.faces[:, k], self._face_cross)
+        n = np.linalg.norm(acc, axis=1, keepdims=True)
+        out = np.divide(acc, n, out=np.zeros_like(acc), where=n > 0)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def vertex_areas(self) -> np.ndarray:
+        """(V,) one third of the area of the faces around each vertex (m^2)."""
+        a = np.repeat(self.face_areas / 3.0, 3)
+        out = np.bincount(self.faces.ravel(), weights=a, minlength=len(self.vertices))
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def edges(self) -> np.ndarray:
+        """(E,2) unique undirected edges, each row sorted (low index first), rows sorted."""
+        e = np.concatenate([self.faces[:, [0, 1]], self.faces[:, [1, 2]], self.faces[:, [2, 0]]])
+        e = np.unique(np.sort(e, axis=1), axis=0)
+        out = e.reshape(-1, 2).astype(np.int64)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def edge_lengths(self) -> np.ndarray:
+        """(E,) lengths of `edges` in metres."""
+        out = np.linalg.norm(self.vertices[self.edges[:, 0]] - self.vertices[self.edges[:, 1]], axis=1)
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def mean_edge_length(self) -> float:
+        """Mean edge length in metres."""
+        return float(self.edge_lengths.mean()) if len(self.edge_lengths) else 0.0
+
+    @cached_property
+    def content_hash(self) -> str:
+        """'sha256:' + hex digest of vertices (float64 LE bytes) then faces (int64 LE bytes)."""
+        h = hashlib.sha256()
+        h.update(np.ascontiguousarray(self.vertices, dtype="<f8").tobytes())
+        h.update(np.ascontiguousarray(self.faces, dtype="<i8").tobytes())
+        return "sha256:" + h.hexdigest()
+
+    @cached_property
+    def kdtree(self) -> cKDTree:
+        """scipy cKDTree over the vertices (for nearest-vertex snapping)."""
+        return cKDTree(self.vertices)
+
+    @cached_property
+    def bounds(self) -> np.ndarray:
+        """(2,3) axis-aligned bounding box: [min, max] in metres."""
+        if len(self.vertices) == 0:
+            return np.zeros((2, 3))
+        return np.stack([self.vertices.min(axis=0), self.vertices.max(axis=0)])
+
+    @property
+    def bbox_diagonal(self) -> float:
+        """Length of the bounding-box diagonal in metres."""
+        return float(np.linalg.norm(self.bounds[1] - self.bounds[0]))
+
+    @property
+    def surface_area(self) -> float:
+        """Total surface area in m^2."""
+        return float(self.face_areas.sum())
+
+    @cached_property
+    def signed_volume(self) -> float:
+        """Signed enclosed volume in m^3 (positive when faces are oriented outward)."""
+        t = self.vertices[self.faces]
+        return float(np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6.0)
+
+    def closest_vertices(self, points: np.ndarray) -> np.ndarray:
+        """Indices of the nearest vertex to each point ((N,3) -> (N,), or (3,) -> scalar)."""
+        _, idx = self.kdtree.query(np.asarray(points, dtype=np.float64))
+        return np.asarray(idx, dtype=np.int64)
+
+    def transformed(self, matrix: np.ndarray) -> "ObjectMesh":
+        """A new mesh with vertices mapped by a 4x4 rigid/affine transform (faces flipped if mirrored)."""
+        m = np.asarray(matrix, dtype=np.float64)
+        v = self.vertices @ m[:3, :3].T + m[:3, 3]
+        f = self.faces if np.linalg.det(m[:3, :3]) >= 0 else self.faces[:, ::-1]
+        return ObjectMesh(v, f, self.uri)
+
+    def to_open3d(self):
+        """An open3d.geometry.TriangleMesh copy (for Open3D algorithms)."""
+        import open3d as o3d
+
+        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(self.vertices),
+                                      o3d.utility.Vector3iVector(self.faces.astype(np.int32)))
+        return m
+
+    @staticmethod
+    def from_open3d(mesh, uri: str = "") -> "ObjectMesh":
+        """An ObjectMesh from an open3d.geometry.TriangleMesh."""
+        return ObjectMesh(np.asarray(mesh.vertices), np.asarray(mesh.triangles), uri)
+
+
+# ---------------------------------------------------------------- files
+
+
+def _path_of(path: str | Path) -> Path:
+    s = str(path)
+    if s.startswith("file://"):
+        s = s[len("file://"):]
+    return Path(s)
+
+
+def _read_any(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    if not path.exists():
+        raise MeshError(f"{path}: mesh file does not exist")
+    ext = path.suffix.lower()
+    try:
+        if ext == ".ply":
+            ply = fileio.read_ply(path)
+            v = np.stack([ply.vertex["x"], ply.vertex["y"], ply.vertex["z"]], axis=1).astype(np.float64)
+            colors = None
+            if all(c in ply.vertex for c in ("red", "green", "blue")):
+                colors = np.stack([ply.vertex[c] for c in ("red", "green", "blue")], axis=1)
+                colors = colors.astype(np.uint8) if colors.dtype == np.uint8 else \
+                    np.clip(np.round(colors * (255.0 if colors.max() <= 1.0 else 1.0)), 0, 255).astype(np.uint8)
+            return v, ply.faces, colors
+        if ext == ".obj":
+            v, f, colors = fileio.read_obj(path)
+            if colors is not None:
+                colors = np.clip(np.round(colors * 255.0), 0, 255).astype(np.uint8)
+            return v, f, colors
+        if ext == ".stl":
+            v, f = fileio.read_stl(path)
+            return v, f, None
+    except fileio.MeshFormatError as exc:
+        raise MeshError(str(exc)) from None
+    except (OSError, ValueError, IndexError) as exc:
+        raise MeshError(f"{path}: cannot parse mesh file: {exc}") from None
+    raise MeshError(f"{path}: unsupported mesh format {ext!r} (use .ply, .obj or .stl)")
+
+
+def load_mesh(path: str | Path, validate: bool = True) -> ObjectMesh:
+    """Load a PLY/OBJ/STL mesh (metres) exactly as stored; with validate=True raise MeshError on problems."""
+    p = _path_of(path)
+    v, f, _ = _read_any(p)
+    if len(f) == 0:
+        raise MeshError(f"{p}: mesh file has no faces (a point cloud is not an object mesh)")
+    mesh = ObjectMesh(v, f, str(p.resolve()))
+    if validate:
+        check_mesh(mesh)
+    return mesh
+
+
+def load_vertex_colors(path: str | Path) -> np.ndarray | None:
+    """Per-vertex colours (V,3) uint8 stored in a PLY/OBJ mesh file, or None if it has none."""
+    return _read_any(_path_of(path))[2]
+
+
+def save_mesh(mesh: ObjectMesh, path: str | Path, vertex_colors: np.ndarray | None = None) -> None:
+    """Write a mesh as PLY (binary, float64), OBJ (exact decimal) or STL (float32); colours: (V,3) uint8 or 0..1."""
+    p = _path_of(path)
+    ext = p.suffix.lower()
+    if ext == ".ply":
+        fileio.write_ply(p, mesh.vertices, mesh.faces, vertex_colors)
+    elif ext == ".obj":
+        fileio.write_obj(p, mesh.vertices, mesh.faces, vertex_colors)
+    elif ext == ".stl":
+        if vertex_colors is not None:
+            raise MeshError(f"{p}: STL cannot store vertex colours; use .ply or .obj")
+        fileio.write_stl(p, mesh.vertices, mesh.faces)
+    else:
+        raise MeshError(f"{p}: unsupported mesh format {ext!r} (use .ply, .obj or .stl)")
+
+
+# ---------------------------------------------------------------- topology helpers
+
+
+def _examples(items) -> str:
+    items = list(items)
+    shown = ", ".join(str(tuple(int(x) for x in i) if np.ndim(i) else int(i)) for i in items[:_EXAMPLES])
+    return shown + (", ..." if len(items) > _EXAMPLES else "")
+
+
+@dataclass
+class _EdgeTopology:
+    keys: np.ndarray  # (H,2) sorted vertex pair per half-edge
+    half_from: np.ndarray  # (H,) start vertex of each half-edge
+    face_of: np.ndarray  # (H,) face of each half-edge
+    order: np.ndarray  # half-edges sorted by key
+    group_start: np.ndarray  # start index (into order) of each unique edge
+    group_count: np.ndarray  # number of half-edges per unique edge
+    unique_keys: np.ndarray  # (E,2)
+
+
+def _edge_topology(faces: np.ndarray) -> _EdgeTopology:
+    f = faces
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    face_of = np.tile(np.arange(len(f)), 3)
+    keys = np.stack([np.minimum(a, b), np.maximum(a, b)], axis=1)
+    order = np.lexsort((keys[:, 1], keys[:, 0]))
+    sk = keys[order]
+    if len(sk):
+        new = np.ones(len(sk), dtype=bool)
+        new[1:] = np.any(sk[1:] != sk[:-1], axis=1)
+        starts = np.flatnonzero(new)
+    else:
+        starts = np.zeros(0, dtype=np.int64)
+    counts = np.diff(np.append(starts, len(sk)))
+    return _EdgeTopology(keys, a, face_of, order, starts, counts, sk[starts])
+
+
+def _nonmanifold_vertices(faces: np.ndarray, topo: _EdgeTopology, n_vertices: int) -> np.ndarray:
+    """Vertices whose faces do not form one fan (two cones touching at a vertex, etc.)."""
+    nf = len(faces)
+    if nf == 0:
+        return np.zeros(0, dtype=np.int64)
+    # Corner c = local_index * F + face; half-edge h = local_index * F + face starts at corner h.
+    two = topo.group_count == 2
+    h1 = topo.order[topo.group_start[two]]
+    h2 = topo.order[topo.group_start[two] + 1]
+
+    def end_corner(h):
+        return ((h // nf + 1) % 3) * nf + h % nf
+
+    s1, e1, s2, e2 = h1, end_corner(h1), h2, end_corner(h2)
+    same_start = topo.half_from[h1] == topo.half_from[h2]
+    # Join the two corners that sit on the same vertex at each end of the shared edge.
+    ra = np.where(same_start, s2, e2)
+    rb = np.where(same_start, e2, s2)
+    rows = np.concatenate([s1, e1])
+    cols = np.concatenate([ra, rb])
+    g = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * nf, 3 * nf))
+    _, lab = connected_components(g, directed=False)
+    corner_vertex = faces.T.ravel()
+    pairs = np.unique(np.stack([corner_vertex, lab], axis=1), axis=0)
+    fans = np.bincount(pairs[:, 0], minlength=n_vertices)
+    bad = np.flatnonzero(fans > 1)
+    # Vertices on edges with more than two faces are reported as non-manifold edges instead.
+    over = topo.unique_keys[topo.group_count > 2].ravel()
+    return np.setdiff1d(bad, over)
+
+
+def _vertex_components(n_vertices: int, faces: np.ndarray) -> tuple[int, np.ndarray]:
+    e = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    g = sp.coo_matrix((np.ones(len(e)), (e[:, 0], e[:, 1])), shape=(n_vertices, n_vertices))
+    return connected_components(g, directed=False)
+
+
+def _degenerate_faces(mesh: ObjectMesh) -> np.ndarray:
+    f = mesh.faces
+    repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
+    tol = 1e-12 * max(mesh.bbox_diagonal, 1e-9) ** 2
+    return np.flatnonzero(repeated | (mesh.face_areas <= tol))
+
+
+def _duplicate_faces(faces: np.ndarray) -> np.ndarray:
+    if len(faces) == 0:
+        return np.zeros(0, dtype=np.int64)
+    _, first = np.unique(np.sort(faces, axis=1), axis=0, return_index=True)
+    keep = np.zeros(len(faces), dtype=bool)
+    keep[first] = True
+    return np.flatnonzero(~keep)
+
+
+# ---------------------------------------------------------------- validation
+
+
+def validate_mesh(mesh: ObjectMesh) -> list[str]:
+    """Every problem that makes the mesh unusable as a closed, oriented, metric object surface."""
+    problems: list[str] = []
+    v, f = mesh.vertices, mesh.faces
+    if len(v) == 0 or len(f) == 0:
+        return [f"empty mesh ({len(v)} vertices, {len(f)} faces)"]
+    bad_coord = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
+    if len(bad_coord):
+        problems.append(f"{len(bad_coord)} vertices with NaN/inf coordinates, e.g. vertices "
+                        f"{_examples(bad_coord)}")
+        return problems  # nothing geometric below is meaningful
+    unref = np.setdiff1d(np.arange(len(v)), f.ravel())
+    if len(unref):
+        problems.append(f"{len(unref)} unreferenced vertices (used by no face), e.g. vertices "
+                        f"{_examples(unref)}")
+    degen = _degenerate_faces(mesh)
+    if len(degen):
+        problems.append(f"{len(degen)} degenerate faces (zero area or repeated vertex), e.g. faces "
+                        f"{_examples(degen)}")
+    dup = _duplicate_faces(f)
+    if len(dup):
+        problems.append(f"{len(dup)} duplicate faces (same three vertices as an earlier face), e.g. faces "
+                        f"{_examples(dup)}")
+    topo = _edge_topology(f)
+    over = topo.unique_keys[topo.group_count > 2]
+    if len(over):
+        problems.append(f"{len(over)} non-manifold edges (shared by more than 2 faces), e.g. edges "
+                        f"{_examples(over)}")
+    boundary = topo.unique_keys[topo.group_count == 1]
+    if len(boundary):
+        problems.append(f"mesh is not closed: {len(boundary)} boundary edges (used by only 1 face), "
+                        f"e.g. edges {_examples(boundary)}")
+    nmv = _nonmanifold_vertices(f, topo, len(v))
+    if len(nmv):
+        problems.append(f"{len(nmv)} non-manifold vertices (faces around them form more than one fan), "
+                        f"e.g. vertices {_examples(nmv)}")
+    two = topo.group_count == 2
+    h1 = topo.order[topo.group_start[two]]
+    h2 = topo.order[topo.group_start[two] + 1]
+    flipped = topo.unique_keys[two][topo.half_from[h1] == topo.half_from[h2]]
+    if len(flipped):
+        problems.append(f"inconsistent orientation: {len(flipped)} edges where neighbouring faces "
+                        f"disagree on direction, e.g. edges {_examples(flipped)}")
+    ncomp, lab = _vertex_components(len(v), f)
+    used = np.zeros(len(v), dtype=bool)
+    used[f.ravel()] = True
+    comps = np.unique(lab[used])
+    if len(comps) > 1:
+        sizes = np.sort(np.bincount(lab[used]))[::-1]
+        sizes = sizes[sizes > 0]
+        problems.append(f"{len(comps)} connected components (need exactly 1); vertex counts "
+                        f"{', '.join(str(int(s)) for s in sizes[:_EXAMPLES])}"
+                        f"{', ...' if len(sizes) > _EXAMPLES else ''}")
+    if not len(flipped) and not len(boundary) and mesh.signed_volume < 0:
+        problems.append(f"faces are oriented inward (signed volume {mesh.signed_volume:.3e} m^3 < 0); "
+                        f"faces must be counter-clockwise seen from outside")
+    diag = mesh.bbox_diagonal
+    if diag > MAX_DIAGONAL_M:
+        problems.append(f"scale: bounding-box diagonal is {diag:.4g} (> {MAX_DIAGONAL_M} m); "
+                        f"looks like millimetres, scale by 0.001?")
+    elif diag < MIN_DIAGONAL_M:
+        problems.append(f"scale: bounding-box diagonal is {diag:.4g} m (< {MIN_DIAGONAL_M} m); "
+                        f"coordinates must be in metres")
+    return problems
+
+
+def check_mesh(mesh: ObjectMesh) -> None:
+    """Raise MeshError naming the file and every validation problem (no-op for a valid mesh)."""
+    problems = validate_mesh(mesh)
+    if problems:
+        name = mesh.uri or "<in-memory mesh>"
+        raise MeshError(
+            f"{name}: mesh is not usable ({len(problems)} problem{'s' if len(problems) > 1 else ''}):\n  - "
+            + "\n  - ".join(problems)
+            + "\nRepair explicitly (a new mesh; the input is never changed): "
+              "ct_mesh.mesh.repair_mesh(mesh) in Python, or `ct-repair-mesh IN OUT "
+              "[--scale 0.001] [--target-edge-length 0.0015]` on the command line.")
+
+
+# ---------------------------------------------------------------- repair
+
+
+def _orient_faces(faces: np.ndarray) -> np.ndarray:
+    """Flip faces so that every two faces sharing a manifold edge traverse it in opposite directions."""
+    nf = len(faces)
+    topo = _edge_topology(faces)
+    two = topo.group_count == 2
+    h1 = topo.order[topo.group_start[two]]
+    h2 = topo.order[topo.group_start[two] + 1]
+    f1, f2 = topo.face_of[h1], topo.face_of[h2]
+    same = (topo.half_from[h1] == topo.half_from[h2]).astype(np.int8)
+    g = sp.coo_matrix((same.astype(np.float64) + 1.0, (f1, f2)), shape=(nf, nf)).tocsr()
+    g = g + g.T  # symmetric; data 1 = consistent, 2 = needs a relative flip
+    flip = np.zeros(nf, dtype=bool)
+    seen = np.zeros(nf, dtype=bool)
+    for root in range(nf):
+        if seen[root]:
+            continue
+        order, pred = breadth_first_order(g, root, directed=False, return_predecessors=True)
+        seen[order] = True
+        rel = np.asarray(g[order[1:], pred[order[1:]]]).ravel() > 1.5
+        # Parent before child in BFS order, so one pass propagates the flips.
+        for k, fidx in enumerate(order[1:]):
+            flip[fidx] = flip[pred[fidx]] ^ rel[k]
+    out = faces.copy()
+    out[flip] = out[flip][:, ::-1]
+    return out
+
+
+def _compact(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    used = np.unique(faces.ravel())
+    remap = np.full(len(vertices), -1, dtype=np.int64)
+    remap[used] = np.arange(len(used))
+    return vertices[used], remap[faces]
+
+
+def subdivide_midpoint(mesh: ObjectMesh) -> ObjectMesh:
+    """Split every triangle into four at its edge midpoints (keeps orientation and sharp edges)."""
+    v, f = mesh.vertices, mesh.faces
+    e = np.concatenate([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]])
+    key = np.sort(e, axis=1)
+    uniq, inv = np.unique(key, axis=0, return_inverse=True)
+    inv = inv.reshape(3, -1)
+    mid = len(v) + inv  # index of the midpoint of edges (0-1), (1-2), (2-0)
+    nv = np.concatenate([v, 0.5 * (v[uniq[:, 0]] + v[uniq[:, 1]])])
+    a, b, c = f[:, 0], f[:, 1], f[:, 2]
+    ab, bc, ca = mid[0], mid[1], mid[2]
+    nf = np.concatenate([np.stack([a, ab, ca], 1), np.stack([ab, b, bc], 1),
+                         np.stack([ca, bc, c], 1), np.stack([ab, bc, ca], 1)])
+    return ObjectMesh(nv, nf, mesh.uri)
+
+
+def repair_mesh(mesh: ObjectMesh, target_edge_length: float | None = None,
+                scale: float | None = None) -> ObjectMesh:
+    """A NEW mesh: scaled (optional), duplicates/degenerates removed, largest component, oriented outward.
+
+    Steps: multiply coordinates by `scale` (e.g. 0.001 for millimetres); drop non-finite vertices;
+    merge vertices with identical coordinates; drop degenerate and duplicate faces; keep the
+    largest connected component; orient faces consistently and outward; drop unreferenced
+    vertices; finally subdivide at edge midpoints until the mean edge length is at most
+    `target_edge_length` metres. Non-manifold edges are not cut apart; validate the result.
+    """
+    v = np.array(mesh.vertices, dtype=np.float64)
+    f = np.array(mesh.faces, dtype=np.int64)
+    if scale is not None:
+        v = v * float(scale)
+    finite = np.all(np.isfinite(v), axis=1)
+    f = f[np.all(finite[f], axis=1)]
+    # Merge exact duplicate positions.
+    uniq, inv = np.unique(v, axis=0, return_inverse=True)
+    v, f = uniq, inv.reshape(-1)[f]
+    tmp = ObjectMesh(v, f)
+    keep = np.ones(len(f), dtype=bool)
+    keep[_degenerate_faces(tmp)] = False
+    f = f[keep]
+    f = np.delete(f, _duplicate_faces(f), axis=0)
+    if len(f) == 0:
+        raise MeshError(f"{mesh.uri or 'mesh'}: nothing left after removing degenerate faces")
+    ncomp, lab = _vertex_components(len(v), f)
+    if ncomp > 1:
+        face_lab = lab[f[:, 0]]
+        biggest = np.argmax(np.bincount(face_lab))
+        f = f[face_lab == biggest]
+    f = _orient_faces(f)
+    v, f = _compact(v, f)
+    out = ObjectMesh(v, f, mesh.uri)
+    if out.signed_volume < 0:
+        out = ObjectMesh(v, f[:, ::-1], mesh.uri)
+    if target_edge_length is not None:
+        if target_edge_length <= 0:
+            raise MeshError(f"target_edge_length must be positive metres, got {target_edge_length}")
+        while out.mean_edge_length > target_edge_length:
+            out = subdivide_midpoint(out)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """ct-repair-mesh IN OUT: validate, repair into a new file, and report what changed."""
+    ap = argparse.ArgumentParser(prog="ct-repair-mesh", description=main.__doc__)
+    ap.add_argument("input", help="mesh file (.ply/.obj/.stl)")
+    ap.add_argument("output", help="new mesh file to write (never the input)")
+    ap.add_argument("--scale", type=float, default=None, help="multiply coordinates (0.001: mm -> m)")
+    ap.add_argument("--target-edge-length", type=float, default=None,
+                    help="subdivide until the mean edge is at most this many metres")
+    ap.add_argument("--overwrite", action="store_true", help="allow replacing an existing OUTPUT")
+    a = ap.parse_args(argv)
+    src, dst = Path(a.input), Path(a.output)
+    if dst.exists() and (dst.resolve() == src.resolve() or not a.overwrite):
+        print(f"ct-repair-mesh: refusing to overwrite {dst} (choose a new file"
+              f"{'' if dst.resolve() == src.resolve() else ' or pass --overwrite'})", file=sys.stderr)
+        return 2
+    try:
+        mesh = load_mesh(src, validate=False)
+    except MeshError as exc:
+        print(f"ct-repair-mesh: {exc}", file=sys.stderr)
+        return 2
+    before = validate_mesh(mesh)
+    print(f"{src}: {mesh.vertex_count} vertices, {mesh.face_count} faces, "
+          f"{len(before)} problem(s)" + "".join(f"\n  - {p}" for p in before))
+    fixed = repair_mesh(mesh, a.target_edge_length, a.scale)
+    after = validate_mesh(fixed)
+    save_mesh(fixed, dst)
+    print(f"{dst}: {fixed.vertex_count} vertices, {fixed.face_count} faces, "
+          f"mean edge {fixed.mean_edge_length * 1000:.3f} mm, {len(after)} problem(s) remaining"
+          + "".join(f"\n  - {p}" for p in after))
+    return 0 if not after else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

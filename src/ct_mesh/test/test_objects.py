@@ -1,0 +1,48 @@
+"""Generated objects: valid closed manifolds that potpourri3d accepts, at the requested scale."""
+
+import numpy as np
+import potpourri3d as pp3d
+import pytest
+
+from ct_mesh.mesh import load_mesh, validate_mesh
+from ct_mesh.objects import OBJECT_NAMES, example_mesh_path, main, make_object
+
+EXTENTS_MM = {"box": (60, 40, 100), "lemon": (55, 55, 70), "flashlight": (40, 40, 150),
+              "sphere": (60, 60, 60), "ellipsoid": (60, 40, 80), "cylinder": (40, 40, 80)}
+
+
+@pytest.mark.parametrize("name", OBJECT_NAMES)
+def test_object_valid_and_solvable(name):
+    m = make_object(name, edge_length=0.005)
+    assert validate_mesh(m) == []
+    assert m.signed_volume > 0
+    ext = (m.bounds[1] - m.bounds[0]) * 1000
+    assert np.allclose(ext, EXTENTS_MM[name], atol=0.5)
+    assert abs(m.mean_edge_length - 0.005) < 0.0006
+    solver = pp3d.EdgeFlipGeodesicSolver(m.vertices, m.faces)
+    far = int(np.argmax(np.linalg.norm(m.vertices - m.vertices[0], axis=1)))
+    path = solver.find_geodesic_path(0, far)
+    length = np.linalg.norm(np.diff(path, axis=0), axis=1).sum()
+    assert length >= np.linalg.norm(m.vertices[far] - m.vertices[0]) - 1e-9
+
+
+def test_edge_length_scales_counts():
+    a, b = make_object("sphere", 0.006), make_object("sphere", 0.003)
+    assert 3.2 < b.vertex_count / a.vertex_count < 4.8
+
+
+def test_unknown_name():
+    with pytest.raises(ValueError, match="unknown object"):
+        make_object("teapot")
+
+
+def test_example_cache_and_cli(tmp_path, monkeypatch):
+    monkeypatch.setenv("CT_CACHE_DIR", str(tmp_path / "cache"))
+    p = example_mesh_path("lemon", edge_length=0.006)
+    assert p.parent == tmp_path / "cache" and p.exists()
+    mtime = p.stat().st_mtime_ns
+    assert example_mesh_path("lemon", edge_length=0.006) == p and p.stat().st_mtime_ns == mtime
+    assert load_mesh(p).content_hash == make_object("lemon", 0.006).content_hash
+    assert main([str(tmp_path / "out"), "--edge-length", "0.008", "--names", "box", "cylinder"]) == 0
+    assert load_mesh(tmp_path / "out" / "box.ply").vertex_count > 0
+    assert (tmp_path / "out" / "cylinder.ply").exists()
