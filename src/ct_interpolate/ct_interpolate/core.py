@@ -1,0 +1,508 @@
+"""Contact patch interpolation between annotated keyframes (paper sections III.C and IV.D-G).
+
+`interpolate(mesh, keyframes, options)` precomputes everything once: patches of every keyframe
+(P, PB, PR), interpolation boundaries IB with their correspondence, and the geodesic vertex tracks
+(the paper's B x T matrix M per patch and keyframe interval, plus the root's track). Any frame is
+then rebuilt on demand: PB(t) by fewest-hop vertex paths between cyclic neighbours of IB(t), P(t)
+by a flood fill from PR(t) bounded by PB(t). Frames at keyframe times return the keyframe's own
+patches exactly. A patch present on one side of a keyframe interval only is created from (deleted
+into) its root, a source (sink) with no area, at an adjustable event time (default: the midpoint).
+"""
+from __future__ import annotations
+
+import math
+import time as _time
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ct_mesh.graph import flood_fill
+from ct_mesh.keyframe import Keyframe, KeyframeError
+from ct_mesh.mesh import ObjectMesh
+
+from .boundary import boundary_point_count, correspond, orient_cycle, sample_cycle
+from .geodesics import PATH_METHODS, PathTracer
+from .patches import Patch, PatchError, extract_patches
+from .topology import closest_point_on_triangles, half_edges, hop_paths, vertex_faces
+
+EVENT_KINDS = ("create", "delete")
+_FRAME_CACHE_SIZE = 512
+
+
+class InterpolationError(ValueError):
+    """Bad interpolation input (the message names the input and what is wrong)."""
+
+
+@dataclass
+class PatchEvent:
+    """A patch created (grown from its root) or deleted (collapsed into its root) at `time` seconds."""
+
+    label: str
+    kind: str  # "create" | "delete"
+    time: float  # seconds, within the keyframe interval where the label appears / disappears
+
+
+@dataclass
+class InterpolationOptions:
+    """How to interpolate: frame rate (Hz), IB point count or spacing (metres), path method, events."""
+
+    frame_rate: float = 10.0
+    boundary_point_count: int | None = None
+    boundary_point_spacing: float | None = None
+    path_method: str = "flip"  # "flip" (edge-flip geodesics) | "dijkstra" | "euclidean" (baselines)
+    events: list[PatchEvent] = field(default_factory=list)
+
+
+@dataclass
+class ContactPatch:
+    """One patch at one frame; mirrors ct_interfaces/msg/ContactPatch."""
+
+    label: str
+    root_only: bool  # a patch being created/deleted that is only its root: no vertices, zero area
+    vertices: np.ndarray  # (n,) sorted int64, boundary included
+    boundary_points: np.ndarray  # (b,3) metres, PB as a closed cycle (CCW about the outward normal)
+    boundary_vertices: np.ndarray  # (b,) int64 mesh vertex of each boundary point
+    root_vertex: int
+    root_point: np.ndarray  # (3,) metres
+    centroid: np.ndarray  # (3,) area-weighted centroid moved onto the patch surface (contact target)
+    normal: np.ndarray  # (3,) unit outward normal (area-weighted over the patch)
+    area: float  # m^2, sum of the patch vertices' areas (one third of each adjacent face)
+
+
+@dataclass
+class ContactFrame:
+    """All patches present at one frame; mirrors ct_interfaces/msg/ContactFrame."""
+
+    index: int
+    time: float  # seconds (same clock as the keyframe times)
+    patches: list[ContactPatch]
+
+    def patch(self, label: str) -> ContactPatch | None:
+        """The patch called `label`, or None if it is absent at this frame."""
+        for p in self.patches:
+            if p.label == label:
+                return p
+        return None
+
+
+@dataclass
+class PatchTrack:
+    """One patch's motion across one keyframe interval: IB vertex tracks M (B x T) and root track."""
+
+    label: str
+    kind: str  # "move" | "create" | "delete"
+    segment: int  # keyframe interval index k (keyframes k and k+1)
+    first_frame: int  # global frame index of column 0
+    ib: np.ndarray  # (B, T) int64 vertex matrix M
+    root: np.ndarray  # (T,) int64 root vertex per column
+    area_start: float  # m^2 at column 0 (0 for a creation)
+    area_end: float  # m^2 at the last column (0 for a deletion)
+
+    @property
+    def last_frame(self) -> int:
+        """Global frame index of the last column."""
+        return self.first_frame + self.ib.shape[1] - 1
+
+
+def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: InterpolationOptions | None = None,
+                progress: Callable[[int, int], None] | None = None) -> "Interpolation":
+    """Precompute the interpolation of `keyframes` on `mesh` (raises InterpolationError on bad input)."""
+    options = options or InterpolationOptions()
+    timings: dict[str, float] = {}
+    t_start = _time.perf_counter()
+    fps = _check_options(options)
+    keyframes = list(keyframes)
+    _check_keyframes(mesh, keyframes)
+    t0 = keyframes[0].time
+    kf_frames = [int(round((k.time - t0) * fps)) for k in keyframes]
+    for k in range(len(keyframes) - 1):
+        if kf_frames[k + 1] <= kf_frames[k]:
+            raise InterpolationError(
+                f"keyframes {k} and {k + 1} (t={keyframes[k].time:g} s and t={keyframes[k + 1].time:g} s) "
+                f"are less than one frame apart at {fps:g} frames per second: zero frames between them")
+
+    t = _time.perf_counter()
+    patches: list[dict[str, Patch]] = []
+    for k, kf in enumerate(keyframes):
+        try:
+            patches.append(extract_patches(mesh, kf))
+        except PatchError as e:
+            raise InterpolationError(f"keyframe {k} (t={kf.time:g} s): {e}") from e
+    labels: list[str] = []
+    for p in patches:
+        labels.extend(n for n in p if n not in labels)
+    timings["patches"] = _time.perf_counter() - t
+
+    t = _time.perf_counter()
+    counts = _boundary_counts(mesh, patches, labels, options)
+    events = _assign_events(keyframes, patches, options.events, labels)
+    timings["boundary_counts"] = _time.perf_counter() - t
+
+    t = _time.perf_counter()
+    tracer = PathTracer(mesh, options.path_method)
+    timings["solver"] = _time.perf_counter() - t
+
+    # Plan every track first (cheap) so that progress has a total.
+    plans = []
+    for k in range(len(keyframes) - 1):
+        a, b = patches[k], patches[k + 1]
+        for label in labels:
+            if label in a and label in b:
+                plans.append((k, label, "move", None))
+            elif label in b:
+                plans.append((k, label, "create", events.get((k, label))))
+            elif label in a:
+                plans.append((k, label, "delete", events.get((k, label))))
+    tracks: list[PatchTrack] = []
+    timings["correspondence"] = 0.0
+    timings["paths"] = 0.0
+    resolved_events: list[PatchEvent] = []
+    for n, (k, label, kind, ev_time) in enumerate(plans):
+        i0, i1 = kf_frames[k], kf_frames[k + 1]
+        ka, kb = keyframes[k], keyframes[k + 1]
+        tc = _time.perf_counter()
+        if kind == "move":
+            pa, pb = patches[k][label], patches[k + 1][label]
+            ib_a, ib_b = correspond(mesh, pa.boundary, pb.boundary, counts[label],
+                                    ka.starts.get(label), kb.starts.get(label))
+            timings["correspondence"] += _time.perf_counter() - tc
+            tp = _time.perf_counter()
+            frames = i1 - i0 + 1
+            ib = tracer.tracks(ib_a, ib_b, frames)
+            root = tracer.tracks(np.array([pa.root]), np.array([pb.root]), frames)[0]
+            timings["paths"] += _time.perf_counter() - tp
+            tracks.append(PatchTrack(label, kind, k, i0, ib, root, _area(mesh, pa.vertices),
+                                     _area(mesh, pb.vertices)))
+            if progress is not None:
+                progress(n + 1, len(plans))
+            continue
+        if ev_time is None:
+            ev_time = 0.5 * (ka.time + kb.time)
+        ev_frame = int(round((ev_time - t0) * fps))
+        if kind == "create":
+            # Never root-only on a keyframe's own frame: that frame shows the keyframe exactly.
+            ev_frame = min(max(ev_frame, i0 + 1), i1)
+            pb = patches[k + 1][label]
+            ib_b = sample_cycle(mesh, orient_cycle(mesh, pb.boundary, *kb.starts.get(label, (None, None))),
+                                counts[label])
+            timings["correspondence"] += _time.perf_counter() - tc
+            tp = _time.perf_counter()
+            frames = i1 - ev_frame + 1
+            ib = tracer.tracks(np.full(len(ib_b), pb.root), ib_b, frames)
+            timings["paths"] += _time.perf_counter() - tp
+            tracks.append(PatchTrack(label, kind, k, ev_frame, ib, np.full(frames, pb.root),
+                                     0.0, _area(mesh, pb.vertices)))
+        else:
+            ev_frame = min(max(ev_frame, i0), i1 - 1)
+            pa = patches[k][label]
+            ib_a = sample_cycle(mesh, orient_cycle(mesh, pa.boundary, *ka.starts.get(label, (None, None))),
+                                counts[label])
+            timings["correspondence"] += _time.perf_counter() - tc
+            tp = _time.perf_counter()
+            frames = ev_frame - i0 + 1
+            ib = tracer.tracks(ib_a, np.full(len(ib_a), pa.root), frames)
+            timings["paths"] += _time.perf_counter() - tp
+            tracks.append(PatchTrack(label, kind, k, i0, ib, np.full(frames, pa.root),
+                                     _area(mesh, pa.vertices), 0.0))
+        resolved_events.append(PatchEvent(label, kind, float(t0 + ev_frame / fps)))
+        if progress is not None:
+            progress(n + 1, len(plans))
+    t = _time.perf_counter()
+    # Warm the per-mesh lookups used by frame reconstruction so the first frame is not slower.
+    half_edges(mesh)
+    vertex_faces(mesh)
+    timings["lookups"] = _time.perf_counter() - t
+    timings["total"] = _time.perf_counter() - t_start
+    return Interpolation(mesh=mesh, keyframes=keyframes, options=options, patches=patches,
+                         labels=labels, keyframe_frames=kf_frames, tracks=tracks,
+                         events=resolved_events, stage_timings=timings, path_fallbacks=tracer.fallbacks)
+
+
+class Interpolation:
+    """A precomputed interpolation: frames rebuilt on demand (and cached) from the vertex tracks."""
+
+    def __init__(self, *, mesh: ObjectMesh, keyframes: list[Keyframe], options: InterpolationOptions,
+                 patches: list[dict[str, Patch]], labels: list[str], keyframe_frames: list[int],
+                 tracks: list[PatchTrack], events: list[PatchEvent], stage_timings: dict[str, float],
+                 path_fallbacks: int = 0) -> None:
+        self.mesh = mesh
+        self.keyframes = keyframes
+        self.options = options
+        self.patches = patches  # per keyframe: label -> Patch
+        self.labels = labels  # every label in the series, in order of first appearance
+        self.keyframe_frames = keyframe_frames  # frame index of each keyframe
+        self.tracks = tracks
+        self.events = events  # creation/deletion events as applied (times snapped to frames)
+        self.stage_timings = stage_timings  # seconds per precompute stage
+        self.path_fallbacks = path_fallbacks  # flip paths replaced by Dijkstra paths
+        self.frame_rate = float(options.frame_rate)
+        self.keyframe_times = [float(k.time) for k in keyframes]
+        self.frame_count = keyframe_frames[-1] + 1
+        self.times = self.keyframe_times[0] + np.arange(self.frame_count) / self.frame_rate
+        self._mesh_area = float(mesh.vertex_areas.sum())
+        self._cache: OrderedDict[int, ContactFrame] = OrderedDict()
+        self._by_segment: dict[int, list[PatchTrack]] = {}
+        for tr in tracks:
+            self._by_segment.setdefault(tr.segment, []).append(tr)
+
+    def __repr__(self) -> str:
+        return (f"Interpolation(frames={self.frame_count}, fps={self.frame_rate:g}, "
+                f"keyframes={self.keyframe_times}, labels={self.labels})")
+
+    # ------------------------------------------------------------------ frames
+
+    def frame(self, i: int) -> ContactFrame:
+        """Frame i (0-based), rebuilt from the tracks on first use."""
+        i = int(i)
+        if not 0 <= i < self.frame_count:
+            raise InterpolationError(f"frame index {i} is outside [0, {self.frame_count})")
+        hit = self._cache.get(i)
+        if hit is not None:
+            self._cache.move_to_end(i)
+            return hit
+        frame = ContactFrame(index=i, time=float(self.times[i]), patches=self._build(i))
+        self._cache[i] = frame
+        if len(self._cache) > _FRAME_CACHE_SIZE:
+            self._cache.popitem(last=False)
+        return frame
+
+    def frame_at(self, t: float) -> ContactFrame:
+        """The frame nearest to time t (seconds; clamped to the series)."""
+        t = float(t)
+        if not math.isfinite(t):
+            raise InterpolationError(f"time {t} s is not finite")
+        i = int(round((t - self.keyframe_times[0]) * self.frame_rate))
+        return self.frame(min(max(i, 0), self.frame_count - 1))
+
+    def membership(self, i: int) -> dict[str, np.ndarray]:
+        """(V,) bool membership of every patch present at frame i (root-only patches are all False)."""
+        out = {}
+        for p in self.frame(i).patches:
+            m = np.zeros(len(self.mesh.vertices), dtype=bool)
+            m[p.vertices] = True
+            out[p.label] = m
+        return out
+
+    def segment_of(self, i: int) -> int:
+        """Keyframe interval k holding frame i (keyframe frames belong to the interval they start)."""
+        k = int(np.searchsorted(self.keyframe_frames, i, side="right")) - 1
+        return min(max(k, 0), len(self.keyframe_frames) - 2)
+
+    def _build(self, i: int) -> list[ContactPatch]:
+        if i in self.keyframe_frames:
+            k = self.keyframe_frames.index(i)
+            return [self._from_keyframe(p) for p in self.patches[k].values()]
+        k = self.segment_of(i)
+        out = []
+        for tr in self._by_segment.get(k, []):
+            if not tr.first_frame <= i <= tr.last_frame:
+                continue  # created later / already deleted
+            c = i - tr.first_frame
+            root = int(tr.root[c])
+            ib = tr.ib[:, c]
+            if (tr.kind == "create" and c == 0) or (tr.kind == "delete" and c == tr.ib.shape[1] - 1):
+                out.append(self._root_only(tr.label, root))
+                continue
+            s = c / max(tr.ib.shape[1] - 1, 1)
+            expected = (1.0 - s) * tr.area_start + s * tr.area_end
+            out.append(self._reconstruct(tr.label, ib, root, expected))
+        return out
+
+    # ------------------------------------------------------------------ patch construction
+
+    def _from_keyframe(self, p: Patch) -> ContactPatch:
+        return self._contact_patch(p.label, p.vertices, p.boundary, p.root)
+
+    def _root_only(self, label: str, root: int) -> ContactPatch:
+        m = self.mesh
+        return ContactPatch(label=label, root_only=True, vertices=np.zeros(0, dtype=np.int64),
+                            boundary_points=np.zeros((0, 3)), boundary_vertices=np.zeros(0, dtype=np.int64),
+                            root_vertex=root, root_point=m.vertices[root].copy(),
+                            centroid=m.vertices[root].copy(), normal=m.vertex_normals[root].copy(), area=0.0)
+
+    def _reconstruct(self, label: str, ib: np.ndarray, root: int, expected_area: float) -> ContactPatch:
+        """P(t) from IB(t) and PR(t): PB(t) by BFS between cyclic neighbours, interior by flood fill."""
+        mesh = self.mesh
+        walk = boundary_walk(mesh, ib)
+        if len(walk) <= 1:
+            v = np.array([int(ib[0])], dtype=np.int64)
+            return self._contact_patch(label, v, v, int(ib[0]))
+        inside = fill_inside(mesh, walk, root)
+        member = inside.copy()
+        member[walk] = True
+        area = float(mesh.vertex_areas[member].sum())
+        # Never leak over the object: a fill larger than half the object where the keyframes say
+        # the patch is smaller came from the wrong side of PB(t), so take the other side.
+        if area > 0.5 * self._mesh_area and expected_area < 0.5 * self._mesh_area:
+            member = ~inside
+        return self._contact_patch(label, np.flatnonzero(member).astype(np.int64), walk, root)
+
+    def _contact_patch(self, label: str, vertices: np.ndarray, boundary: np.ndarray, root: int) -> ContactPatch:
+        m = self.mesh
+        x = m.vertices[vertices]
+        w = m.vertex_areas[vertices]
+        area = float(w.sum())
+        raw = (w[:, None] * x).sum(axis=0) / area if area > 0 else x.mean(axis=0)
+        # Onto the surface: nearest patch vertex, then the nearest point of its adjacent triangles.
+        nearest = int(vertices[int(np.argmin(np.linalg.norm(x - raw, axis=1)))])
+        indptr, vf = vertex_faces(m)
+        fids = vf[indptr[nearest]:indptr[nearest + 1]]
+        centroid, which = closest_point_on_triangles(raw, m.vertices[m.faces[fids]])
+        n = (w[:, None] * m.vertex_normals[vertices]).sum(axis=0)
+        norm = float(np.linalg.norm(n))
+        normal = n / norm if norm > 1e-12 else np.asarray(m.face_normals[fids[which]], dtype=np.float64)
+        boundary = np.asarray(boundary, dtype=np.int64)
+        return ContactPatch(label=label, root_only=False, vertices=np.asarray(vertices, dtype=np.int64),
+                            boundary_points=m.vertices[boundary].copy(), boundary_vertices=boundary,
+                            root_vertex=int(root), root_point=m.vertices[int(root)].copy(),
+                            centroid=np.asarray(centroid, dtype=np.float64), normal=normal, area=area)
+
+
+def boundary_walk(mesh: ObjectMesh, ib: np.ndarray) -> np.ndarray:
+    """PB(t): closed vertex walk through IB(t) by fewest-hop paths between cyclic neighbours."""
+    ib = np.asarray(ib, dtype=np.int64)
+    keep = np.concatenate([[True], ib[1:] != ib[:-1]])
+    ib = ib[keep]
+    if len(ib) > 1 and ib[-1] == ib[0]:
+        ib = ib[:-1]
+    if len(ib) <= 1:
+        return ib.copy()
+    pieces = hop_paths(mesh, ib, np.roll(ib, -1))
+    walk = np.concatenate([p[:-1] for p in pieces])
+    # Drop immediate back-and-forth spurs (a -> b -> a), which enclose nothing.
+    out: list[int] = []
+    for v in walk.tolist():
+        if len(out) >= 2 and out[-2] == v:
+            out.pop()
+            continue
+        if out and out[-1] == v:
+            continue
+        out.append(v)
+    while len(out) >= 3 and out[1] == out[-1]:
+        out.pop(0)
+        out.pop()
+    while len(out) >= 2 and out[0] == out[-1]:
+        out.pop()
+    return np.asarray(out, dtype=np.int64)
+
+
+def fill_inside(mesh: ObjectMesh, walk: np.ndarray, root: int) -> np.ndarray:
+    """(V,) bool vertices enclosed by the CCW walk (PB(t) excluded), filled from the root.
+
+    Each region reached from the root or from a vertex just left of the walk is kept if it touches
+    the walk more on its left (inside, for a counter-clockwise PB) than on its right.
+    """
+    n = len(mesh.vertices)
+    blocked = np.zeros(n, dtype=bool)
+    blocked[walk] = True
+    he = half_edges(mesh)
+    nxt = np.roll(walk, -1)
+    _, left = he.lookup(walk, nxt)
+    _, right = he.lookup(nxt, walk)
+    left = left[(left >= 0)]
+    right = right[(right >= 0)]
+    left = left[~blocked[left]]
+    right = right[~blocked[right]]
+    inside = np.zeros(n, dtype=bool)
+    outside = np.zeros(n, dtype=bool)
+    seeds = ([int(root)] if not blocked[root] else []) + left.tolist()
+    for s in seeds:
+        if inside[s] or outside[s]:
+            continue
+        region = flood_fill(mesh, s, blocked, as_mask=True)
+        votes_in = int(region[left].sum())
+        votes_out = int(region[right].sum())
+        if votes_in >= votes_out:
+            inside |= region
+        else:
+            outside |= region
+    return inside
+
+
+def _area(mesh: ObjectMesh, vertices: np.ndarray) -> float:
+    return float(mesh.vertex_areas[vertices].sum())
+
+
+def _check_options(options: InterpolationOptions) -> float:
+    fps = options.frame_rate
+    try:
+        fps = float(fps)
+    except (TypeError, ValueError):
+        raise InterpolationError(f"frame_rate {options.frame_rate!r}: expected a number of frames per second") from None
+    if not math.isfinite(fps) or fps <= 0:
+        raise InterpolationError(f"frame_rate {options.frame_rate!r}: must be a positive number of frames per "
+                                 "second, otherwise there are zero frames")
+    if options.boundary_point_count is not None and options.boundary_point_spacing is not None:
+        raise InterpolationError("give boundary_point_count or boundary_point_spacing, not both")
+    if options.boundary_point_count is not None and int(options.boundary_point_count) < 3:
+        raise InterpolationError(f"boundary_point_count {options.boundary_point_count}: need at least 3 points")
+    if options.boundary_point_spacing is not None:
+        sp = float(options.boundary_point_spacing)
+        if not math.isfinite(sp) or sp <= 0:
+            raise InterpolationError(f"boundary_point_spacing {options.boundary_point_spacing!r}: must be a "
+                                     "positive distance in metres")
+    if options.path_method not in PATH_METHODS:
+        raise InterpolationError(f"path_method {options.path_method!r}: expected one of {', '.join(PATH_METHODS)}")
+    return fps
+
+
+def _check_keyframes(mesh: ObjectMesh, keyframes: list[Keyframe]) -> None:
+    if len(keyframes) < 2:
+        raise InterpolationError(f"need at least two keyframes to interpolate, got {len(keyframes)}")
+    for k, kf in enumerate(keyframes):
+        try:
+            kf.validate(f"keyframe {k} (t={kf.time} s)")
+            kf.check_mesh(mesh, f"keyframe {k} (t={kf.time:g} s)")
+        except KeyframeError as e:
+            raise InterpolationError(str(e)) from e
+    for k in range(len(keyframes) - 1):
+        if not keyframes[k + 1].time > keyframes[k].time:
+            raise InterpolationError(
+                f"keyframe times must increase: keyframe {k + 1} is at t={keyframes[k + 1].time:g} s, "
+                f"not after keyframe {k} at t={keyframes[k].time:g} s")
+
+
+def _boundary_counts(mesh: ObjectMesh, patches: list[dict[str, Patch]], labels: list[str],
+                     options: InterpolationOptions) -> dict[str, int]:
+    """IB point count per label, from the longest PB of that label over all keyframes."""
+    out = {}
+    for label in labels:
+        perimeter = max(p[label].boundary_length(mesh) for p in patches if label in p)
+        out[label] = boundary_point_count(perimeter, mesh.mean_edge_length, options.boundary_point_count,
+                                          options.boundary_point_spacing)
+    return out
+
+
+def _assign_events(keyframes: list[Keyframe], patches: list[dict[str, Patch]], events: list[PatchEvent],
+                   labels: list[str]) -> dict[tuple[int, str], float]:
+    """Match each event to the keyframe interval where its label appears (create) or vanishes (delete)."""
+    out: dict[tuple[int, str], float] = {}
+    for ev in events:
+        if ev.kind not in EVENT_KINDS:
+            raise InterpolationError(f"event for {ev.label!r}: kind {ev.kind!r} is not 'create' or 'delete'")
+        if ev.label not in labels:
+            raise InterpolationError(f"{ev.kind} event for {ev.label!r}: no keyframe has that patch "
+                                     f"(labels: {labels})")
+        t = float(ev.time)
+        if not math.isfinite(t):
+            raise InterpolationError(f"{ev.kind} event for {ev.label!r}: time {ev.time} is not finite")
+        match = None
+        for k in range(len(keyframes) - 1):
+            before, after = ev.label in patches[k], ev.label in patches[k + 1]
+            wanted = (not before and after) if ev.kind == "create" else (before and not after)
+            if wanted and keyframes[k].time <= t <= keyframes[k + 1].time:
+                match = k
+                break
+        if match is None:
+            where = [f"{kf.time:g}" for kf, p in zip(keyframes, patches) if ev.label in p]
+            raise InterpolationError(
+                f"{ev.kind} event for {ev.label!r} at t={t:g} s: no keyframe interval around that time where "
+                f"{ev.label!r} is {'absent before and present after' if ev.kind == 'create' else 'present before and absent after'}"
+                f" (the patch is in the keyframes at t = {', '.join(where)} s)")
+        if (match, ev.label) in out:
+            raise InterpolationError(f"two {ev.kind} events for {ev.label!r} in the keyframe interval "
+                                     f"{keyframes[match].time:g}..{keyframes[match + 1].time:g} s")
+        out[(match, ev.label)] = t
+    return out

@@ -1,0 +1,209 @@
+"""Oriented half-edge lookups on an ObjectMesh, cached per mesh.
+
+Patch boundaries are walked along half-edges: because faces are counter-clockwise seen from
+outside, the face owning half-edge a->b lies on the left of a->b, and a boundary traversed with
+the patch on its left is counter-clockwise about the outward normal. The generic graph helpers
+(adjacency, BFS, flood fill) live in ct_mesh.graph; this module only adds the face orientation.
+"""
+from __future__ import annotations
+
+import weakref
+from typing import Any
+
+import numpy as np
+
+from ct_mesh.mesh import ObjectMesh
+
+_CACHE: dict[int, tuple[weakref.ref, dict[str, Any]]] = {}
+
+
+def mesh_cache(mesh: ObjectMesh) -> dict[str, Any]:
+    """A per-mesh dict for derived data, dropped when the mesh is garbage collected."""
+    key = id(mesh)
+    entry = _CACHE.get(key)
+    if entry is not None and entry[0]() is mesh:
+        return entry[1]
+    store: dict[str, Any] = {}
+    _CACHE[key] = (weakref.ref(mesh, lambda _ref, key=key: _CACHE.pop(key, None)), store)
+    return store
+
+
+class HalfEdges:
+    """Directed edge a->b -> (owning face, third vertex of that face), by sorted-key search."""
+
+    def __init__(self, mesh: ObjectMesh) -> None:
+        f = np.asarray(mesh.faces, dtype=np.int64)
+        n = len(mesh.vertices)
+        self._n = n
+        a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+        b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+        c = np.concatenate([f[:, 2], f[:, 0], f[:, 1]])
+        face = np.tile(np.arange(len(f), dtype=np.int64), 3)
+        keys = a * n + b
+        order = np.argsort(keys, kind="stable")
+        self._keys = keys[order]
+        self._face = face[order]
+        self._third = c[order]
+
+    def lookup(self, a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Face owning each half-edge a->b and its third vertex (-1 where no such half-edge)."""
+        a = np.asarray(a, dtype=np.int64)
+        b = np.asarray(b, dtype=np.int64)
+        q = a * self._n + b
+        idx = np.searchsorted(self._keys, q)
+        idx = np.minimum(idx, len(self._keys) - 1)
+        ok = self._keys[idx] == q
+        face = np.where(ok, self._face[idx], -1)
+        third = np.where(ok, self._third[idx], -1)
+        return face, third
+
+    def third(self, a: int, b: int) -> int:
+        """Third vertex of the face left of half-edge a->b (-1 if a->b is not a half-edge)."""
+        q = int(a) * self._n + int(b)
+        i = int(np.searchsorted(self._keys, q))
+        if i < len(self._keys) and self._keys[i] == q:
+            return int(self._third[i])
+        return -1
+
+    def face(self, a: int, b: int) -> int:
+        """Face left of half-edge a->b (-1 if a->b is not a half-edge)."""
+        q = int(a) * self._n + int(b)
+        i = int(np.searchsorted(self._keys, q))
+        if i < len(self._keys) and self._keys[i] == q:
+            return int(self._face[i])
+        return -1
+
+
+def half_edges(mesh: ObjectMesh) -> HalfEdges:
+    """The cached HalfEdges of `mesh`."""
+    store = mesh_cache(mesh)
+    if "half_edges" not in store:
+        store["half_edges"] = HalfEdges(mesh)
+    return store["half_edges"]
+
+
+def vertex_faces(mesh: ObjectMesh) -> tuple[np.ndarray, np.ndarray]:
+    """CSR-style (indptr, face ids) of the faces around each vertex, cached."""
+    store = mesh_cache(mesh)
+    if "vertex_faces" not in store:
+        f = np.asarray(mesh.faces, dtype=np.int64)
+        owner = f.ravel()
+        face = np.repeat(np.arange(len(f), dtype=np.int64), 3)
+        order = np.argsort(owner, kind="stable")
+        counts = np.bincount(owner, minlength=len(mesh.vertices))
+        indptr = np.concatenate([[0], np.cumsum(counts)])
+        store["vertex_faces"] = (indptr, face[order])
+    return store["vertex_faces"]
+
+
+def closest_point_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, int]:
+    """Closest point to p on a stack of triangles (K,3,3); returns (point, triangle index)."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    ab, ac = b - a, c - a
+    n = np.cross(ab, ac)
+    nn = np.einsum("ij,ij->i", n, n)
+    # Project onto each plane; if the projection falls outside, clamp to the nearest edge.
+    ap = p - a
+    with np.errstate(invalid="ignore", divide="ignore"):
+        dist = np.einsum("ij,ij->i", ap, n) / np.where(nn > 0, nn, 1.0)
+    q = p - dist[:, None] * n
+    best = np.empty_like(q)
+    for k in range(len(tri)):
+        best[k] = _clamp_to_triangle(q[k], a[k], b[k], c[k])
+    d = np.linalg.norm(best - p, axis=1)
+    i = int(np.argmin(d))
+    return best[i], i
+
+
+def _clamp_to_triangle(q: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """q projected into the plane of abc, clamped into the triangle (barycentric test, then edges)."""
+    v0, v1, v2 = b - a, c - a, q - a
+    d00, d01, d11 = v0 @ v0, v0 @ v1, v1 @ v1
+    d20, d21 = v2 @ v0, v2 @ v1
+    den = d00 * d11 - d01 * d01
+    if den > 0:
+        v = (d11 * d20 - d01 * d21) / den
+        w = (d00 * d21 - d01 * d20) / den
+        if v >= 0 and w >= 0 and v + w <= 1:
+            return q
+    best, bd = a, np.inf
+    for s, e in ((a, b), (b, c), (c, a)):
+        se = e - s
+        ll = se @ se
+        t = 0.0 if ll == 0 else min(1.0, max(0.0, (q - s) @ se / ll))
+        x = s + t * se
+        dx = np.linalg.norm(x - q)
+        if dx < bd:
+            best, bd = x, dx
+    return best
+
+
+def hop_paths(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 24) -> list[np.ndarray]:
+    """Fewest-hop vertex paths a[j]..b[j] for many short pairs at once (one vectorised BFS per level).
+
+    Frame reconstruction needs a path between every pair of cyclic IB(t) neighbours, a few hops
+    apart; one ct_mesh.graph.shortest_vertex_path call each costs O(V) set-up, this costs O(path
+    neighbourhood). Pairs not joined within `max_levels` hops fall back to shortest_vertex_path.
+    """
+    from ct_mesh.graph import shortest_vertex_path, vertex_adjacency
+
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    n = len(mesh.vertices)
+    adj = vertex_adjacency(mesh)
+    indptr, indices = adj.indptr, adj.indices
+    pairs = np.arange(len(a), dtype=np.int64)
+    seen_keys = [pairs * n + a]
+    seen_parent = [a.copy()]
+    done = a == b
+    visited = np.sort(seen_keys[0])
+    fp, fv = pairs[~done], a[~done]
+    for _ in range(max_levels):
+        if fp.size == 0:
+            break
+        starts = indptr[fv]
+        counts = indptr[fv + 1] - starts
+        total = int(counts.sum())
+        offs = np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(total)
+        nb = indices[offs].astype(np.int64)
+        npair = np.repeat(fp, counts)
+        npar = np.repeat(fv, counts)
+        key = npair * n + nb
+        key_u, first = np.unique(key, return_index=True)
+        pos = np.searchsorted(visited, key_u)
+        pos = np.minimum(pos, len(visited) - 1)
+        new = visited[pos] != key_u
+        key_u, first = key_u[new], first[new]
+        if key_u.size == 0:
+            break
+        seen_keys.append(key_u)
+        seen_parent.append(npar[first])
+        visited = np.sort(np.concatenate([visited, key_u]))
+        vp, vv = npair[first], nb[first]
+        done[vp[vv == b[vp]]] = True
+        keep = ~done[vp]
+        fp, fv = vp[keep], vv[keep]
+    keys = np.concatenate(seen_keys)
+    parent = np.concatenate(seen_parent)
+    order = np.argsort(keys)
+    keys, parent = keys[order], parent[order]
+    out: list[np.ndarray | None] = [None] * len(a)
+    # Walk back from every reached b to its a, all pairs in step.
+    reached = np.flatnonzero(done)
+    steps = [b[reached]]
+    cur = b[reached].copy()
+    active = cur != a[reached]
+    while active.any():
+        q = reached[active] * n + cur[active]
+        cur = cur.copy()
+        cur[active] = parent[np.searchsorted(keys, q)]
+        steps.append(cur.copy())
+        active = cur != a[reached]
+    walk = np.stack(steps, axis=1)  # (pairs, steps) from b back to a, padded with a
+    for row, j in enumerate(reached.tolist()):
+        w = walk[row]
+        length = int(np.argmax(w == a[j])) + 1
+        out[j] = w[:length][::-1].copy()
+    for j in np.flatnonzero(~done).tolist():
+        out[j] = shortest_vertex_path(mesh, int(a[j]), int(b[j]))
+    return out  # type: ignore[return-value]
