@@ -27,6 +27,9 @@ from rosbags.rosbag2.errors import WriterError
 from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
+from ct_capture.camera import DEPTH_SCALE_M, Intrinsics
+from ct_capture.images import color_from_image, depth_from_image, intrinsics_from_camera_info
+
 if sys.version_info >= (3, 14):
     from compression import zstd
 else:
@@ -337,26 +340,6 @@ class ScanViewRecord:
     frames_recorded: int
 
 
-@dataclass(frozen=True)
-class CameraIntrinsics:
-    """Pinhole intrinsics from a sensor_msgs/CameraInfo (pixels), OpenCV convention."""
-
-    width: int
-    height: int
-    fx: float
-    fy: float
-    cx: float
-    cy: float
-    distortion_model: str = ""
-    distortion: tuple[float, ...] = ()
-    frame_id: str = ""
-
-    @property
-    def matrix(self) -> np.ndarray:
-        """The 3x3 camera matrix K."""
-        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
-
-
 @dataclass
 class ScanFrame:
     """A colour + aligned depth pair; `view_index` is None for frames of a view that did not complete."""
@@ -364,17 +347,16 @@ class ScanFrame:
     stamp_ns: int
     view_index: int | None
     color: np.ndarray  # (H, W, 3) uint8 RGB
-    depth: np.ndarray  # (H, W) uint16 millimetres (0: no depth) or float32 metres for 32FC1 input
-    intrinsics: CameraIntrinsics | None
-    depth_intrinsics: CameraIntrinsics | None
+    depth: np.ndarray  # (H, W) uint16 millimetres aligned to colour, 0 = no depth
+    intrinsics: Intrinsics | None  # colour camera (depth is aligned to it)
+    depth_intrinsics: Intrinsics | None
     color_frame_id: str = ""
 
     @property
     def depth_m(self) -> np.ndarray:
         """Depth in metres (float32, 0 where unknown)."""
-        if self.depth.dtype == np.uint16:
-            return self.depth.astype(np.float32) * np.float32(0.001)
-        return np.nan_to_num(self.depth.astype(np.float32), nan=0.0)
+        scale = self.intrinsics.depth_scale if self.intrinsics is not None else DEPTH_SCALE_M
+        return self.depth.astype(np.float32) * np.float32(scale)
 
 
 @dataclass
@@ -390,39 +372,6 @@ class JointStateSeries:
         if len(self.stamps_ns) == 0:
             raise ScanBagError("the bag holds no turntable joint states")
         return float(np.interp(stamp_ns, self.stamps_ns, self.positions))
-
-
-def intrinsics_from_msg(msg) -> CameraIntrinsics:
-    """CameraIntrinsics from a CameraInfo (rosbags or rclpy message: same fields)."""
-    k = [float(v) for v in msg.k]
-    return CameraIntrinsics(width=int(msg.width), height=int(msg.height), fx=k[0], fy=k[4], cx=k[2], cy=k[5],
-                            distortion_model=str(msg.distortion_model), distortion=tuple(float(v) for v in msg.d),
-                            frame_id=str(msg.header.frame_id))
-
-
-def image_to_array(msg) -> np.ndarray:
-    """An Image message's pixels as numpy: rgb8/bgr8/rgba8/bgra8 -> (H,W,3) RGB uint8, 16UC1/mono16 ->
-    (H,W) uint16, 32FC1 -> (H,W) float32."""
-    h, w, step, enc = int(msg.height), int(msg.width), int(msg.step), str(msg.encoding)
-    data = np.frombuffer(memoryview(msg.data), dtype=np.uint8)
-    channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1, "8UC1": 1,
-                "16UC1": 2, "mono16": 2, "32FC1": 4}
-    if enc not in channels:
-        raise ScanBagError(f"image encoding {enc!r} is not supported (rgb8, bgr8, rgba8, bgra8, mono8, 16UC1, "
-                           "mono16, 32FC1)")
-    row = w * channels[enc]
-    if step < row or len(data) < h * step:
-        raise ScanBagError(f"image {w}x{h} {enc}: step {step} and {len(data)} data bytes do not fit")
-    rows = data[: h * step].reshape(h, step)[:, :row]
-    if enc in ("16UC1", "mono16", "32FC1"):
-        dtype = np.dtype(np.uint16 if enc != "32FC1" else np.float32).newbyteorder(">" if msg.is_bigendian else "<")
-        return np.ascontiguousarray(rows).view(dtype).reshape(h, w).astype(dtype.newbyteorder("="))
-    if enc in ("mono8", "8UC1"):
-        return rows.reshape(h, w).copy()
-    pix = rows.reshape(h, w, channels[enc])
-    if enc.startswith("bgr"):
-        pix = pix[..., 2::-1]
-    return np.ascontiguousarray(pix[..., :3])
 
 
 class ScanBagReader:
@@ -498,10 +447,10 @@ class ScanBagReader:
                 frames_recorded=int(m.frames_recorded)))
         return out
 
-    def camera_info(self, topic: str = COLOR_INFO_TOPIC) -> CameraIntrinsics:
+    def camera_info(self, topic: str = COLOR_INFO_TOPIC) -> Intrinsics:
         """The first CameraInfo on `topic` as intrinsics."""
         for conn, _, raw in self._messages(topic):
-            return intrinsics_from_msg(self._decode(conn, raw))
+            return intrinsics_from_camera_info(self._decode(conn, raw))
         raise ScanBagError(f"scan bag {self.folder} has no {topic}")
 
     def joint_states(self) -> JointStateSeries:
@@ -530,13 +479,13 @@ class ScanBagReader:
         claimed = [0] * len(views)
         starts = [v.stamp_ns for v in views]
         # CameraInfo is small: load it all, then give each frame the latest one recorded before it.
-        infos: dict[str, tuple[list[int], list[CameraIntrinsics]]] = {}
+        infos: dict[str, tuple[list[int], list[Intrinsics]]] = {}
         for conn, ts, raw in self._messages(COLOR_INFO_TOPIC, DEPTH_INFO_TOPIC):
             times, values = infos.setdefault(conn.topic, ([], []))
             times.append(ts)
-            values.append(intrinsics_from_msg(self._decode(conn, raw)))
+            values.append(intrinsics_from_camera_info(self._decode(conn, raw)))
 
-        def info_at(topic: str, ts: int) -> CameraIntrinsics | None:
+        def info_at(topic: str, ts: int) -> Intrinsics | None:
             if topic not in infos:
                 return None
             times, values = infos[topic]
@@ -567,7 +516,7 @@ class ScanBagReader:
             if view_index is not None and view != view_index:
                 continue
             color_msg = self._decode(c_conn, c_raw)
-            yield ScanFrame(stamp_ns=c_stamp, view_index=view, color=image_to_array(color_msg),
-                            depth=image_to_array(self._decode(d_conn, d_raw)),
+            yield ScanFrame(stamp_ns=c_stamp, view_index=view, color=color_from_image(color_msg),
+                            depth=depth_from_image(self._decode(d_conn, d_raw)),
                             intrinsics=info_at(COLOR_INFO_TOPIC, c_ts), depth_intrinsics=info_at(DEPTH_INFO_TOPIC, c_ts),
                             color_frame_id=str(color_msg.header.frame_id))

@@ -225,15 +225,3 @@ def test_reader_rejects_a_folder_without_metadata(tmp_path: Path) -> None:
     (tmp_path / "bag").mkdir()
     with pytest.raises(ScanBagError, match="metadata.yaml"):
         ScanBagReader(tmp_path / "bag")
-
-
-def test_image_to_array_handles_bgr_and_padding() -> None:
-    from sensor_msgs.msg import Image
-
-    rgb = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
-    padded = np.zeros((2, 12), np.uint8)
-    padded[:, :9] = rgb[..., ::-1].reshape(2, 9)
-    msg = Image(height=2, width=3, encoding="bgr8", step=12, data=padded.tobytes())
-    np.testing.assert_array_equal(scanbag.image_to_array(msg), rgb)
-    with pytest.raises(ScanBagError, match="yuv422"):
-        scanbag.image_to_array(Image(height=1, width=1, encoding="yuv422", step=2, data=b"\0\0"))

@@ -1,0 +1,167 @@
+"""scan_node across processes against a fake rig (Rotate server + camera in the test process).
+
+The end-to-end scan against the real turntable_node and camera_node is in test_scan_rig.py; these
+tests pin the scan node's own behaviour, including faults the real nodes cannot easily produce on cue.
+"""
+from __future__ import annotations
+
+import math
+import sys
+from datetime import datetime, timedelta, timezone
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent))
+from scan_helpers import CX, FX, FY, H, W, FakeRig, ScanClient, scan_node_args  # noqa: E402
+
+from ct_capture.bag import ScanBagReader  # noqa: E402
+
+
+def start_scanner(processes, output_dir: Path, *extra: str):
+    proc = processes.start(scan_node_args(output_dir, *extra), name="scan_node")
+    processes.wait_for_output(proc, r"scan action ready")
+    return proc
+
+
+def test_scan_records_views_frames_and_survives_bad_goals(tmp_path, processes, ros) -> None:
+    rig = FakeRig(ros.node)
+    out = tmp_path / "scans"
+    proc = start_scanner(processes, out, "-p", "settle_time:=0.05")
+    client = ScanClient(ros)
+    client.wait_ready()
+
+    # A bad name is refused with the name in the message.
+    res = client.run(trial_id="a/b", keyframe_name="initial")
+    assert not res.result.success and "trial_id" in res.result.message
+
+    # An existing bag folder is never overwritten: occupy the names of the next seconds.
+    now = datetime.now(timezone.utc)
+    for s in range(0, 6):
+        name = out / f"t1_final_{(now + timedelta(seconds=s)):%Y%m%dT%H%M%S}"
+        name.mkdir(parents=True, exist_ok=True)
+        (name / "keep.txt").write_text("recorded before")
+    res = client.run(trial_id="t1", keyframe_name="final")
+    assert not res.result.success and "exists already" in res.result.message
+    assert all((p / "keep.txt").read_text() == "recorded before" for p in out.glob("t1_final_*"))
+
+    # The real scan: 4 views x 2 pairs.
+    client.feedback.clear()
+    goals_before = len(rig.goals)
+    res = client.run(trial_id="t1", keyframe_name="initial", view_count=4, frames_per_view=2)
+    r = res.result
+    assert r.success, r.message
+    assert r.view_count == 4 and r.frame_count == 8
+    assert [f.view_index for f in client.feedback] == [0, 1, 2, 3]
+    assert [f.frames_recorded for f in client.feedback] == [2, 4, 6, 8]
+    np.testing.assert_allclose(rig.goals[goals_before:], [0, math.pi / 2, math.pi, 1.5 * math.pi], atol=1e-9)
+    bag = Path(r.bag_path)
+    assert bag.parent == out and bag.name.startswith("t1_initial_2")
+    with ScanBagReader(bag) as reader:
+        assert reader.status == "complete" and reader.storage_identifier == "mcap"
+        views = reader.views()
+        assert [v.view_index for v in views] == [0, 1, 2, 3]
+        for v in views:
+            assert v.settled and v.frames_recorded == 2 and v.view_count == 4
+            assert v.trial_id == "t1" and v.keyframe_name == "initial"
+            assert abs(((v.angle - v.target_angle + math.pi) % (2 * math.pi)) - math.pi) < 0.01
+        frames = list(reader.frames())
+        assert [f.view_index for f in frames] == [0, 0, 1, 1, 2, 2, 3, 3]
+        for f in frames:
+            assert f.color.shape == (H, W, 3) and f.depth.shape == (H, W) and f.depth.dtype == np.uint16
+            assert f.intrinsics.fx == FX and f.intrinsics.fy == FY and f.intrinsics.cx == CX
+            # Captured after the turntable settled: the frame shows the view's angle.
+            view = views[f.view_index]
+            assert abs(int(f.color[0, 0, 0]) * 2 - math.degrees(view.target_angle)) <= 2
+        js = reader.joint_states()
+        assert len(js.positions) > 10  # recorded throughout the scan
+        assert js.positions.max() == pytest.approx(1.5 * math.pi, abs=0.01)
+        assert reader.topics()["/scan/views"][1] == 4
+
+    # Output folder not writable (a file is in the way): clear error naming it, the node keeps serving.
+    (tmp_path / "blocker").write_text("not a folder")
+    set_output_dir(ros, tmp_path / "blocker" / "scans")
+    res = client.run(trial_id="t2", keyframe_name="initial", view_count=1, frames_per_view=1)
+    assert not res.result.success and "cannot create output folder" in res.result.message
+    assert "blocker" in res.result.message
+    set_output_dir(ros, out)
+    res = client.run(trial_id="t2", keyframe_name="initial", view_count=1, frames_per_view=1)
+    assert res.result.success, res.result.message
+    assert proc.poll() is None
+
+
+def set_output_dir(ros, path: Path) -> None:
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+
+    params = AsyncParameterClient(ros.node, "/scanner")
+    assert params.wait_for_services(timeout_sec=10.0)
+    future = params.set_parameters([Parameter("output_dir", Parameter.Type.STRING, str(path))])
+    ros.wait_until(future.done, 10.0, "set output_dir")
+    assert all(r.successful for r in future.result().results)
+
+
+def test_servo_fault_aborts_and_keeps_complete_views(tmp_path, processes, ros) -> None:
+    rig = FakeRig(ros.node)
+    rig.fail_at_goal = 2
+    start_scanner(processes, tmp_path)
+    client = ScanClient(ros)
+    client.wait_ready()
+    r = client.run(trial_id="t1", keyframe_name="initial", view_count=6, frames_per_view=2).result
+    assert not r.success
+    assert "turntable fault" in r.message and "unplugged" in r.message and "readable" in r.message
+    assert r.view_count == 2 and r.frame_count == 4
+    with ScanBagReader(r.bag_path) as reader:
+        assert reader.status == "aborted" and "unplugged" in reader.custom_data["ct.message"]
+        assert [v.view_index for v in reader.views()] == [0, 1]
+        assert len(list(reader.frames())) == 4
+
+
+def test_cancel_and_missing_camera(tmp_path, processes, ros) -> None:
+    rig = FakeRig(ros.node, rotate_time=0.5)
+    start_scanner(processes, tmp_path)
+    client = ScanClient(ros)
+    client.wait_ready()
+    handle = client.send(trial_id="t1", keyframe_name="initial", view_count=12, frames_per_view=2)
+    ros.wait_until(lambda: len(client.feedback) >= 2, 30.0, "two views")
+    cancel = handle.cancel_goal_async()
+    ros.wait_until(cancel.done, 10.0, "cancel response")
+    res = client.result(handle)
+    from action_msgs.msg import GoalStatus
+
+    assert res.status == GoalStatus.STATUS_CANCELED
+    assert "cancelled" in res.result.message and 2 <= res.result.view_count < 12
+    with ScanBagReader(res.result.bag_path) as reader:
+        assert reader.status == "cancelled"
+        views = reader.views()
+        assert len(views) == res.result.view_count
+        frames = list(reader.frames())
+        assert len(frames) == res.result.frame_count
+        assert sum(f.view_index is not None for f in frames) == 2 * len(views)
+
+    rig.camera_on = False
+    r = client.run(trial_id="t1", keyframe_name="final", view_count=2, frames_per_view=1).result
+    assert not r.success and "camera missing" in r.message and "/camera/color/image_raw" in r.message
+    with ScanBagReader(r.bag_path) as reader:
+        assert reader.views() == [] and reader.status == "aborted"
+
+
+def test_ctrl_c_mid_scan_leaves_a_readable_bag(tmp_path, processes, ros) -> None:
+    FakeRig(ros.node, rotate_time=0.5)
+    proc = start_scanner(processes, tmp_path)
+    client = ScanClient(ros)
+    client.wait_ready()
+    client.send(trial_id="t1", keyframe_name="initial", view_count=12, frames_per_view=2)
+    ros.wait_until(lambda: len(client.feedback) >= 2, 30.0, "two views")
+    code = processes.stop(proc)
+    log = processes.output(proc)
+    assert code == 0, log
+    assert "scan interrupted" in log and "closed and readable" in log
+    bags = list(tmp_path.glob("t1_initial_*"))
+    assert len(bags) == 1
+    with ScanBagReader(bags[0]) as reader:
+        assert reader.status == "interrupted"
+        n = len(reader.views())
+        assert n >= 2
+        assert sum(f.view_index is not None for f in reader.frames()) == 2 * n
