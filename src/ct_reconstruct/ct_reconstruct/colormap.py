@@ -1,0 +1,194 @@
+"""Vertex colours on the CAD mesh from the registered RGB-D views (paper IV.B, colour map step).
+
+Primary: Open3D's Color Map Optimization (Zhou & Koltun 2014): `run_rigid_optimizer` (optionally
+`run_non_rigid_optimizer`) over the views' RGB-D images, the ICP extrinsics (camera_from_object)
+and the colour intrinsics.
+
+Always computed beside it: per-view vertex visibility (front-facing, first hit of a raycast of the
+mesh from the view's camera, and agreeing with the measured depth), which says which vertices got
+colour at all. Fallback (used when the optimizer fails or returns colours that disagree with the
+views): the visibility-weighted projection average, each vertex the mean of the colours it projects
+to in the views that see it, weighted by cos^2 of the viewing angle.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+
+from ct_mesh.mesh import ObjectMesh
+from ct_mesh.render import raycast
+
+from .register import _camera, invert
+from .segment import Intrinsics, ReconstructionError
+
+
+@dataclass
+class ColorOptions:
+    """Colour mapping parameters; lengths in metres."""
+
+    method: str = "rigid"               # "rigid" | "non_rigid" | "projection" (skip the optimizer)
+    iterations: int = 30                # optimizer iterations (0: Open3D's weighted colour assignment only)
+    depth_tolerance: float = 0.006      # a vertex is visible if its depth agrees with the raycast and the image
+    min_facing_cos: float = 0.25        # vertices seen more obliquely than ~75 deg take no colour
+    image_margin: int = 6               # pixels at the image border are not used
+    visibility_scale: float = 0.5       # raycast resolution (fraction of the image)
+    max_depth: float = 1.5
+    max_disagreement: float = 0.2       # median |optimizer - projection| colour above: fall back
+
+
+@dataclass
+class ColoredMesh:
+    """Vertex colours (V,3 float 0..1) and which vertices any view saw."""
+
+    colors: np.ndarray
+    colored: np.ndarray                  # (V,) bool: visible in at least one view
+    view_counts: np.ndarray              # (V,) int: views that saw each vertex
+    method: str                          # what produced the colours
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def colored_fraction(self) -> float:
+        """Fraction of mesh vertices that received colour from some view."""
+        return float(self.colored.mean())
+
+
+def to_open3d(mesh: ObjectMesh, colors: np.ndarray | None = None) -> o3d.geometry.TriangleMesh:
+    """Open3D TriangleMesh of an ObjectMesh (with vertex normals and optional colours)."""
+    # copies: ObjectMesh arrays are read-only, which Open3D's vector constructors refuse
+    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(mesh.vertices, dtype=np.float64)),
+                                  o3d.utility.Vector3iVector(np.array(mesh.faces, dtype=np.int32)))
+    m.vertex_normals = o3d.utility.Vector3dVector(np.array(mesh.vertex_normals, dtype=np.float64))
+    if colors is not None:
+        m.vertex_colors = o3d.utility.Vector3dVector(np.clip(colors, 0, 1))
+    return m
+
+
+def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    h, w = img.shape[:2]
+    u0 = np.clip(np.floor(u).astype(np.int64), 0, w - 2)
+    v0 = np.clip(np.floor(v).astype(np.int64), 0, h - 2)
+    a, b = (u - u0)[:, None], (v - v0)[:, None]
+    im = img.reshape(h, w, -1).astype(np.float64)
+    return ((1 - a) * (1 - b) * im[v0, u0] + a * (1 - b) * im[v0, u0 + 1]
+            + (1 - a) * b * im[v0 + 1, u0] + a * b * im[v0 + 1, u0 + 1])
+
+
+def vertex_visibility(mesh: ObjectMesh, depth_m: np.ndarray, intr: Intrinsics, camera_from_object: np.ndarray,
+                      opts: ColorOptions) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per vertex: visible (bool), pixel u, v, and the viewing cosine, for one registered view."""
+    R, t = camera_from_object[:3, :3], camera_from_object[:3, 3]
+    pc = mesh.vertices @ R.T + t
+    z = pc[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = intr.fx * pc[:, 0] / z + intr.cx
+        v = intr.fy * pc[:, 1] / z + intr.cy
+    m = opts.image_margin
+    ok = (z > 0.05) & (z < opts.max_depth) & (u >= m) & (u <= intr.width - 1 - m) & (v >= m) & (v <= intr.height - 1 - m)
+    n_cam = mesh.vertex_normals @ R.T
+    view_dir = -pc / np.linalg.norm(pc, axis=1, keepdims=True)
+    cos = np.sum(n_cam * view_dir, axis=1)
+    ok &= cos >= opts.min_facing_cos
+    # first hit of the mesh itself (self-occlusion), at reduced resolution
+    cam = _camera(intr, invert(camera_from_object), opts.visibility_scale)
+    rc = raycast(mesh, cam)
+    rd = np.asarray(rc.depth)
+    s = cam.width / intr.width
+    iu = np.clip(np.round((u[ok] + 0.5) * s - 0.5).astype(np.int64), 0, cam.width - 1)
+    iv = np.clip(np.round((v[ok] + 0.5) * s - 0.5).astype(np.int64), 0, cam.height - 1)
+    idx = np.flatnonzero(ok)
+    ray_depth = rd[iv, iu]
+    ok[idx] &= (ray_depth > 0) & (z[idx] <= ray_depth + opts.depth_tolerance)
+    # and the measured depth agrees (registration error, flying pixels, occluders)
+    idx = np.flatnonzero(ok)
+    du = np.clip(np.round(u[idx]).astype(np.int64), 0, intr.width - 1)
+    dv = np.clip(np.round(v[idx]).astype(np.int64), 0, intr.height - 1)
+    meas = depth_m[dv, du]
+    ok[idx] &= (meas > 0) & (np.abs(meas - z[idx]) <= opts.depth_tolerance)
+    return ok, u, v, cos
+
+
+def projection_colors(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray],
+                      intr: Intrinsics, extrinsics: list[np.ndarray], opts: ColorOptions
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Visibility-weighted projection average: vertex colours (V,3) 0..1 and per-vertex view counts."""
+    V = len(mesh.vertices)
+    acc = np.zeros((V, 3))
+    wsum = np.zeros(V)
+    counts = np.zeros(V, dtype=np.int64)
+    for img, dep, T in zip(colors_rgb, depths_m, extrinsics):
+        ok, u, v, cos = vertex_visibility(mesh, dep, intr, T, opts)
+        idx = np.flatnonzero(ok)
+        w = cos[idx] ** 2
+        acc[idx] += w[:, None] * _bilinear(img, u[idx], v[idx]) / 255.0
+        wsum[idx] += w
+        counts[idx] += 1
+    cols = np.zeros((V, 3))
+    seen = wsum > 0
+    cols[seen] = acc[seen] / wsum[seen, None]
+    return cols, counts
+
+
+def _run_optimizer(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray], intr: Intrinsics,
+                   extrinsics: list[np.ndarray], opts: ColorOptions) -> np.ndarray:
+    cm = o3d.pipelines.color_map
+    rgbds = []
+    for img, dep in zip(colors_rgb, depths_m):
+        rgbds.append(o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray(img, dtype=np.uint8)),
+            o3d.geometry.Image(np.ascontiguousarray(dep, dtype=np.float32)),
+            depth_scale=1.0, depth_trunc=opts.max_depth, convert_rgb_to_intensity=False))
+    traj = o3d.camera.PinholeCameraTrajectory()
+    params = []
+    for T in extrinsics:
+        p = o3d.camera.PinholeCameraParameters()
+        p.intrinsic = o3d.camera.PinholeCameraIntrinsic(int(intr.width), int(intr.height), float(intr.fx),
+                                                        float(intr.fy), float(intr.cx), float(intr.cy))
+        p.extrinsic = np.asarray(T, dtype=np.float64)
+        params.append(p)
+    traj.parameters = params
+    common = dict(maximum_iteration=opts.iterations, maximum_allowable_depth=opts.max_depth,
+                  depth_threshold_for_visibility_check=opts.depth_tolerance,
+                  image_boundary_margin=opts.image_margin, invisible_vertex_color_knn=0)
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        if opts.method == "non_rigid":
+            out, _ = cm.run_non_rigid_optimizer(to_open3d(mesh), rgbds, traj, cm.NonRigidOptimizerOption(**common))
+        else:
+            out, _ = cm.run_rigid_optimizer(to_open3d(mesh), rgbds, traj, cm.RigidOptimizerOption(**common))
+    cols = np.asarray(out.vertex_colors)
+    if cols.shape != (len(mesh.vertices), 3):
+        raise RuntimeError(f"optimizer returned {cols.shape} colours for {len(mesh.vertices)} vertices")
+    return cols
+
+
+def color_mesh(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray], intr: Intrinsics,
+               extrinsics: list[np.ndarray], opts: ColorOptions | None = None) -> ColoredMesh:
+    """Colour the mesh's vertices from registered views (RGB uint8 images, depth metres, camera_from_object)."""
+    opts = opts or ColorOptions()
+    if not colors_rgb:
+        raise ReconstructionError("no views to colour the mesh from")
+    proj, counts = projection_colors(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
+    colored = counts > 0
+    if not colored.any():
+        raise ReconstructionError("no mesh vertex is visible in any view: the registration is wrong")
+    notes: list[str] = []
+    if opts.method == "projection":
+        return ColoredMesh(proj, colored, counts, "projection", notes)
+    try:
+        opt = _run_optimizer(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
+    except Exception as exc:  # the optimizer is a C++ black box: any failure means use the fallback
+        notes.append(f"Open3D colour map optimizer failed ({exc}); used the visibility-weighted projection average")
+        return ColoredMesh(proj, colored, counts, "projection", notes)
+    if not np.all(np.isfinite(opt)):
+        notes.append("Open3D colour map optimizer returned non-finite colours; used the projection average")
+        return ColoredMesh(proj, colored, counts, "projection", notes)
+    diff = float(np.median(np.abs(opt[colored] - proj[colored])))
+    if diff > opts.max_disagreement:
+        notes.append(f"Open3D colour map optimizer colours disagree with the views (median difference {diff:.2f});"
+                     " used the projection average")
+        return ColoredMesh(proj, colored, counts, "projection", notes)
+    # the optimizer colours where it saw the vertex; our visibility decides what counts as coloured
+    opt_seen = np.any(opt > 0, axis=1)
+    cols = np.where((colored & opt_seen)[:, None], opt, proj)
+    return ColoredMesh(cols, colored, counts, f"open3d_{opts.method}", notes)

@@ -1,0 +1,299 @@
+"""Contact patches from the vertex-coloured mesh, automatically (the paper's IV.C did it by hand).
+
+1. Activation score per coloured vertex: pink chroma relative to brightness,
+   score = (R - G) / (R + G + B + k). The thermochromic paint goes from black to pink; a
+   brightness-relative score is unchanged by illumination (a scale on R, G, B) and by the fade
+   over a scan (pink fading toward black keeps R - G large relative to R + G + B), while k keeps
+   dark noise on the black paint near zero.
+2. Threshold: Otsu's (area-weighted) on the scores of the coloured vertices, never below
+   `min_threshold`; no vertex above it (or classes too close together) means no contact.
+3. A majority filter over each vertex's 1-ring smooths the boundary noise.
+4. Connected components on the mesh; components smaller than `min_patch_area` (m^2) are removed;
+   non-activated components smaller than `max_hole_area` and enclosed by a single patch are filled.
+5. Hand-part labels from a labels file (label -> point in the object frame or vertex index): each
+   label names the patch nearest to its point; patches no label names are `patch_<n>`, n being the
+   number shown in the numbered-patch image. A per-vertex override keyframe wins over all of this.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from ct_mesh.graph import connected_components, vertex_adjacency
+from ct_mesh.keyframe import Keyframe, load_keyframe
+from ct_mesh.mesh import ObjectMesh
+
+from .segment import ReconstructionError
+
+NO_CONTACT_LABEL = "none"  # in an override file: force these vertices to no contact
+
+
+@dataclass
+class PatchOptions:
+    """Patch segmentation parameters; areas in m^2."""
+
+    brightness_floor: float = 0.15      # k in the score: keeps dark noise from becoming chroma
+    min_threshold: float = 0.06         # score threshold never below this
+    min_separation: float = 0.06        # Otsu classes closer than this: there is no activated class
+    smooth_iterations: int = 1          # 1-ring majority filter passes
+    min_patch_area: float = 2.0e-5      # smaller activated islands are noise (20 mm^2)
+    max_hole_area: float = 6.0e-5       # smaller non-activated components inside one patch are filled
+    max_label_distance: float = 0.02    # a label point farther than this from every patch is an error (m)
+
+
+@dataclass
+class LabelSpec:
+    """One entry of a labels file: a label and where its patch is (object frame, metres)."""
+
+    label: str
+    point: np.ndarray | None = None
+    vertex: int | None = None
+
+
+@dataclass
+class PatchSegmentation:
+    """Activated vertices, their patches and the labels given to them."""
+
+    score: np.ndarray                   # (V,) activation score (0 where not coloured)
+    threshold: float
+    activated: np.ndarray               # (V,) bool, after smoothing, island removal and hole filling
+    components: list[np.ndarray]        # vertex indices per patch, numbered as in the patch image
+    component_names: list[str]
+    labels: np.ndarray                  # (V,) int32, -1 no contact, else index into names
+    names: list[str]
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def activated_fraction(self) -> float:
+        """Fraction of vertices in a patch."""
+        return float((self.labels >= 0).mean())
+
+    def keyframe(self, mesh: ObjectMesh, time: float) -> Keyframe:
+        """The annotated keyframe (the format ct_interpolate reads); `time` in seconds."""
+        return Keyframe(labels=self.labels.astype(np.int32), names=list(self.names), time=float(time),
+                        mesh_hash=mesh.content_hash)
+
+
+def activation_score(colors: np.ndarray, brightness_floor: float = 0.15) -> np.ndarray:
+    """Pink score (R - G) / (R + G + B + k) of RGB colours in 0..1."""
+    c = np.asarray(colors, dtype=np.float64)
+    return (c[:, 0] - c[:, 1]) / (c.sum(axis=1) + brightness_floor)
+
+
+def otsu_threshold(values: np.ndarray, weights: np.ndarray | None = None, bins: int = 256) -> tuple[float, float, float]:
+    """Otsu's threshold of weighted values; returns (threshold, low class mean, high class mean)."""
+    w = np.ones_like(values) if weights is None else weights
+    hist, edges = np.histogram(values, bins=bins, weights=w)
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    w0 = np.cumsum(hist)
+    w1 = w0[-1] - w0
+    m0 = np.cumsum(hist * centres)
+    mt = m0[-1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mu0 = m0 / w0
+        mu1 = (mt - m0) / w1
+        between = w0 * w1 * (mu0 - mu1) ** 2
+    between[~np.isfinite(between)] = -1
+    k = int(np.argmax(between))
+    return float(edges[k + 1]), float(mu0[k]), float(mu1[k]) if np.isfinite(mu1[k]) else float(mu0[k])
+
+
+def _majority(mesh: ObjectMesh, mask: np.ndarray, eligible: np.ndarray) -> np.ndarray:
+    A = vertex_adjacency(mesh)
+    A = (A != 0).astype(np.float64)
+    votes = A @ mask.astype(np.float64) + mask
+    total = A @ eligible.astype(np.float64) + eligible
+    out = votes * 2 > total
+    return out & eligible
+
+
+def classify(mesh: ObjectMesh, colors: np.ndarray, colored: np.ndarray,
+             opts: PatchOptions) -> tuple[np.ndarray, np.ndarray, float, list[str]]:
+    """Activated vertices (before patch clean-up), score, threshold and notes."""
+    score = np.zeros(len(mesh.vertices))
+    score[colored] = activation_score(colors[colored], opts.brightness_floor)
+    if colored.sum() < 10:
+        raise ReconstructionError("no activated vertices: fewer than 10 vertices received colour")
+    thr, lo, hi = otsu_threshold(score[colored], mesh.vertex_areas[colored])
+    notes = [f"Otsu threshold {thr:.3f} (class means {lo:.3f} / {hi:.3f})"]
+    if hi - lo < opts.min_separation:
+        thr = max(opts.min_threshold, hi)  # one class only: nothing stands out
+        notes.append(f"activation classes {hi - lo:.3f} apart (< {opts.min_separation}): no separate pink class")
+    if thr < opts.min_threshold:
+        notes.append(f"threshold raised to the floor {opts.min_threshold}")
+        thr = opts.min_threshold
+    act = colored & (score > thr)
+    for _ in range(opts.smooth_iterations):
+        act = _majority(mesh, act, colored)
+    return act, score, thr, notes
+
+
+def clean_patches(mesh: ObjectMesh, activated: np.ndarray, opts: PatchOptions) -> tuple[np.ndarray, list[np.ndarray], list[str]]:
+    """Remove small islands and fill small enclosed holes; returns mask, components (by area), notes."""
+    notes = []
+    areas = mesh.vertex_areas
+    comps = connected_components(mesh, activated)
+    keep = np.zeros(len(activated), dtype=bool)
+    dropped = 0
+    for c in comps:
+        if areas[c].sum() >= opts.min_patch_area:
+            keep[c] = True
+        else:
+            dropped += 1
+    if dropped:
+        notes.append(f"removed {dropped} islands smaller than {opts.min_patch_area * 1e6:.0f} mm^2")
+    comps = connected_components(mesh, keep)
+    comp_of = np.full(len(keep), -1)
+    for i, c in enumerate(comps):
+        comp_of[c] = i
+    A = vertex_adjacency(mesh)
+    filled = 0
+    holes = connected_components(mesh, ~keep)
+    for h in holes:
+        if areas[h].sum() >= opts.max_hole_area:
+            continue
+        ring = np.unique(A[h].indices)
+        ring = ring[keep[ring]]
+        owners = np.unique(comp_of[ring])
+        if len(owners) == 1 and len(ring):
+            keep[h] = True
+            filled += 1
+    if filled:
+        notes.append(f"filled {filled} holes smaller than {opts.max_hole_area * 1e6:.0f} mm^2")
+    comps = connected_components(mesh, keep)
+    comps.sort(key=lambda c: -areas[c].sum())
+    return keep, [np.sort(np.asarray(c, dtype=np.int64)) for c in comps], notes
+
+
+def load_labels(path: str | Path) -> list[LabelSpec]:
+    """Read a labels file: YAML mapping label -> [x, y, z] (object frame, metres) or a vertex index.
+
+    Either at the top level or under a `labels:` key; a value may also be {point: [x,y,z]} or {vertex: n}.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ReconstructionError(f"labels file {path} does not exist") from None
+    except yaml.YAMLError as exc:
+        raise ReconstructionError(f"labels file {path} is not valid YAML: {exc}") from None
+    if isinstance(data, dict) and isinstance(data.get("labels"), dict):
+        data = data["labels"]
+    if not isinstance(data, dict) or not data:
+        raise ReconstructionError(f"labels file {path}: expected a mapping label -> [x, y, z] or vertex index")
+    specs = []
+    for label, value in data.items():
+        label = str(label)
+        if isinstance(value, dict):
+            value = value.get("point", value.get("vertex"))
+        if isinstance(value, bool):
+            value = None
+        if isinstance(value, int):
+            specs.append(LabelSpec(label, vertex=int(value)))
+        elif isinstance(value, (list, tuple)) and len(value) == 3 and all(isinstance(x, (int, float)) for x in value):
+            specs.append(LabelSpec(label, point=np.asarray(value, dtype=np.float64)))
+        else:
+            raise ReconstructionError(
+                f"labels file {path}: label {label!r} needs a point [x, y, z] in metres or a vertex index, "
+                f"got {value!r}")
+    return specs
+
+
+def assign_labels(mesh: ObjectMesh, components: list[np.ndarray], specs: list[LabelSpec],
+                  opts: PatchOptions) -> list[str]:
+    """A name per component: the label whose point is nearest to it, else patch_<n>."""
+    names = [f"patch_{i}" for i in range(len(components))]
+    if not specs:
+        return names
+    comp_of = np.full(len(mesh.vertices), -1)
+    for i, c in enumerate(components):
+        comp_of[c] = i
+    members = np.flatnonzero(comp_of >= 0)
+    if len(members) == 0:
+        return names
+    from scipy.spatial import cKDTree
+    tree = cKDTree(mesh.vertices[members])
+    taken: dict[int, str] = {}
+    for s in specs:
+        if s.vertex is not None:
+            if not 0 <= s.vertex < len(mesh.vertices):
+                raise ReconstructionError(
+                    f"label {s.label!r}: vertex {s.vertex} is not a vertex of the mesh ({len(mesh.vertices)} vertices)")
+            p = mesh.vertices[s.vertex]
+        else:
+            p = s.point
+        dist, k = tree.query(p)
+        if dist > opts.max_label_distance:
+            raise ReconstructionError(
+                f"label {s.label!r} at {np.round(p, 4).tolist()} is {dist * 1000:.0f} mm from the nearest patch "
+                f"(more than {opts.max_label_distance * 1000:.0f} mm): no patch to name")
+        ci = int(comp_of[members[k]])
+        if ci in taken:
+            raise ReconstructionError(
+                f"labels {taken[ci]!r} and {s.label!r} both name patch {ci}: the patches touch; split them with "
+                "a per-vertex override file")
+        taken[ci] = s.label
+        names[ci] = s.label
+    return names
+
+
+def apply_override(labels: np.ndarray, names: list[str], path: str | Path, vertex_count: int) -> tuple[np.ndarray, list[str]]:
+    """Per-vertex override from a keyframe file (npz/ply): its labelled vertices take its labels."""
+    try:
+        kf = load_keyframe(path)
+    except FileNotFoundError:
+        raise ReconstructionError(f"override file {path} does not exist") from None
+    except ValueError as exc:
+        raise ReconstructionError(f"override file {path}: {exc}") from None
+    if len(kf.labels) != vertex_count:
+        raise ReconstructionError(
+            f"override file {path} labels {len(kf.labels)} vertices, the mesh has {vertex_count}")
+    labels = labels.copy()
+    names = list(names)
+    for i, name in enumerate(kf.names):
+        sel = kf.labels == i
+        if not sel.any():
+            continue
+        if name == NO_CONTACT_LABEL:
+            labels[sel] = -1
+            continue
+        if name not in names:
+            names.append(name)
+        labels[sel] = names.index(name)
+    # drop names nobody carries any more, keeping the order
+    used = [i for i in range(len(names)) if (labels == i).any()]
+    remap = np.full(len(names) + 1, -1)
+    for new, old in enumerate(used):
+        remap[old] = new
+    labels = np.where(labels >= 0, remap[labels], -1).astype(np.int32)
+    return labels, [names[i] for i in used]
+
+
+def segment_patches(mesh: ObjectMesh, colors: np.ndarray, colored: np.ndarray,
+                    labels_file: str | Path | None = None, override_file: str | Path | None = None,
+                    opts: PatchOptions | None = None) -> PatchSegmentation:
+    """Activated vertices -> cleaned patches -> named labels (see the module docstring)."""
+    opts = opts or PatchOptions()
+    specs = load_labels(labels_file) if labels_file else []
+    act, score, thr, notes = classify(mesh, colors, colored, opts)
+    keep, comps, more = clean_patches(mesh, act, opts)
+    notes += more
+    if not comps and override_file is None:
+        raise ReconstructionError(
+            f"no activated vertices: no pink patch of at least {opts.min_patch_area * 1e6:.0f} mm^2 on the "
+            f"coloured mesh (score threshold {thr:.3f}); was the object touched and scanned soon enough?")
+    comp_names = assign_labels(mesh, comps, specs, opts)
+    labels = np.full(len(mesh.vertices), -1, dtype=np.int32)
+    for i, c in enumerate(comps):
+        labels[c] = i
+    names = list(comp_names)
+    if override_file is not None:
+        labels, names = apply_override(labels, names, override_file, len(mesh.vertices))
+        notes.append(f"per-vertex override from {override_file}")
+        if not names:
+            raise ReconstructionError(f"no activated vertices left after the override {override_file}")
+    return PatchSegmentation(score=score, threshold=thr, activated=labels >= 0, components=comps,
+                             component_names=comp_names, labels=labels, names=names, notes=notes)

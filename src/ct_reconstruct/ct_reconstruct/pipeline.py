@@ -1,0 +1,467 @@
+"""From a scan bag and the CAD mesh to a vertex-coloured mesh and an annotated keyframe.
+
+Stages (each reports progress as (stage, fraction of the whole job, detail)):
+reading (bag, view and frame selection) -> segmenting -> registering -> coloring -> labelling.
+`reconstruct()` computes everything in memory; `write_outputs()` writes the files, never
+overwriting anything (report.py draws the report image).
+"""
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import yaml
+
+from ct_capture.bag import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC,
+                            ScanBagError, ScanBagReader, ScanViewRecord)
+from ct_mesh.keyframe import Keyframe, save_keyframe
+from ct_mesh.mesh import MeshError, ObjectMesh, load_mesh, save_mesh
+
+from .colormap import ColoredMesh, ColorOptions, color_mesh, vertex_visibility
+from .patches import PatchOptions, PatchSegmentation, segment_patches
+from .register import (RegisterOptions, RigPrior, ViewRegistration, check_mesh_size, invert, register_view)
+from .segment import Intrinsics, ReconstructionError, SegmentedView, SegmentOptions, segment_view
+
+Progress = Callable[[str, float, str], None]
+
+REQUIRED_TOPICS = (COLOR_TOPIC, DEPTH_TOPIC, COLOR_INFO_TOPIC, VIEWS_TOPIC)
+
+# fraction of the whole job at the start of each stage
+STAGE_START = {"reading": 0.0, "segmenting": 0.25, "registering": 0.4, "coloring": 0.65, "labelling": 0.9,
+               "done": 1.0}
+
+
+@dataclass
+class ReconstructOptions:
+    """Everything reconstruct() can be told; lengths metres, angles radians, times seconds."""
+
+    view_count: int = 12               # views used (equal turntable increments); 0: every usable view
+    max_velocity: float = 0.02         # frames taken while the turntable turned faster (rad/s) are skipped
+    min_sharpness_ratio: float = 0.5   # frames blurrier than this x the sharpest of their view are skipped
+    extra_views: int = 4               # at most this many views added where the colouring is poor
+    min_colored_fraction: float = 0.75  # below this, extra views are tried
+    max_failed_views: int = 0          # views whose ICP fails are dropped up to this count, else an error
+    keyframe_time: float = 0.0         # stored in the keyframe, seconds
+    labels_file: str | None = None
+    override_file: str | None = None
+    rig: RigPrior | None = None        # rig prior; None: identity placement, azimuth searched, disk fitted
+    segment: SegmentOptions = field(default_factory=SegmentOptions)
+    register: RegisterOptions = field(default_factory=RegisterOptions)
+    color: ColorOptions = field(default_factory=ColorOptions)
+    patches: PatchOptions = field(default_factory=PatchOptions)
+
+
+@dataclass
+class ViewFrame:
+    """The frame chosen for one scan view."""
+
+    record: ScanViewRecord
+    color: np.ndarray          # (H,W,3) uint8 RGB
+    depth_m: np.ndarray        # (H,W) float32 metres
+    stamp_ns: int
+    sharpness: float           # variance of the Laplacian of the grey image
+    velocity: float            # turntable speed at capture, rad/s
+
+
+@dataclass
+class ProcessedView:
+    """A view through segmentation and registration."""
+
+    frame: ViewFrame
+    segmented: SegmentedView
+    registration: ViewRegistration
+
+    @property
+    def index(self) -> int:
+        return self.frame.record.view_index
+
+
+@dataclass
+class ReconstructionResult:
+    """What a reconstruction produced, in memory."""
+
+    mesh: ObjectMesh
+    intrinsics: Intrinsics
+    views: list[ProcessedView]
+    colored: ColoredMesh
+    patches: PatchSegmentation
+    keyframe: Keyframe
+    keyframe_name: str
+    trial_id: str
+    timings: dict[str, float]
+    notes: list[str]
+    skipped: dict[int, str]            # view index -> why it was not used
+
+    def quality(self) -> dict:
+        """Figures of merit (mirrors ct_interfaces/msg/ReconstructionQuality, plus detail)."""
+        return {
+            "view_indices": [v.index for v in self.views],
+            "view_angles_rad": [v.frame.record.angle for v in self.views],
+            "icp_fitness": [v.registration.fitness for v in self.views],
+            "icp_rmse": [v.registration.inlier_rmse for v in self.views],
+            "colored_vertex_fraction": self.colored.colored_fraction,
+            "activated_fraction": self.patches.activated_fraction,
+            "patch_count": len(self.patches.names),
+            "patch_names": list(self.patches.names),
+            "patch_areas_m2": [float(self.mesh.vertex_areas[self.patches.labels == i].sum())
+                               for i in range(len(self.patches.names))],
+            "score_threshold": self.patches.threshold,
+            "color_method": self.colored.method,
+            "vertex_count": int(len(self.mesh.vertices)),
+            "mesh_hash": self.mesh.content_hash,
+            "keyframe_name": self.keyframe_name,
+            "trial_id": self.trial_id,
+            "keyframe_time": self.keyframe.time,
+            "timings_s": self.timings,
+            "skipped_views": {str(k): v for k, v in self.skipped.items()},
+            "notes": self.notes,
+        }
+
+
+def rig_prior_from_yaml(path: str | os.PathLike) -> RigPrior:
+    """The registration prior from a rig parameter file (launch/config/rig_*.yaml)."""
+    from .rig import load_rig_prior  # one reader of the rig file format
+    return load_rig_prior(path)
+
+
+def laplacian_variance(color: np.ndarray) -> float:
+    """Variance of the 4-neighbour Laplacian of the grey image: low means blurred."""
+    g = color.astype(np.float32).mean(axis=2)
+    lap = g[1:-1, :-2] + g[1:-1, 2:] + g[:-2, 1:-1] + g[2:, 1:-1] - 4 * g[1:-1, 1:-1]
+    return float(lap.var())
+
+
+def select_views(records: list[ScanViewRecord], count: int) -> list[ScanViewRecord]:
+    """`count` views at about equal turntable increments (all of them if count is 0 or too large)."""
+    records = sorted(records, key=lambda r: r.angle)
+    if count <= 0 or count >= len(records):
+        return records
+    ang = np.mod([r.angle for r in records], 2 * np.pi)
+    start = ang[0]
+    chosen: list[int] = []
+    for k in range(count):
+        target = np.mod(start + k * 2 * np.pi / count, 2 * np.pi)
+        d = np.abs(np.angle(np.exp(1j * (ang - target))))
+        d[chosen] = np.inf
+        chosen.append(int(np.argmin(d)))
+    return [records[i] for i in sorted(chosen, key=lambda i: ang[i])]
+
+
+def _emit(progress: Progress | None, stage: str, within: float, detail: str) -> None:
+    if progress is None:
+        return
+    stages = list(STAGE_START)
+    a = STAGE_START[stage]
+    b = STAGE_START[stages[min(stages.index(stage) + 1, len(stages) - 1)]]
+    progress(stage, float(a + (b - a) * min(max(within, 0.0), 1.0)), detail)
+
+
+def read_scan(bag: str | os.PathLike, opts: ReconstructOptions, progress: Progress | None = None
+              ) -> tuple[Intrinsics, dict[int, ViewFrame], list[ScanViewRecord], dict[int, str]]:
+    """Intrinsics, the best frame per view (still, sharp), the view records and why views were skipped."""
+    try:
+        reader = ScanBagReader(bag)
+    except ScanBagError as exc:
+        raise ReconstructionError(str(exc)) from None
+    with reader:
+        topics = reader.topics()
+        missing = [t for t in REQUIRED_TOPICS if topics.get(t, ("", 0))[1] == 0]
+        if missing:
+            raise ReconstructionError(
+                f"scan bag {bag} lacks the topics {', '.join(missing)} (it has: {', '.join(sorted(topics)) or 'none'})")
+        intr = reader.camera_info()
+        records = reader.views()
+        joints = reader.joint_states() if topics.get(JOINT_STATES_TOPIC, ("", 0))[1] else None
+        by_index = {r.view_index: r for r in records}
+        best: dict[int, ViewFrame] = {}
+        skipped: dict[int, str] = {}
+        candidates: dict[int, list[tuple[float, float]]] = {}
+        total = max(1, reader.frame_count())
+        for n, fr in enumerate(reader.frames()):
+            _emit(progress, "reading", (n + 1) / total, f"frame {n + 1}/{total}")
+            if fr.view_index is None or fr.view_index not in by_index:
+                continue
+            vel = 0.0
+            if joints is not None and len(joints.stamps_ns):
+                near = np.abs(joints.stamps_ns - fr.stamp_ns) <= 60_000_000
+                vel = float(np.abs(joints.velocities[near]).max()) if near.any() else \
+                    float(abs(np.interp(fr.stamp_ns, joints.stamps_ns, joints.velocities)))
+            sharp = laplacian_variance(fr.color)
+            candidates.setdefault(fr.view_index, []).append((sharp, vel))
+            if vel > opts.max_velocity:
+                continue
+            cur = best.get(fr.view_index)
+            if cur is None or sharp > cur.sharpness:
+                if fr.depth.shape != fr.color.shape[:2]:
+                    raise ReconstructionError(
+                        f"scan bag {bag}: depth {fr.depth.shape} is not aligned to colour {fr.color.shape[:2]}")
+                best[fr.view_index] = ViewFrame(by_index[fr.view_index], fr.color, fr.depth_m, fr.stamp_ns,
+                                                sharp, vel)
+    for idx, cands in candidates.items():
+        if idx not in best:
+            skipped[idx] = f"every frame taken while the turntable moved (>{opts.max_velocity} rad/s)"
+            continue
+        top = max(s for s, _ in cands)
+        if best[idx].sharpness < opts.min_sharpness_ratio * top:
+            skipped[idx] = "blurred"  # cannot happen for the sharpest still frame, kept for clarity
+    for r in records:
+        if r.view_index not in candidates:
+            skipped[r.view_index] = "no frames recorded"
+    # a whole view blurred relative to the scan's other views
+    if best:
+        med = float(np.median([f.sharpness for f in best.values()]))
+        for idx, f in list(best.items()):
+            if f.sharpness < opts.min_sharpness_ratio * med:
+                skipped[idx] = f"blurred (Laplacian variance {f.sharpness:.1f} < {opts.min_sharpness_ratio} x median {med:.1f})"
+                del best[idx]
+    if not best:
+        raise ReconstructionError(f"scan bag {bag}: no usable view ({len(records)} views recorded; "
+                                  + "; ".join(f"view {k}: {v}" for k, v in sorted(skipped.items())) + ")")
+    return intr, best, records, skipped
+
+
+def _segment_options(opts: ReconstructOptions) -> SegmentOptions:
+    s = opts.segment
+    if opts.rig is not None:
+        if opts.rig.world_from_camera is not None and s.expected_up is None:
+            s = SegmentOptions(**{**s.__dict__, "expected_up": opts.rig.world_from_camera[:3, :3].T[:, 2]})
+        if opts.rig.turntable_height is not None and s.disk_height is None:
+            s = SegmentOptions(**{**s.__dict__, "disk_height": opts.rig.turntable_height})
+    return s
+
+
+def process_view(mesh: ObjectMesh, frame: ViewFrame, intr: Intrinsics, opts: ReconstructOptions,
+                 prior: RigPrior) -> tuple[SegmentedView, float]:
+    """Segment one view; returns the segmented view and the seconds it took."""
+    t0 = time.perf_counter()
+    seg = segment_view(frame.color, frame.depth_m, intr, _segment_options(opts), frame.record.view_index)
+    return seg, time.perf_counter() - t0
+
+
+def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | ObjectMesh,
+                labels: str | os.PathLike | None = None, options: ReconstructOptions | None = None,
+                progress: Progress | None = None) -> ReconstructionResult:
+    """Scan bag + CAD mesh -> coloured mesh, patches and annotated keyframe (nothing is written)."""
+    opts = options or ReconstructOptions()
+    if labels is not None:
+        opts.labels_file = str(labels)
+    timings: dict[str, float] = {}
+    notes: list[str] = []
+    t_all = time.perf_counter()
+    if isinstance(cad_mesh, ObjectMesh):
+        mesh = cad_mesh
+    else:
+        try:
+            mesh = load_mesh(cad_mesh)
+        except (MeshError, OSError, ValueError) as exc:
+            raise ReconstructionError(f"CAD mesh {cad_mesh}: {exc}") from None
+    if opts.labels_file:  # read it now: a bad labels file should fail before minutes of work
+        from .patches import load_labels
+        load_labels(opts.labels_file)
+    prior = opts.rig or RigPrior(placement_rotation=np.eye(3))
+    if opts.rig is None:
+        notes.append("no rig file: identity placement, camera azimuth searched, turntable disk fitted")
+
+    # -- reading ------------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    _emit(progress, "reading", 0.0, f"opening {scan_bag}")
+    intr, frames, records, skipped = read_scan(scan_bag, opts, progress)
+    usable = [r for r in records if r.view_index in frames]
+    chosen = select_views(usable, opts.view_count)
+    spare = [r for r in usable if r not in chosen]
+    keyframe_name = records[0].keyframe_name if records else ""
+    trial_id = records[0].trial_id if records else ""
+    timings["reading"] = time.perf_counter() - t0
+
+    # -- segmenting + registering (per view) ---------------------------------------------------
+    t_seg = t_reg = 0.0
+    processed: list[ProcessedView] = []
+    failures: list[str] = []
+    segs: list[tuple[ViewFrame, SegmentedView]] = []
+    for k, r in enumerate(chosen):
+        _emit(progress, "segmenting", k / len(chosen), f"view {r.view_index}")
+        seg, dt = process_view(mesh, frames[r.view_index], intr, opts, prior)
+        t_seg += dt
+        segs.append((frames[r.view_index], seg))
+    _emit(progress, "segmenting", 1.0, f"{len(segs)} views segmented")
+    check_mesh_size(mesh, [s for _, s in segs], prior)
+    yaw: float | None = None
+    for k, (fr, seg) in enumerate(segs):
+        _emit(progress, "registering", k / len(segs), f"view {fr.record.view_index}")
+        t0 = time.perf_counter()
+        reg = register_view(mesh, seg, intr, fr.record.angle, prior, opts.register, yaw=yaw)
+        t_reg += time.perf_counter() - t0
+        if prior.world_from_camera is None and reg.converged and yaw is None:
+            yaw = _found_yaw(prior, reg, seg, fr.record.angle)  # later views start from the found azimuth
+        if not reg.converged:
+            failures.append(f"ICP did not converge in view {fr.record.view_index} (fitness {reg.fitness:.2f} "
+                            f"< {opts.register.min_fitness}" if reg.fitness < opts.register.min_fitness else
+                            f"ICP did not converge in view {fr.record.view_index} (RMSE {reg.inlier_rmse * 1000:.1f} mm "
+                            f"> {opts.register.max_rmse * 1000:.1f} mm")
+            skipped[fr.record.view_index] = failures[-1] + ")"
+            continue
+        processed.append(ProcessedView(fr, seg, reg))
+    _emit(progress, "registering", 1.0, f"{len(processed)} views registered")
+    if failures:
+        fits = [v.registration.fitness for v in processed]
+        if len(failures) > len(segs) / 2:
+            raise ReconstructionError(
+                f"the mesh does not match the scanned object: ICP failed in {len(failures)} of {len(segs)} views "
+                f"({'; '.join(f + ')' for f in failures[:3])}{'; ...' if len(failures) > 3 else ''})")
+        if len(failures) > opts.max_failed_views:
+            raise ReconstructionError("; ".join(f + ")" for f in failures))
+        notes.append(f"dropped {len(failures)} views whose ICP failed (best fitness of the rest "
+                     f"{max(fits) if fits else 0:.2f})")
+    timings["segmenting"] = t_seg
+    timings["registering"] = t_reg
+
+    # -- coloring -----------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    _emit(progress, "coloring", 0.0, f"{len(processed)} views")
+    colored = _color(mesh, processed, intr, opts)
+    if colored.colored_fraction < opts.min_colored_fraction and spare and opts.extra_views > 0:
+        added = _extra_views(mesh, processed, spare, frames, intr, opts, prior, yaw, colored)
+        if added:
+            notes.append(f"coloured fraction {colored.colored_fraction:.2f} < {opts.min_colored_fraction}: added "
+                         f"views {', '.join(str(v.index) for v in added)}")
+            processed = sorted(processed + added, key=lambda v: v.frame.record.angle)
+            colored = _color(mesh, processed, intr, opts)
+    notes += colored.notes
+    timings["coloring"] = time.perf_counter() - t0
+    _emit(progress, "coloring", 1.0, f"{colored.colored_fraction:.0%} of vertices coloured ({colored.method})")
+
+    # -- labelling ----------------------------------------------------------------------------
+    t0 = time.perf_counter()
+    _emit(progress, "labelling", 0.0, "classifying vertices")
+    patches = segment_patches(mesh, colored.colors, colored.colored, opts.labels_file, opts.override_file,
+                              opts.patches)
+    notes += patches.notes
+    keyframe = patches.keyframe(mesh, opts.keyframe_time)
+    timings["labelling"] = time.perf_counter() - t0
+    timings["total"] = time.perf_counter() - t_all
+    _emit(progress, "done", 1.0, f"{len(patches.names)} patches: {', '.join(patches.names)}")
+    return ReconstructionResult(mesh=mesh, intrinsics=intr, views=processed, colored=colored, patches=patches,
+                                keyframe=keyframe, keyframe_name=keyframe_name, trial_id=trial_id,
+                                timings=timings, notes=notes, skipped=skipped)
+
+
+def _found_yaw(prior: RigPrior, reg: ViewRegistration, seg: SegmentedView, angle: float) -> float:
+    """The azimuth offset that makes the prior's initial rotation match a registered view."""
+    best, best_err = 0.0, np.inf
+    for y in np.linspace(0, 2 * np.pi, 360, endpoint=False):
+        R = prior.initial_rotation(angle, seg.table.normal, yaw=y)
+        err = np.linalg.norm(R - reg.camera_from_object[:3, :3])
+        if err < best_err:
+            best, best_err = float(y), err
+    return best
+
+
+def _color(mesh: ObjectMesh, views: list[ProcessedView], intr: Intrinsics, opts: ReconstructOptions) -> ColoredMesh:
+    return color_mesh(mesh, [v.frame.color for v in views], [v.frame.depth_m for v in views], intr,
+                      [v.registration.camera_from_object for v in views], opts.color)
+
+
+def _extra_views(mesh: ObjectMesh, processed: list[ProcessedView], spare: list[ScanViewRecord],
+                 frames: dict[int, ViewFrame], intr: Intrinsics, opts: ReconstructOptions, prior: RigPrior,
+                 yaw: float | None, colored: ColoredMesh) -> list[ProcessedView]:
+    """Spare views that see the most still-uncoloured vertices, while each adds >= 1 % of the mesh."""
+    covered = colored.colored.copy()
+    cands = []
+    for r in spare:
+        try:
+            seg, _ = process_view(mesh, frames[r.view_index], intr, opts, prior)
+            reg = register_view(mesh, seg, intr, r.angle, prior, opts.register, yaw=yaw)
+        except ReconstructionError:
+            continue
+        if reg.converged:
+            vis = vertex_visibility(mesh, frames[r.view_index].depth_m, intr, reg.camera_from_object, opts.color)[0]
+            cands.append((ProcessedView(frames[r.view_index], seg, reg), vis))
+    added = []
+    while cands and len(added) < opts.extra_views:
+        gains = [int((vis & ~covered).sum()) for _, vis in cands]
+        k = int(np.argmax(gains))
+        if gains[k] < 0.01 * len(covered):
+            break
+        view, vis = cands.pop(k)
+        covered |= vis
+        added.append(view)
+    return added
+
+
+# ---------------------------------------------------------------------------------------------
+# Output files
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class OutputPaths:
+    """The files write_outputs() wrote."""
+
+    colored_mesh: Path
+    keyframe: Path
+    keyframe_ply: Path
+    report: Path
+    quality: Path
+
+    def as_dict(self) -> dict[str, str]:
+        return {k: str(v) for k, v in self.__dict__.items()}
+
+
+def output_paths(out_dir: Path, stem: str) -> OutputPaths:
+    """Output names for a stem; the first of stem, stem_1, stem_2, ... with no file already there."""
+    for n in range(1000):
+        s = stem if n == 0 else f"{stem}_{n}"
+        p = OutputPaths(out_dir / f"{s}_colored.ply", out_dir / f"{s}_keyframe.npz", out_dir / f"{s}_keyframe.ply",
+                        out_dir / f"{s}_report.png", out_dir / f"{s}_quality.json")
+        if not any(x.exists() for x in p.__dict__.values()):
+            return p
+    raise ReconstructionError(f"{out_dir}: outputs {stem}_* exist up to {stem}_999; choose another folder")
+
+
+def _publish(tmp: Path, final: Path) -> None:
+    """Move a finished temp file to its name, refusing to replace an existing file."""
+    try:
+        os.link(tmp, final)  # atomic and fails if `final` exists: never overwrite
+    except FileExistsError:
+        raise ReconstructionError(f"{final} appeared while writing; it was left as it is") from None
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_outputs(result: ReconstructionResult, out_dir: str | os.PathLike, stem: str | None = None,
+                  report: bool = True) -> OutputPaths:
+    """Write coloured mesh PLY, keyframe (npz + ply), report PNG and quality JSON; never overwrite."""
+    out_dir = Path(out_dir)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ReconstructionError(f"cannot create output folder {out_dir}: {exc.strerror or exc}") from None
+    if not os.access(out_dir, os.W_OK):
+        raise ReconstructionError(f"output folder {out_dir} is not writable")
+    stem = stem or "_".join(x for x in (result.trial_id, result.keyframe_name) if x) or "reconstruction"
+    paths = output_paths(out_dir, stem)
+    tmp = {k: v.with_name(f".{v.stem}.tmp{os.getpid()}{v.suffix}") for k, v in paths.__dict__.items()}
+    written: list[Path] = []
+    try:
+        save_mesh(result.mesh, tmp["colored_mesh"], vertex_colors=result.colored.colors)
+        save_keyframe(result.keyframe, tmp["keyframe"], mesh=result.mesh)
+        save_keyframe(result.keyframe, tmp["keyframe_ply"], mesh=result.mesh)
+        quality = result.quality()
+        quality["files"] = paths.as_dict()
+        tmp["quality"].write_text(json.dumps(quality, indent=2))
+        if report:
+            from .report import draw_report
+            draw_report(result, tmp["report"])
+        for k, final in paths.__dict__.items():
+            if k == "report" and not report:
+                continue
+            _publish(tmp[k], final)
+            written.append(final)
+    finally:
+        for t in tmp.values():
+            t.unlink(missing_ok=True)
+    return paths

@@ -1,0 +1,228 @@
+"""Register each view's object points to the CAD mesh (paper IV.B, ICP step).
+
+Point-to-plane ICP (Open3D) of the segmented cloud (camera frame) onto points sampled on the mesh
+faces the view can see (object frame). The initial guess is the rig's prior: the object's placement
+rotation, the measured turntable angle about the table normal, and the camera's orientation to the
+table (corrected with the measured table normal); the translation matches the cloud centroid to the
+centroid of the visible mesh surface. ICP runs coarse to fine over shrinking correspondence
+distances. The result is the view's camera extrinsic, camera_from_object.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import open3d as o3d
+
+from ct_mesh.mesh import ObjectMesh
+from ct_mesh.render import PinholeCamera, raycast
+
+from .segment import Intrinsics, ReconstructionError, SegmentedView
+
+_reg = o3d.pipelines.registration
+
+
+def rot_z(angle: float) -> np.ndarray:
+    """Rotation about z by `angle` radians (counter-clockwise seen from +z)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def rotation_between(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Smallest rotation taking unit vector a onto unit vector b."""
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if np.linalg.norm(v) < 1e-12:
+        if c > 0:
+            return np.eye(3)
+        axis = np.cross(a, [1.0, 0, 0] if abs(a[0]) < 0.9 else [0, 1.0, 0])
+        axis /= np.linalg.norm(axis)
+        return 2 * np.outer(axis, axis) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx * (1.0 / (1.0 + c))
+
+
+def invert(T: np.ndarray) -> np.ndarray:
+    """Inverse of a rigid 4x4 transform."""
+    R, t = T[:3, :3], T[:3, 3]
+    out = np.eye(4)
+    out[:3, :3] = R.T
+    out[:3, 3] = -R.T @ t
+    return out
+
+
+def pose_error(T_est: np.ndarray, T_true: np.ndarray, points: np.ndarray | None = None) -> tuple[float, float]:
+    """(translation error metres, rotation error radians) between two camera_from_object poses.
+
+    With `points` (object frame), the translation error is the RMS displacement of those points,
+    which does not depend on where the object frame's origin is.
+    """
+    dR = T_est[:3, :3] @ T_true[:3, :3].T
+    ang = float(np.arccos(np.clip((np.trace(dR) - 1) / 2, -1.0, 1.0)))
+    if points is None:
+        return float(np.linalg.norm(T_est[:3, 3] - T_true[:3, 3])), ang
+    a = points @ T_est[:3, :3].T + T_est[:3, 3]
+    b = points @ T_true[:3, :3].T + T_true[:3, 3]
+    return float(np.sqrt(np.mean(np.sum((a - b) ** 2, axis=1)))), ang
+
+
+@dataclass
+class RigPrior:
+    """What the rig tells about a view before registration (world: turntable axis = z, table z=0)."""
+
+    placement_rotation: np.ndarray              # (3,3) turntable_from_object at angle 0
+    world_from_camera: np.ndarray | None = None  # (4,4) camera pose; None: azimuth searched
+    turntable_height: float | None = None       # disk top above the table, metres
+    angle_sign: float = 1.0                     # +1 if a positive angle turns the disk counter-clockwise about +z
+
+    def camera_from_world_rotation(self, table_normal: np.ndarray | None) -> np.ndarray:
+        """Camera orientation to the world, with its z axis tilted onto the measured table normal."""
+        if self.world_from_camera is None:
+            base = np.eye(3)
+            if table_normal is None:
+                return base
+            # any camera-from-world with world z = table normal; azimuth is searched by the caller
+            return rotation_between(np.array([0, 0, 1.0]), table_normal)
+        R_cw = self.world_from_camera[:3, :3].T
+        if table_normal is None:
+            return R_cw
+        return rotation_between(R_cw[:, 2], table_normal) @ R_cw
+
+    def initial_rotation(self, angle: float, table_normal: np.ndarray | None, yaw: float = 0.0) -> np.ndarray:
+        """camera_from_object rotation for a view at turntable `angle` radians (plus a yaw offset)."""
+        return (self.camera_from_world_rotation(table_normal) @ rot_z(yaw + self.angle_sign * angle)
+                @ self.placement_rotation)
+
+
+@dataclass
+class RegisterOptions:
+    """ICP parameters; distances in metres."""
+
+    distances: tuple[float, ...] = (0.012, 0.005, 0.0025)  # coarse to fine correspondence distances
+    iterations: int = 30                       # per stage
+    min_fitness: float = 0.5                   # below: did not converge (fraction of cloud points matched)
+    max_rmse: float = 0.004                    # above: did not converge
+    mesh_samples: int = 20000                  # points sampled on the visible faces
+    visibility_scale: float = 0.25             # resolution of the visibility raycast (fraction of the image)
+    yaw_candidates: int = 12                   # azimuth starts tried when the camera pose is not known
+    seed: int = 0
+
+
+@dataclass
+class ViewRegistration:
+    """One view's registration: the camera extrinsic camera_from_object and its quality."""
+
+    view_index: int
+    camera_from_object: np.ndarray   # (4,4)
+    fitness: float                   # fraction of object points with a mesh match at the finest distance
+    inlier_rmse: float               # metres
+    converged: bool
+    initial_camera_from_object: np.ndarray
+    visible_faces: int = 0
+    stages: list[tuple[float, float, float]] = field(default_factory=list)  # (distance, fitness, rmse)
+
+
+def _camera(intr: Intrinsics, object_from_camera: np.ndarray, scale: float) -> PinholeCamera:
+    w = max(8, int(round(intr.width * scale)))
+    h = max(8, int(round(intr.height * scale)))
+    sx, sy = w / intr.width, h / intr.height
+    return PinholeCamera(width=w, height=h, fx=intr.fx * sx, fy=intr.fy * sy,
+                         cx=(intr.cx + 0.5) * sx - 0.5, cy=(intr.cy + 0.5) * sy - 0.5,
+                         world_from_camera=object_from_camera)
+
+
+def visible_faces(mesh: ObjectMesh, intr: Intrinsics, camera_from_object: np.ndarray, scale: float) -> np.ndarray:
+    """Indices of faces seen by a camera at camera_from_object (raycast at `scale` resolution)."""
+    res = raycast(mesh, _camera(intr, invert(camera_from_object), scale))
+    return np.unique(np.asarray(res.triangle_ids)[np.asarray(res.hit)]).astype(np.int64)
+
+
+def sample_faces(mesh: ObjectMesh, faces: np.ndarray, count: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Area-weighted random points on the given faces and their face normals (object frame)."""
+    rng = np.random.default_rng(seed)
+    areas = mesh.face_areas[faces]
+    pick = faces[rng.choice(len(faces), size=count, p=areas / areas.sum())]
+    r1, r2 = rng.random(count), rng.random(count)
+    s = np.sqrt(r1)
+    w0, w1, w2 = 1 - s, s * (1 - r2), s * r2
+    tri = mesh.vertices[mesh.faces[pick]]
+    pts = tri[:, 0] * w0[:, None] + tri[:, 1] * w1[:, None] + tri[:, 2] * w2[:, None]
+    return pts, mesh.face_normals[pick]
+
+
+def _initial_pose(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, R: np.ndarray,
+                  opts: RegisterOptions) -> tuple[np.ndarray, np.ndarray]:
+    """Initial camera_from_object with rotation R: visible-surface centroid onto the cloud centroid."""
+    c = view.centroid
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = c - R @ mesh.vertices.mean(axis=0)
+    faces = np.arange(len(mesh.faces))
+    for _ in range(2):  # visibility depends on the translation: refine twice
+        faces = visible_faces(mesh, intr, T, opts.visibility_scale)
+        if len(faces) == 0:
+            break
+        fc = mesh.vertices[mesh.faces[faces]].mean(axis=1)
+        w = mesh.face_areas[faces]
+        T[:3, 3] = c - R @ (fc * w[:, None]).sum(axis=0) / w.sum()
+    return T, faces
+
+
+def _icp(mesh: ObjectMesh, view: SegmentedView, T0: np.ndarray, faces: np.ndarray,
+         opts: RegisterOptions) -> tuple[np.ndarray, list[tuple[float, float, float]]]:
+    pts, nrm = sample_faces(mesh, faces, opts.mesh_samples, opts.seed)
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    target.normals = o3d.utility.Vector3dVector(nrm)
+    source = o3d.geometry.PointCloud(view.object_cloud.points)
+    T = invert(T0)  # ICP moves the source (camera frame) onto the target (object frame)
+    stages = []
+    for dist in opts.distances:
+        est = _reg.TransformationEstimationPointToPlane(_reg.TukeyLoss(k=dist))
+        res = _reg.registration_icp(source, target, dist, T, est,
+                                    _reg.ICPConvergenceCriteria(max_iteration=opts.iterations))
+        T = np.asarray(res.transformation)
+        stages.append((dist, float(res.fitness), float(res.inlier_rmse)))
+    return invert(T), stages
+
+
+def register_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, angle: float, prior: RigPrior,
+                  opts: RegisterOptions | None = None, yaw: float | None = None) -> ViewRegistration:
+    """Point-to-plane ICP of one segmented view onto the mesh; `angle` is the turntable angle (radians)."""
+    opts = opts or RegisterOptions()
+    n = view.table.normal
+    yaws = [0.0] if yaw is not None or prior.world_from_camera is not None else \
+        list(np.arange(opts.yaw_candidates) * 2 * np.pi / opts.yaw_candidates)
+    best: ViewRegistration | None = None
+    for y in yaws:
+        R = prior.initial_rotation(angle, n, yaw=(yaw or 0.0) + y)
+        T0, faces = _initial_pose(mesh, view, intr, R, opts)
+        if len(faces) == 0:
+            continue
+        # visibility again from the refined pose would change little; the initial one is the paper's
+        T, stages = _icp(mesh, view, T0, faces, opts)
+        fit, rmse = stages[-1][1], stages[-1][2]
+        reg = ViewRegistration(view_index=view.view_index, camera_from_object=T, fitness=fit, inlier_rmse=rmse,
+                               converged=bool(fit >= opts.min_fitness and rmse <= opts.max_rmse),
+                               initial_camera_from_object=T0, visible_faces=len(faces), stages=stages)
+        if best is None or (reg.fitness, -reg.inlier_rmse) > (best.fitness, -best.inlier_rmse):
+            best = reg
+    if best is None:
+        raise ReconstructionError(f"view {view.view_index}: the mesh is not visible from the initial camera pose")
+    return best
+
+
+def check_mesh_size(mesh: ObjectMesh, views: list[SegmentedView], prior: RigPrior, tolerance: float = 0.25) -> None:
+    """Raise if the object's height above the disk differs from the mesh's standing height by > tolerance."""
+    up = (prior.placement_rotation @ mesh.vertices.T)[2]
+    mesh_h = float(up.max() - up.min())
+    seen = []
+    for v in views:
+        h = v.table.height(np.asarray(v.object_cloud.points))
+        seen.append(float(np.percentile(h, 99.5)) - (v.disk_height or 0.0))
+    obj_h = float(np.median(seen))
+    if mesh_h <= 0 or abs(obj_h - mesh_h) > tolerance * mesh_h:
+        raise ReconstructionError(
+            f"the mesh does not match the scanned object: the object stands {obj_h * 1000:.0f} mm tall "
+            f"on the turntable, the mesh {mesh_h * 1000:.0f} mm (placed as the rig says)")
