@@ -1,0 +1,393 @@
+"""`ct-bench-interpolate`: accuracy against known truth and speed of the interpolation, as tables.
+
+Accuracy: every synthetic scenario (ct_interpolate.synthetic) is interpolated from its keyframes by
+our method (edge-flip geodesic paths) and by the baselines, and every in-between frame is scored
+against the truth (ct_interpolate.metrics): area-weighted IoU and symmetric boundary error.
+Baselines: `nearest` (each frame is the temporally nearest keyframe), `euclidean` (straight
+boundary point paths snapped to the surface) and `dijkstra` (edge-graph shortest paths); the last
+two are the same algorithm with InterpolationOptions(path_method=...).
+
+Speed: the reference trial (5 pads, 64 boundary points each, 50 frames) on meshes of about 10k,
+40k and 160k vertices: precompute time by stage, per-frame reconstruction time of all patches,
+and peak memory (process RSS above the level before precompute, sampled with psutil, so native
+allocations in potpourri3d/scipy count too).
+
+Targets are printed next to the figures with MET / NOT MET. This is a benchmark, not a test.
+"""
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import math
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from ct_mesh.mesh import ObjectMesh
+
+from . import metrics, synthetic
+from .core import InterpolationOptions, interpolate
+
+#: Method name -> path_method of the core (None: the metrics-side nearest-keyframe baseline).
+METHODS: dict[str, str | None] = {
+    "ours": "flip",
+    "dijkstra": "dijkstra",
+    "euclidean": "euclidean",
+    "nearest": None,
+}
+BASELINES = [m for m in METHODS if m != "ours"]
+
+TARGET_PRECOMPUTE_S = 5.0
+TARGET_FRAME_S = 0.020
+TARGET_MEMORY_B = 1 << 30
+TARGET_SLIDING_IOU = 0.9
+REFERENCE_VERTICES = 40_000
+FULL_SIZES = (10_000, 40_000, 160_000)
+QUICK_SIZES = (10_000, 40_000)
+BOUNDARY_POINTS = 64
+SPEED_OBJECT = "box"
+
+
+# --------------------------------------------------------------------------------------------
+# Accuracy
+# --------------------------------------------------------------------------------------------
+@dataclass
+class AccuracyRow:
+    """One scenario: its size and every method's score (or the error the method raised)."""
+
+    scenario: str
+    vertices: int
+    frames: int
+    scores: dict[str, metrics.MethodScore] = field(default_factory=dict)
+    errors: dict[str, str] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)
+
+    def worse_than(self, method: str = "ours") -> list[str]:
+        """Baselines whose mean IoU beats `method`'s (a method that failed is worse than all)."""
+        mine = self.scores.get(method)
+        out = []
+        for b in BASELINES:
+            other = self.scores.get(b)
+            if other is None:
+                continue
+            if mine is None or mine.mean_iou < other.mean_iou:
+                out.append(b)
+        return out
+
+    def as_dict(self) -> dict:
+        """Plain-data form for JSON."""
+        return {
+            "scenario": self.scenario, "vertices": self.vertices, "frames": self.frames,
+            "scores": {k: v.as_dict() for k, v in self.scores.items()},
+            "errors": self.errors, "seconds": self.seconds, "ours_worse_than": self.worse_than(),
+        }
+
+
+def evaluate_scenario(
+    scenario: synthetic.Scenario,
+    methods: Sequence[str] = tuple(METHODS),
+    boundary_point_count: int | None = None,
+) -> AccuracyRow:
+    """Interpolate a scenario with each method and score every in-between frame against truth."""
+    keyframes = scenario.keyframes()
+    times = scenario.frame_times()
+    row = AccuracyRow(scenario.name, len(scenario.mesh.vertices), len(times))
+    for method in methods:
+        path_method = METHODS[method]
+        start = time.perf_counter()
+        try:
+            if path_method is None:
+                def predict(i: int, t: float) -> metrics.Membership:
+                    return metrics.nearest_keyframe_membership(keyframes, t)
+            else:
+                options = InterpolationOptions(
+                    frame_rate=scenario.frame_rate, path_method=path_method,
+                    boundary_point_count=boundary_point_count, events=scenario.patch_events())
+                result = interpolate(scenario.mesh, keyframes, options)
+                if len(result.times) != len(times) or not np.allclose(result.times, times, atol=1e-6):
+                    raise RuntimeError(
+                        f"interpolation frame times {np.round(result.times[:3], 3)}.. (N="
+                        f"{len(result.times)}) differ from the scenario's (N={len(times)})")
+
+                def predict(i: int, t: float, result=result) -> metrics.Membership:
+                    return result.membership(i)
+            row.scores[method] = metrics.evaluate(
+                scenario.mesh, scenario.name, method, times, predict,
+                scenario.truth_membership, scenario.keyframe_times)
+        except Exception as exc:  # a failing method is reported in the table, not fatal
+            row.errors[method] = f"{type(exc).__name__}: {exc}"
+        row.seconds[method] = time.perf_counter() - start
+    return row
+
+
+def accuracy_table(rows: Sequence[AccuracyRow], methods: Sequence[str]) -> str:
+    """Aligned plain-text accuracy table: mean IoU and boundary mm mean/p95 per method."""
+    header = ["scenario", "V", "frames"]
+    for m in methods:
+        header += [f"{m} IoU", f"{m} bnd mm"]
+    header.append("ours worse than")
+    body = []
+    for r in rows:
+        line = [r.scenario, str(r.vertices), str(r.frames)]
+        for m in methods:
+            s = r.scores.get(m)
+            if s is None:
+                line += ["ERROR", "-"]
+            else:
+                line += [f"{s.mean_iou:.3f}", f"{_f(s.boundary_mean_mm)}/{_f(s.boundary_p95_mm)}"]
+        worse = r.worse_than() if "ours" in methods else []
+        line.append(", ".join(worse) if worse else "-")
+        body.append(line)
+    notes = [f"  {r.scenario} {m}: {e}" for r in rows for m, e in r.errors.items()]
+    text = _table(header, body)
+    if notes:
+        text += "\nerrors:\n" + "\n".join(notes)
+    return text
+
+
+def accuracy_targets(rows: Sequence[AccuracyRow]) -> list[tuple[str, str, str, bool]]:
+    """(target, measured, requirement, met) lines for the accuracy targets."""
+    out = []
+    if any("ours" in r.scores or "ours" in r.errors for r in rows):
+        worse = [f"{r.scenario}<{','.join(r.worse_than())}" for r in rows if r.worse_than()]
+        out.append(("ours >= every baseline (mean IoU), every scenario",
+                    "all scenarios" if not worse else "; ".join(worse), "no exceptions", not worse))
+        sliding = [r for r in rows if r.scenario.startswith("sliding_disks")]
+        if sliding:
+            ious = [r.scores["ours"].mean_iou if "ours" in r.scores else float("nan") for r in sliding]
+            worst = min(ious) if not any(math.isnan(x) for x in ious) else float("nan")
+            out.append(("mean IoU on sliding disks (worst scenario)", f"{worst:.3f}",
+                        f">= {TARGET_SLIDING_IOU}", bool(worst >= TARGET_SLIDING_IOU)))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Speed
+# --------------------------------------------------------------------------------------------
+class PeakRSS:
+    """Samples this process's resident set size in a thread; `peak_delta` is bytes above start."""
+
+    def __init__(self, interval_s: float = 0.002) -> None:
+        import psutil
+
+        self._proc = psutil.Process()
+        self._interval = interval_s
+        self._stop = threading.Event()
+        self.start_rss = 0
+        self.peak_rss = 0
+
+    def __enter__(self) -> "PeakRSS":
+        gc.collect()
+        self.start_rss = self.peak_rss = self._proc.memory_info().rss
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            self.peak_rss = max(self.peak_rss, self._proc.memory_info().rss)
+            self._stop.wait(self._interval)
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.peak_rss = max(self.peak_rss, self._proc.memory_info().rss)
+
+    @property
+    def peak_delta(self) -> int:
+        """Peak RSS minus RSS at entry, bytes."""
+        return self.peak_rss - self.start_rss
+
+
+def mesh_with_vertices(name: str, target: int) -> ObjectMesh:
+    """make_object(name) with the edge length chosen so that V is close to `target`."""
+    probe = synthetic.scenario_mesh(name, 0.004)
+    edge = 0.004 * math.sqrt(len(probe.vertices) / target)
+    mesh = synthetic.scenario_mesh(name, edge)
+    # One correction step: vertex count scales with 1 / edge^2 closely enough after that.
+    if abs(len(mesh.vertices) - target) > 0.1 * target:
+        mesh = synthetic.scenario_mesh(name, edge * math.sqrt(len(mesh.vertices) / target))
+    return mesh
+
+
+def measure_speed(target_vertices: int, boundary_points: int = BOUNDARY_POINTS) -> dict:
+    """Precompute stages, per-frame times and peak RSS of the reference trial at one mesh size."""
+    base = mesh_with_vertices(SPEED_OBJECT, target_vertices)
+    scenario = synthetic.reference_trial(base)
+    keyframes = scenario.keyframes()
+    # A fresh mesh object with the same content: no solver or KD-tree cached by keyframe making,
+    # so the precompute pays for everything it needs, as after loading a mesh file.
+    mesh = ObjectMesh(base.vertices.copy(), base.faces.copy(), uri=base.uri)
+    options = InterpolationOptions(frame_rate=scenario.frame_rate, boundary_point_count=boundary_points,
+                                   path_method="flip")
+    with PeakRSS() as memory:
+        start = time.perf_counter()
+        result = interpolate(mesh, keyframes, options)
+        precompute = time.perf_counter() - start
+        frame_times = []
+        patches = 0
+        for i in range(result.frame_count):
+            t0 = time.perf_counter()
+            frame = result.frame(i)
+            frame_times.append(time.perf_counter() - t0)
+            patches = max(patches, len(frame.patches))
+    ft = np.array(frame_times)
+    return {
+        "vertices": len(mesh.vertices),
+        "patches": patches,
+        "boundary_points": boundary_points,
+        "frames": result.frame_count,
+        "precompute_s": precompute,
+        "stages_s": {k: float(v) for k, v in result.stage_timings.items()},
+        "frame_mean_s": float(ft.mean()),
+        "frame_p95_s": float(np.percentile(ft, 95)),
+        "frame_max_s": float(ft.max()),
+        "peak_rss_delta_bytes": int(memory.peak_delta),
+        "rss_bytes": int(memory.peak_rss),
+    }
+
+
+def speed_tables(rows: Sequence[dict]) -> str:
+    """The reference-trial stage breakdown and the growth table, aligned plain text."""
+    ref = min(rows, key=lambda r: abs(r["vertices"] - REFERENCE_VERTICES))
+    stages = list(dict.fromkeys(k for r in rows for k in r["stages_s"]))
+    lines = [f"Reference trial: V={ref['vertices']}, {ref['patches']} patches, "
+             f"{ref['boundary_points']} boundary points each, {ref['frames']} frames"]
+    body = [[s, f"{ref['stages_s'][s]:.3f}"] for s in stages if s in ref["stages_s"]]
+    body.append(["total (wall clock of interpolate())", f"{ref['precompute_s']:.3f}"])
+    lines.append(_table(["precompute stage", "seconds"], body))
+    lines.append("")
+    header = ["V", "precompute s", "frame mean ms", "frame p95 ms", "frame max ms", "peak RSS delta MB"]
+    body = [[str(r["vertices"]), f"{r['precompute_s']:.2f}", f"{r['frame_mean_s'] * 1e3:.1f}",
+             f"{r['frame_p95_s'] * 1e3:.1f}", f"{r['frame_max_s'] * 1e3:.1f}",
+             f"{r['peak_rss_delta_bytes'] / 2**20:.0f}"] for r in rows]
+    lines.append("Growth with mesh size (same trial; frame = all patches of one frame, on demand;")
+    lines.append("memory = process RSS above its level before precompute, sampled every 2 ms with psutil)")
+    lines.append(_table(header, body))
+    return "\n".join(lines)
+
+
+def speed_targets(rows: Sequence[dict]) -> list[tuple[str, str, str, bool]]:
+    """(target, measured, requirement, met) lines for the reference trial's speed targets."""
+    ref = min(rows, key=lambda r: abs(r["vertices"] - REFERENCE_VERTICES))
+    v = ref["vertices"]
+    return [
+        (f"precompute, reference trial (V={v})", f"{ref['precompute_s']:.2f} s",
+         f"<= {TARGET_PRECOMPUTE_S:.0f} s", ref["precompute_s"] <= TARGET_PRECOMPUTE_S),
+        (f"one frame, all patches, worst frame (V={v})", f"{ref['frame_max_s'] * 1e3:.1f} ms",
+         f"<= {TARGET_FRAME_S * 1e3:.0f} ms", ref["frame_max_s"] <= TARGET_FRAME_S),
+        (f"peak memory, RSS delta (V={v})", f"{ref['peak_rss_delta_bytes'] / 2**20:.0f} MB",
+         "<= 1024 MB", ref["peak_rss_delta_bytes"] <= TARGET_MEMORY_B),
+    ]
+
+
+def targets_table(targets: Sequence[tuple[str, str, str, bool]]) -> str:
+    """Aligned target table with MET / NOT MET."""
+    return _table(["target", "measured", "required", "status"],
+                  [[a, b, c, "MET" if ok else "NOT MET"] for a, b, c, ok in targets])
+
+
+# --------------------------------------------------------------------------------------------
+# Command
+# --------------------------------------------------------------------------------------------
+def _f(x: float) -> str:
+    return "nan" if x is None or math.isnan(x) else f"{x:.2f}"
+
+
+def _table(header: Sequence[str], rows: Sequence[Sequence[str]]) -> str:
+    """Left-aligned first column, right-aligned others, two spaces between columns."""
+    widths = [max(len(str(c)) for c in col) for col in zip(header, *rows)]
+
+    def fmt(cells: Sequence[str]) -> str:
+        return "  ".join(str(c).ljust(w) if i == 0 else str(c).rjust(w)
+                         for i, (c, w) in enumerate(zip(cells, widths)))
+
+    return "\n".join([fmt(header), "  ".join("-" * w for w in widths)] + [fmt(r) for r in rows])
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the accuracy and speed benchmarks and print their tables."""
+    parser = argparse.ArgumentParser(prog="ct-bench-interpolate", description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true",
+                        help=f"coarse scenario meshes ({synthetic.QUICK_EDGE_LENGTH * 1e3:.0f} mm edges) "
+                             f"and no 160k-vertex speed row")
+    parser.add_argument("--json", type=Path, help="also write every figure to this JSON file")
+    parser.add_argument("--scenarios", help="comma-separated scenario names (default: all): "
+                                            + ", ".join(synthetic.scenario_names()))
+    parser.add_argument("--methods", default=",".join(METHODS),
+                        help="comma-separated methods (default: %(default)s)")
+    parser.add_argument("--sizes", help="comma-separated speed-trial vertex counts "
+                                        "(default 10000,40000,160000; --quick: 10000,40000; 0: none)")
+    parser.add_argument("--no-accuracy", action="store_true", help="skip the accuracy benchmark")
+    args = parser.parse_args(argv)
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        parser.error(f"unknown method(s) {unknown}; known: {', '.join(METHODS)}")
+    names = synthetic.scenario_names()
+    if args.scenarios:
+        chosen = [s.strip() for s in args.scenarios.split(",") if s.strip()]
+        bad = [s for s in chosen if s not in names]
+        if bad:
+            parser.error(f"unknown scenario(s) {bad}; known: {', '.join(names)}")
+        names = chosen
+    if args.sizes is not None:
+        try:
+            sizes = [int(s) for s in args.sizes.split(",") if s.strip() and int(s) > 0]
+        except ValueError:
+            parser.error(f"--sizes must be comma-separated integers, got {args.sizes!r}")
+    else:
+        sizes = list(QUICK_SIZES if args.quick else FULL_SIZES)
+    edge = synthetic.QUICK_EDGE_LENGTH if args.quick else synthetic.FULL_EDGE_LENGTH
+
+    report: dict = {"quick": args.quick, "edge_length_m": edge, "methods": methods}
+    targets: list[tuple[str, str, str, bool]] = []
+    if not args.no_accuracy and names:
+        rows = []
+        for name in names:
+            print(f"[accuracy] {name} ...", file=sys.stderr, flush=True)
+            rows.append(evaluate_scenario(synthetic.make_scenario(name, edge), methods))
+        print("\nACCURACY (in-between frames vs. known truth; IoU area-weighted, mean over frames and"
+              " patches;\n          bnd mm = symmetric boundary distance mean/p95, millimetres)")
+        print(accuracy_table(rows, methods))
+        report["accuracy"] = [r.as_dict() for r in rows]
+        targets += accuracy_targets(rows)
+    if sizes:
+        speed = []
+        for n in sizes:
+            print(f"[speed] reference trial at ~{n} vertices ...", file=sys.stderr, flush=True)
+            speed.append(measure_speed(n))
+            gc.collect()
+        print("\nSPEED")
+        print(speed_tables(speed))
+        report["speed"] = speed
+        targets += speed_targets(speed)
+    if targets:
+        print("\nTARGETS")
+        print(targets_table(targets))
+        report["targets"] = [{"target": a, "measured": b, "required": c, "met": ok}
+                             for a, b, c, ok in targets]
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+        print(f"\nfigures written to {args.json}")
+    return 0
+
+
+def _json_default(obj):
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
