@@ -1,0 +1,293 @@
+"""GL-free rendering: pinhole cameras, Open3D RaycastingScene ray casting, Lambert shading, contact sheets."""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .mesh import ObjectMesh
+
+
+@dataclass
+class PinholeCamera:
+    """Pinhole camera; OpenCV convention (x right, y down, z forward, pixel centres at integers)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    world_from_camera: np.ndarray = field(default_factory=lambda: np.eye(4))  # 4x4, metres
+
+    def __post_init__(self) -> None:
+        self.width, self.height = int(self.width), int(self.height)
+        self.world_from_camera = np.asarray(self.world_from_camera, dtype=np.float64).reshape(4, 4)
+
+    @property
+    def K(self) -> np.ndarray:
+        """3x3 intrinsic matrix."""
+        return np.array([[self.fx, 0, self.cx], [0, self.fy, self.cy], [0, 0, 1.0]])
+
+    @property
+    def camera_from_world(self) -> np.ndarray:
+        """4x4 inverse of world_from_camera."""
+        r, t = self.world_from_camera[:3, :3], self.world_from_camera[:3, 3]
+        out = np.eye(4)
+        out[:3, :3] = r.T
+        out[:3, 3] = -r.T @ t
+        return out
+
+    def project(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points (N,3) -> pixel coordinates (N,2) and depth along the camera z axis (N,)."""
+        p = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        c = p @ self.camera_from_world[:3, :3].T + self.camera_from_world[:3, 3]
+        z = c[:, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            uv = np.stack([self.fx * c[:, 0] / z + self.cx, self.fy * c[:, 1] / z + self.cy], axis=1)
+        return uv, z
+
+    def scaled(self, factor: float) -> "PinholeCamera":
+        """The same camera at `factor` times the resolution (pixel-centre convention kept)."""
+        w, h = max(1, int(round(self.width * factor))), max(1, int(round(self.height * factor)))
+        sx, sy = w / self.width, h / self.height
+        return PinholeCamera(w, h, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
+                             (self.cy + 0.5) * sy - 0.5, self.world_from_camera.copy())
+
+
+def look_at(eye: Sequence[float], target: Sequence[float], up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """4x4 world_from_camera for a camera at `eye` looking at `target`, image 'up' towards `up`."""
+    eye, target, up = (np.asarray(x, dtype=np.float64) for x in (eye, target, up))
+    z = target - eye
+    if np.linalg.norm(z) == 0:
+        raise ValueError("look_at: eye and target coincide")
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look_at: viewing direction is parallel to `up`")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)  # image y points down
+    m = np.eye(4)
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, eye
+    return m
+
+
+@dataclass
+class RaycastResult:
+    """Per-pixel ray cast results (H,W); pixels without a hit have depth 0, ids -1, zeros elsewhere.
+
+    barycentrics are Open3D's (u, v): the hit point is (1-u-v)*v0 + u*v1 + v*v2 of the triangle.
+    normals are outward unit face normals and points are hit points, both in the world frame.
+    """
+
+    depth: np.ndarray  # (H,W) float32 metres along the camera z axis
+    hit: np.ndarray  # (H,W) bool
+    mesh_ids: np.ndarray  # (H,W) int32 index into `meshes`
+    triangle_ids: np.ndarray  # (H,W) int64
+    barycentrics: np.ndarray  # (H,W,2) float32
+    normals: np.ndarray  # (H,W,3) float32
+    points: np.ndarray  # (H,W,3) float32
+    meshes: tuple = ()  # the ObjectMeshes cast against (for colour lookup)
+    poses: tuple = ()  # 4x4 world_from_mesh per mesh
+    camera: PinholeCamera | None = None
+
+
+_SCENES: "OrderedDict[tuple, tuple]" = OrderedDict()
+_SCENE_CACHE_SIZE = 6
+_DIRS: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
+
+
+def _scene_for(meshes: tuple, poses: tuple):
+    import open3d as o3d
+
+    # Meshes are immutable, so (identity, pose) keys are safe; the cache holds the meshes alive.
+    key = tuple((id(m), p.tobytes()) for m, p in zip(meshes, poses))
+    hit = _SCENES.get(key)
+    if hit is not None:
+        _SCENES.move_to_end(key)
+        return hit[0], hit[1]
+    scene = o3d.t.geometry.RaycastingScene()
+    gids = []
+    for m, p in zip(meshes, poses):
+        v = m.vertices @ p[:3, :3].T + p[:3, 3]
+        gids.append(scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)),
+                                        o3d.core.Tensor(m.faces.astype(np.uint32))))
+    lut = np.full(max(gids) + 1, -1, dtype=np.int32)
+    lut[np.asarray(gids)] = np.arange(len(gids), dtype=np.int32)
+    _SCENES[key] = (scene, lut, meshes)
+    while len(_SCENES) > _SCENE_CACHE_SIZE:
+        _SCENES.popitem(last=False)
+    return scene, lut
+
+
+def _camera_dirs(cam: PinholeCamera) -> np.ndarray:
+    key = (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
+    d = _DIRS.get(key)
+    if d is None:
+        u = (np.arange(cam.width, dtype=np.float64) - cam.cx) / cam.fx
+        v = (np.arange(cam.height, dtype=np.float64) - cam.cy) / cam.fy
+        d = np.empty((cam.height, cam.width, 3), dtype=np.float64)
+        d[..., 0] = u[None, :]
+        d[..., 1] = v[:, None]
+        d[..., 2] = 1.0  # unnormalised: Open3D's t_hit is then exactly depth along z
+        _DIRS[key] = d
+        while len(_DIRS) > 4:
+            _DIRS.popitem(last=False)
+    return d
+
+
+def raycast(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCamera,
+            poses: Sequence[np.ndarray | None] | None = None, nthreads: int = 0) -> RaycastResult:
+    """Cast one ray per pixel against one or several meshes (each optionally placed by a 4x4 pose)."""
+    import open3d as o3d
+
+    meshes = (mesh_or_meshes,) if isinstance(mesh_or_meshes, ObjectMesh) else tuple(mesh_or_meshes)
+    if not meshes:
+        raise ValueError("raycast: no meshes given")
+    if poses is None:
+        poses = [None] * len(meshes)
+    if len(poses) != len(meshes):
+        raise ValueError(f"raycast: {len(poses)} poses for {len(meshes)} meshes")
+    poses = tuple(np.eye(4) if p is None else np.asarray(p, dtype=np.float64).reshape(4, 4) for p in poses)
+    scene, lut = _scene_for(meshes, poses)
+    h, w = camera.height, camera.width
+    r, t = camera.world_from_camera[:3, :3], camera.world_from_camera[:3, 3]
+    rays = np.empty((h, w, 6), dtype=np.float32)
+    rays[..., :3] = t
+    rays[..., 3:] = _camera_dirs(camera) @ r.T
+    ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=nthreads)
+    t_hit = ans["t_hit"].numpy()
+    hit = np.isfinite(t_hit)
+    gid = ans["geometry_ids"].numpy().astype(np.int64)
+    mesh_ids = np.full((h, w), -1, dtype=np.int32)
+    mesh_ids[hit] = lut[gid[hit]]
+    tri = ans["primitive_ids"].numpy().astype(np.int64)
+    tri[~hit] = -1
+    bary = ans["primitive_uvs"].numpy()
+    bary[~hit] = 0
+    depth = np.where(hit, t_hit, 0).astype(np.float32)
+    points = np.zeros((h, w, 3), dtype=np.float32)
+    points[hit] = rays[hit][:, :3] + rays[hit][:, 3:] * t_hit[hit][:, None]
+    normals = np.zeros((h, w, 3), dtype=np.float32)
+    for k, (m, p) in enumerate(zip(meshes, poses)):
+        sel = mesh_ids == k
+        if sel.any():
+            normals[sel] = m.face_normals[tri[sel]] @ p[:3, :3].T
+    return RaycastResult(depth, hit, mesh_ids, tri, bary, normals, points, meshes, poses, camera)
+
+
+def _as_colors(c, n: int) -> np.ndarray:
+    """(n,3) float colours in 0..1 from None (grey), one colour, or per-vertex uint8/float colours."""
+    if c is None:
+        return np.full((n, 3), 0.7)
+    a = np.asarray(c)
+    f = a.astype(np.float64) / 255.0 if (a.dtype == np.uint8 or a.max(initial=0) > 1.0) else a.astype(np.float64)
+    if f.shape == (3,):
+        return np.broadcast_to(f, (n, 3))
+    if f.shape != (n, 3):
+        raise ValueError(f"vertex colours must be (3,) or ({n}, 3), got {a.shape}")
+    return f
+
+
+def shade(result: RaycastResult, vertex_colors_per_mesh: Sequence | None = None,
+          light_dir: Sequence[float] | None = None, ambient: float = 0.3,
+          background: Sequence[int] = (255, 255, 255), smooth: bool = False) -> np.ndarray:
+    """(H,W,3) uint8 Lambert + ambient image; colours interpolated from vertices by barycentrics.
+
+    `vertex_colors_per_mesh`: one entry per mesh: (V,3) uint8/0..1 colours, one (3,) colour, or None.
+    `light_dir`: world-frame direction towards the light; None is a headlight at the camera.
+    `smooth`: interpolate vertex normals instead of flat face normals.
+    """
+    h, w = result.hit.shape
+    img = np.empty((h, w, 3), dtype=np.float64)
+    img[:] = np.asarray(background, dtype=np.float64) / 255.0
+    if vertex_colors_per_mesh is None:
+        vertex_colors_per_mesh = [None] * len(result.meshes)
+    if len(vertex_colors_per_mesh) != len(result.meshes):
+        raise ValueError(f"shade: {len(vertex_colors_per_mesh)} colour sets for {len(result.meshes)} meshes")
+    cam_dirs = None
+    if light_dir is None and result.camera is not None:
+        cam_dirs = result.points - result.camera.world_from_camera[:3, 3]
+    for k, (m, p) in enumerate(zip(result.meshes, result.poses)):
+        sel = result.mesh_ids == k
+        if not sel.any():
+            continue
+        cols = _as_colors(vertex_colors_per_mesh[k], m.vertex_count)
+        tri = m.faces[result.triangle_ids[sel]]
+        uv = result.barycentrics[sel].astype(np.float64)
+        wts = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
+        base = np.einsum("nk,nkc->nc", wts, cols[tri])
+        if smooth:
+            n = np.einsum("nk,nkc->nc", wts, m.vertex_normals[tri]) @ p[:3, :3].T
+            n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        else:
+            n = result.normals[sel].astype(np.float64)
+        if light_dir is None:
+            if cam_dirs is None:
+                ldir = np.array([[0.0, 0.0, 1.0]])
+            else:
+                d = cam_dirs[sel].astype(np.float64)
+                ldir = -d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+        else:
+            ldir = np.asarray(light_dir, dtype=np.float64)[None, :]
+            ldir = ldir / np.linalg.norm(ldir)
+        lam = np.clip(np.sum(n * ldir, axis=1), 0.0, 1.0)
+        img[sel] = base * (ambient + (1.0 - ambient) * lam)[:, None]
+    return np.clip(np.round(img * 255.0), 0, 255).astype(np.uint8)
+
+
+def render(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCamera,
+           vertex_colors_per_mesh: Sequence | None = None, poses=None, **shade_kw) -> np.ndarray:
+    """raycast + shade in one call: an (H,W,3) uint8 image."""
+    return shade(raycast(mesh_or_meshes, camera, poses), vertex_colors_per_mesh, **shade_kw)
+
+
+def orbit_camera(mesh: ObjectMesh, azimuth: float = 0.6, elevation: float = 0.45, size: int = 320,
+                 fov: float = 0.7, up: Sequence[float] = (0.0, 0.0, 1.0)) -> PinholeCamera:
+    """Square camera framing the whole mesh from azimuth/elevation (radians) about its bbox centre."""
+    centre = mesh.bounds.mean(axis=0)
+    radius = 0.5 * mesh.bbox_diagonal
+    dist = radius / np.sin(fov / 2) * 1.05
+    d = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    f = 0.5 * size / np.tan(fov / 2)
+    c = (size - 1) / 2
+    return PinholeCamera(size, size, f, f, c, c, look_at(centre + dist * d, centre, up))
+
+
+def contact_sheet(images: Sequence[np.ndarray], cols: int = 4, labels: Sequence[str] | None = None,
+                  pad: int = 4, background: Sequence[int] = (255, 255, 255)) -> np.ndarray:
+    """Tile (H,W,3) uint8 images into a grid (row-major), each optionally captioned; returns uint8."""
+    from PIL import Image, ImageDraw
+
+    if not len(images):
+        raise ValueError("contact_sheet: no images")
+    if labels is not None and len(labels) != len(images):
+        raise ValueError(f"contact_sheet: {len(labels)} labels for {len(images)} images")
+    cols = max(1, min(int(cols), len(images)))
+    rows = -(-len(images) // cols)
+    th = max(im.shape[0] for im in images)
+    tw = max(im.shape[1] for im in images)
+    cap = 14 if labels is not None else 0
+    sheet = Image.new("RGB", (cols * (tw + pad) + pad, rows * (th + cap + pad) + pad), tuple(background))
+    draw = ImageDraw.Draw(sheet)
+    for i, im in enumerate(images):
+        r, c = divmod(i, cols)
+        x, y = pad + c * (tw + pad), pad + r * (th + cap + pad)
+        arr = np.asarray(im)
+        if arr.ndim == 2:
+            arr = np.repeat(arr[..., None], 3, axis=2)
+        sheet.paste(Image.fromarray(arr[..., :3].astype(np.uint8)), (x, y + cap))
+        if labels is not None:
+            draw.text((x + 2, y), str(labels[i]), fill=(0, 0, 0))
+    return np.asarray(sheet)
+
+
+def save_png(image: np.ndarray, path: str | Path) -> None:
+    """Write an (H,W,3) or (H,W) uint8 array as PNG."""
+    from PIL import Image
+
+    Image.fromarray(np.asarray(image, dtype=np.uint8)).save(Path(path))
