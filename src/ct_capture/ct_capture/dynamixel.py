@@ -209,11 +209,12 @@ class ServoBus(Protocol):
 class DynamixelBus:
     """`ServoBus` over dynamixel-sdk 4.1 (PortHandler + Protocol 2.0 PacketHandler), thread-safe.
 
-    Communication failures (no or corrupt status packet) are retried `retries` times, then raise
-    `DynamixelError`. A servo that answers with an error byte (range, access, ...) is not retried.
+    Communication failures (no or corrupt status packet) are retried `retries` times, `retry_delay`
+    seconds apart (a late answer then lands before the SDK flushes the input at the next send), then
+    raise `DynamixelError`. A servo that answers with an error byte (range, access, ...) is not retried.
     """
 
-    def __init__(self, port: str, baud_rate: int = 57600, retries: int = 3, retry_delay: float = 0.005) -> None:
+    def __init__(self, port: str, baud_rate: int = 57600, retries: int = 3, retry_delay: float = 0.02) -> None:
         if baud_rate not in BAUD_RATES:
             raise ValueError(f"baud_rate {baud_rate} is not one the XM430 supports: {sorted(BAUD_RATES)}")
         if retries < 0:
