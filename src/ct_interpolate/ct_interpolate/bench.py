@@ -80,12 +80,22 @@ class AccuracyRow:
                 out.append(b)
         return out
 
+    def margin(self, method: str = "ours") -> tuple[float, str]:
+        """(method's mean IoU minus the best baseline's, that baseline); NaN if either is missing."""
+        others = [(self.scores[b].mean_iou, b) for b in BASELINES if b in self.scores and b != method]
+        if method not in self.scores or not others:
+            return float("nan"), ""
+        best, name = max(others)
+        return self.scores[method].mean_iou - best, name
+
     def as_dict(self) -> dict:
         """Plain-data form for JSON."""
+        margin, best = self.margin()
         return {
             "scenario": self.scenario, "vertices": self.vertices, "frames": self.frames,
             "scores": {k: v.as_dict() for k, v in self.scores.items()},
             "errors": self.errors, "seconds": self.seconds, "ours_worse_than": self.worse_than(),
+            "ours_minus_best_baseline_iou": margin, "best_baseline": best,
         }
 
 
@@ -131,7 +141,7 @@ def accuracy_table(rows: Sequence[AccuracyRow], methods: Sequence[str]) -> str:
     header = ["scenario", "V", "frames"]
     for m in methods:
         header += [f"{m} IoU", f"{m} bnd mm"]
-    header.append("ours worse than")
+    header += ["ours - best baseline", "ours worse than"]
     body = []
     for r in rows:
         line = [r.scenario, str(r.vertices), str(r.frames)]
@@ -141,6 +151,8 @@ def accuracy_table(rows: Sequence[AccuracyRow], methods: Sequence[str]) -> str:
                 line += ["ERROR", "-"]
             else:
                 line += [f"{s.mean_iou:.3f}", f"{_f(s.boundary_mean_mm)}/{_f(s.boundary_p95_mm)}"]
+        margin, best = r.margin()
+        line.append("-" if math.isnan(margin) else f"{margin:+.3f} ({best})")
         worse = r.worse_than() if "ours" in methods else []
         line.append(", ".join(worse) if worse else "-")
         body.append(line)
@@ -155,9 +167,12 @@ def accuracy_targets(rows: Sequence[AccuracyRow]) -> list[tuple[str, str, str, b
     """(target, measured, requirement, met) lines for the accuracy targets."""
     out = []
     if any("ours" in r.scores or "ours" in r.errors for r in rows):
-        worse = [f"{r.scenario}<{','.join(r.worse_than())}" for r in rows if r.worse_than()]
+        worse = [r for r in rows if r.worse_than()]
+        margins = [r.margin()[0] for r in rows if not math.isnan(r.margin()[0])]
+        low = min(margins) if margins else float("nan")
         out.append(("ours >= every baseline (mean IoU), every scenario",
-                    "all scenarios" if not worse else "; ".join(worse), "no exceptions", not worse))
+                    f"{len(rows) - len(worse)} of {len(rows)} (worst margin {low:+.3f})",
+                    "all", not worse))
         sliding = [r for r in rows if r.scenario.startswith("sliding_disks")]
         if sliding:
             ious = [r.scores["ours"].mean_iou if "ours" in r.scores else float("nan") for r in sliding]

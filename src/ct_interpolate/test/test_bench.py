@@ -1,0 +1,79 @@
+"""`ct-bench-interpolate` runs as a command and prints its tables (figures are not asserted)."""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ct_interpolate import bench, metrics
+
+
+def bench_command() -> list[str]:
+    """The installed console script if present, else the module (same main())."""
+    script = Path(sys.executable).parent / "ct-bench-interpolate"
+    return [str(script)] if script.exists() else [sys.executable, "-m", "ct_interpolate.bench"]
+
+
+def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
+    out = tmp_path / "figures.json"
+    # A subset of the quick run keeps the test in seconds; the full --quick run is the same code.
+    proc = subprocess.run(
+        bench_command() + ["--quick", "--scenarios", "sliding_disks/sphere,created_patch/cylinder",
+                           "--sizes", "3000", "--json", str(out)],
+        capture_output=True, text=True, timeout=240)
+    assert proc.returncode == 0, proc.stderr
+    text = proc.stdout
+    for heading in ("ACCURACY", "SPEED", "TARGETS", "precompute stage", "frame mean ms",
+                    "sliding_disks/sphere", "created_patch/cylinder", "ours IoU", "nearest IoU",
+                    "euclidean IoU", "dijkstra IoU"):
+        assert heading in text, heading
+    assert "MET" in text
+    figures = json.loads(out.read_text())
+    rows = {r["scenario"]: r for r in figures["accuracy"]}
+    assert set(rows["sliding_disks/sphere"]["scores"]) == {"ours", "dijkstra", "euclidean", "nearest"}
+    assert not rows["sliding_disks/sphere"]["errors"]
+    # An accuracy property, not a timing: ours follows a sliding disk closely even on a coarse mesh.
+    assert rows["sliding_disks/sphere"]["scores"]["ours"]["mean_iou"] >= 0.8
+    # Nearest-keyframe jumps half-way, so it must be clearly worse on a 25 mm slide.
+    assert rows["sliding_disks/sphere"]["scores"]["nearest"]["mean_iou"] < 0.7
+    speed = figures["speed"][0]
+    assert speed["patches"] == 5 and speed["frames"] == 50 and speed["boundary_points"] == 64
+    assert speed["precompute_s"] > 0 and set(speed["stages_s"]) >= {"paths", "patches"}
+    assert len(figures["targets"]) == 5
+
+
+def test_unknown_scenario_is_a_clear_usage_error():
+    proc = subprocess.run(bench_command() + ["--scenarios", "nope/box"], capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 2
+    assert "unknown scenario" in proc.stderr and "nope/box" in proc.stderr
+
+
+def _score(iou: float, method: str) -> metrics.MethodScore:
+    return metrics.MethodScore("s", method, 1, 1, iou, iou, 0.1, 0.2, 0, {}, [iou])
+
+
+def test_worse_than_and_margin_flag_baselines_that_beat_ours():
+    row = bench.AccuracyRow("s", 10, 3)
+    row.scores = {"ours": _score(0.90, "ours"), "dijkstra": _score(0.92, "dijkstra"),
+                  "euclidean": _score(0.80, "euclidean"), "nearest": _score(0.5, "nearest")}
+    assert row.worse_than() == ["dijkstra"]
+    margin, best = row.margin()
+    assert best == "dijkstra" and np.isclose(margin, -0.02)
+    targets = bench.accuracy_targets([row])
+    assert targets[0][3] is False  # ours >= every baseline: NOT MET
+    # A method that failed counts as worse than every baseline that ran.
+    failed = bench.AccuracyRow("s", 10, 3, scores={"nearest": _score(0.5, "nearest")},
+                               errors={"ours": "InterpolationError: x"})
+    assert failed.worse_than() == ["nearest"]
+    assert "ERROR" in bench.accuracy_table([failed], list(bench.METHODS))
+
+
+def test_table_columns_are_aligned():
+    text = bench._table(["a", "bb"], [["x", "1"], ["longer", "22"]])
+    lines = text.splitlines()
+    assert len({len(line) for line in lines}) == 1
+    assert lines[2].startswith("x ") and lines[3].endswith("22")
