@@ -1,0 +1,200 @@
+"""scan.launch.py and ct-scan-rig: every executable, parameter file and parameter name they use exists.
+
+`launch` / `launch_ros` are not installable here (no ROS 2 install), so the launch file is checked
+from its source; where `launch` is importable the launch description is also built and run.
+"""
+from __future__ import annotations
+
+import ast
+import os
+import re
+import shutil
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ct import run
+from ct.paths import config_file
+
+ROOT = Path(__file__).resolve().parents[2]
+LAUNCH_FILE = ROOT / "launch" / "launch" / "scan.launch.py"
+
+
+def _const(node: ast.AST):
+    return node.value if isinstance(node, ast.Constant) else None
+
+
+def launch_nodes() -> list[dict]:
+    """Each launch_ros Node(...) in the launch file: package, executable, name, override keys, condition."""
+    tree = ast.parse(LAUNCH_FILE.read_text())
+    nodes = []
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and getattr(call.func, "id", None) == "Node":
+            kw = {k.arg: k.value for k in call.keywords}
+            overrides = {}
+            for item in getattr(kw.get("parameters"), "elts", []):
+                if isinstance(item, ast.Dict):
+                    overrides.update({_const(k): ast.unparse(v) for k, v in zip(item.keys, item.values)})
+            nodes.append(dict(package=_const(kw["package"]), executable=_const(kw["executable"]),
+                              name=_const(kw["name"]), overrides=overrides,
+                              condition=ast.unparse(kw["condition"]) if "condition" in kw else None))
+    return nodes
+
+
+def launch_params_files() -> list[Path]:
+    """Parameter files the launch file names as PathJoinSubstitution([FindPackageShare(pkg), ...])."""
+    tree = ast.parse(LAUNCH_FILE.read_text())
+    files = []
+    for call in ast.walk(tree):
+        if isinstance(call, ast.Call) and getattr(call.func, "id", None) == "PathJoinSubstitution":
+            parts = call.args[0].elts
+            share = parts[0]
+            assert getattr(share.func, "id", None) == "FindPackageShare"
+            package = _const(share.args[0])
+            assert package == "ct", "only the bringup package's share is mapped to the source tree here"
+            files.append(ROOT / "launch" / Path(*[_const(p) for p in parts[1:]]))
+    return files
+
+
+def console_scripts(package: str) -> dict[str, str]:
+    """name -> 'module:function' from a package's setup.py."""
+    setup = ROOT / ("launch" if package == "ct" else f"src/{package}") / "setup.py"
+    tree = ast.parse(setup.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Dict):
+            for k, v in zip(node.keys, node.values):
+                if _const(k) == "console_scripts":
+                    return dict(_const(e).replace(" ", "").split("=", 1) for e in v.elts)
+    return {}
+
+
+def test_every_executable_exists_and_runs_the_declared_module() -> None:
+    nodes = launch_nodes()
+    assert {(n["executable"], n["name"]) for n in nodes} == {
+        ("turntable_node", "turntable"), ("camera_node", "camera"), ("scan_node", "scanner")}
+    for n in nodes:
+        scripts = console_scripts(n["package"])
+        assert n["executable"] in scripts, f"{n['executable']} is not a console script of {n['package']}"
+        module = scripts[n["executable"]].split(":")[0]
+        assert (ROOT / "src" / n["package"] / (module.replace(".", "/") + ".py")).is_file(), module
+        assert shutil.which(n["executable"]) or (Path(sys.executable).parent / n["executable"]).is_file()
+    # ct-scan-rig runs the same executables under the same node names.
+    assert [(name, exe) for name, exe, _ in run.NODES] == [
+        ("turntable", "turntable_node"), ("camera", "camera_node"), ("scanner", "scan_node")]
+    assert console_scripts("ct")["ct-scan-rig"] == "ct.run:scan_rig"
+
+
+def test_params_files_exist_with_a_section_per_node() -> None:
+    files = launch_params_files()
+    assert files == [ROOT / "launch" / "config" / "scan.yaml"]
+    assert config_file("scan.yaml").resolve() == files[0].resolve()
+    data = yaml.safe_load(files[0].read_text())
+    assert set(data) == {n["name"] for n in launch_nodes()}
+    for name, section in data.items():
+        assert set(section) == {"ros__parameters"}, name
+
+
+def test_launch_and_rig_override_the_same_parameters(tmp_path) -> None:
+    by_condition = {(n["name"], n["condition"]): set(n["overrides"]) for n in launch_nodes()}
+    assert by_condition == {
+        ("turntable", None): {"sim", "port"},
+        ("camera", "IfCondition(sim)"): {"backend"},
+        ("camera", "UnlessCondition(sim)"): {"backend", "serial_number"},
+        ("scanner", None): {"output_dir"},
+    }
+
+    def names(argv: list[str]) -> set[str]:
+        return {argv[i + 1].split(":=")[0] for i, a in enumerate(argv) if a == "-p"}
+
+    params = config_file("scan.yaml")
+    sim = run.node_commands(params, True, "/dev/x", "123", str(tmp_path))
+    hw = run.node_commands(params, False, "/dev/x", "123", str(tmp_path))
+    assert names(sim["turntable"]) == names(hw["turntable"]) == {"sim", "port"}
+    assert names(sim["camera"]) == {"backend"} and names(hw["camera"]) == {"backend", "serial_number"}
+    assert names(sim["scanner"]) == {"output_dir"}
+    for argv in sim.values():
+        assert argv[argv.index("--params-file") + 1] == str(params)
+    assert "serial_number:='123'" in hw["camera"]  # a numeric serial stays a string
+
+
+def _declared_parameters(ros, node_name: str) -> dict:
+    from rclpy.parameter import parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+
+    client = AsyncParameterClient(ros.node, node_name)
+    assert client.wait_for_services(timeout_sec=30.0), f"no parameter services of {node_name}"
+    future = client.list_parameters()
+    ros.wait_until(future.done, 10.0, f"{node_name} parameters")
+    names = list(future.result().result.names)
+    values = client.get_parameters(names)
+    ros.wait_until(values.done, 10.0, f"{node_name} parameter values")
+    return {n: parameter_value_to_python(v) for n, v in zip(names, values.result().values)}
+
+
+def test_every_parameter_in_scan_yaml_is_declared_by_its_node(tmp_path, processes, ros) -> None:
+    """Start the three nodes from scan.yaml (as ct-scan-rig would) and read their declared parameters."""
+    params = config_file("scan.yaml")
+    commands = run.node_commands(params, True, None, None, str(tmp_path / "scans"))
+    # The sim camera renders; a RealSense backend waiting for its device declares the same parameters.
+    commands["camera"] = [a for a in commands["camera"] if a != "backend:=sim" and a != "-p"] + [
+        "-p", "backend:=realsense", "-p", "wait_for_device:=true", "-p", "retry_period:=30.0"]
+    for name, argv in commands.items():
+        processes.start(argv, name=name)
+    data = yaml.safe_load(params.read_text())
+    for name, section in data.items():
+        declared = _declared_parameters(ros, f"/{name}")
+        wanted = section["ros__parameters"]
+        undeclared = sorted(set(wanted) - set(declared))
+        assert not undeclared, f"{params.name}: {name} does not declare {undeclared}"
+        for key, value in wanted.items():
+            if key in ("sim", "backend", "output_dir"):  # overridden above
+                continue
+            assert declared[key] == value, f"{name}.{key}: file says {value!r}, node has {declared[key]!r}"
+    for n in launch_nodes():
+        declared = _declared_parameters(ros, f"/{n['name']}")
+        assert set(n["overrides"]) <= set(declared), n
+
+
+def test_scan_rig_stops_every_node_when_one_dies(tmp_path, processes) -> None:
+    """Hardware mode without a camera: camera_node exits, so ct-scan-rig stops the others and fails."""
+    proc = processes.start([sys.executable, "-m", "ct.run", "--port", str(tmp_path / "no-such-port"),
+                            "--output-dir", str(tmp_path)], name="ct-scan-rig")
+    deadline = time.monotonic() + 60
+    while proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.2)
+    out = processes.output(proc)
+    assert proc.returncode == 1, out
+    assert re.search(r"camera exited with code 1: stopping the rig", out), out
+    assert "starting turntable" in out and "starting scanner" in out
+
+
+def test_launch_file_runs_where_launch_is_installed(tmp_path) -> None:
+    try:
+        import launch
+        import launch_ros  # noqa: F401
+    except ImportError:
+        launch = None
+    # (The repo's own launch/ folder can import as an empty namespace package: require the real API.)
+    if launch is None or not hasattr(launch, "LaunchService"):
+        pytest.skip("ROS 2 `launch`/`launch_ros` are not installable here (no ROS 2 install; PyPI has no "
+                    "ros2 launch): the launch file is checked from its source instead")
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("scan_launch", LAUNCH_FILE)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    description = module.generate_launch_description()
+    service = launch.LaunchService(argv=["sim:=true", f"output_dir:={tmp_path}"])
+    service.include_launch_description(description)
+    import threading
+
+    timer = threading.Timer(15.0, service.shutdown)
+    timer.start()
+    try:
+        assert service.run() == 0
+    finally:
+        timer.cancel()
+    assert os.path.isdir(tmp_path)
