@@ -298,12 +298,10 @@ def _edge_topology(faces: np.ndarray) -> _EdgeTopology:
     return _EdgeTopology(keys, a, face_of, order, starts, counts, sk[starts])
 
 
-def _nonmanifold_vertices(faces: np.ndarray, topo: _EdgeTopology, n_vertices: int) -> np.ndarray:
-    """Vertices whose faces do not form one fan (two cones touching at a vertex, etc.)."""
+def _corner_fans(faces: np.ndarray, topo: _EdgeTopology) -> np.ndarray:
+    """Fan label of every corner (corner c = local_index * F + face): corners around one vertex
+    joined across manifold edges share a label."""
     nf = len(faces)
-    if nf == 0:
-        return np.zeros(0, dtype=np.int64)
-    # Corner c = local_index * F + face; half-edge h = local_index * F + face starts at corner h.
     two = topo.group_count == 2
     h1 = topo.order[topo.group_start[two]]
     h2 = topo.order[topo.group_start[two] + 1]
@@ -311,17 +309,22 @@ def _nonmanifold_vertices(faces: np.ndarray, topo: _EdgeTopology, n_vertices: in
     def end_corner(h):
         return ((h // nf + 1) % 3) * nf + h % nf
 
-    s1, e1, s2, e2 = h1, end_corner(h1), h2, end_corner(h2)
+    # Half-edge h = local_index * F + face starts at corner h; join the two corners that sit on
+    # the same vertex at each end of the shared edge.
     same_start = topo.half_from[h1] == topo.half_from[h2]
-    # Join the two corners that sit on the same vertex at each end of the shared edge.
-    ra = np.where(same_start, s2, e2)
-    rb = np.where(same_start, e2, s2)
-    rows = np.concatenate([s1, e1])
-    cols = np.concatenate([ra, rb])
+    rows = np.concatenate([h1, end_corner(h1)])
+    cols = np.concatenate([np.where(same_start, h2, end_corner(h2)),
+                           np.where(same_start, end_corner(h2), h2)])
     g = sp.coo_matrix((np.ones(len(rows)), (rows, cols)), shape=(3 * nf, 3 * nf))
-    _, lab = connected_components(g, directed=False)
-    corner_vertex = faces.T.ravel()
-    pairs = np.unique(np.stack([corner_vertex, lab], axis=1), axis=0)
+    return connected_components(g, directed=False)[1]
+
+
+def _nonmanifold_vertices(faces: np.ndarray, topo: _EdgeTopology, n_vertices: int) -> np.ndarray:
+    """Vertices whose faces do not form one fan (two cones touching at a vertex, etc.)."""
+    if len(faces) == 0:
+        return np.zeros(0, dtype=np.int64)
+    lab = _corner_fans(faces, topo)
+    pairs = np.unique(np.stack([faces.T.ravel(), lab], axis=1), axis=0)
     fans = np.bincount(pairs[:, 0], minlength=n_vertices)
     bad = np.flatnonzero(fans > 1)
     # Vertices on edges with more than two faces are reported as non-manifold edges instead.
@@ -377,6 +380,8 @@ def validate_mesh(mesh: ObjectMesh) -> list[str]:
     if len(dup):
         problems.append(f"{len(dup)} duplicate faces (same three vertices as an earlier face), e.g. faces "
                         f"{_examples(dup)}")
+    # Faces with a repeated vertex are already reported; their self-loop edges would only add noise.
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
     topo = _edge_topology(f)
     over = topo.unique_keys[topo.group_count > 2]
     if len(over):
@@ -486,15 +491,76 @@ def subdivide_midpoint(mesh: ObjectMesh) -> ObjectMesh:
     return ObjectMesh(nv, nf, mesh.uri)
 
 
+def _split_nonmanifold_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Give each extra fan of a non-manifold vertex its own copy of the vertex."""
+    nf = len(f)
+    topo = _edge_topology(f)
+    bad = _nonmanifold_vertices(f, topo, len(v))
+    if not len(bad):
+        return v, f
+    lab = _corner_fans(f, topo)
+    corner_vertex = f.T.ravel().copy()
+    extra = []
+    for vb in bad:
+        corners = np.flatnonzero(corner_vertex == vb)
+        fans = np.unique(lab[corners])
+        for fan in fans[1:]:
+            corner_vertex[corners[lab[corners] == fan]] = len(v) + len(extra)
+            extra.append(v[vb])
+    v = np.concatenate([v, np.asarray(extra).reshape(-1, 3)])
+    return v, corner_vertex.reshape(3, nf).T.copy()
+
+
+def _fill_holes(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    """Close each simple boundary loop with a fan around its centroid (faces must be oriented)."""
+    a = np.concatenate([f[:, 0], f[:, 1], f[:, 2]])
+    b = np.concatenate([f[:, 1], f[:, 2], f[:, 0]])
+    directed = set(zip(a.tolist(), b.tolist()))
+    boundary = [(x, y) for x, y in directed if (y, x) not in directed]
+    nxt: dict[int, int] = {}
+    ambiguous = set()
+    for x, y in boundary:
+        if x in nxt:
+            ambiguous.add(x)
+        nxt[x] = y
+    new_v, new_f = [], []
+    seen: set[int] = set()
+    filled = 0
+    for start in list(nxt):
+        if start in seen:
+            continue
+        loop, x, ok = [], start, True
+        while x not in seen:
+            seen.add(x)
+            loop.append(x)
+            if x in ambiguous or x not in nxt:
+                ok = False
+                break
+            x = nxt[x]
+        if not ok or x != start or len(loop) < 3:
+            continue
+        c = len(v) + len(new_v)
+        new_v.append(v[loop].mean(axis=0))
+        # Boundary half-edge x->y belongs to an existing face, so the new face runs y->x.
+        new_f += [(loop[(k + 1) % len(loop)], loop[k], c) for k in range(len(loop))]
+        filled += 1
+    if not filled:
+        return v, f, 0
+    return (np.concatenate([v, np.asarray(new_v)]),
+            np.concatenate([f, np.asarray(new_f, dtype=np.int64)]), filled)
+
+
 def repair_mesh(mesh: ObjectMesh, target_edge_length: float | None = None,
-                scale: float | None = None) -> ObjectMesh:
-    """A NEW mesh: scaled (optional), duplicates/degenerates removed, largest component, oriented outward.
+                scale: float | None = None, fill_holes: bool = True) -> ObjectMesh:
+    """A NEW mesh: scaled (optional), cleaned, largest component, holes closed, oriented outward.
 
     Steps: multiply coordinates by `scale` (e.g. 0.001 for millimetres); drop non-finite vertices;
-    merge vertices with identical coordinates; drop degenerate and duplicate faces; keep the
-    largest connected component; orient faces consistently and outward; drop unreferenced
-    vertices; finally subdivide at edge midpoints until the mean edge length is at most
-    `target_edge_length` metres. Non-manifold edges are not cut apart; validate the result.
+    merge vertices with identical coordinates; drop degenerate and duplicate faces; split
+    non-manifold vertices into one copy per fan; keep the largest connected component; orient
+    faces consistently; close simple boundary loops with a centroid fan (`fill_holes`); flip
+    everything if the volume is negative; drop unreferenced vertices; finally subdivide at edge
+    midpoints until the mean edge length is at most `target_edge_length` metres. Edges shared by
+    more than two faces are not cut apart: validate the result. The input mesh is not modified.
     """
     v = np.array(mesh.vertices, dtype=np.float64)
     f = np.array(mesh.faces, dtype=np.int64)
@@ -502,22 +568,24 @@ def repair_mesh(mesh: ObjectMesh, target_edge_length: float | None = None,
         v = v * float(scale)
     finite = np.all(np.isfinite(v), axis=1)
     f = f[np.all(finite[f], axis=1)]
+    v = np.where(finite[:, None], v, 0.0)  # unreferenced now; removed by _compact
     # Merge exact duplicate positions.
     uniq, inv = np.unique(v, axis=0, return_inverse=True)
     v, f = uniq, inv.reshape(-1)[f]
-    tmp = ObjectMesh(v, f)
     keep = np.ones(len(f), dtype=bool)
-    keep[_degenerate_faces(tmp)] = False
+    keep[_degenerate_faces(ObjectMesh(v, f))] = False
     f = f[keep]
     f = np.delete(f, _duplicate_faces(f), axis=0)
     if len(f) == 0:
         raise MeshError(f"{mesh.uri or 'mesh'}: nothing left after removing degenerate faces")
+    v, f = _split_nonmanifold_vertices(v, f)
     ncomp, lab = _vertex_components(len(v), f)
     if ncomp > 1:
         face_lab = lab[f[:, 0]]
-        biggest = np.argmax(np.bincount(face_lab))
-        f = f[face_lab == biggest]
+        f = f[face_lab == np.argmax(np.bincount(face_lab))]
     f = _orient_faces(f)
+    if fill_holes:
+        v, f, _ = _fill_holes(v, f)
     v, f = _compact(v, f)
     out = ObjectMesh(v, f, mesh.uri)
     if out.signed_volume < 0:
@@ -538,6 +606,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scale", type=float, default=None, help="multiply coordinates (0.001: mm -> m)")
     ap.add_argument("--target-edge-length", type=float, default=None,
                     help="subdivide until the mean edge is at most this many metres")
+    ap.add_argument("--keep-holes", action="store_true", help="do not close boundary loops")
     ap.add_argument("--overwrite", action="store_true", help="allow replacing an existing OUTPUT")
     a = ap.parse_args(argv)
     src, dst = Path(a.input), Path(a.output)
@@ -553,7 +622,7 @@ def main(argv: list[str] | None = None) -> int:
     before = validate_mesh(mesh)
     print(f"{src}: {mesh.vertex_count} vertices, {mesh.face_count} faces, "
           f"{len(before)} problem(s)" + "".join(f"\n  - {p}" for p in before))
-    fixed = repair_mesh(mesh, a.target_edge_length, a.scale)
+    fixed = repair_mesh(mesh, a.target_edge_length, a.scale, fill_holes=not a.keep_holes)
     after = validate_mesh(fixed)
     save_mesh(fixed, dst)
     print(f"{dst}: {fixed.vertex_count} vertices, {fixed.face_count} faces, "
