@@ -98,16 +98,29 @@ def best_offset(mesh: ObjectMesh, fixed: np.ndarray, cycle: np.ndarray) -> float
 def correspond(mesh: ObjectMesh, cycle_i: np.ndarray, cycle_f: np.ndarray, count: int,
                start_i: tuple[int, int] | None = None,
                start_f: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """IB_i and IB_f (count vertices each, index j of one matching index j of the other)."""
+    """IB_i and IB_f (count vertices each, index j of one matching index j of the other).
+
+    A manual (start, direction) on one side only fixes that side; the other side is then traversed
+    in the same sense (reversed too if the manual direction runs clockwise) and aligned to it.
+    """
     ci = orient_cycle(mesh, cycle_i, *(start_i or (None, None)))
     cf = orient_cycle(mesh, cycle_f, *(start_f or (None, None)))
-    if start_f is not None and start_i is None:
+    if start_i is not None and start_f is not None:
+        return sample_cycle(mesh, ci, count), sample_cycle(mesh, cf, count)
+    if start_f is not None:
+        if _is_reversed(cycle_f, cf):
+            ci = ci[::-1]
         ib_f = sample_cycle(mesh, cf, count)
-        ib_i = sample_cycle(mesh, ci, count, best_offset(mesh, ib_f, ci))
-    elif start_i is not None and start_f is not None:
-        ib_i = sample_cycle(mesh, ci, count)
-        ib_f = sample_cycle(mesh, cf, count)
-    else:
-        ib_i = sample_cycle(mesh, ci, count)
-        ib_f = sample_cycle(mesh, cf, count, best_offset(mesh, ib_i, cf))
-    return ib_i, ib_f
+        return sample_cycle(mesh, ci, count, best_offset(mesh, ib_f, ci)), ib_f
+    if start_i is not None and _is_reversed(cycle_i, ci):
+        cf = cf[::-1]
+    ib_i = sample_cycle(mesh, ci, count)
+    return ib_i, sample_cycle(mesh, cf, count, best_offset(mesh, ib_i, cf))
+
+
+def _is_reversed(original: np.ndarray, oriented: np.ndarray) -> bool:
+    """True if `oriented` runs the cycle `original` backwards."""
+    if len(original) < 3:
+        return False
+    k = int(np.flatnonzero(np.asarray(original) == oriented[0])[0])
+    return int(original[(k + 1) % len(original)]) != int(oriented[1])

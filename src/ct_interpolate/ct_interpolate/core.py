@@ -241,7 +241,6 @@ class Interpolation:
         self.keyframe_times = [float(k.time) for k in keyframes]
         self.frame_count = keyframe_frames[-1] + 1
         self.times = self.keyframe_times[0] + np.arange(self.frame_count) / self.frame_rate
-        self._mesh_area = float(mesh.vertex_areas.sum())
         self._cache: OrderedDict[int, ContactFrame] = OrderedDict()
         self._by_segment: dict[int, list[PatchTrack]] = {}
         for tr in tracks:
@@ -305,6 +304,14 @@ class Interpolation:
             if (tr.kind == "create" and c == 0) or (tr.kind == "delete" and c == tr.ib.shape[1] - 1):
                 out.append(self._root_only(tr.label, root))
                 continue
+            # Where IB(t) and PR(t) still (or already) sit exactly on a keyframe's, show that
+            # keyframe's patch: a patch at rest must not flicker between its PB and the BFS one.
+            if tr.kind != "create" and root == tr.root[0] and np.array_equal(ib, tr.ib[:, 0]):
+                out.append(self._from_keyframe(self.patches[k][tr.label]))
+                continue
+            if tr.kind != "delete" and root == tr.root[-1] and np.array_equal(ib, tr.ib[:, -1]):
+                out.append(self._from_keyframe(self.patches[k + 1][tr.label]))
+                continue
             s = c / max(tr.ib.shape[1] - 1, 1)
             expected = (1.0 - s) * tr.area_start + s * tr.area_end
             out.append(self._reconstruct(tr.label, ib, root, expected))
@@ -323,21 +330,10 @@ class Interpolation:
                             centroid=m.vertices[root].copy(), normal=m.vertex_normals[root].copy(), area=0.0)
 
     def _reconstruct(self, label: str, ib: np.ndarray, root: int, expected_area: float) -> ContactPatch:
-        """P(t) from IB(t) and PR(t): PB(t) by BFS between cyclic neighbours, interior by flood fill."""
-        mesh = self.mesh
-        walk = boundary_walk(mesh, ib)
+        vertices, walk = reconstruct_patch(self.mesh, ib, root, expected_area)
         if len(walk) <= 1:
-            v = np.array([int(ib[0])], dtype=np.int64)
-            return self._contact_patch(label, v, v, int(ib[0]))
-        inside = fill_inside(mesh, walk, root)
-        member = inside.copy()
-        member[walk] = True
-        area = float(mesh.vertex_areas[member].sum())
-        # Never leak over the object: a fill larger than half the object where the keyframes say
-        # the patch is smaller came from the wrong side of PB(t), so take the other side.
-        if area > 0.5 * self._mesh_area and expected_area < 0.5 * self._mesh_area:
-            member = ~inside
-        return self._contact_patch(label, np.flatnonzero(member).astype(np.int64), walk, root)
+            root = int(walk[0])
+        return self._contact_patch(label, vertices, walk, root)
 
     def _contact_patch(self, label: str, vertices: np.ndarray, boundary: np.ndarray, root: int) -> ContactPatch:
         m = self.mesh
@@ -358,6 +354,29 @@ class Interpolation:
                             boundary_points=m.vertices[boundary].copy(), boundary_vertices=boundary,
                             root_vertex=int(root), root_point=m.vertices[int(root)].copy(),
                             centroid=np.asarray(centroid, dtype=np.float64), normal=normal, area=area)
+
+
+def reconstruct_patch(mesh: ObjectMesh, ib: np.ndarray, root: int,
+                      expected_area: float) -> tuple[np.ndarray, np.ndarray]:
+    """P(t) and PB(t) from IB(t) and PR(t): (sorted patch vertices, boundary walk).
+
+    PB(t) joins cyclic IB(t) neighbours by fewest-hop vertex paths; the interior is flood filled
+    from the root (see fill_inside). A fill larger than half the object while the keyframes say the
+    patch is smaller came from the wrong side of PB(t), so the other side is taken: the result never
+    leaks over the whole object.
+    """
+    walk = boundary_walk(mesh, ib)
+    if len(walk) <= 1:
+        v = np.asarray(walk[:1] if len(walk) else np.asarray(ib[:1]), dtype=np.int64)
+        return v, v
+    inside = fill_inside(mesh, walk, root)
+    member = inside.copy()
+    member[walk] = True
+    area = float(mesh.vertex_areas[member].sum())
+    half = 0.5 * float(mesh.vertex_areas.sum())
+    if area > half and expected_area < half:
+        member = ~inside
+    return np.flatnonzero(member).astype(np.int64), walk
 
 
 def boundary_walk(mesh: ObjectMesh, ib: np.ndarray) -> np.ndarray:

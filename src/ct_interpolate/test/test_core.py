@@ -1,0 +1,274 @@
+"""Interpolation properties: keyframes exact, patches connected and closed, growth, sliding, events."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from ct_mesh.graph import connected_components, vertex_adjacency
+from ct_mesh.keyframe import Keyframe
+from ct_mesh.objects import make_object
+
+from ct_interpolate.core import (ContactFrame, InterpolationError, InterpolationOptions, PatchEvent,
+                                 fill_inside, interpolate, reconstruct_patch)
+from ct_interpolate.patches import extract_patch
+
+
+@pytest.fixture(scope="module")
+def sphere():
+    return make_object("sphere", edge_length=0.002)
+
+
+def surface_point(mesh, direction):
+    d = np.asarray(direction, float)
+    far = mesh.bounds.mean(axis=0) + d / np.linalg.norm(d)
+    return mesh.vertices[int(np.argmin(np.linalg.norm(mesh.vertices - far, axis=1)))]
+
+
+def disk(mesh, direction, radius):
+    return np.linalg.norm(mesh.vertices - surface_point(mesh, direction), axis=1) < radius
+
+
+def keyframe(mesh, time, **masks):
+    return Keyframe.from_masks(masks, time, mesh_hash=mesh.content_hash)
+
+
+def angle(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    return float(np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1)))
+
+
+def check_frame(mesh, frame: ContactFrame):
+    adj = vertex_adjacency(mesh)
+    for p in frame.patches:
+        if p.root_only:
+            assert len(p.vertices) == 0 and p.area == 0.0 and len(p.boundary_vertices) == 0
+            continue
+        assert len(connected_components(mesh, p.vertices)) == 1, f"{p.label} at frame {frame.index}"
+        b = p.boundary_vertices
+        if len(b) > 1:
+            assert all(adj[int(u), int(v)] > 0 for u, v in zip(b, np.roll(b, -1))), "PB(t) is closed"
+        assert set(b.tolist()) <= set(p.vertices.tolist())
+        assert np.allclose(p.boundary_points, mesh.vertices[b])
+        assert p.area == pytest.approx(mesh.vertex_areas[p.vertices].sum())
+        assert np.linalg.norm(p.normal) == pytest.approx(1.0)
+        # The centroid lies on the surface, on the patch.
+        assert np.min(np.linalg.norm(mesh.vertices[p.vertices] - p.centroid, axis=1)) < mesh.mean_edge_length
+
+
+def test_three_keyframes_come_back_exactly_and_every_frame_is_valid(sphere):
+    k0 = keyframe(sphere, 0.0, index=disk(sphere, [1, 0, 0], 0.008), thumb=disk(sphere, [-1, 0, 0], 0.009))
+    k1 = keyframe(sphere, 1.0, index=disk(sphere, [1, 1, 0], 0.010), thumb=disk(sphere, [-1, 0, 1], 0.008))
+    k2 = keyframe(sphere, 2.5, index=disk(sphere, [0, 1, 0.3], 0.007), thumb=disk(sphere, [-1, -0.5, 1], 0.011))
+    it = interpolate(sphere, [k0, k1, k2], InterpolationOptions(frame_rate=10, boundary_point_count=24))
+    assert it.frame_count == 26 and it.keyframe_frames == [0, 10, 25]
+    assert np.allclose(it.times, np.arange(26) / 10)
+    assert it.labels == ["index", "thumb"]
+    for k, kf in enumerate([k0, k1, k2]):
+        frame = it.frame(it.keyframe_frames[k])
+        assert frame.time == pytest.approx(kf.time)
+        for p in frame.patches:
+            expected = extract_patch(sphere, p.label, kf.mask(p.label))
+            assert np.array_equal(p.vertices, expected.vertices)
+            assert np.array_equal(p.boundary_vertices, expected.boundary)
+            assert p.root_vertex == expected.root
+        assert it.frame_at(kf.time).index == it.keyframe_frames[k]
+    for i in range(it.frame_count):
+        f = it.frame(i)
+        assert [p.label for p in f.patches] == ["index", "thumb"]
+        check_frame(sphere, f)
+    m = it.membership(5)
+    assert set(m) == {"index", "thumb"} and m["index"].shape == (len(sphere.vertices),)
+    assert np.array_equal(np.flatnonzero(m["index"]), it.frame(5).patch("index").vertices)
+    assert it.frame_at(-3.0).index == 0 and it.frame_at(99).index == 25
+    assert it.frame_at(1.04).index == 10
+    assert set(it.stage_timings) >= {"patches", "solver", "correspondence", "paths", "total"}
+
+
+def test_pure_growth_of_a_disk_never_shrinks(sphere):
+    small = disk(sphere, [0, 0, 1], 0.006)
+    big = disk(sphere, [0, 0, 1], 0.014)
+    it = interpolate(sphere, [keyframe(sphere, 0.0, palm=small), keyframe(sphere, 2.0, palm=big)])
+    areas = [it.frame(i).patch("palm").area for i in range(it.frame_count)]
+    assert areas[0] < areas[-1]
+    # Monotone up to the area of a few vertices of snapping noise.
+    tol = 3 * float(np.median(sphere.vertex_areas))
+    assert all(b >= a - tol for a, b in zip(areas, areas[1:])), areas
+    first = set(it.frame(0).patch("palm").vertices.tolist())
+    for i in range(1, it.frame_count):
+        now = set(it.frame(i).patch("palm").vertices.tolist())
+        assert len(first - now) <= 0.02 * len(first), f"frame {i} lost part of the initial disk"
+        check_frame(sphere, it.frame(i))
+
+
+def test_a_translated_disk_moves_monotonically_along_the_great_circle(sphere):
+    a, b = [1, 0, 0], [1, 1, 0]
+    it = interpolate(sphere, [keyframe(sphere, 0.0, index=disk(sphere, a, 0.008)),
+                              keyframe(sphere, 3.0, index=disk(sphere, b, 0.008))])
+    travelled = [angle(it.frame(i).patch("index").centroid, a) for i in range(it.frame_count)]
+    # Monotone up to vertex snapping: frames ~0.8 mm apart on a 2 mm mesh may snap to the same or
+    # slightly shifted vertex sets, so allow a quarter edge length backwards, never more.
+    slack = 0.25 * sphere.mean_edge_length / 0.03
+    assert all(y >= x - slack for x, y in zip(travelled, travelled[1:])), travelled
+    assert all(y > x for x, y in zip(travelled, travelled[4:])), travelled
+    assert travelled[-1] == pytest.approx(np.pi / 4, abs=0.05)
+    # Geodesic motion: the centroid stays on the great circle z = 0. Great circles between the two
+    # rims bulge apart mid-way (by 1/cos(22.5 deg) ~ 1.08 here), so the size stays about constant.
+    heights = [abs(it.frame(i).patch("index").centroid[2]) for i in range(it.frame_count)]
+    assert max(heights) < 2 * sphere.mean_edge_length
+    areas = np.array([it.frame(i).patch("index").area for i in range(it.frame_count)])
+    assert areas.min() > 0.8 * areas[0] and areas.max() < 1.2 * areas[0]
+
+
+def test_creation_grows_from_the_root_at_the_event_time(sphere):
+    idx = disk(sphere, [1, 0, 0], 0.008)
+    palm = disk(sphere, [-1, 0, 0], 0.012)
+    k0 = keyframe(sphere, 0.0, index=idx)
+    k1 = keyframe(sphere, 2.0, index=idx, palm=palm)
+    it = interpolate(sphere, [k0, k1], InterpolationOptions(events=[PatchEvent("palm", "create", 0.6)]))
+    assert it.events == [PatchEvent("palm", "create", pytest.approx(0.6))]
+    labels = [[p.label for p in it.frame(i).patches] for i in range(it.frame_count)]
+    assert all("palm" not in ls for ls in labels[:6])
+    born = it.frame(6).patch("palm")
+    assert born.root_only and born.area == 0.0
+    root = extract_patch(sphere, "palm", palm).root
+    assert born.root_vertex == root and np.allclose(born.centroid, sphere.vertices[root])
+    areas = [it.frame(i).patch("palm").area for i in range(6, it.frame_count)]
+    tol = 3 * float(np.median(sphere.vertex_areas))
+    assert all(b >= a - tol for a, b in zip(areas, areas[1:])) and areas[-1] > 10 * areas[1] > 0
+    for i in range(6, it.frame_count):
+        check_frame(sphere, it.frame(i))
+    # Default event time: the midpoint of the interval.
+    mid = interpolate(sphere, [k0, k1])
+    assert mid.frame(10).patch("palm").root_only and mid.frame(9).patch("palm") is None
+
+
+def test_deletion_collapses_into_the_root(sphere):
+    idx = disk(sphere, [1, 0, 0], 0.008)
+    thumb = disk(sphere, [0, 0, -1], 0.012)
+    k0 = keyframe(sphere, 0.0, index=idx, thumb=thumb)
+    k1 = keyframe(sphere, 2.0, index=idx)
+    it = interpolate(sphere, [k0, k1], InterpolationOptions(events=[PatchEvent("thumb", "delete", 1.5)]))
+    areas = [it.frame(i).patch("thumb").area for i in range(15)]
+    tol = 3 * float(np.median(sphere.vertex_areas))
+    assert all(b <= a + tol for a, b in zip(areas, areas[1:])) and areas[-1] < 0.1 * areas[0]
+    gone = it.frame(15).patch("thumb")
+    assert gone.root_only and gone.root_vertex == extract_patch(sphere, "thumb", thumb).root
+    assert all(it.frame(i).patch("thumb") is None for i in range(16, it.frame_count))
+    # The index patch did not move: every frame shows the keyframe's patch.
+    assert all(np.array_equal(it.frame(i).patch("index").vertices, np.flatnonzero(idx))
+               for i in range(it.frame_count))
+
+
+def test_baseline_path_methods_and_spacing_option(sphere):
+    k0 = keyframe(sphere, 0.0, index=disk(sphere, [1, 0, 0], 0.008))
+    k1 = keyframe(sphere, 1.0, index=disk(sphere, [0, 0, 1], 0.008))
+    counts = {}
+    for method in ("dijkstra", "euclidean", "flip"):
+        it = interpolate(sphere, [k0, k1], InterpolationOptions(path_method=method, boundary_point_spacing=0.004))
+        counts[method] = it.tracks[0].ib.shape[0]
+        for i in range(it.frame_count):
+            check_frame(sphere, it.frame(i))
+    perimeter = max(extract_patch(sphere, "index", k.mask("index")).boundary_length(sphere) for k in (k0, k1))
+    assert counts["flip"] == counts["dijkstra"] == round(perimeter / 0.004)
+    # Straight chords cut through the sphere; snapped back to the surface they still arrive.
+    eu = interpolate(sphere, [k0, k1], InterpolationOptions(path_method="euclidean"))
+    fl = interpolate(sphere, [k0, k1])
+    assert np.array_equal(eu.tracks[0].ib[:, -1], fl.tracks[0].ib[:, -1])
+    default_count = fl.tracks[0].ib.shape[0]
+    assert 16 <= default_count <= 128
+
+
+def test_manual_start_override_fixes_the_first_ib_point(sphere):
+    m0 = disk(sphere, [1, 0, 0], 0.008)
+    m1 = disk(sphere, [1, 1, 0], 0.008)
+    k0 = keyframe(sphere, 0.0, index=m0)
+    k1 = keyframe(sphere, 1.0, index=m1)
+    b0 = extract_patch(sphere, "index", m0).boundary
+    k0.starts = {"index": (int(b0[4]), int(b0[5]))}
+    it = interpolate(sphere, [k0, k1], InterpolationOptions(boundary_point_count=20))
+    assert it.tracks[0].ib[0, 0] == b0[4]
+
+
+def test_fill_from_a_root_outside_the_boundary_and_reversed_boundary_do_not_leak(sphere):
+    mask = disk(sphere, [0, 1, 0], 0.01)
+    p = extract_patch(sphere, "index", mask)
+    far = int(np.argmin(sphere.vertices[:, 1]))  # the opposite pole: outside PB
+    inside = fill_inside(sphere, p.boundary, far)
+    member = inside.copy()
+    member[p.boundary] = True
+    assert np.array_equal(np.flatnonzero(member), p.vertices)
+    area = float(sphere.vertex_areas[mask].sum())
+    verts, walk = reconstruct_patch(sphere, p.boundary[::-1], far, area)  # clockwise IB(t)
+    assert set(verts.tolist()) == set(p.vertices.tolist())
+    verts, walk = reconstruct_patch(sphere, p.boundary[::3], int(p.boundary[0]), area)  # root on PB
+    assert 0.7 * len(p.vertices) < len(verts) < 1.3 * len(p.vertices)
+
+
+def _base(sphere):
+    return (keyframe(sphere, 0.0, index=disk(sphere, [1, 0, 0], 0.008)),
+            keyframe(sphere, 1.0, index=disk(sphere, [0, 1, 0], 0.008)))
+
+
+@pytest.mark.parametrize("case, message", [
+    ("one keyframe", "at least two keyframes"),
+    ("times", r"keyframe times must increase: keyframe 1 is at t=0 s"),
+    ("fps zero", "frame_rate 0.*zero frames"),
+    ("too close", "less than one frame apart.*zero frames"),
+    ("hash", r"keyframe 1 \(t=1 s\): annotated on mesh sha256:0000"),
+    ("vertex count", r"keyframe 0 \(t=0 s\): has 7 labels but mesh"),
+    ("empty patch", r"keyframe 1 \(t=1 s\): patch 'ring' is empty"),
+    ("two components", r"keyframe 0 \(t=0 s\): patch 'index' covers 2 separate components"),
+    ("count and spacing", "not both"),
+    ("count", "boundary_point_count 2: need at least 3"),
+    ("spacing", "boundary_point_spacing -1"),
+    ("method", "path_method 'straight'"),
+    ("event label", "create event for 'palm': no keyframe has that patch"),
+    ("event kind", "kind 'grow'"),
+    ("event outside", "delete event for 'thumb' at t=5 s: no keyframe interval"),
+    ("event on moving patch", "create event for 'index' at t=0.5 s: no keyframe interval"),
+    ("frame index", "frame index 11 is outside"),
+])
+def test_bad_input_raises_clear_errors(sphere, case, message):
+    k0, k1 = _base(sphere)
+    opts = InterpolationOptions()
+    kfs = [k0, k1]
+    if case == "one keyframe":
+        kfs = [k0]
+    elif case == "times":
+        kfs = [k0, dataclasses.replace(k1, time=0.0)]
+    elif case == "fps zero":
+        opts.frame_rate = 0
+    elif case == "too close":
+        kfs = [k0, dataclasses.replace(k1, time=0.04)]
+    elif case == "hash":
+        kfs = [k0, dataclasses.replace(k1, mesh_hash="sha256:" + "0" * 64)]
+    elif case == "vertex count":
+        kfs = [Keyframe(np.zeros(7, np.int32), ["index"], 0.0), k1]
+    elif case == "empty patch":
+        kfs = [k0, Keyframe(k1.labels, ["index", "ring"], 1.0)]
+    elif case == "two components":
+        kfs = [keyframe(sphere, 0.0, index=disk(sphere, [1, 0, 0], 0.006) | disk(sphere, [-1, 0, 0], 0.006)), k1]
+    elif case == "count and spacing":
+        opts = InterpolationOptions(boundary_point_count=10, boundary_point_spacing=0.01)
+    elif case == "count":
+        opts = InterpolationOptions(boundary_point_count=2)
+    elif case == "spacing":
+        opts = InterpolationOptions(boundary_point_spacing=-1)
+    elif case == "method":
+        opts = InterpolationOptions(path_method="straight")
+    elif case == "event label":
+        opts = InterpolationOptions(events=[PatchEvent("palm", "create", 0.5)])
+    elif case == "event kind":
+        opts = InterpolationOptions(events=[PatchEvent("index", "grow", 0.5)])
+    elif case == "event outside":
+        thumb = disk(sphere, [0, 0, 1], 0.008)
+        kfs = [keyframe(sphere, 0.0, index=disk(sphere, [1, 0, 0], 0.008), thumb=thumb), k1]
+        opts = InterpolationOptions(events=[PatchEvent("thumb", "delete", 5.0)])
+    elif case == "event on moving patch":
+        opts = InterpolationOptions(events=[PatchEvent("index", "create", 0.5)])
+    with pytest.raises(InterpolationError, match=message):
+        it = interpolate(sphere, kfs, opts)
+        if case == "frame index":
+            it.frame(11)
