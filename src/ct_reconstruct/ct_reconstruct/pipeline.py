@@ -228,8 +228,9 @@ def read_scan(bag: str | os.PathLike, opts: ReconstructOptions, progress: Progre
 def _segment_options(opts: ReconstructOptions) -> SegmentOptions:
     s = opts.segment
     if opts.rig is not None:
-        if opts.rig.world_from_camera is not None and s.expected_up is None:
-            s = SegmentOptions(**{**s.__dict__, "expected_up": opts.rig.world_from_camera[:3, :3].T[:, 2]})
+        if opts.rig.world_from_camera is not None:
+            s = SegmentOptions(**{**s.__dict__, "expected_up": opts.rig.world_from_camera[:3, :3].T[:, 2],
+                                  "max_normal_angle_deg": min(s.max_normal_angle_deg, 25.0)})
         if opts.rig.turntable_height is not None and s.disk_height is None:
             s = SegmentOptions(**{**s.__dict__, "disk_height": opts.rig.turntable_height})
     return s

@@ -11,29 +11,15 @@ import numpy as np  # noqa: E402
 
 from ct_mesh.keyframe import label_colors  # noqa: E402
 from ct_mesh.mesh import ObjectMesh  # noqa: E402
-from ct_mesh.render import PinholeCamera, look_at, raycast, shade  # noqa: E402
+from ct_mesh.render import PinholeCamera, orbit_camera, raycast, shade  # noqa: E402
 
 from .register import _camera, invert  # noqa: E402
 
 
-def orbit_cameras(mesh: ObjectMesh, up: np.ndarray, count: int = 4, size: int = 320,
-                  elevation_deg: float = 30.0) -> list[PinholeCamera]:
-    """Cameras on a circle around the mesh (object frame), looking at its centre from `elevation_deg`."""
-    up = np.asarray(up, dtype=np.float64) / np.linalg.norm(up)
-    centre = 0.5 * (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0))
-    radius = 2.2 * float(np.linalg.norm(mesh.vertices.max(axis=0) - mesh.vertices.min(axis=0)))
-    a = np.cross(up, [1.0, 0, 0] if abs(up[0]) < 0.9 else [0, 1.0, 0])
-    a /= np.linalg.norm(a)
-    b = np.cross(up, a)
-    el = np.radians(elevation_deg)
-    f = size * 1.1
-    cams = []
-    for k in range(count):
-        az = 2 * np.pi * k / count
-        eye = centre + radius * (np.cos(el) * (np.cos(az) * a + np.sin(az) * b) + np.sin(el) * up)
-        cams.append(PinholeCamera(width=size, height=size, fx=f, fy=f, cx=size / 2 - 0.5, cy=size / 2 - 0.5,
-                                  world_from_camera=look_at(eye, centre, up)))
-    return cams
+def orbit_cameras(mesh: ObjectMesh, count: int = 4, size: int = 320, elevation: float = 0.5) -> list[PinholeCamera]:
+    """Cameras around the mesh (object frame, +z up) at equal azimuths."""
+    return [orbit_camera(mesh, azimuth=0.4 + 2 * np.pi * k / count, elevation=elevation, size=size)
+            for k in range(count)]
 
 
 def render_colored(mesh: ObjectMesh, colors: np.ndarray, camera: PinholeCamera, flat: bool = False) -> np.ndarray:
@@ -66,13 +52,13 @@ def patch_labels_2d(mesh: ObjectMesh, components: list[np.ndarray], camera: Pinh
     return out
 
 
-def draw_patch_image(mesh: ObjectMesh, components: list[np.ndarray], names: list[str], up: np.ndarray,
+def draw_patch_image(mesh: ObjectMesh, components: list[np.ndarray], names: list[str],
                      path: str | os.PathLike, size: int = 360) -> None:
     """An image of the patches from four sides with their numbers (to help write a labels file)."""
     labels = np.full(len(mesh.vertices), -1)
     for i, c in enumerate(components):
         labels[c] = i
-    cams = orbit_cameras(mesh, up, 4, size)
+    cams = orbit_cameras(mesh, 4, size)
     fig, axes = plt.subplots(1, 4, figsize=(16, 4.4))
     for ax, cam in zip(axes, cams):
         ax.imshow(render_colored(mesh, label_colors(labels), cam, flat=True))
@@ -104,8 +90,6 @@ def draw_report(result, path: str | os.PathLike, max_views: int = 12) -> None:
     """One PNG: views used, registration overlays, coloured mesh renders, segmented patches, figures."""
     views = result.views[:max_views]
     mesh = result.mesh
-    up = getattr(result, "object_up", None)
-    up = np.array([0, 0, 1.0]) if up is None else up
     cols = 6
     view_rows = int(np.ceil(len(views) / cols))
     rows = 2 * view_rows + 2
@@ -121,7 +105,7 @@ def draw_report(result, path: str | os.PathLike, max_views: int = 12) -> None:
         ax.set_title(f"ICP fit {v.registration.fitness:.2f} rmse {v.registration.inlier_rmse * 1000:.1f} mm",
                      fontsize=8)
         ax.axis("off")
-    cams = orbit_cameras(mesh, up, 3, 300)
+    cams = orbit_cameras(mesh, 3, 300)
     colors = result.colored.colors.copy()
     colors[~result.colored.colored] = [0.2, 0.35, 0.8]  # never seen: blue
     for k, cam in enumerate(cams):

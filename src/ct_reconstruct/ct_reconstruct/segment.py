@@ -16,7 +16,7 @@ from typing import Protocol
 
 import numpy as np
 import open3d as o3d
-from scipy.spatial import ConvexHull, Delaunay
+from scipy.spatial import ConvexHull
 
 from ct_capture.camera import Intrinsics as CameraIntrinsicsM
 from ct_capture.camera import deproject
@@ -46,13 +46,16 @@ class SegmentOptions:
     plane_distance: float = 0.004      # RANSAC inlier distance for the table plane
     plane_iterations: int = 400
     ransac_points: int = 30000         # RANSAC runs on a random subset of this many points
-    pixel_stride: int = 2              # use every n-th pixel in both directions (720p has plenty)
-    expected_up: np.ndarray | None = None   # table normal expected in the camera frame (rig prior)
-    max_normal_angle_deg: float = 25.0  # a plane farther than this from expected_up is not the table
+    pixel_stride: int = 0              # use every n-th pixel in both directions; 0: about voxel_size / 2 apart
+    # table normal expected in the camera frame: the rig's camera pose if known, else "camera upright"
+    expected_up: np.ndarray | None = field(default_factory=lambda: np.array([0.0, -1.0, 0.0]))
+    max_normal_angle_deg: float = 50.0  # a plane farther than this from expected_up is not the table
     disk_height: float | None = None   # turntable top above the table, if the rig knows it
     max_disk_height: float = 0.05      # a second parallel plane fit looks for the disk below this
     height_margin: float = 0.003       # object points start this far above the table/disk
     max_height: float = 0.4            # the box grown from the table ends here
+    hull_margin: float = 0.02          # the box's footprint is the table hull shrunk by this
+    cluster_distance: float = 0.006    # object points farther apart than this are separate clusters
     voxel_size: float = 0.002          # object cloud downsampling for registration
     min_object_points: int = 300       # fewer (after downsampling) means the object is not in view
     outlier_neighbours: int = 16       # statistical outlier removal (flying pixels at edges)
@@ -163,7 +166,10 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
             f"view {view_index}: depth {depth_m.shape} and colour {color.shape[:2]} are not aligned")
     depth = np.where((depth_m >= opts.near) & (depth_m <= opts.far), depth_m, 0).astype(np.float64)
     counts = {"valid_depth": int((depth_m > 0).sum())}
-    p, rc = deproject(depth, metric_intrinsics(intrinsics), stride=max(1, opts.pixel_stride))
+    zc = depth[depth.shape[0] // 4: 3 * depth.shape[0] // 4, depth.shape[1] // 4: 3 * depth.shape[1] // 4]
+    z_typ = float(np.median(zc[zc > 0])) if (zc > 0).any() else 0.5
+    stride = opts.pixel_stride or max(1, int(opts.voxel_size * intrinsics.fx / (2 * z_typ)))
+    p, rc = deproject(depth, metric_intrinsics(intrinsics), stride=stride)
     pix = rc[:, 0] * depth_m.shape[1] + rc[:, 1]
     counts["depth_culled"] = int(len(p))
     if counts["depth_culled"] < 500:
@@ -179,7 +185,9 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
     hull_uv = uv[inliers][hull.vertices]
     heights = p @ n + d
     hull_points = p[inliers][hull.vertices] - np.outer(heights[inliers][hull.vertices], n)
-    inside = Delaunay(hull_uv).find_simplex(uv) >= 0
+    # inside the hull shrunk by hull_margin: the table's rim touches walls and clutter
+    eq = hull.equations  # rows (a, b, c): a*u + b*v + c <= 0 inside, (a, b) unit
+    inside = np.all(uv @ eq[:, :2].T + eq[:, 2] <= -opts.hull_margin, axis=1)
     in_box = inside & (heights > opts.height_margin) & (heights <= opts.max_height)
     counts["in_box"] = int(in_box.sum())
     disk = opts.disk_height if opts.disk_height is not None else _fit_disk(p[in_box], heights[in_box], n, opts)
@@ -198,6 +206,22 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
     counts["downsampled"] = len(cloud.points)
     if opts.outlier_neighbours > 0 and len(cloud.points) > opts.outlier_neighbours:
         cloud, _ = cloud.remove_statistical_outlier(opts.outlier_neighbours, opts.outlier_std_ratio)
+    if opts.cluster_distance > 0 and len(cloud.points) > 0:
+        # keep the object: of the clusters at least a fifth the size of the largest, the one nearest the
+        # optical axis (the camera is aimed at the object; a strip of wall or clutter lies off-centre)
+        eps = max(opts.cluster_distance, 4.0 * stride * z_typ / intrinsics.fx, 1.5 * opts.voxel_size)
+        lab = np.asarray(cloud.cluster_dbscan(eps, 5))
+        if (lab >= 0).any():
+            sizes = np.bincount(lab[lab >= 0])
+            pts_c = np.asarray(cloud.points)
+            best, best_angle = -1, np.inf
+            for k in np.flatnonzero(sizes >= 0.2 * sizes.max()):
+                c = pts_c[lab == k].mean(axis=0)
+                angle = np.arccos(np.clip(c[2] / np.linalg.norm(c), -1, 1))
+                if angle < best_angle:
+                    best, best_angle = int(k), angle
+            counts["clusters"] = int(len(sizes))
+            cloud = cloud.select_by_index(np.flatnonzero(lab == best).tolist())
     counts["object_points"] = len(cloud.points)
     if counts["object_points"] < opts.min_object_points:
         raise ReconstructionError(
