@@ -342,7 +342,8 @@ class SimBackend:
     """Frames rendered by a simulated rig (ct_capture.sim_rig.SimRig) at the angle `angle_source()` gives.
 
     `angle_source` returns the turntable angle in radians. Frames are paced to `fps` (rendering
-    slower than that simply lowers the rate).
+    slower than that simply lowers the rate). Frame.timestamp is `clock()` when the angle was
+    sampled (seconds), so a node can pass its ROS clock and stamp frames with it.
     """
 
     def __init__(self, rig: Any, angle_source: Callable[[], float], fps: float = 30.0,
@@ -378,7 +379,10 @@ class SimBackend:
         now = self._clock()
         # Catch up without bursting when rendering is slower than the frame period.
         self._next_time = max(self._next_time + 1.0 / self.fps, now)
-        frame = self.rig.render(float(self.angle_source()), self._count, time_s=now - self._t0)
+        angle = float(self.angle_source())
+        frame = self.rig.render(angle, self._count, time_s=now - self._t0)
+        # The image shows the world when the angle was sampled, not when rendering finished.
+        frame.timestamp = now
         self._count += 1
         return frame
 

@@ -1,0 +1,386 @@
+"""The simulated rig: a thermochromic-painted object on a turntable, seen by a synthetic D415.
+
+World frame: turntable axis = +z, table top at z = 0; the object stands with its lowest point on
+the turntable top and turns with it (positive angle = counter-clockwise seen from above, radians).
+Geometry, colours, light and sensor noise come from one yaml (launch/config/rig_sim.yaml).
+
+Rendering ray casts the scene with ct_mesh.render (Open3D RaycastingScene, no GL) and shades it
+with Lambert + ambient; the per-angle geometry is cached, so frames of a settled view only pay for
+the per-frame appearance (lighting drift, colour fade, colour and depth noise, depth dropouts).
+"""
+from __future__ import annotations
+
+import math
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+import yaml
+from scipy.ndimage import binary_dilation
+from scipy.spatial.transform import Rotation
+
+from ct_mesh.keyframe import NO_CONTACT, Keyframe, load_keyframe
+from ct_mesh.mesh import ObjectMesh, load_mesh
+from ct_mesh import objects, render
+
+from ct_capture.camera import DEPTH_SCALE_M, Frame, Intrinsics, write_realsense_recording
+
+RIG_FILE_NAME = "rig_sim.yaml"
+# Coarse triangles suffice for the flat/round props; the object keeps its own resolution.
+_PROP_EDGE_LENGTH = 0.03
+_NOISE_MARGIN = 64  # pixels: the noise bank is this much larger than the image each way
+_PATCH_NAMES = ("thumb", "index", "middle", "ring", "pinky", "palm")
+
+
+class RigError(ValueError):
+    """A rig file or object that cannot be simulated (the message names the file and key)."""
+
+
+def default_rig_file() -> Path:
+    """The packaged rig_sim.yaml: the ct share directory when installed, else this source tree's launch/config."""
+    candidates = []
+    if os.environ.get("AMENT_PREFIX_PATH"):
+        try:
+            from ament_index_python.packages import get_package_share_directory
+
+            candidates.append(Path(get_package_share_directory("ct")) / "config" / RIG_FILE_NAME)
+        except Exception:  # not installed through ament: fall through to the other routes
+            pass
+    candidates.append(Path(sys.prefix) / "share" / "ct" / "config" / RIG_FILE_NAME)
+    # Source tree / editable install: src/ct_capture/ct_capture/sim_rig.py -> <repo>/launch/config.
+    candidates.append(Path(__file__).resolve().parents[3] / "launch" / "config" / RIG_FILE_NAME)
+    for path in candidates:
+        if path.is_file():
+            return path
+    raise RigError(f"cannot find {RIG_FILE_NAME}; looked in {[str(c) for c in candidates]}")
+
+
+def _rotation_z(angle: float) -> np.ndarray:
+    c, s = math.cos(angle), math.sin(angle)
+    out = np.eye(4)
+    out[:2, :2] = [[c, -s], [s, c]]
+    return out
+
+
+def _transformed(mesh: ObjectMesh, pose: np.ndarray, uri: str = "") -> ObjectMesh:
+    """The mesh with its vertices mapped by a 4x4 pose."""
+    return ObjectMesh(mesh.vertices @ pose[:3, :3].T + pose[:3, 3], mesh.faces, uri or mesh.uri)
+
+
+def _translated(mesh: ObjectMesh, offset: Sequence[float], uri: str) -> ObjectMesh:
+    pose = np.eye(4)
+    pose[:3, 3] = offset
+    return _transformed(mesh, pose, uri)
+
+
+def synthetic_keyframe(mesh: ObjectMesh, count: int = 3, radius: float = 0.012, seed: int = 0) -> Keyframe:
+    """Contact patches as discs (Euclidean radius, metres) around `count` random, well separated vertices."""
+    if count < 0 or count > len(_PATCH_NAMES):
+        raise RigError(f"synthetic_patches.count must be 0..{len(_PATCH_NAMES)}, got {count}")
+    rng = np.random.default_rng(seed)
+    labels = np.full(mesh.vertex_count, NO_CONTACT, dtype=np.int32)
+    centres: list[np.ndarray] = []
+    for attempt in range(200 * max(count, 1)):
+        if len(centres) == count:
+            break
+        c = mesh.vertices[rng.integers(mesh.vertex_count)]
+        if all(np.linalg.norm(c - o) > 2.5 * radius for o in centres):
+            centres.append(c)
+    if len(centres) < count:
+        raise RigError(f"cannot place {count} separate patches of radius {radius} m on {mesh.uri or 'the mesh'}")
+    for i, c in enumerate(centres):
+        labels[mesh.kdtree.query_ball_point(c, radius)] = i
+    return Keyframe(labels, list(_PATCH_NAMES[:count]), 0.0, mesh.content_hash)
+
+
+def _get(cfg: dict, path: str, source: str) -> Any:
+    node: Any = cfg
+    for key in path.split("."):
+        if not isinstance(node, dict) or key not in node:
+            raise RigError(f"{source}: missing key {path!r}")
+        node = node[key]
+    return node
+
+
+def _color(value: Any, key: str, source: str) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.shape != (3,) or arr.min() < 0 or arr.max() > 255:
+        raise RigError(f"{source}: {key} must be an RGB triple in 0..255, got {value!r}")
+    return np.round(arr).astype(np.uint8)  # uint8: ct_mesh.render.shade reads floats <= 1 as 0..1
+
+
+@dataclass
+class _Geometry:
+    """What one turntable angle costs to compute once: the ray cast and the per-pixel terms derived from it."""
+
+    angle: float
+    result: Any  # ct_mesh.render.RaycastResult
+    depth: np.ndarray  # (H,W) float32 metres, 0 = no hit or out of range
+    dropout_probability: np.ndarray  # (H,W) float32, edges and grazing angles
+    base: np.ndarray  # (H,W,3) float32 shaded colour with no signature (all paint black)
+    signature: np.ndarray  # (H,W,3) float32 shaded colour added by a full-strength pink signature
+
+
+class SimRig:
+    """The simulated rig world and its synthetic RealSense (colour + aligned depth)."""
+
+    def __init__(self, config: dict, object_mesh: ObjectMesh, keyframe: Keyframe | None = None,
+                 width: int | None = None, height: int | None = None, color_fade: float | None = None,
+                 source: str = "rig") -> None:
+        self.source = source
+        self.config = config
+        g = lambda key: _get(config, key, source)  # noqa: E731
+
+        full = Intrinsics(int(g("camera.width")), int(g("camera.height")), float(g("camera.fx")),
+                          float(g("camera.fy")), float(g("camera.cx")), float(g("camera.cy")),
+                          str(g("camera.distortion_model")))
+        if (width is None) != (height is None):
+            raise RigError(f"{source}: give both width and height or neither")
+        self.intrinsics = full if width is None or (width, height) == (full.width, full.height) \
+            else full.resized(int(width), int(height))
+        self.fps = float(g("camera.fps"))
+
+        # Camera pose: on a circle about the axis, looking at the target point, tilted down.
+        distance, tilt = float(g("camera.distance")), math.radians(float(g("camera.tilt_deg")))
+        azimuth = math.radians(float(g("camera.azimuth_deg")))
+        target = np.array([0.0, 0.0, float(g("camera.target_height"))])
+        eye = target + distance * np.array([math.cos(tilt) * math.cos(azimuth), math.cos(tilt) * math.sin(azimuth),
+                                            math.sin(tilt)])
+        self.world_from_camera = render.look_at(eye, target, np.array([0.0, 0.0, 1.0]))
+        i = self.intrinsics
+        self.camera = render.PinholeCamera(i.width, i.height, i.fx, i.fy, i.cx, i.cy, self.world_from_camera)
+
+        # Props in the world frame.
+        table_size = [float(v) for v in g("table.size")]
+        tt_radius, tt_height = float(g("turntable.radius")), float(g("turntable.height"))
+        self.turntable_height = tt_height
+        table = objects.box(tuple(table_size), edge_length=max(_PROP_EDGE_LENGTH, min(table_size) / 2))
+        props = [_translated(table, (0.0, 0.0, -table_size[2] / 2), "table")]
+        colors = [_color(g("table.color"), "table.color", source)]
+        disk = objects.cylinder(tt_radius, tt_height, edge_length=min(_PROP_EDGE_LENGTH, tt_height / 2))
+        props.append(_translated(disk, (0.0, 0.0, -disk.vertices[:, 2].min()), "turntable"))  # on the table
+        colors.append(_color(g("turntable.color"), "turntable.color", source))
+        wall = config.get("wall")
+        if wall:
+            w_size = [float(v) for v in _get(config, "wall.size", source)]
+            w_dist = float(_get(config, "wall.distance", source))
+            slab = objects.box((w_size[0], 0.02, w_size[1]), edge_length=max(_PROP_EDGE_LENGTH, 0.01))
+            # Opposite the camera's azimuth, facing the axis.
+            pose = _rotation_z(azimuth + math.pi / 2)
+            pose[:3, 3] = [-w_dist * math.cos(azimuth), -w_dist * math.sin(azimuth), w_size[1] / 2]
+            props.append(_transformed(slab, pose, "wall"))
+            colors.append(_color(_get(config, "wall.color", source), "wall.color", source))
+        self.props = props
+        self._prop_colors = colors
+        self.background = _color(g("background_color"), "background_color", source)
+
+        # The object: placement rotation, then lowest point on the turntable top, bbox centre on the axis.
+        self.object_mesh = object_mesh
+        rot = Rotation.from_euler("xyz", [float(v) for v in g("object.rotation_deg")], degrees=True).as_matrix()
+        rotated = object_mesh.vertices @ rot.T
+        lo, hi = rotated.min(axis=0), rotated.max(axis=0)
+        self.placement = np.eye(4)
+        self.placement[:3, :3] = rot
+        self.placement[:3, 3] = [-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, tt_height - lo[2]]
+
+        if keyframe is None:
+            sp = g("object.synthetic_patches")
+            keyframe = synthetic_keyframe(object_mesh, int(sp["count"]), float(sp["radius"]), int(sp["seed"]))
+        keyframe.check_mesh(object_mesh, f"{source}: object keyframe")
+        self.keyframe = keyframe
+        self._contact = keyframe.labels >= 0
+        self._black = _color(g("object.black"), "object.black", source)
+        self._pink = _color(g("object.pink"), "object.pink", source)
+        self.color_fade = float(g("object.color_fade") if color_fade is None else color_fade)
+        if self.color_fade < 0:
+            raise RigError(f"{source}: color_fade must be >= 0 (1/s), got {self.color_fade}")
+
+        light = np.asarray(g("light.direction"), dtype=np.float64)
+        if light.shape != (3,) or not np.linalg.norm(light) > 0:
+            raise RigError(f"{source}: light.direction must be a non-zero 3-vector, got {light.tolist()}")
+        self.light_direction = light / np.linalg.norm(light)
+        self.ambient = float(g("light.ambient"))
+        self.light_variation = float(g("light.variation"))
+        self.light_period = float(g("light.variation_period"))
+        self.light_flicker = float(g("light.flicker"))
+
+        n = lambda key: float(g("noise." + key))  # noqa: E731
+        self.seed = int(g("noise.seed"))
+        self.color_sigma = n("color_sigma")
+        self.depth_sigma_ref, self.ref_distance = n("depth_sigma_ref"), n("ref_distance")
+        self.min_depth, self.max_depth = n("min_depth"), n("max_depth")
+        self.edge_jump, self.edge_band = n("edge_jump"), int(g("noise.edge_band"))
+        self.edge_dropout, self.random_dropout = n("edge_dropout"), n("random_dropout")
+        self.grazing_cos = math.cos(math.radians(n("grazing_deg")))
+        self.grazing_dropout = n("grazing_dropout")
+        self._cache: _Geometry | None = None
+        self._noise_bank: tuple[np.ndarray, np.ndarray] | None = None
+
+    # ---------------------------------------------------------------------------------------------
+    @classmethod
+    def from_yaml(cls, path: str | Path | None = None, object_mesh: ObjectMesh | str | Path | None = None,
+                  keyframe: Keyframe | str | Path | None = None, width: int | None = None,
+                  height: int | None = None, color_fade: float | None = None) -> "SimRig":
+        """A rig from a yaml file (None = the packaged rig_sim.yaml); mesh/keyframe override the file's."""
+        path = Path(path) if path else default_rig_file()
+        try:
+            config = yaml.safe_load(path.read_text())
+        except OSError as exc:
+            raise RigError(f"cannot read rig file {path}: {exc}") from exc
+        except yaml.YAMLError as exc:
+            raise RigError(f"rig file {path} is not valid yaml: {exc}") from exc
+        if not isinstance(config, dict):
+            raise RigError(f"rig file {path}: expected a mapping at the top level")
+        source = str(path)
+        mesh_spec = object_mesh if object_mesh is not None else _get(config, "object.mesh", source)
+        mesh = _resolve_mesh(mesh_spec, path)
+        kf_spec = keyframe if keyframe is not None else _get(config, "object", source).get("keyframe")
+        if isinstance(kf_spec, (str, Path)) and str(kf_spec):
+            kf_path = Path(kf_spec)
+            if not kf_path.is_absolute() and not kf_path.exists():
+                kf_path = path.parent / kf_path
+            kf = load_keyframe(kf_path)
+        else:
+            kf = kf_spec if isinstance(kf_spec, Keyframe) else None
+        return cls(config, mesh, kf, width, height, color_fade, source)
+
+    # ---------------------------------------------------------------------------------------------
+    @property
+    def true_labels(self) -> np.ndarray:
+        """(V,) int32 ground-truth patch label per object vertex (-1 = no contact)."""
+        return self.keyframe.labels
+
+    @property
+    def patch_names(self) -> list[str]:
+        """Names indexed by true_labels."""
+        return self.keyframe.names
+
+    def object_pose(self, angle: float) -> np.ndarray:
+        """4x4 world_from_object at turntable angle `angle` (radians)."""
+        return _rotation_z(angle) @ self.placement
+
+    def object_in_world(self, angle: float) -> ObjectMesh:
+        """The object mesh placed in the world at turntable angle `angle` (radians)."""
+        return _transformed(self.object_mesh, self.object_pose(angle), "object")
+
+    def signature_strength(self, time_s: float) -> float:
+        """Remaining fraction of the pink signature after `time_s` seconds (exp decay)."""
+        return math.exp(-self.color_fade * max(0.0, time_s))
+
+    def geometry(self, angle: float) -> _Geometry:
+        """Noise-free ray cast of the scene at turntable angle `angle` (radians), cached for the last angle."""
+        if self._cache is not None and self._cache.angle == angle:
+            return self._cache
+        result = render.raycast(self.props + [self.object_mesh], self.camera,
+                                poses=[None] * len(self.props) + [self.object_pose(angle)])
+        depth = np.where(result.hit, result.depth, 0.0).astype(np.float32)
+        depth[(depth < self.min_depth) | (depth > self.max_depth)] = 0.0
+        # Lambert shading is linear in the vertex colours: shade the black paint and the full pink
+        # signature once per angle, then every frame mixes them (fade) and scales them (light drift).
+        shade = lambda obj: render.shade(result, self._prop_colors + [obj], self.light_direction,  # noqa: E731
+                                         self.ambient, self.background).astype(np.float32)
+        base = shade(np.tile(self._black, (self.object_mesh.vertex_count, 1)))
+        pink = shade(np.where(self._contact[:, None], self._pink, self._black))
+        self._cache = _Geometry(angle, result, depth, self._dropout_probability(depth, result), base, pink - base)
+        return self._cache
+
+    def _dropout_probability(self, depth: np.ndarray, result: Any) -> np.ndarray:
+        """Per-pixel probability of no depth: depth edges (stereo matching fails) and grazing surfaces."""
+        valid = depth > 0
+        jump = np.zeros(depth.shape, dtype=bool)
+        dx = np.abs(np.diff(depth, axis=1)) > self.edge_jump
+        dy = np.abs(np.diff(depth, axis=0)) > self.edge_jump
+        jump[:, 1:] |= dx
+        jump[:, :-1] |= dx
+        jump[1:, :] |= dy
+        jump[:-1, :] |= dy
+        if self.edge_band > 1:
+            jump = binary_dilation(jump, iterations=self.edge_band - 1)
+        p = np.where(jump, self.edge_dropout, 0.0).astype(np.float32)
+        # Grazing: angle between the surface normal and the ray from the camera.
+        centre = self.world_from_camera[:3, 3]
+        rays = result.points - centre
+        norms = np.linalg.norm(rays, axis=2)
+        cos = np.abs(np.einsum("hwk,hwk->hw", rays, result.normals)) / np.maximum(norms, 1e-9)
+        graze = valid & (cos < self.grazing_cos)
+        ramp = (self.grazing_cos - cos) / max(self.grazing_cos, 1e-9)
+        p = np.maximum(p, np.where(graze, self.grazing_dropout * ramp, 0.0).astype(np.float32))
+        p = np.maximum(p, np.float32(self.random_dropout))
+        p[~valid] = 1.0
+        return p
+
+    def _noise(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+        """Per-frame colour noise (H,W,3) and unit depth noise (H,W): random windows of a fixed noise bank.
+
+        Drawing 3.7 M normals per frame costs ~60 ms at 1280x720; a window at a random offset into a
+        slightly larger bank costs nothing and is as white within the frame.
+        """
+        h, w = self.intrinsics.height, self.intrinsics.width
+        if self._noise_bank is None:
+            bank_rng = np.random.default_rng([self.seed, 0x5EED])
+            shape = (h + _NOISE_MARGIN, w + _NOISE_MARGIN)
+            color = bank_rng.standard_normal(shape + (3,), dtype=np.float32) * np.float32(self.color_sigma)
+            self._noise_bank = (color, bank_rng.standard_normal(shape, dtype=np.float32))
+        r, c = rng.integers(0, _NOISE_MARGIN + 1, size=2)
+        (r2, c2) = rng.integers(0, _NOISE_MARGIN + 1, size=2)
+        return self._noise_bank[0][r:r + h, c:c + w], self._noise_bank[1][r2:r2 + h, c2:c2 + w]
+
+    def render(self, angle: float, frame_index: int = 0, time_s: float | None = None) -> Frame:
+        """Colour + aligned depth (mm) at turntable angle `angle` (radians); time_s defaults to frame_index / fps."""
+        t = frame_index / self.fps if time_s is None else float(time_s)
+        geo = self.geometry(angle)
+        rng = np.random.default_rng([self.seed, int(frame_index)])
+        strength = self.signature_strength(t)
+        brightness = 1.0 + self.light_variation * math.sin(2 * math.pi * t / self.light_period) \
+            + self.light_flicker * float(rng.standard_normal())
+        color = geo.base + np.float32(strength) * geo.signature
+        color_noise, depth_noise = self._noise(rng)
+        if self.color_sigma > 0:
+            color += color_noise
+        color *= np.float32(brightness)
+        color = np.clip(color, 0, 255, out=color).astype(np.uint8)
+
+        # Stereo depth error grows with z^2; quantised to millimetres like the z16 stream.
+        z = geo.depth
+        sigma = np.float32(self.depth_sigma_ref / self.ref_distance ** 2) * z * z
+        noisy = z + sigma * depth_noise
+        keep = rng.random(z.shape, dtype=np.float32) >= geo.dropout_probability
+        depth = np.where(keep & (noisy > 0), np.rint(noisy / DEPTH_SCALE_M), 0).astype(np.uint16)
+        return Frame(color, depth, t, int(frame_index),
+                     {"angle": float(angle), "signature_strength": strength, "brightness": brightness})
+
+    def render_views(self, angles: Iterable[float], frames_per_view: int = 1, first_index: int = 0) -> list[Frame]:
+        """Frames at each angle (radians), `frames_per_view` consecutive frame indices per angle."""
+        frames = []
+        index = first_index
+        for angle in angles:
+            for _ in range(frames_per_view):
+                frames.append(self.render(float(angle), index))
+                index += 1
+        return frames
+
+
+def _resolve_mesh(spec: ObjectMesh | str | Path, rig_path: Path) -> ObjectMesh:
+    """An ObjectMesh from a mesh, a ct_mesh object name or a mesh file path (relative to the rig file)."""
+    if isinstance(spec, ObjectMesh):
+        return spec
+    text = str(spec)
+    if text in objects.OBJECT_NAMES:
+        return objects.make_object(text)
+    path = Path(text)
+    if not path.is_absolute() and not path.exists():
+        path = rig_path.parent / path
+    if not path.exists():
+        raise RigError(f"object mesh {text!r} is neither a ct_mesh object ({list(objects.OBJECT_NAMES)}) nor a file")
+    return load_mesh(path)
+
+
+def record_sim_to_realsense_file(rig: SimRig, path: str | Path, angles: Sequence[float],
+                                 frames_per_view: int = 1) -> list[Frame]:
+    """Render views at `angles` (radians) and write them as a RealSense recording; returns the frames written."""
+    frames = rig.render_views(angles, frames_per_view)
+    write_realsense_recording(path, frames, rig.intrinsics, fps=max(1, int(round(rig.fps))))
+    return frames
