@@ -169,6 +169,15 @@ def hop_paths(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 
         npair = np.repeat(fp, counts)
         npar = np.repeat(fv, counts)
         key = npair * n + nb
+        # Among equal-hop parents prefer the one nearest the chord a-b: on regular grids many
+        # fewest-hop paths exist and the first one found zigzags away from the straight line.
+        pa, pb = mesh.vertices[a[npair]], mesh.vertices[b[npair]]
+        ab = pb - pa
+        ap = mesh.vertices[npar] - pa
+        t = np.clip(np.einsum("ij,ij->i", ap, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-30), 0, 1)
+        off = np.linalg.norm(ap - t[:, None] * ab, axis=1)
+        order = np.lexsort((off, key))
+        key, nb, npair, npar = key[order], nb[order], npair[order], npar[order]
         key_u, first = np.unique(key, return_index=True)
         pos = np.searchsorted(visited, key_u)
         pos = np.minimum(pos, len(visited) - 1)

@@ -1,0 +1,153 @@
+"""ct-interpolate: interpolate annotated keyframes on an object mesh and write the contact series.
+
+    ct-interpolate MESH KEYFRAME KEYFRAME... --fps 10 --out DIR
+        [--boundary-points N | --boundary-spacing M] [--create LABEL@T] [--delete LABEL@T]
+        [--path-method flip|dijkstra|euclidean] [--times T0,T1,...] [--no-frame-ply] [--overwrite]
+
+Writes DIR/series.npz, DIR/series.json, DIR/frames/frame_NNNNN.ply, DIR/contact_sheet.png and
+DIR/areas.png (formats: docs/interpolation.md). Bad input prints one line and exits with code 2.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import re
+import sys
+import time
+from pathlib import Path
+
+from ct_mesh.keyframe import KeyframeError, load_keyframe
+from ct_mesh.mesh import MeshError, load_mesh
+
+from .core import InterpolationError, InterpolationOptions, PatchEvent, interpolate
+from .export import JSON_NAME, SeriesFileError, export_series, plot_areas, render_contact_sheet
+from .geodesics import PATH_METHODS
+
+EXIT_BAD_INPUT = 2
+
+
+class UsageError(ValueError):
+    """A command-line value that cannot be used."""
+
+
+def _event(kind: str):
+    def parse(text: str) -> PatchEvent:
+        label, sep, t = text.rpartition("@")
+        try:
+            if not sep or not label:
+                raise ValueError
+            return PatchEvent(label, kind, float(t))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected LABEL@SECONDS (e.g. palm@1.5), got {text!r}") from None
+    return parse
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ct-interpolate argument parser."""
+    p = argparse.ArgumentParser(
+        prog="ct-interpolate",
+        description="Interpolate contact patches between annotated keyframes along surface geodesics "
+                    "and write the time series (NPZ + JSON + one PLY per frame), a contact sheet and an area plot.")
+    p.add_argument("mesh", help="object mesh (PLY/OBJ/STL, metres)")
+    p.add_argument("keyframes", nargs="+", metavar="KEYFRAME", help="annotated keyframes (.npz or labelled .ply), in time order")
+    p.add_argument("--out", required=True, help="output directory (created; an existing series is not overwritten)")
+    p.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--boundary-points", type=int, metavar="N", help="interpolation boundary points per patch")
+    g.add_argument("--boundary-spacing", type=float, metavar="M",
+                   help="metres between interpolation boundary points (default: 2 mean edge lengths, 16..128 points)")
+    p.add_argument("--create", type=_event("create"), action="append", default=[], metavar="LABEL@T",
+                   help="time (s) a patch absent from the earlier keyframe appears (default: interval midpoint)")
+    p.add_argument("--delete", type=_event("delete"), action="append", default=[], metavar="LABEL@T",
+                   help="time (s) a patch absent from the later keyframe vanishes (default: interval midpoint)")
+    p.add_argument("--path-method", choices=PATH_METHODS, default="flip",
+                   help="flip = edge-flip geodesics (default); dijkstra / euclidean are baselines")
+    p.add_argument("--times", metavar="T0,T1,...", help="override the keyframe times (seconds), one per keyframe")
+    p.add_argument("--no-frame-ply", action="store_true", help="skip the per-frame PLY files")
+    p.add_argument("--overwrite", action="store_true", help="replace an existing series in --out")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def run(args: argparse.Namespace) -> dict[str, Path]:
+    """Load, interpolate, export; returns what was written (raises on bad input)."""
+    from tqdm import tqdm
+
+    out = Path(args.out)
+    if (out / JSON_NAME).exists() and not args.overwrite:
+        raise UsageError(f"--out {out}: already holds a series ({JSON_NAME}); choose another directory or pass --overwrite")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: exists and is not a directory")
+    mesh = load_mesh(args.mesh)
+    keyframes = [load_keyframe(k) for k in args.keyframes]
+    if args.times:
+        try:
+            times = [float(x) for x in args.times.split(",")]
+        except ValueError:
+            raise UsageError(f"--times {args.times!r}: expected comma-separated seconds") from None
+        if len(times) != len(keyframes):
+            raise UsageError(f"--times gives {len(times)} times for {len(keyframes)} keyframes")
+        keyframes = [dataclasses.replace(k, time=t) for k, t in zip(keyframes, times)]
+    options = InterpolationOptions(frame_rate=args.fps, boundary_point_count=args.boundary_points,
+                                   boundary_point_spacing=args.boundary_spacing, path_method=args.path_method,
+                                   events=list(args.create) + list(args.delete))
+    bar = tqdm(total=0, desc="geodesic paths", unit="patch", disable=args.quiet, file=sys.stderr)
+
+    def step(done: int, total: int) -> None:
+        bar.total = total
+        bar.n = done
+        bar.refresh()
+
+    t0 = time.perf_counter()
+    try:
+        interp = interpolate(mesh, keyframes, options, progress=step)
+    except InterpolationError as e:
+        # Name the keyframe file, not only its position on the command line.
+        msg = re.sub(r"^keyframe (\d+) ", lambda m: f"keyframe {args.keyframes[int(m.group(1))]} ", str(e))
+        raise InterpolationError(msg) from e
+    finally:
+        bar.close()
+    precompute = time.perf_counter() - t0
+    fbar = tqdm(total=interp.frame_count, desc="frames", unit="frame", disable=args.quiet, file=sys.stderr)
+
+    def fstep(done: int, total: int) -> None:
+        fbar.n = done
+        fbar.refresh()
+
+    written = export_series(interp, out, frame_ply=not args.no_frame_ply, progress=fstep)
+    fbar.close()
+    from ct_mesh.render import save_png
+
+    sheet = out / "contact_sheet.png"
+    save_png(render_contact_sheet(interp), sheet)
+    written["contact_sheet"] = sheet
+    written["areas"] = plot_areas(interp, out / "areas.png")
+    print(f"interpolated {len(keyframes)} keyframes, {len(interp.labels)} patches "
+          f"({', '.join(interp.labels)}), {interp.frame_count} frames at {interp.frame_rate:g} fps; "
+          f"precompute {precompute:.2f} s")
+    for e in interp.events:
+        print(f"  {e.kind} {e.label} at t={e.time:g} s")
+    for key, name in (("json", "metadata"), ("npz", "membership"), ("frames", "frame PLYs"),
+                      ("contact_sheet", "contact sheet"), ("areas", "area plot")):
+        if key in written:
+            print(f"  {name:13s} {Path(written[key]).resolve()}")
+    return written
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Console entry point; returns the exit code (2 for bad input, with a one-line message)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        run(args)
+    except (InterpolationError, MeshError, KeyframeError, SeriesFileError, UsageError) as e:
+        print(f"ct-interpolate: error: {e}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
+        print(f"ct-interpolate: error: {e.filename or ''}: {e.strerror}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
