@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Sequence
 
@@ -81,7 +82,8 @@ class RaycastResult:
     """Per-pixel ray cast results (H,W); pixels without a hit have depth 0, ids -1, zeros elsewhere.
 
     barycentrics are Open3D's (u, v): the hit point is (1-u-v)*v0 + u*v1 + v*v2 of the triangle.
-    normals are outward unit face normals and points are hit points, both in the world frame.
+    `normals` (outward unit face normals) and `points` (hit points), both (H,W,3) float32 in the
+    world frame, are computed on first access.
     """
 
     depth: np.ndarray  # (H,W) float32 metres along the camera z axis
@@ -89,16 +91,40 @@ class RaycastResult:
     mesh_ids: np.ndarray  # (H,W) int32 index into `meshes`
     triangle_ids: np.ndarray  # (H,W) int64
     barycentrics: np.ndarray  # (H,W,2) float32
-    normals: np.ndarray  # (H,W,3) float32
-    points: np.ndarray  # (H,W,3) float32
     meshes: tuple = ()  # the ObjectMeshes cast against (for colour lookup)
     poses: tuple = ()  # 4x4 world_from_mesh per mesh
     camera: PinholeCamera | None = None
+    rays: np.ndarray | None = field(default=None, repr=False)  # (H,W,6) world rays
+
+    @cached_property
+    def hit_index(self) -> np.ndarray:
+        """Flat indices of the hit pixels."""
+        return np.flatnonzero(self.hit)
+
+    @cached_property
+    def points(self) -> np.ndarray:
+        """(H,W,3) float32 world hit points (zero where no hit)."""
+        out = np.zeros(self.hit.shape + (3,), dtype=np.float32)
+        idx = self.hit_index
+        r = self.rays.reshape(-1, 6)[idx]
+        out.reshape(-1, 3)[idx] = r[:, :3] + r[:, 3:] * self.depth.reshape(-1)[idx, None]
+        return out
+
+    @cached_property
+    def normals(self) -> np.ndarray:
+        """(H,W,3) float32 world outward face normals of the hit triangles (zero where no hit)."""
+        out = np.zeros(self.hit.shape + (3,), dtype=np.float32)
+        flat = out.reshape(-1, 3)
+        idx = self.hit_index
+        mid, tri = self.mesh_ids.reshape(-1)[idx], self.triangle_ids.reshape(-1)[idx]
+        for k, (m, p) in enumerate(zip(self.meshes, self.poses)):
+            sel = mid == k
+            flat[idx[sel]] = m.face_normals[tri[sel]] @ p[:3, :3].T
+        return out
 
 
 _SCENES: "OrderedDict[tuple, tuple]" = OrderedDict()
 _SCENE_CACHE_SIZE = 6
-_DIRS: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
 
 
 def _scene_for(meshes: tuple, poses: tuple):
@@ -124,20 +150,35 @@ def _scene_for(meshes: tuple, poses: tuple):
     return scene, lut
 
 
-def _camera_dirs(cam: PinholeCamera) -> np.ndarray:
-    key = (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
-    d = _DIRS.get(key)
-    if d is None:
-        u = (np.arange(cam.width, dtype=np.float64) - cam.cx) / cam.fx
-        v = (np.arange(cam.height, dtype=np.float64) - cam.cy) / cam.fy
-        d = np.empty((cam.height, cam.width, 3), dtype=np.float64)
-        d[..., 0] = u[None, :]
-        d[..., 1] = v[:, None]
-        d[..., 2] = 1.0  # unnormalised: Open3D's t_hit is then exactly depth along z
-        _DIRS[key] = d
-        while len(_DIRS) > 4:
-            _DIRS.popitem(last=False)
-    return d
+_RAYS: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
+
+
+def camera_rays(camera: PinholeCamera) -> np.ndarray:
+    """(H,W,6) float32 world-frame rays (origin, direction) with camera-z component 1 per pixel.
+
+    With unnormalised directions Open3D's t_hit is exactly the depth along the camera z axis.
+    The last few results are cached (read-only): a fixed camera reuses its rays every frame.
+    """
+    key = (camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy,
+           camera.world_from_camera.tobytes())
+    cached = _RAYS.get(key)
+    if cached is not None:
+        _RAYS.move_to_end(key)
+        return cached
+    h, w = camera.height, camera.width
+    r = camera.world_from_camera[:3, :3].astype(np.float32)
+    u = ((np.arange(w, dtype=np.float64) - camera.cx) / camera.fx).astype(np.float32)
+    v = ((np.arange(h, dtype=np.float64) - camera.cy) / camera.fy).astype(np.float32)
+    rays = np.empty((h, w, 6), dtype=np.float32)
+    rays[..., :3] = camera.world_from_camera[:3, 3].astype(np.float32)
+    # direction = R @ (u, v, 1), separable in u and v: one broadcast add per component.
+    for k in range(3):
+        np.add((r[k, 0] * u)[None, :], (r[k, 1] * v + r[k, 2])[:, None], out=rays[..., 3 + k])
+    rays.setflags(write=False)
+    _RAYS[key] = rays
+    while len(_RAYS) > 3:
+        _RAYS.popitem(last=False)
+    return rays
 
 
 def raycast(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCamera,
@@ -155,29 +196,19 @@ def raycast(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCa
     poses = tuple(np.eye(4) if p is None else np.asarray(p, dtype=np.float64).reshape(4, 4) for p in poses)
     scene, lut = _scene_for(meshes, poses)
     h, w = camera.height, camera.width
-    r, t = camera.world_from_camera[:3, :3], camera.world_from_camera[:3, 3]
-    rays = np.empty((h, w, 6), dtype=np.float32)
-    rays[..., :3] = t
-    rays[..., 3:] = _camera_dirs(camera) @ r.T
-    ans = scene.cast_rays(o3d.core.Tensor(rays), nthreads=nthreads)
+    rays = camera_rays(camera)
+    ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=nthreads)
     t_hit = ans["t_hit"].numpy()
     hit = np.isfinite(t_hit)
-    gid = ans["geometry_ids"].numpy().astype(np.int64)
-    mesh_ids = np.full((h, w), -1, dtype=np.int32)
-    mesh_ids[hit] = lut[gid[hit]]
-    tri = ans["primitive_ids"].numpy().astype(np.int64)
-    tri[~hit] = -1
-    bary = ans["primitive_uvs"].numpy()
-    bary[~hit] = 0
-    depth = np.where(hit, t_hit, 0).astype(np.float32)
-    points = np.zeros((h, w, 3), dtype=np.float32)
-    points[hit] = rays[hit][:, :3] + rays[hit][:, 3:] * t_hit[hit][:, None]
-    normals = np.zeros((h, w, 3), dtype=np.float32)
-    for k, (m, p) in enumerate(zip(meshes, poses)):
-        sel = mesh_ids == k
-        if sel.any():
-            normals[sel] = m.face_normals[tri[sel]] @ p[:3, :3].T
-    return RaycastResult(depth, hit, mesh_ids, tri, bary, normals, points, meshes, poses, camera)
+    if len(meshes) == 1:
+        mesh_ids = np.where(hit, 0, -1).astype(np.int32)
+    else:
+        gid = ans["geometry_ids"].numpy()
+        mesh_ids = np.where(hit, lut[np.where(hit, gid, 0).astype(np.int64)], -1).astype(np.int32)
+    tri = np.where(hit, ans["primitive_ids"].numpy().astype(np.int64), -1)
+    bary = ans["primitive_uvs"].numpy() * hit[..., None]  # a copy: never write into Open3D memory
+    depth = np.where(hit, t_hit, np.float32(0))
+    return RaycastResult(depth, hit, mesh_ids, tri, bary, meshes, poses, camera, rays)
 
 
 def _as_colors(c, n: int) -> np.ndarray:
@@ -203,41 +234,39 @@ def shade(result: RaycastResult, vertex_colors_per_mesh: Sequence | None = None,
     `smooth`: interpolate vertex normals instead of flat face normals.
     """
     h, w = result.hit.shape
-    img = np.empty((h, w, 3), dtype=np.float64)
-    img[:] = np.asarray(background, dtype=np.float64) / 255.0
+    img = np.empty((h, w, 3), dtype=np.uint8)
+    img[:] = np.asarray(background, dtype=np.uint8)
+    flat = img.reshape(-1, 3)
     if vertex_colors_per_mesh is None:
         vertex_colors_per_mesh = [None] * len(result.meshes)
     if len(vertex_colors_per_mesh) != len(result.meshes):
         raise ValueError(f"shade: {len(vertex_colors_per_mesh)} colour sets for {len(result.meshes)} meshes")
-    cam_dirs = None
-    if light_dir is None and result.camera is not None:
-        cam_dirs = result.points - result.camera.world_from_camera[:3, 3]
+    idx_all = result.hit_index
+    mid_all = result.mesh_ids.reshape(-1)[idx_all]
     for k, (m, p) in enumerate(zip(result.meshes, result.poses)):
-        sel = result.mesh_ids == k
-        if not sel.any():
+        idx = idx_all[mid_all == k]  # only hit pixels are shaded: cost scales with object size
+        if not idx.size:
             continue
         cols = _as_colors(vertex_colors_per_mesh[k], m.vertex_count)
-        tri = m.faces[result.triangle_ids[sel]]
-        uv = result.barycentrics[sel].astype(np.float64)
+        tri = m.faces[result.triangle_ids.reshape(-1)[idx]]
+        uv = result.barycentrics.reshape(-1, 2)[idx].astype(np.float64)
         wts = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
         base = np.einsum("nk,nkc->nc", wts, cols[tri])
         if smooth:
             n = np.einsum("nk,nkc->nc", wts, m.vertex_normals[tri]) @ p[:3, :3].T
             n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         else:
-            n = result.normals[sel].astype(np.float64)
+            n = result.normals.reshape(-1, 3)[idx].astype(np.float64)
         if light_dir is None:
-            if cam_dirs is None:
-                ldir = np.array([[0.0, 0.0, 1.0]])
-            else:
-                d = cam_dirs[sel].astype(np.float64)
-                ldir = -d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
+            d = result.rays.reshape(-1, 6)[idx, 3:].astype(np.float64)  # headlight: light along each ray
+            ldir = -d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
         else:
             ldir = np.asarray(light_dir, dtype=np.float64)[None, :]
             ldir = ldir / np.linalg.norm(ldir)
         lam = np.clip(np.sum(n * ldir, axis=1), 0.0, 1.0)
-        img[sel] = base * (ambient + (1.0 - ambient) * lam)[:, None]
-    return np.clip(np.round(img * 255.0), 0, 255).astype(np.uint8)
+        val = base * (ambient + (1.0 - ambient) * lam)[:, None]
+        flat[idx] = np.clip(np.round(val * 255.0), 0, 255).astype(np.uint8)
+    return img
 
 
 def render(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCamera,
