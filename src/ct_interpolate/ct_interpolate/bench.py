@@ -8,9 +8,10 @@ boundary point paths snapped to the surface) and `dijkstra` (edge-graph shortest
 two are the same algorithm with InterpolationOptions(path_method=...).
 
 Speed: the reference trial (5 pads, 64 boundary points each, 50 frames) on meshes of about 10k,
-40k and 160k vertices: precompute time by stage, per-frame reconstruction time of all patches,
-and peak memory (process RSS above the level before precompute, sampled with psutil, so native
-allocations in potpourri3d/scipy count too).
+40k and 160k vertices, each measured in a fresh process from mesh and keyframe files: precompute
+time by stage, per-frame reconstruction time of all patches, and peak memory (the kernel's peak
+RSS of that process minus its RSS before precompute, so native allocations in potpourri3d/scipy
+count too).
 
 Targets are printed next to the figures with MET / NOT MET. This is a benchmark, not a test.
 """
@@ -20,8 +21,8 @@ import argparse
 import gc
 import json
 import math
+import os
 import sys
-import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -185,41 +186,6 @@ def accuracy_targets(rows: Sequence[AccuracyRow]) -> list[tuple[str, str, str, b
 # --------------------------------------------------------------------------------------------
 # Speed
 # --------------------------------------------------------------------------------------------
-class PeakRSS:
-    """Samples this process's resident set size in a thread; `peak_delta` is bytes above start."""
-
-    def __init__(self, interval_s: float = 0.002) -> None:
-        import psutil
-
-        self._proc = psutil.Process()
-        self._interval = interval_s
-        self._stop = threading.Event()
-        self.start_rss = 0
-        self.peak_rss = 0
-
-    def __enter__(self) -> "PeakRSS":
-        gc.collect()
-        self.start_rss = self.peak_rss = self._proc.memory_info().rss
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-        return self
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            self.peak_rss = max(self.peak_rss, self._proc.memory_info().rss)
-            self._stop.wait(self._interval)
-
-    def __exit__(self, *exc) -> None:
-        self._stop.set()
-        self._thread.join()
-        self.peak_rss = max(self.peak_rss, self._proc.memory_info().rss)
-
-    @property
-    def peak_delta(self) -> int:
-        """Peak RSS minus RSS at entry, bytes."""
-        return self.peak_rss - self.start_rss
-
-
 def mesh_with_vertices(name: str, target: int) -> ObjectMesh:
     """make_object(name) with the edge length chosen so that V is close to `target`."""
     probe = synthetic.scenario_mesh(name, 0.004)
@@ -232,26 +198,80 @@ def mesh_with_vertices(name: str, target: int) -> ObjectMesh:
 
 
 def measure_speed(target_vertices: int, boundary_points: int = BOUNDARY_POINTS) -> dict:
-    """Precompute stages, per-frame times and peak RSS of the reference trial at one mesh size."""
+    """Precompute stages, per-frame times and peak memory of the reference trial at one size.
+
+    The trial's mesh and keyframes are written to files and measured by a fresh worker process
+    (`_speed_worker`), so the figures start from loaded files with nothing cached, and the
+    kernel's peak-RSS counter of that process measures memory without a sampling thread.
+    """
+    import subprocess
+    import tempfile
+
+    from ct_mesh.keyframe import save_keyframe
+    from ct_mesh.mesh import save_mesh
+
     base = mesh_with_vertices(SPEED_OBJECT, target_vertices)
     scenario = synthetic.reference_trial(base)
-    keyframes = scenario.keyframes()
-    # A fresh mesh object with the same content: no solver or KD-tree cached by keyframe making,
-    # so the precompute pays for everything it needs, as after loading a mesh file.
-    mesh = ObjectMesh(base.vertices.copy(), base.faces.copy(), uri=base.uri)
-    options = InterpolationOptions(frame_rate=scenario.frame_rate, boundary_point_count=boundary_points,
+    with tempfile.TemporaryDirectory(prefix="ct-bench-speed-") as tmp:
+        folder = Path(tmp)
+        save_mesh(base, folder / "mesh.ply")
+        for i, kf in enumerate(scenario.keyframes()):
+            save_keyframe(kf, folder / f"keyframe_{i}.npz")
+        proc = subprocess.run(
+            [sys.executable, "-m", "ct_interpolate.bench", "--speed-worker", str(folder),
+             "--boundary-points", str(boundary_points), "--frame-rate", str(scenario.frame_rate)],
+            capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"speed worker for ~{target_vertices} vertices failed:\n{proc.stderr}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
+def _rss_bytes() -> int:
+    """Current resident set size of this process, bytes (Linux /proc)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
+
+
+def _peak_rss_bytes() -> int:
+    """Peak resident set size of this process so far, bytes (kernel-tracked ru_maxrss)."""
+    import resource
+
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
+
+
+def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict:
+    """Measure one trial from files in `folder` (mesh.ply, keyframe_*.npz), in this process."""
+    from ct_mesh.keyframe import load_keyframe
+    from ct_mesh.mesh import load_mesh
+
+    # Warm-up on a small trial (not reported): first-call set-up in numpy/scipy/potpourri3d.
+    small = synthetic.reference_trial(synthetic.scenario_mesh(SPEED_OBJECT, 0.005))
+    warm = interpolate(small.mesh, small.keyframes(), InterpolationOptions(boundary_point_count=16))
+    for i in range(warm.frame_count):
+        warm.frame(i)
+    del warm, small
+    gc.collect()
+
+    mesh = load_mesh(folder / "mesh.ply")
+    keyframes = [load_keyframe(p) for p in sorted(folder.glob("keyframe_*.npz"))]
+    options = InterpolationOptions(frame_rate=frame_rate, boundary_point_count=boundary_points,
                                    path_method="flip")
-    with PeakRSS() as memory:
-        start = time.perf_counter()
-        result = interpolate(mesh, keyframes, options)
-        precompute = time.perf_counter() - start
-        frame_times = []
-        patches = 0
-        for i in range(result.frame_count):
-            t0 = time.perf_counter()
-            frame = result.frame(i)
-            frame_times.append(time.perf_counter() - t0)
-            patches = max(patches, len(frame.patches))
+    gc.collect()
+    rss_before, peak_before = _rss_bytes(), _peak_rss_bytes()
+    load_before = os.getloadavg()[0]
+    start, cpu_start = time.perf_counter(), time.process_time()
+    result = interpolate(mesh, keyframes, options)
+    precompute = time.perf_counter() - start
+    precompute_cpu = time.process_time() - cpu_start
+    frame_times, frame_cpu = [], []
+    patches = 0
+    for i in range(result.frame_count):
+        t0, c0 = time.perf_counter(), time.process_time()
+        frame = result.frame(i)
+        frame_times.append(time.perf_counter() - t0)
+        frame_cpu.append(time.process_time() - c0)
+        patches = max(patches, len(frame.patches))
+    peak_after = _peak_rss_bytes()
     ft = np.array(frame_times)
     return {
         "vertices": len(mesh.vertices),
@@ -263,8 +283,16 @@ def measure_speed(target_vertices: int, boundary_points: int = BOUNDARY_POINTS) 
         "frame_mean_s": float(ft.mean()),
         "frame_p95_s": float(np.percentile(ft, 95)),
         "frame_max_s": float(ft.max()),
-        "peak_rss_delta_bytes": int(memory.peak_delta),
-        "rss_bytes": int(memory.peak_rss),
+        "frame_max_index": int(ft.argmax()),
+        # CPU time of this process (all its threads): less sensitive to other load than wall time.
+        "precompute_cpu_s": precompute_cpu,
+        "frame_cpu_mean_s": float(np.mean(frame_cpu)),
+        "load_average_1min": float(load_before),
+        # If the process peaked earlier (warm-up, loading) the delta is a lower bound; flag it.
+        "peak_rss_delta_bytes": int(max(peak_after - rss_before, 0)),
+        "peak_rss_exceeded_before": bool(peak_after > peak_before),
+        "rss_before_bytes": int(rss_before),
+        "peak_rss_bytes": int(peak_after),
     }
 
 
@@ -274,16 +302,21 @@ def speed_tables(rows: Sequence[dict]) -> str:
     stages = list(dict.fromkeys(k for r in rows for k in r["stages_s"]))
     lines = [f"Reference trial: V={ref['vertices']}, {ref['patches']} patches, "
              f"{ref['boundary_points']} boundary points each, {ref['frames']} frames"]
-    body = [[s, f"{ref['stages_s'][s]:.3f}"] for s in stages if s in ref["stages_s"]]
+    body = [[s, f"{ref['stages_s'][s]:.3f}"] for s in stages if s in ref["stages_s"] and s != "total"]
     body.append(["total (wall clock of interpolate())", f"{ref['precompute_s']:.3f}"])
     lines.append(_table(["precompute stage", "seconds"], body))
     lines.append("")
-    header = ["V", "precompute s", "frame mean ms", "frame p95 ms", "frame max ms", "peak RSS delta MB"]
-    body = [[str(r["vertices"]), f"{r['precompute_s']:.2f}", f"{r['frame_mean_s'] * 1e3:.1f}",
+    header = ["V", "precompute s", "(cpu s)", "frame mean ms", "(cpu ms)", "frame p95 ms",
+              "frame max ms", "peak RSS delta MB", "load avg"]
+    body = [[str(r["vertices"]), f"{r['precompute_s']:.2f}", f"{r['precompute_cpu_s']:.2f}",
+             f"{r['frame_mean_s'] * 1e3:.1f}", f"{r['frame_cpu_mean_s'] * 1e3:.1f}",
              f"{r['frame_p95_s'] * 1e3:.1f}", f"{r['frame_max_s'] * 1e3:.1f}",
-             f"{r['peak_rss_delta_bytes'] / 2**20:.0f}"] for r in rows]
-    lines.append("Growth with mesh size (same trial; frame = all patches of one frame, on demand;")
-    lines.append("memory = process RSS above its level before precompute, sampled every 2 ms with psutil)")
+             f"{r['peak_rss_delta_bytes'] / 2**20:.0f}", f"{r['load_average_1min']:.1f}"]
+            for r in rows]
+    lines.append("Growth with mesh size (same trial, each size in a fresh process after a warm-up;")
+    lines.append("frame = all patches of one frame, on demand; memory = the process's peak RSS")
+    lines.append("(kernel ru_maxrss) minus its RSS just before precompute, precompute + all frames;")
+    lines.append(f"cpu = process CPU time; load avg = 1-minute load before the run, on {os.cpu_count()} cores)")
     lines.append(_table(header, body))
     return "\n".join(lines)
 
@@ -295,9 +328,11 @@ def speed_targets(rows: Sequence[dict]) -> list[tuple[str, str, str, bool]]:
     return [
         (f"precompute, reference trial (V={v})", f"{ref['precompute_s']:.2f} s",
          f"<= {TARGET_PRECOMPUTE_S:.0f} s", ref["precompute_s"] <= TARGET_PRECOMPUTE_S),
+        (f"one frame, all patches, mean over frames (V={v})", f"{ref['frame_mean_s'] * 1e3:.1f} ms",
+         f"<= {TARGET_FRAME_S * 1e3:.0f} ms", ref["frame_mean_s"] <= TARGET_FRAME_S),
         (f"one frame, all patches, worst frame (V={v})", f"{ref['frame_max_s'] * 1e3:.1f} ms",
          f"<= {TARGET_FRAME_S * 1e3:.0f} ms", ref["frame_max_s"] <= TARGET_FRAME_S),
-        (f"peak memory, RSS delta (V={v})", f"{ref['peak_rss_delta_bytes'] / 2**20:.0f} MB",
+        (f"peak memory, peak RSS - RSS before (V={v})", f"{ref['peak_rss_delta_bytes'] / 2**20:.0f} MB",
          "<= 1024 MB", ref["peak_rss_delta_bytes"] <= TARGET_MEMORY_B),
     ]
 
@@ -340,7 +375,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sizes", help="comma-separated speed-trial vertex counts "
                                         "(default 10000,40000,160000; --quick: 10000,40000; 0: none)")
     parser.add_argument("--no-accuracy", action="store_true", help="skip the accuracy benchmark")
+    # Internal: one speed measurement in this (fresh) process, JSON on stdout.
+    parser.add_argument("--speed-worker", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--boundary-points", type=int, default=BOUNDARY_POINTS, help=argparse.SUPPRESS)
+    parser.add_argument("--frame-rate", type=float, default=synthetic.DEFAULT_FRAME_RATE,
+                        help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.speed_worker is not None:
+        print(json.dumps(_speed_worker(args.speed_worker, args.boundary_points, args.frame_rate)))
+        return 0
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in METHODS]
