@@ -40,7 +40,7 @@ scanner:
     rotate_timeout: 10.0          # s
     start_angle: 0.0              # rad
     record_pointcloud: false      # also record /camera/depth/color/points
-    capture_timeout: 5.0          # s for a view's frames before the scan aborts
+    capture_timeout: 5.0          # s without a new frame pair before the scan aborts
     angle_tolerance: 0.01         # rad from the target for a view to count as settled
     sync_tolerance: 0.005         # s between colour and depth stamps of a pair
     compression_level: 1          # zstd level of the MCAP chunks

@@ -114,10 +114,18 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
             executor.spin_once(timeout_sec=0.05)
         return True
 
+    from sensor_msgs.msg import Image
+    from rclpy.qos import qos_profile_sensor_data
+
+    images = []
+    node.create_subscription(Image, "/camera/color/image_raw", lambda m: images.append(1), qos_profile_sensor_data,
+                             raw=True)
     try:
-        if not spin_until(lambda: client.server_is_ready(), 60.0):
-            print(f"[ct-scan-rig] no /scanner/scan action server ({'interrupted' if stop.is_set() else 'timeout'})",
-                  file=sys.stderr)
+        # The scanner checks for the camera when the goal arrives: wait until frames flow (the sim
+        # camera's first frame can take seconds to render).
+        if not spin_until(lambda: client.server_is_ready() and images, 120.0):
+            what = "no /scanner/scan action server" if not client.server_is_ready() else "no camera images"
+            print(f"[ct-scan-rig] {what} ({'interrupted' if stop.is_set() else 'gave up'})", file=sys.stderr)
             return 1
         goal = Scan.Goal(trial_id=trial_id, keyframe_name=keyframe_name, view_count=view_count,
                          frames_per_view=frames_per_view, settle_time=-1.0)

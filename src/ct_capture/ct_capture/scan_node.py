@@ -65,7 +65,7 @@ class ScanNode(Node):
         self.declare_parameter("record_pointcloud", False, _desc(
             "also record /camera/depth/color/points during captures", P.PARAMETER_BOOL))
         self.declare_parameter("capture_timeout", 5.0, _desc(
-            "seconds to wait for a view's frames (or for the camera at the start) before aborting",
+            "seconds without a new frame pair (or, at the start, without any image) before the scan aborts",
             P.PARAMETER_DOUBLE))
         self.declare_parameter("angle_tolerance", 0.01, _desc(
             "radians: a view counts as settled if the measured angle is this close to the target",
@@ -345,9 +345,23 @@ class ScanNode(Node):
         with self._lock:
             self._pairer = pairer
         timeout = float(self._param("capture_timeout"))
-        if not self._wait(goal_handle, self._pair_event.is_set, timeout):
-            raise ScanStopped("aborted", f"view {k}: only {len(pairer.pairs)}/{plan.frames_per_view} colour+depth "
-                                         f"pairs within {timeout:.1f} s (received {pairer.colors_seen} colour on "
+        # The timeout restarts with every pair: a slow camera (the sim renders ~1 fps at 1280x720 on a
+        # small machine) is fine, a stopped one is not.
+        progress = [0, time.monotonic()]
+
+        def done_or_stalled() -> bool:
+            if self._pair_event.is_set():
+                return True
+            if len(pairer.pairs) != progress[0]:
+                progress[:] = [len(pairer.pairs), time.monotonic()]
+            return time.monotonic() - progress[1] > timeout
+
+        self._wait(goal_handle, done_or_stalled, float("inf"))
+        if not self._pair_event.is_set():
+            with self._lock:
+                self._pairer = None
+            raise ScanStopped("aborted", f"view {k}: {len(pairer.pairs)}/{plan.frames_per_view} colour+depth pairs, "
+                                         f"then none for {timeout:.1f} s (received {pairer.colors_seen} colour on "
                                          f"{scanbag.COLOR_TOPIC}, {pairer.depths_seen} depth on {scanbag.DEPTH_TOPIC}"
                                          "); camera stopped?")
         samples = self._joint_during_capture or ([self._joint[1]] if self._joint else [])
