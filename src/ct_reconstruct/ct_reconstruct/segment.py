@@ -54,7 +54,7 @@ class SegmentOptions:
     max_disk_height: float = 0.05      # a second parallel plane fit looks for the disk below this
     height_margin: float = 0.003       # object points start this far above the table/disk
     max_height: float = 0.4            # the box grown from the table ends here
-    hull_margin: float = 0.02          # the box's footprint is the table hull shrunk by this
+    hull_margin: float = 0.03          # the box's footprint is the table hull shrunk by this
     cluster_distance: float = 0.006    # object points farther apart than this are separate clusters
     voxel_size: float = 0.002          # object cloud downsampling for registration
     min_object_points: int = 300       # fewer (after downsampling) means the object is not in view
@@ -168,7 +168,7 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
     counts = {"valid_depth": int((depth_m > 0).sum())}
     zc = depth[depth.shape[0] // 4: 3 * depth.shape[0] // 4, depth.shape[1] // 4: 3 * depth.shape[1] // 4]
     z_typ = float(np.median(zc[zc > 0])) if (zc > 0).any() else 0.5
-    stride = opts.pixel_stride or max(1, int(opts.voxel_size * intrinsics.fx / (2 * z_typ)))
+    stride = opts.pixel_stride or max(1, int(round(opts.voxel_size * intrinsics.fx / (2 * z_typ))))
     p, rc = deproject(depth, metric_intrinsics(intrinsics), stride=stride)
     pix = rc[:, 0] * depth_m.shape[1] + rc[:, 1]
     counts["depth_culled"] = int(len(p))
@@ -207,7 +207,7 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
     if opts.outlier_neighbours > 0 and len(cloud.points) > opts.outlier_neighbours:
         cloud, _ = cloud.remove_statistical_outlier(opts.outlier_neighbours, opts.outlier_std_ratio)
     if opts.cluster_distance > 0 and len(cloud.points) > 0:
-        # keep the object: of the clusters at least a fifth the size of the largest, the one nearest the
+        # keep the object: of the clusters with a quarter of min_object_points or more, the one nearest the
         # optical axis (the camera is aimed at the object; a strip of wall or clutter lies off-centre)
         eps = max(opts.cluster_distance, 4.0 * stride * z_typ / intrinsics.fx, 1.5 * opts.voxel_size)
         lab = np.asarray(cloud.cluster_dbscan(eps, 5))
@@ -215,7 +215,7 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
             sizes = np.bincount(lab[lab >= 0])
             pts_c = np.asarray(cloud.points)
             best, best_angle = -1, np.inf
-            for k in np.flatnonzero(sizes >= 0.2 * sizes.max()):
+            for k in np.flatnonzero(sizes >= min(sizes.max(), opts.min_object_points / 4)):
                 c = pts_c[lab == k].mean(axis=0)
                 angle = np.arccos(np.clip(c[2] / np.linalg.norm(c), -1, 1))
                 if angle < best_angle:
