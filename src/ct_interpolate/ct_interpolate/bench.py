@@ -89,6 +89,17 @@ class AccuracyRow:
         best, name = max(others)
         return self.scores[method].mean_iou - best, name
 
+    def margin_stderr(self, method: str = "ours") -> float:
+        """Standard error of the margin from the paired per-frame IoU differences (NaN if n < 2)."""
+        _, best = self.margin(method)
+        if not best:
+            return float("nan")
+        a = np.array(self.scores[method].per_frame_iou)
+        b = np.array(self.scores[best].per_frame_iou)
+        if len(a) != len(b) or len(a) < 2:
+            return float("nan")
+        return float(np.std(a - b, ddof=1) / math.sqrt(len(a)))
+
     def as_dict(self) -> dict:
         """Plain-data form for JSON."""
         margin, best = self.margin()
@@ -97,6 +108,7 @@ class AccuracyRow:
             "scores": {k: v.as_dict() for k, v in self.scores.items()},
             "errors": self.errors, "seconds": self.seconds, "ours_worse_than": self.worse_than(),
             "ours_minus_best_baseline_iou": margin, "best_baseline": best,
+            "margin_stderr": self.margin_stderr(),
         }
 
 
@@ -142,7 +154,7 @@ def accuracy_table(rows: Sequence[AccuracyRow], methods: Sequence[str]) -> str:
     header = ["scenario", "V", "frames"]
     for m in methods:
         header += [f"{m} IoU", f"{m} bnd mm"]
-    header += ["ours - best baseline", "ours worse than"]
+    header += ["ours - best baseline (±s.e.)", "ours worse than"]
     body = []
     for r in rows:
         line = [r.scenario, str(r.vertices), str(r.frames)]
@@ -153,7 +165,8 @@ def accuracy_table(rows: Sequence[AccuracyRow], methods: Sequence[str]) -> str:
             else:
                 line += [f"{s.mean_iou:.3f}", f"{_f(s.boundary_mean_mm)}/{_f(s.boundary_p95_mm)}"]
         margin, best = r.margin()
-        line.append("-" if math.isnan(margin) else f"{margin:+.3f} ({best})")
+        se = r.margin_stderr()
+        line.append("-" if math.isnan(margin) else f"{margin:+.3f}±{_f3(se)} ({best})")
         worse = r.worse_than() if "ours" in methods else []
         line.append(", ".join(worse) if worse else "-")
         body.append(line)
@@ -174,6 +187,13 @@ def accuracy_targets(rows: Sequence[AccuracyRow]) -> list[tuple[str, str, str, b
         out.append(("ours >= every baseline (mean IoU), every scenario",
                     f"{len(rows) - len(worse)} of {len(rows)} (worst margin {low:+.3f})",
                     "all", not worse))
+        def within_noise(r: AccuracyRow) -> bool:
+            margin, se = r.margin()[0], r.margin_stderr()
+            return not r.worse_than() or (not math.isnan(margin) and margin >= -2 * np.nan_to_num(se))
+
+        noisy = [r for r in rows if not within_noise(r)]
+        out.append(("  noise check, not the target: ours >= best baseline - 2 s.e.",
+                    f"{len(rows) - len(noisy)} of {len(rows)}", "all", not noisy))
         sliding = [r for r in rows if r.scenario.startswith("sliding_disks")]
         if sliding:
             ious = [r.scores["ours"].mean_iou if "ours" in r.scores else float("nan") for r in sliding]
@@ -346,6 +366,10 @@ def targets_table(targets: Sequence[tuple[str, str, str, bool]]) -> str:
 # --------------------------------------------------------------------------------------------
 # Command
 # --------------------------------------------------------------------------------------------
+def _f3(x: float) -> str:
+    return "nan" if x is None or math.isnan(x) else f"{x:.3f}"
+
+
 def _f(x: float) -> str:
     return "nan" if x is None or math.isnan(x) else f"{x:.2f}"
 

@@ -514,6 +514,21 @@ def deleted_patch(mesh: ObjectMesh, name: str = "deleted_patch") -> Scenario:
                     description="thumb deleted mid-way into a root-only sink (event 1.0 s)")
 
 
+def rolling(mesh: ObjectMesh, name: str = "rolling") -> Scenario:
+    """Two-finger roll (paper V.B): opposite 9 mm pads each rolling 31 mm around the body, 3 s."""
+    f = surface_fields(mesh)
+    a0 = f.vertex_at((1.0, 0.0, -0.3))
+    b0 = f.vertex_at((-1.0, 0.0, -0.3))
+    a1 = f.trace(a0, (0.0, 0.031, 0.0))
+    b1 = f.trace(b0, (0.0, -0.031, 0.0))
+    pads = [
+        PadTrajectory("index", [_wp(0.0, a0, 0.009), _wp(3.0, a1, 0.009)]),
+        PadTrajectory("thumb", [_wp(0.0, b0, 0.009), _wp(3.0, b1, 0.009)]),
+    ]
+    return Scenario(name, mesh, pads, 3.0, [0.0, 3.0],
+                    description="two-finger roll: opposite pads rolling about 120 deg round the body")
+
+
 def multi_keyframe(mesh: ObjectMesh, name: str = "multi_keyframe") -> Scenario:
     """Three keyframes: a disk on a bent path (8 -> 11 -> 7 mm), another sliding out and back, 3 s."""
     f = surface_fields(mesh)
@@ -542,6 +557,7 @@ SCENARIO_SPECS: list[tuple[Callable[[ObjectMesh, str], Scenario], str]] = [
     (created_patch, "cylinder"),
     (deleted_patch, "sphere"),
     (multi_keyframe, "lemon"),
+    (rolling, "flashlight"),
 ]
 
 

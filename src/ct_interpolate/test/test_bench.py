@@ -42,7 +42,7 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
     speed = figures["speed"][0]
     assert speed["patches"] == 5 and speed["frames"] == 50 and speed["boundary_points"] == 64
     assert speed["precompute_s"] > 0 and set(speed["stages_s"]) >= {"paths", "patches"}
-    assert len(figures["targets"]) == 6
+    assert len(figures["targets"]) == 7
 
 
 def test_unknown_scenario_is_a_clear_usage_error():
