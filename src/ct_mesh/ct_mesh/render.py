@@ -212,14 +212,15 @@ def raycast(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCa
 
 
 def _as_colors(c, n: int) -> np.ndarray:
-    """(n,3) float colours in 0..1 from None (grey), one colour, or per-vertex uint8/float colours."""
+    """float32 colours in 0..1: (3,) for None (grey) or one colour, else (n,3) per-vertex colours."""
     if c is None:
-        return np.full((n, 3), 0.7)
+        return np.full(3, 0.7, dtype=np.float32)
     a = np.asarray(c)
-    f = a.astype(np.float64) / 255.0 if (a.dtype == np.uint8 or a.max(initial=0) > 1.0) else a.astype(np.float64)
-    if f.shape == (3,):
-        return np.broadcast_to(f, (n, 3))
-    if f.shape != (n, 3):
+    if a.dtype == np.uint8 or a.max(initial=0) > 1.0:
+        f = a.astype(np.float32) / np.float32(255.0)
+    else:
+        f = a.astype(np.float32)
+    if f.shape != (3,) and f.shape != (n, 3):
         raise ValueError(f"vertex colours must be (3,) or ({n}, 3), got {a.shape}")
     return f
 
@@ -241,31 +242,45 @@ def shade(result: RaycastResult, vertex_colors_per_mesh: Sequence | None = None,
         vertex_colors_per_mesh = [None] * len(result.meshes)
     if len(vertex_colors_per_mesh) != len(result.meshes):
         raise ValueError(f"shade: {len(vertex_colors_per_mesh)} colour sets for {len(result.meshes)} meshes")
+    ldir = None
+    if light_dir is not None:
+        ldir = np.asarray(light_dir, dtype=np.float64)
+        ldir = ldir / np.linalg.norm(ldir)
+    amb, dif = np.float32(ambient), np.float32(1.0 - ambient)
     idx_all = result.hit_index
     mid_all = result.mesh_ids.reshape(-1)[idx_all]
+    tri_all = result.triangle_ids.reshape(-1)[idx_all]
     for k, (m, p) in enumerate(zip(result.meshes, result.poses)):
-        idx = idx_all[mid_all == k]  # only hit pixels are shaded: cost scales with object size
+        sel = mid_all == k
+        idx = idx_all[sel]  # only hit pixels are shaded: cost scales with the covered area
         if not idx.size:
             continue
+        t = tri_all[sel]
         cols = _as_colors(vertex_colors_per_mesh[k], m.vertex_count)
-        tri = m.faces[result.triangle_ids.reshape(-1)[idx]]
-        uv = result.barycentrics.reshape(-1, 2)[idx].astype(np.float64)
-        wts = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)
-        base = np.einsum("nk,nkc->nc", wts, cols[tri])
+        need_w = cols.ndim == 2 or smooth
+        if need_w:
+            uv = result.barycentrics.reshape(-1, 2)[idx]
+            fv = m.faces[t]
+            w1, w2 = uv[:, 0:1], uv[:, 1:2]
+            w0 = 1 - w1 - w2
+        base = cols if cols.ndim == 1 else w0 * cols[fv[:, 0]] + w1 * cols[fv[:, 1]] + w2 * cols[fv[:, 2]]
         if smooth:
-            n = np.einsum("nk,nkc->nc", wts, m.vertex_normals[tri]) @ p[:3, :3].T
+            vn = m.vertex_normals.astype(np.float32)
+            n = (w0 * vn[fv[:, 0]] + w1 * vn[fv[:, 1]] + w2 * vn[fv[:, 2]]) @ p[:3, :3].T.astype(np.float32)
             n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+        if ldir is not None and not smooth:
+            # A directional light on flat faces: one Lambert term per face, looked up per pixel.
+            lam = np.clip(m.face_normals @ (p[:3, :3].T @ ldir), 0, 1).astype(np.float32)[t]
         else:
-            n = result.normals.reshape(-1, 3)[idx].astype(np.float64)
-        if light_dir is None:
-            d = result.rays.reshape(-1, 6)[idx, 3:].astype(np.float64)  # headlight: light along each ray
-            ldir = -d / np.maximum(np.linalg.norm(d, axis=1, keepdims=True), 1e-12)
-        else:
-            ldir = np.asarray(light_dir, dtype=np.float64)[None, :]
-            ldir = ldir / np.linalg.norm(ldir)
-        lam = np.clip(np.sum(n * ldir, axis=1), 0.0, 1.0)
-        val = base * (ambient + (1.0 - ambient) * lam)[:, None]
-        flat[idx] = np.clip(np.round(val * 255.0), 0, 255).astype(np.uint8)
+            if not smooth:
+                n = (m.face_normals[t] @ p[:3, :3].T).astype(np.float32)
+            if ldir is not None:
+                lam = np.clip(n @ ldir.astype(np.float32), 0, 1)
+            else:  # headlight: light along each ray
+                d = result.rays.reshape(-1, 6)[idx, 3:]
+                lam = np.clip(-np.sum(n * d, axis=1) / np.linalg.norm(d, axis=1), 0, 1)
+        val = base * (amb + dif * lam)[:, None]
+        flat[idx] = np.clip(val * np.float32(255.0) + np.float32(0.5), 0, 255).astype(np.uint8)
     return img
 
 

@@ -103,3 +103,16 @@ def test_render_contact_sheet_png(tmp_path):
     assert (tmp_path / "s.png").stat().st_size > 100
     # Faces facing the headlight are brighter than grazing ones: the image is not flat.
     assert ims[0][ims[0].sum(2) < 765].std() > 5
+
+
+def test_directional_light_and_smooth_shading_agree_on_a_plane():
+    slab = box(size=(0.3, 0.3, 0.01), edge_length=0.02)
+    r = raycast(slab, cam([0, 0, 0.4], up=(0, 1, 0), f=400.0))
+    light = np.array([0.0, 0.6, 0.8])  # cos = 0.8 with the +z face normal
+    flat = shade(r, [(200, 100, 50)], light_dir=light, ambient=0.25)
+    smooth = shade(r, [(200, 100, 50)], light_dir=light, ambient=0.25, smooth=True)
+    expect = np.round(np.array([200, 100, 50]) * (0.25 + 0.75 * 0.8))
+    assert np.all(np.abs(flat[r.hit].astype(int) - expect) <= 1)
+    # Vertex normals on the top face interior equal the face normal; rims blend with the sides.
+    inner = r.hit & (np.abs(r.points[..., 0]) < 0.1) & (np.abs(r.points[..., 1]) < 0.1)
+    assert np.all(np.abs(smooth[inner].astype(int) - expect) <= 1)
