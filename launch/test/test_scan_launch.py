@@ -198,3 +198,19 @@ def test_launch_file_runs_where_launch_is_installed(tmp_path) -> None:
     finally:
         timer.cancel()
     assert os.path.isdir(tmp_path)
+
+
+def test_scan_rig_sim_scan_writes_a_bag(tmp_path, processes) -> None:
+    """`ct-scan-rig --sim --scan TRIAL KEYFRAME`: the README's route to a scan bag without ROS 2 launch."""
+    from ct_capture.bag import ScanBagReader
+
+    proc = processes.start([sys.executable, "-m", "ct.run", "--sim", "--scan", "t1", "initial", "--views", "3",
+                            "--frames", "1", "--camera-arg", "width:=128", "--camera-arg", "height:=72",
+                            "--output-dir", str(tmp_path)], name="ct-scan-rig")
+    proc.wait(180)
+    out = processes.output(proc)
+    assert proc.returncode == 0, out
+    bag = Path(re.search(r"bag: (\S+)", out).group(1))
+    assert bag.parent == tmp_path and "scan complete: 3/3 views" in out
+    with ScanBagReader(bag) as reader:
+        assert len(reader.views()) == 3 and reader.frame_count() == 3
