@@ -88,35 +88,10 @@ def read_ply(path: str | Path) -> PlyData:
     vertex: dict[str, np.ndarray] = {}
     faces = np.zeros((0, 3), dtype=np.int64)
     if fmt == "ascii":
-        tokens = data[body_start:].split()
-        pos = 0
-        for name, count, props in elements:
-            if all(p[0] == "scalar" for p in props):
-                n = len(props)
-                block = tokens[pos:pos + n * count]
-                if len(block) < n * count:
-                    raise MeshFormatError(f"{path}: truncated ASCII data in element {name!r}")
-                arr = np.array(block, dtype=np.float64).reshape(count, n) if count else np.zeros((0, n))
-                pos += n * count
-                if name == "vertex":
-                    for k, p in enumerate(props):
-                        vertex[p[1]] = arr[:, k].astype(p[2])
-                continue
-            polys: list[list[int]] = []
-            for _ in range(count):
-                row_lists = []
-                for p in props:
-                    if p[0] == "scalar":
-                        pos += 1
-                    else:
-                        k = int(tokens[pos])
-                        row_lists.append((p[1], [int(float(t)) for t in tokens[pos + 1:pos + 1 + k]]))
-                        pos += 1 + k
-                for pname, vals in row_lists:
-                    if pname in ("vertex_indices", "vertex_index"):
-                        polys.append(vals)
-            if name == "face":
-                faces = _fan_triangulate(polys, path)
+        try:
+            faces = _read_ascii_body(data[body_start:].split(), elements, vertex, path)
+        except (ValueError, IndexError) as exc:
+            raise MeshFormatError(f"{path}: malformed ASCII PLY data: {exc}") from None
     else:
         endian = "<" if fmt == "binary_little_endian" else ">"
         pos = body_start
@@ -143,24 +118,61 @@ def read_ply(path: str | Path) -> PlyData:
                         pos += dt.itemsize * count
                         continue
             polys = []
-            for _ in range(count):
-                for p in props:
-                    if p[0] == "scalar":
-                        pos += np.dtype(p[2]).itemsize
-                    else:
-                        csize = np.dtype(p[2]).itemsize
-                        k = int(np.frombuffer(data, dtype=endian + p[2], count=1, offset=pos)[0])
-                        pos += csize
-                        vals = np.frombuffer(data, dtype=endian + p[3], count=k, offset=pos)
-                        pos += k * np.dtype(p[3]).itemsize
-                        if p[1] in ("vertex_indices", "vertex_index"):
-                            polys.append([int(v) for v in vals])
+            try:
+                for _ in range(count):
+                    for p in props:
+                        if p[0] == "scalar":
+                            pos += np.dtype(p[2]).itemsize
+                        else:
+                            csize = np.dtype(p[2]).itemsize
+                            k = int(np.frombuffer(data, dtype=endian + p[2], count=1, offset=pos)[0])
+                            pos += csize
+                            vals = np.frombuffer(data, dtype=endian + p[3], count=k, offset=pos)
+                            pos += k * np.dtype(p[3]).itemsize
+                            if p[1] in ("vertex_indices", "vertex_index"):
+                                polys.append([int(v) for v in vals])
+            except ValueError:
+                raise MeshFormatError(f"{path}: truncated binary data in element {name!r}") from None
             if name == "face":
                 faces = _fan_triangulate(polys, path)
     for axis in ("x", "y", "z"):
         if axis not in vertex:
             raise MeshFormatError(f"{path}: PLY vertex element has no '{axis}' property")
     return PlyData(vertex=vertex, faces=faces, comments=comments)
+
+
+def _read_ascii_body(tokens: list, elements: list, vertex: dict, path: Path) -> np.ndarray:
+    """Parse ASCII PLY element data, filling `vertex` properties; returns the faces."""
+    faces = np.zeros((0, 3), dtype=np.int64)
+    pos = 0
+    for name, count, props in elements:
+        if all(p[0] == "scalar" for p in props):
+            n = len(props)
+            block = tokens[pos:pos + n * count]
+            if len(block) < n * count:
+                raise MeshFormatError(f"{path}: truncated ASCII data in element {name!r}")
+            arr = np.array(block, dtype=np.float64).reshape(count, n) if count else np.zeros((0, n))
+            pos += n * count
+            if name == "vertex":
+                for k, p in enumerate(props):
+                    vertex[p[1]] = arr[:, k].astype(p[2])
+            continue
+        polys: list[list[int]] = []
+        for _ in range(count):
+            row_lists = []
+            for p in props:
+                if p[0] == "scalar":
+                    pos += 1
+                else:
+                    k = int(tokens[pos])
+                    row_lists.append((p[1], [int(float(t)) for t in tokens[pos + 1:pos + 1 + k]]))
+                    pos += 1 + k
+            for pname, vals in row_lists:
+                if pname in ("vertex_indices", "vertex_index"):
+                    polys.append(vals)
+        if name == "face":
+            faces = _fan_triangulate(polys, path)
+    return faces
 
 
 def write_ply(
