@@ -63,7 +63,7 @@ noise:
   min_depth: 0.11         # closer than this: no depth, m
   max_depth: 3.0          # farther than this: no depth, m
   edge_jump: 0.01         # neighbouring depths differing more than this are a depth edge, m
-  edge_band: 2            # pixels either side of a depth edge that may drop out
+  edge_band: 2            # pixels (at camera.width) either side of a depth edge that may drop out
   edge_dropout: 0.6       # probability that an edge-band pixel has no depth
   grazing_deg: 75.0       # surfaces seen more obliquely than this may drop out
   grazing_dropout: 0.7    # probability at 90 deg (linear from grazing_deg)

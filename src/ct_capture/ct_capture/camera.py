@@ -322,12 +322,29 @@ class RealSenseBackend(_PipelineBackend):
 class PlaybackBackend(_PipelineBackend):
     """A RealSense recording (.db3 from librealsense 2.58+, .bag from older) played through a pipeline.
 
-    Plays every frame once, not in real time (the consumer sets the pace); then EndOfRecording.
+    Plays every frame once, then raises EndOfRecording. librealsense reads the file as fast as the
+    consumer asks (its own real-time mode drops frames a slow consumer misses); with `real_time`
+    frames are additionally held back to the recorded frame spacing, still never dropped.
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, real_time: bool = False, clock: Callable[[], float] = time.monotonic) -> None:
         super().__init__()
         self.path = Path(path)
+        self.real_time = bool(real_time)
+        self._clock = clock
+        self._origin: tuple[float, float] | None = None  # (recording time, clock time) of the first frame
+
+    def wait_for_frame(self, timeout: float = 1.0) -> Frame:
+        """The next recorded frame (held back to recorded timing when real_time)."""
+        frame = super().wait_for_frame(timeout)
+        if self.real_time:
+            now = self._clock()
+            if self._origin is None or frame.timestamp < self._origin[0]:
+                self._origin = (frame.timestamp, now)
+            delay = (frame.timestamp - self._origin[0]) - (now - self._origin[1])
+            if delay > 0:
+                time.sleep(min(delay, 10.0))
+        return frame
 
     def _describe(self) -> str:
         return f"playback {self.path}"

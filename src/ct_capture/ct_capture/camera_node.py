@@ -16,6 +16,7 @@ from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from ct_capture import images
@@ -48,6 +49,7 @@ class CameraNode(Node):
             "backend": ("sim", S, "realsense (live D415) | playback (RealSense recording file) | sim (simulated rig)"),
             "serial_number": ("", S, "RealSense serial number; empty = the only connected device"),
             "playback_file": ("", S, "RealSense recording (.db3/.bag) for backend=playback"),
+            "playback_real_time": (True, B, "playback: publish at the recorded frame rate (False: as fast as possible)"),
             "width": (1280, I, "image width, pixels"),
             "height": (720, I, "image height, pixels"),
             "fps": (30, I, "frame rate, frames per second"),
@@ -64,8 +66,14 @@ class CameraNode(Node):
             "color_fade": (-1.0, D, "sim: pink signature decay rate, 1/s; negative = the rig file's value"),
         }
         for name, (default, kind, text) in params.items():
-            self.declare_parameter(name, default, _descriptor(text, kind))
+            descriptor = _descriptor(text, kind)
+            if name == "serial_number":
+                # Serials are digits: `-p serial_number:=817612070123` and yaml both give an integer.
+                descriptor = ParameterDescriptor(description=text + " (integer values are accepted)",
+                                                 dynamic_typing=True)
+            self.declare_parameter(name, default, descriptor)
         p = {name: self.get_parameter(name).value for name in params}
+        p["serial_number"] = "" if p["serial_number"] is None else str(p["serial_number"])
         self._params = p
         if p["backend"] not in BACKENDS:
             raise CameraError(f"parameter backend={p['backend']!r} is not one of {list(BACKENDS)}")
@@ -104,13 +112,15 @@ class CameraNode(Node):
         if p["backend"] == "playback":
             if not p["playback_file"]:
                 raise CameraError("backend=playback needs the playback_file parameter")
-            return PlaybackBackend(p["playback_file"])
+            return PlaybackBackend(p["playback_file"], real_time=p["playback_real_time"])
         from ct_capture.sim_rig import SimRig  # the sim pulls in ct_mesh/open3d: only when used
 
         rig = SimRig.from_yaml(p["rig_file"] or None, object_mesh=p["object_mesh"] or None,
                                keyframe=p["object_keyframe"] or None, width=p["width"], height=p["height"],
                                color_fade=p["color_fade"] if p["color_fade"] >= 0 else None)
-        return SimBackend(rig, lambda: self._angle, fps=p["fps"])
+        # The sim's frame times are ROS clock seconds: frames are stamped with when their angle was read.
+        return SimBackend(rig, lambda: self._angle, fps=p["fps"],
+                          clock=lambda: self.get_clock().now().nanoseconds * 1e-9)
 
     def _open(self) -> None:
         self._backend.start()
@@ -166,7 +176,10 @@ class CameraNode(Node):
                 t_report, n_report = now, self._published
 
     def _publish(self, frame) -> None:
-        stamp = self.get_clock().now().to_msg()
+        if isinstance(self._backend, SimBackend):
+            stamp = Time(nanoseconds=int(round(frame.timestamp * 1e9))).to_msg()
+        else:  # device/recording clocks differ from ROS time: stamp on arrival, like ROS time in realsense-ros
+            stamp = self.get_clock().now().to_msg()
         self._info.header.stamp = stamp
         self._color_pub.publish(images.color_message(frame.color, stamp, self._frame_id))
         self._depth_pub.publish(images.depth_message(frame.depth, stamp, self._frame_id))

@@ -212,7 +212,9 @@ class SimRig:
         self.color_sigma = n("color_sigma")
         self.depth_sigma_ref, self.ref_distance = n("depth_sigma_ref"), n("ref_distance")
         self.min_depth, self.max_depth = n("min_depth"), n("max_depth")
-        self.edge_jump, self.edge_band = n("edge_jump"), int(g("noise.edge_band"))
+        # The band is in full-resolution pixels; a smaller test image gets a proportionally narrower band.
+        self.edge_jump = n("edge_jump")
+        self.edge_band = max(1, int(round(int(g("noise.edge_band")) * self.intrinsics.width / full.width)))
         self.edge_dropout, self.random_dropout = n("edge_dropout"), n("random_dropout")
         self.grazing_cos = math.cos(math.radians(n("grazing_deg")))
         self.grazing_dropout = n("grazing_dropout")

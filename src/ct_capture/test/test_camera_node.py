@@ -1,0 +1,148 @@
+"""The camera node across processes: sim and playback backends publish matching colour/depth/info; no camera exits."""
+from __future__ import annotations
+
+import math
+import sys
+import threading
+
+import numpy as np
+import pytest
+from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
+
+from ct_capture import images
+from ct_capture.camera_node import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
+                                    POINTS_TOPIC)
+from ct_capture.sim_rig import SimRig, record_sim_to_realsense_file
+
+W, H = 160, 90
+
+
+class _Collector:
+    """Keeps every message of the camera topics, by topic."""
+
+    def __init__(self, node, points: bool = False) -> None:
+        self.lock = threading.Lock()
+        self.msgs: dict[str, list] = {}
+        topics = [(COLOR_TOPIC, Image), (DEPTH_TOPIC, Image), (COLOR_INFO_TOPIC, CameraInfo),
+                  (DEPTH_INFO_TOPIC, CameraInfo)]
+        if points:
+            topics.append((POINTS_TOPIC, PointCloud2))
+        for topic, kind in topics:
+            self.msgs[topic] = []
+            node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m), 10)
+
+    def _add(self, topic, msg) -> None:
+        with self.lock:
+            self.msgs[topic].append(msg)
+
+    def get(self, topic) -> list:
+        with self.lock:
+            return list(self.msgs[topic])
+
+    def count(self, topic) -> int:
+        with self.lock:
+            return len(self.msgs[topic])
+
+
+def _stamp(msg) -> int:
+    return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+
+
+def _node(processes, *params: str):
+    args = [sys.executable, "-m", "ct_capture.camera_node", "--ros-args"]
+    for p in params:
+        args += ["-p", p]
+    return processes.start(args, name="camera_node")
+
+
+def test_sim_camera_publishes_matching_colour_depth_info_and_points(processes, ros):
+    proc = _node(processes, "backend:=sim", f"width:={W}", f"height:={H}", "fps:=15", "publish_pointcloud:=true")
+    got = _Collector(ros.node, points=True)
+    try:
+        ros.wait_until(lambda: min(got.count(t) for t in got.msgs) >= 3, timeout=30.0,
+                       what="3 messages on every camera topic")
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; counts {[got.count(t) for t in got.msgs]}; node output:\n"
+                             f"{processes.output(proc)}") from None
+    colors, depths = got.get(COLOR_TOPIC), got.get(DEPTH_TOPIC)
+    c, d = colors[0], depths[0]
+    assert (c.encoding, c.width, c.height, c.header.frame_id) == ("rgb8", W, H, "camera_color_optical_frame")
+    assert (d.encoding, d.width, d.height, d.header.frame_id) == ("16UC1", W, H, "camera_color_optical_frame")
+    # Every depth image has a colour image with the same stamp (one frame = one stamp).
+    color_stamps = {_stamp(m) for m in colors}
+    assert all(_stamp(m) in color_stamps for m in depths[:-1])
+    info_stamps = {_stamp(m) for m in got.get(COLOR_INFO_TOPIC)}
+    assert _stamp(colors[0]) in info_stamps
+
+    want = SimRig.from_yaml(None, width=W, height=H).intrinsics
+    for info in (got.get(COLOR_INFO_TOPIC)[0], got.get(DEPTH_INFO_TOPIC)[0]):
+        assert (info.width, info.height, info.distortion_model) == (W, H, "plumb_bob")
+        assert np.allclose(info.k, [want.fx, 0, want.cx, 0, want.fy, want.cy, 0, 0, 1])
+        assert np.allclose(info.p, [want.fx, 0, want.cx, 0, 0, want.fy, want.cy, 0, 0, 0, 1, 0])
+        assert np.allclose(info.d, [0, 0, 0, 0, 0])
+
+    depth = images.depth_from_image(d)
+    assert np.mean(depth > 0) > 0.9 and 200 < np.median(depth[depth > 0]) < 1000  # mm: the rig is ~0.35 m away
+    by_stamp = {_stamp(m): m for m in got.get(POINTS_TOPIC)}
+    pairs = [(m, by_stamp[_stamp(m)]) for m in depths if _stamp(m) in by_stamp]
+    assert pairs, "a point cloud shares a stamp with a depth image"
+    dm, pm = pairs[0]
+    xyz, rgb = images.pointcloud_to_numpy(pm)
+    assert len(xyz) == np.count_nonzero(images.depth_from_image(dm))
+    assert np.allclose(np.sort(xyz[:, 2]), np.sort(images.depth_from_image(dm)[images.depth_from_image(dm) > 0] / 1000.0),
+                       atol=1e-6)
+
+    # Turning the turntable changes what the camera sees.
+    before = images.depth_from_image(got.get(DEPTH_TOPIC)[-1]).astype(int)
+    pub = ros.node.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+    n0 = got.count(DEPTH_TOPIC)
+
+    def turned():
+        msg = JointState(name=["turntable"], position=[math.pi / 2], velocity=[0.0])
+        pub.publish(msg)
+        msgs = got.get(DEPTH_TOPIC)
+        if len(msgs) < n0 + 3:
+            return False
+        after = images.depth_from_image(msgs[-1]).astype(int)
+        return np.mean(np.abs(after - before) > 15) > 0.01
+
+    ros.wait_until(turned, timeout=20.0, what="the depth image to change after the turntable turned")
+    assert processes.stop(proc) == 0, processes.output(proc)
+
+
+def test_playback_backend_publishes_the_recorded_frames(processes, ros, tmp_path):
+    rig = SimRig.from_yaml(None, width=W, height=H)
+    # 96 frames at 30 fps: 3.2 s of recording, played in real time, so discovery has time to finish.
+    written = record_sim_to_realsense_file(rig, tmp_path / "scan.db3", [0.0, 1.0, 2.0, 3.0], frames_per_view=24)
+    got = _Collector(ros.node)
+    proc = _node(processes, "backend:=playback", f"playback_file:={tmp_path / 'scan.db3'}")
+    processes.wait_for_output(proc, r"end of recording", timeout=30.0)
+    ros.wait_until(lambda: got.count(DEPTH_TOPIC) >= 10, timeout=5.0, what="played-back depth images")
+    # Late subscribers can miss the first frames; every frame that arrived is one of the recording's, unchanged.
+    for cm, dm in zip(got.get(COLOR_TOPIC), got.get(DEPTH_TOPIC)):
+        assert _stamp(cm) == _stamp(dm)
+        color, depth = images.color_from_image(cm), images.depth_from_image(dm)
+        assert any(np.array_equal(depth, f.depth) and np.array_equal(color, f.color) for f in written)
+    info = got.get(COLOR_INFO_TOPIC)[0]
+    assert np.allclose(info.k, rig.intrinsics.K.ravel(), atol=1e-4)
+    assert processes.stop(proc) == 0, processes.output(proc)
+
+
+@pytest.mark.parametrize("params, message", [
+    (["backend:=realsense"], r"no RealSense connected"),
+    (["backend:=realsense", "serial_number:=123456789012"], r"no RealSense connected"),
+    (["backend:=playback", "playback_file:=/nonexistent/rec.db3"], r"playback file /nonexistent/rec.db3 does not exist"),
+    (["backend:=kinect"], r"backend='kinect' is not one of \['realsense', 'playback', 'sim'\]"),
+])
+def test_missing_camera_is_a_clear_error_and_exit_code(processes, params, message):
+    proc = _node(processes, *params)
+    assert proc.wait(timeout=30.0) == 1
+    processes.wait_for_output(proc, message, timeout=1.0)
+
+
+def test_wait_for_device_keeps_retrying(processes):
+    proc = _node(processes, "backend:=realsense", "wait_for_device:=true", "retry_period:=0.2")
+    processes.wait_for_output(proc, r"no RealSense connected; retrying every", timeout=20.0)
+    processes.wait_for_output(proc, r"no RealSense connected; retrying\n", timeout=10.0)
+    assert proc.poll() is None
+    assert processes.stop(proc) == 0, processes.output(proc)
