@@ -97,7 +97,9 @@ def otsu_threshold(values: np.ndarray, weights: np.ndarray | None = None, bins: 
         mu1 = (mt - m0) / w1
         between = w0 * w1 * (mu0 - mu1) ** 2
     between[~np.isfinite(between)] = -1
-    k = int(np.argmax(between))
+    # the maximum is a plateau across an empty gap between well separated classes: take its middle
+    top = np.flatnonzero(between >= between.max() * (1 - 1e-6))
+    k = int(top[len(top) // 2])
     return float(edges[k + 1]), float(mu0[k]), float(mu1[k]) if np.isfinite(mu1[k]) else float(mu0[k])
 
 
