@@ -21,7 +21,7 @@ from .mesh import ObjectMesh, save_mesh, validate_mesh
 
 DEFAULT_EDGE_LENGTH = 0.0015  # metres
 # Bump when any generator changes output, so cached example files are regenerated.
-GENERATOR_VERSION = 1
+GENERATOR_VERSION = 2
 EXAMPLE_NAMES = ("box", "lemon", "flashlight")
 OBJECT_NAMES = EXAMPLE_NAMES + ("sphere", "ellipsoid", "cylinder")
 
@@ -148,15 +148,16 @@ def cylinder(radius: float = 0.02, height: float = 0.08,
 
 
 def lemon(edge_length: float = DEFAULT_EDGE_LENGTH, radius: float = 0.0275,
-          half_length: float = 0.035, tip_length: float = 0.006) -> ObjectMesh:
+          half_length: float = 0.035, tip_length: float = 0.008) -> ObjectMesh:
     """Lemon: an ellipsoid of revolution (about 55 x 55 x 70 mm) with a pointed bump at each end."""
     c = half_length - tip_length
 
     def f(t):
         s = math.pi * t
         cs = np.cos(s)
-        # |cos|^6 only matters near the poles: it pulls out a narrow tip without touching the body.
-        return radius * np.sin(s), -(c * cs + tip_length * np.sign(cs) * np.abs(cs) ** 6)
+        # |cos|^16 only matters near the poles: it pulls out a narrow nipple (about 7 mm wide
+        # 4 mm below the tip, against 13 mm for a plain ellipsoid) without touching the body.
+        return radius * np.sin(s), -(c * cs + tip_length * np.sign(cs) * np.abs(cs) ** 16)
     return surface_of_revolution([f], edge_length)
 
 

@@ -46,3 +46,40 @@ def test_example_cache_and_cli(tmp_path, monkeypatch):
     assert main([str(tmp_path / "out"), "--edge-length", "0.008", "--names", "box", "cylinder"]) == 0
     assert load_mesh(tmp_path / "out" / "box.ply").vertex_count > 0
     assert (tmp_path / "out" / "cylinder.ply").exists()
+
+
+@pytest.mark.parametrize("name", ["box", "lemon", "flashlight"])
+def test_shipped_examples_at_default_edge_length(name):
+    m = make_object(name)
+    assert validate_mesh(m) == []
+    assert 0.0014 < m.mean_edge_length < 0.0016 and m.edge_lengths.max() < 0.0026
+    assert m.vertex_count > 5000
+    pp3d.EdgeFlipGeodesicSolver(m.vertices, m.faces).find_geodesic_path(0, m.vertex_count // 2)
+
+
+def test_box_has_sharp_edges_and_flat_sides():
+    m = make_object("box", 0.005)
+    half = np.array([0.03, 0.02, 0.05])
+    on_side = np.isclose(np.abs(m.vertices), half, atol=1e-12)
+    assert np.all(on_side.any(axis=1))  # every vertex lies on a side plane
+    # Every face lies in one side plane: its three vertices share a coordinate at +-half.
+    t = m.vertices[m.faces]
+    assert np.all([np.any([np.allclose(t[i, :, d], t[i, 0, d]) and np.isclose(abs(t[i, 0, d]), half[d])
+                           for d in range(3)]) for i in range(0, m.face_count, 7)])
+    # Corners exist exactly (sharp, not rounded).
+    assert np.isclose(np.abs(m.vertices), half).all(axis=1).sum() == 8
+
+
+def test_flashlight_body_and_head_radii_and_lemon_tips():
+    m = make_object("flashlight", 0.004)
+    r = np.hypot(m.vertices[:, 0], m.vertices[:, 1])
+    z = m.vertices[:, 2]
+    body = (z > -0.07) & (z < 0.02)
+    head = z > 0.05
+    assert np.isclose(r[body].max(), 0.015, atol=1e-9) and np.isclose(r[head].max(), 0.020, atol=1e-9)
+    lemon = make_object("lemon", 0.003)
+    v = lemon.vertices
+    # Tips: the profile near the pole is much narrower than the ellipsoid with the same axes.
+    near_tip = v[:, 2] > 0.035 - 0.004
+    ellipse_r = 0.0275 * np.sqrt(1 - (0.031 / 0.035) ** 2)  # plain 55 x 70 mm ellipsoid, 4 mm below the tip
+    assert np.hypot(v[near_tip, 0], v[near_tip, 1]).max() < 0.65 * ellipse_r
