@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from collections import OrderedDict
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -124,6 +125,7 @@ class RaycastResult:
 
 
 _SCENES: "OrderedDict[tuple, tuple]" = OrderedDict()
+_LOCK = threading.Lock()  # camera nodes render from executor threads
 _SCENE_CACHE_SIZE = 6
 
 
@@ -132,10 +134,11 @@ def _scene_for(meshes: tuple, poses: tuple):
 
     # Meshes are immutable, so (identity, pose) keys are safe; the cache holds the meshes alive.
     key = tuple((id(m), p.tobytes()) for m, p in zip(meshes, poses))
-    hit = _SCENES.get(key)
-    if hit is not None:
-        _SCENES.move_to_end(key)
-        return hit[0], hit[1]
+    with _LOCK:
+        hit = _SCENES.get(key)
+        if hit is not None:
+            _SCENES.move_to_end(key)
+            return hit[0], hit[1]
     scene = o3d.t.geometry.RaycastingScene()
     gids = []
     for m, p in zip(meshes, poses):
@@ -144,9 +147,10 @@ def _scene_for(meshes: tuple, poses: tuple):
                                         o3d.core.Tensor(m.faces.astype(np.uint32))))
     lut = np.full(max(gids) + 1, -1, dtype=np.int32)
     lut[np.asarray(gids)] = np.arange(len(gids), dtype=np.int32)
-    _SCENES[key] = (scene, lut, meshes)
-    while len(_SCENES) > _SCENE_CACHE_SIZE:
-        _SCENES.popitem(last=False)
+    with _LOCK:
+        _SCENES[key] = (scene, lut, meshes)
+        while len(_SCENES) > _SCENE_CACHE_SIZE:
+            _SCENES.popitem(last=False)
     return scene, lut
 
 
@@ -161,10 +165,11 @@ def camera_rays(camera: PinholeCamera) -> np.ndarray:
     """
     key = (camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy,
            camera.world_from_camera.tobytes())
-    cached = _RAYS.get(key)
-    if cached is not None:
-        _RAYS.move_to_end(key)
-        return cached
+    with _LOCK:
+        cached = _RAYS.get(key)
+        if cached is not None:
+            _RAYS.move_to_end(key)
+            return cached
     h, w = camera.height, camera.width
     r = camera.world_from_camera[:3, :3].astype(np.float32)
     u = ((np.arange(w, dtype=np.float64) - camera.cx) / camera.fx).astype(np.float32)
@@ -175,9 +180,10 @@ def camera_rays(camera: PinholeCamera) -> np.ndarray:
     for k in range(3):
         np.add((r[k, 0] * u)[None, :], (r[k, 1] * v + r[k, 2])[:, None], out=rays[..., 3 + k])
     rays.setflags(write=False)
-    _RAYS[key] = rays
-    while len(_RAYS) > 3:
-        _RAYS.popitem(last=False)
+    with _LOCK:
+        _RAYS[key] = rays
+        while len(_RAYS) > 3:
+            _RAYS.popitem(last=False)
     return rays
 
 
