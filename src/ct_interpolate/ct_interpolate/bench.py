@@ -10,7 +10,7 @@ two are the same algorithm with InterpolationOptions(path_method=...).
 Speed: the reference trial (5 pads, 64 boundary points each, 50 frames) on meshes of about 10k,
 40k and 160k vertices, each measured in a fresh process from mesh and keyframe files: precompute
 time by stage, per-frame reconstruction time of all patches, and peak memory (the kernel's peak
-RSS of that process minus its RSS before precompute, so native allocations in potpourri3d/scipy
+RSS mark of that process, reset before precompute, minus its RSS then, so native allocations in potpourri3d/scipy
 count too).
 
 Targets are printed next to the figures with MET / NOT MET. This is a benchmark, not a test.
@@ -232,11 +232,14 @@ def measure_speed(target_vertices: int, boundary_points: int = BOUNDARY_POINTS) 
 
     base = mesh_with_vertices(SPEED_OBJECT, target_vertices)
     scenario = synthetic.reference_trial(base)
+    warm = synthetic.reference_trial(synthetic.scenario_mesh(SPEED_OBJECT, 0.005))
     with tempfile.TemporaryDirectory(prefix="ct-bench-speed-") as tmp:
         folder = Path(tmp)
-        save_mesh(base, folder / "mesh.ply")
-        for i, kf in enumerate(scenario.keyframes()):
-            save_keyframe(kf, folder / f"keyframe_{i}.npz")
+        for sub, sc in (("trial", scenario), ("warmup", warm)):
+            (folder / sub).mkdir()
+            save_mesh(sc.mesh, folder / sub / "mesh.ply")
+            for i, kf in enumerate(sc.keyframes()):
+                save_keyframe(kf, folder / sub / f"keyframe_{i}.npz")
         proc = subprocess.run(
             [sys.executable, "-m", "ct_interpolate.bench", "--speed-worker", str(folder),
              "--boundary-points", str(boundary_points), "--frame-rate", str(scenario.frame_rate)],
@@ -252,31 +255,53 @@ def _rss_bytes() -> int:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+def _reset_peak_rss() -> bool:
+    """Reset the kernel's peak-RSS mark (VmHWM) of this process; False if not supported."""
+    try:
+        with open("/proc/self/clear_refs", "w") as f:
+            f.write("5")
+        return True
+    except OSError:
+        return False
+
+
 def _peak_rss_bytes() -> int:
-    """Peak resident set size of this process so far, bytes (kernel-tracked ru_maxrss)."""
+    """Peak resident set size of this process since start or the last reset, bytes (VmHWM)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
     import resource
 
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024  # KiB on Linux
 
 
 def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict:
-    """Measure one trial from files in `folder` (mesh.ply, keyframe_*.npz), in this process."""
+    """Measure the trial in folder/trial (mesh.ply, keyframe_*.npz) after folder/warmup, here."""
     from ct_mesh.keyframe import load_keyframe
     from ct_mesh.mesh import load_mesh
 
+    def load(sub: str):
+        return (load_mesh(folder / sub / "mesh.ply"),
+                [load_keyframe(p) for p in sorted((folder / sub).glob("keyframe_*.npz"))])
+
     # Warm-up on a small trial (not reported): first-call set-up in numpy/scipy/potpourri3d.
-    small = synthetic.reference_trial(synthetic.scenario_mesh(SPEED_OBJECT, 0.005))
-    warm = interpolate(small.mesh, small.keyframes(), InterpolationOptions(boundary_point_count=16))
+    # Both come from files so that nothing else (e.g. Open3D for truth generation) is loaded.
+    warm = interpolate(*load("warmup"), InterpolationOptions(boundary_point_count=16))
     for i in range(warm.frame_count):
         warm.frame(i)
-    del warm, small
+    del warm
     gc.collect()
 
-    mesh = load_mesh(folder / "mesh.ply")
-    keyframes = [load_keyframe(p) for p in sorted(folder.glob("keyframe_*.npz"))]
+    mesh, keyframes = load("trial")
     options = InterpolationOptions(frame_rate=frame_rate, boundary_point_count=boundary_points,
                                    path_method="flip")
     gc.collect()
+    # The peak mark also holds the parent's size at fork and the warm-up: reset it here.
+    reset = _reset_peak_rss()
     rss_before, peak_before = _rss_bytes(), _peak_rss_bytes()
     load_before = os.getloadavg()[0]
     start, cpu_start = time.perf_counter(), time.process_time()
@@ -308,9 +333,10 @@ def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict
         "precompute_cpu_s": precompute_cpu,
         "frame_cpu_mean_s": float(np.mean(frame_cpu)),
         "load_average_1min": float(load_before),
-        # If the process peaked earlier (warm-up, loading) the delta is a lower bound; flag it.
+        # If the process had peaked higher before (warm-up, loading), the peak during the trial
+        # is unknown and the delta only an upper bound: flagged so the table can say so.
         "peak_rss_delta_bytes": int(max(peak_after - rss_before, 0)),
-        "peak_rss_exceeded_before": bool(peak_after > peak_before),
+        "peak_rss_exceeded_before": bool(reset or peak_after > peak_before),
         "rss_before_bytes": int(rss_before),
         "peak_rss_bytes": int(peak_after),
     }
@@ -331,11 +357,12 @@ def speed_tables(rows: Sequence[dict]) -> str:
     body = [[str(r["vertices"]), f"{r['precompute_s']:.2f}", f"{r['precompute_cpu_s']:.2f}",
              f"{r['frame_mean_s'] * 1e3:.1f}", f"{r['frame_cpu_mean_s'] * 1e3:.1f}",
              f"{r['frame_p95_s'] * 1e3:.1f}", f"{r['frame_max_s'] * 1e3:.1f}",
-             f"{r['peak_rss_delta_bytes'] / 2**20:.0f}", f"{r['load_average_1min']:.1f}"]
+             ("" if r["peak_rss_exceeded_before"] else "<= ")
+             + f"{r['peak_rss_delta_bytes'] / 2**20:.0f}", f"{r['load_average_1min']:.1f}"]
             for r in rows]
     lines.append("Growth with mesh size (same trial, each size in a fresh process after a warm-up;")
     lines.append("frame = all patches of one frame, on demand; memory = the process's peak RSS")
-    lines.append("(kernel ru_maxrss) minus its RSS just before precompute, precompute + all frames;")
+    lines.append("(kernel VmHWM, reset just before) minus its RSS then, over precompute + all frames;")
     lines.append(f"cpu = process CPU time; load avg = 1-minute load before the run, on {os.cpu_count()} cores)")
     lines.append(_table(header, body))
     return "\n".join(lines)
