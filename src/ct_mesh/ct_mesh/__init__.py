@@ -1,14 +1,19 @@
 """Object meshes and annotated keyframes: loading, validation, identity, surface graphs and GL-free rendering shared by every stage."""
 
 from .graph import (GraphError, connected_components, dijkstra_path, flood_fill, neighbours,
-                    shortest_vertex_path, vertex_adjacency)
-from .keyframe import Keyframe, KeyframeError, load_keyframe, save_keyframe
-from .mesh import MeshError, ObjectMesh, check_mesh, load_mesh, repair_mesh, save_mesh, validate_mesh
-from .objects import example_mesh_path, make_object
+                    path_length, shortest_vertex_path, vertex_adjacency)
+from .keyframe import (NO_CONTACT, Keyframe, KeyframeError, label_colors, load_keyframe,
+                       load_keyframe_with_mesh, save_keyframe)
+from .mesh import (MeshError, ObjectMesh, check_mesh, load_mesh, load_vertex_colors, repair_mesh,
+                   save_mesh, validate_mesh)
+from .objects import OBJECT_NAMES, example_mesh_path, make_object
+from .render import PinholeCamera, RaycastResult, contact_sheet, look_at, raycast, render, shade
 
 __all__ = [
-    "GraphError", "Keyframe", "KeyframeError", "MeshError", "ObjectMesh", "check_mesh",
-    "connected_components", "dijkstra_path", "example_mesh_path", "flood_fill", "load_keyframe",
-    "load_mesh", "make_object", "neighbours", "repair_mesh", "save_keyframe", "save_mesh",
-    "shortest_vertex_path", "validate_mesh", "vertex_adjacency",
+    "GraphError", "Keyframe", "KeyframeError", "MeshError", "NO_CONTACT", "OBJECT_NAMES", "ObjectMesh",
+    "PinholeCamera", "RaycastResult", "check_mesh", "connected_components", "contact_sheet",
+    "dijkstra_path", "example_mesh_path", "flood_fill", "label_colors", "load_keyframe",
+    "load_keyframe_with_mesh", "load_mesh", "load_vertex_colors", "look_at", "make_object",
+    "neighbours", "path_length", "raycast", "render", "repair_mesh", "save_keyframe", "save_mesh",
+    "shade", "shortest_vertex_path", "validate_mesh", "vertex_adjacency",
 ]
