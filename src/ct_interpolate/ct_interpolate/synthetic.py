@@ -545,53 +545,22 @@ def multi_keyframe(mesh: ObjectMesh, name: str = "multi_keyframe") -> Scenario:
                     description="3 keyframes: bent path with size change; out-and-back slide")
 
 
-#: (scenario builder, object) pairs of the accuracy benchmark, in table order.
-SCENARIO_SPECS: list[tuple[Callable[[ObjectMesh, str], Scenario], str]] = [
-    (sliding_disks, "sphere"),
-    (sliding_disks, "lemon"),
-    (sliding_disks, "flashlight"),
-    (growing_shrinking, "ellipsoid"),
-    (crossing_edge, "box"),
-    (ellipses, "ellipsoid"),
-    (ellipses, "cylinder"),
-    (created_patch, "cylinder"),
-    (deleted_patch, "sphere"),
-    (multi_keyframe, "lemon"),
-    (rolling, "flashlight"),
-]
-
-
-def scenario_names() -> list[str]:
-    """Names of the standard scenarios, `builder/object`."""
-    return [f"{b.__name__}/{obj}" for b, obj in SCENARIO_SPECS]
-
-
-def make_scenario(name: str, edge_length: float = FULL_EDGE_LENGTH) -> Scenario:
-    """Build one standard scenario by name (`builder/object`, e.g. `crossing_edge/box`)."""
-    for builder, obj in SCENARIO_SPECS:
-        if f"{builder.__name__}/{obj}" == name:
-            return builder(scenario_mesh(obj, edge_length), name)
-    raise ValueError(f"unknown scenario {name!r}; known: {', '.join(scenario_names())}")
-
-
-def standard_scenarios(quick: bool = False) -> list[Scenario]:
-    """Every standard scenario, on coarse (quick) or example-resolution meshes."""
-    edge = QUICK_EDGE_LENGTH if quick else FULL_EDGE_LENGTH
-    return [make_scenario(n, edge) for n in scenario_names()]
-
-
 # --------------------------------------------------------------------------------------------
 # Example trial (the paper's Fig. 5 case) and the speed reference trial
 # --------------------------------------------------------------------------------------------
 def example_trial(edge_length: float = FULL_EDGE_LENGTH) -> Scenario:
-    """The box, keyframes at 0, 1.5, 3.0 s: precision grasp -> parallel extension (paper Fig. 5).
+    """The example trial: precision_to_extension on the example box (paper Fig. 5)."""
+    return precision_to_extension(scenario_mesh("box", edge_length), "example_trial/box")
+
+
+def precision_to_extension(mesh: ObjectMesh, name: str = "precision_to_extension") -> Scenario:
+    """Box, keyframes at 0, 1.5, 3.0 s: precision grasp -> parallel extension (paper Fig. 5).
 
     The thumb is on the -y face opposite the index, middle and ring fingers on the +y face. The
     index finger is the pivot (it barely moves but flattens into an ellipse), middle and ring slide
     up and over the top edge onto the top face, the thumb slides down, and the palm is created on
     the +y face at 2.0 s, growing to full size by the last keyframe.
     """
-    mesh = scenario_mesh("box", edge_length)
     f = surface_fields(mesh)
     lo, hi = mesh.vertices.min(axis=0), mesh.vertices.max(axis=0)
     c, h = (lo + hi) / 2, (hi - lo) / 2
@@ -631,8 +600,44 @@ def example_trial(edge_length: float = FULL_EDGE_LENGTH) -> Scenario:
             _wp(3.0, on_face_y(+1, 0.0, 0.070), 0.022, 0.016, (1.0, 0.0, 0.0)),
         ], create_time=2.0),
     ]
-    return Scenario("example_trial/box", mesh, pads, 3.0, [0.0, 1.5, 3.0],
+    return Scenario(name, mesh, pads, 3.0, [0.0, 1.5, 3.0],
                     description="paper Fig. 5: precision grasp -> parallel extension over an edge")
+
+
+#: (scenario builder, object) pairs of the accuracy benchmark, in table order.
+SCENARIO_SPECS: list[tuple[Callable[[ObjectMesh, str], Scenario], str]] = [
+    (sliding_disks, "sphere"),
+    (sliding_disks, "lemon"),
+    (sliding_disks, "flashlight"),
+    (growing_shrinking, "ellipsoid"),
+    (crossing_edge, "box"),
+    (ellipses, "ellipsoid"),
+    (ellipses, "cylinder"),
+    (created_patch, "cylinder"),
+    (deleted_patch, "sphere"),
+    (multi_keyframe, "lemon"),
+    (rolling, "flashlight"),
+    (precision_to_extension, "box"),
+]
+
+
+def scenario_names() -> list[str]:
+    """Names of the standard scenarios, `builder/object`."""
+    return [f"{b.__name__}/{obj}" for b, obj in SCENARIO_SPECS]
+
+
+def make_scenario(name: str, edge_length: float = FULL_EDGE_LENGTH) -> Scenario:
+    """Build one standard scenario by name (`builder/object`, e.g. `crossing_edge/box`)."""
+    for builder, obj in SCENARIO_SPECS:
+        if f"{builder.__name__}/{obj}" == name:
+            return builder(scenario_mesh(obj, edge_length), name)
+    raise ValueError(f"unknown scenario {name!r}; known: {', '.join(scenario_names())}")
+
+
+def standard_scenarios(quick: bool = False) -> list[Scenario]:
+    """Every standard scenario, on coarse (quick) or example-resolution meshes."""
+    edge = QUICK_EDGE_LENGTH if quick else FULL_EDGE_LENGTH
+    return [make_scenario(n, edge) for n in scenario_names()]
 
 
 def write_example_trial(
