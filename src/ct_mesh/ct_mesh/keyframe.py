@@ -32,7 +32,7 @@ class KeyframeError(ValueError):
     """A keyframe that is malformed or does not fit its mesh (the message names the file)."""
 
 
-@dataclass
+@dataclass(eq=False)
 class Keyframe:
     """Per-vertex labels (-1 = no contact, else an index into names) at `time` seconds."""
 
@@ -97,6 +97,15 @@ class Keyframe:
                 raise KeyframeError(f"{source}: start override {k!r}={v} has a vertex outside [0, {nv})")
             starts[str(k)] = (s, d)
         self.starts = starts
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Keyframe):
+            return NotImplemented
+        return (np.array_equal(self.labels, other.labels) and self.names == other.names
+                and self.time == other.time and self.mesh_hash == other.mesh_hash
+                and self.roots == other.roots and self.starts == other.starts)
+
+    __hash__ = None  # mutable
 
     @property
     def vertex_count(self) -> int:

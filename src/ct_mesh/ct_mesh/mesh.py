@@ -28,7 +28,10 @@ class MeshError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class ObjectMesh:
-    """A triangle mesh in metres; faces counter-clockwise seen from outside. Arrays are read-only."""
+    """A triangle mesh in metres; faces counter-clockwise seen from outside. Arrays are read-only.
+
+    Equality and hashing are by identity (caches key on it); compare `content_hash` for content.
+    """
 
     vertices: np.ndarray  # (V,3) float64 metres
     faces: np.ndarray  # (F,3) int64

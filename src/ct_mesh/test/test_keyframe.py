@@ -36,6 +36,9 @@ def test_round_trip(tmp_path, mesh, ext):
     else:
         assert stored_mesh is None
     assert load_keyframe(p).names == kf.names
+    assert back == kf and not (back != kf)
+    back.labels[0] = 1
+    assert back != kf
 
 
 def test_npz_without_mesh_and_hash_filled_from_mesh(tmp_path, mesh):
