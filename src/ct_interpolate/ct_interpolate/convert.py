@@ -9,6 +9,7 @@ from __future__ import annotations
 import array
 import colorsys
 import math
+import threading
 import zlib
 from typing import Iterable, Sequence
 
@@ -321,3 +322,58 @@ def frame_markers(frame: ContactFrame, mesh, *, frame_id: str, stamp: Time | Non
             line.points = points_msg(np.vstack([boundary, boundary[:1]]))  # close the cycle
             markers.append(line)
     return MarkerArray(markers=markers)
+
+
+class MarkerWorker:
+    """Builds and publishes the MarkerArray of the latest submitted frame on its own thread.
+
+    Serialising a TRIANGLE_LIST costs a few microseconds per point (tens of milliseconds per frame
+    on a 40k-vertex mesh), so markers must never delay contact_frames: frames submitted while a
+    build runs replace each other (only the newest is drawn), and nothing is built while nobody
+    subscribes (the newest frame is drawn as soon as someone does; the topic is latched).
+    """
+
+    def __init__(self, publisher, clock, logger=None, **marker_options) -> None:
+        self._pub = publisher
+        self._clock = clock
+        self._logger = logger
+        self._options = marker_options
+        self._cv = threading.Condition()
+        self._latest = None  # (frame message, mesh, frame_id) not yet drawn
+        self._stopping = False
+        self.published = 0
+        self.replaced = 0
+        self._thread = threading.Thread(target=self._run, name="contact_markers", daemon=True)
+        self._thread.start()
+
+    def submit(self, frame_msg, mesh, frame_id: str) -> None:
+        """Ask for the markers of `frame_msg` (a ct_interfaces ContactFrame) on `mesh`."""
+        with self._cv:
+            if self._latest is not None:
+                self.replaced += 1
+            self._latest = (frame_msg, mesh, frame_id)
+            self._cv.notify()
+
+    def _run(self) -> None:
+        while True:
+            with self._cv:
+                while not self._stopping and (self._latest is None or self._pub.get_subscription_count() == 0):
+                    self._cv.wait(timeout=0.5)  # re-check for a subscriber now and then
+                if self._stopping:
+                    return
+                (frame_msg, mesh, frame_id), self._latest = self._latest, None
+            try:
+                markers = frame_markers(frame_from_msg(frame_msg), mesh, frame_id=frame_id,
+                                        stamp=self._clock.now().to_msg(), **self._options)
+                self._pub.publish(markers)
+                self.published += 1
+            except Exception as e:  # shutting down, or a frame that does not fit the mesh: keep going
+                if self._logger is not None and not self._stopping:
+                    self._logger.error(f"contact_markers of frame {frame_msg.frame_index} failed: {e}")
+
+    def stop(self) -> None:
+        """End the thread (waits for a build in progress)."""
+        with self._cv:
+            self._stopping = True
+            self._cv.notify()
+        self._thread.join(timeout=10.0)

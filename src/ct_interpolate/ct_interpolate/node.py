@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import sys
 import threading
 import time
 import traceback
@@ -20,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.exceptions import ParameterUninitializedException
+from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -35,6 +36,7 @@ from ct_interfaces.srv import GetContactFrame, Interpolate
 
 from ct_interpolate import convert
 from ct_interpolate.core import InterpolationError, InterpolationOptions, interpolate
+from ct_interpolate.geodesics import PATH_METHODS
 from ct_interpolate.patches import PatchError
 from ct_interpolate.series_bag import SeriesBagError, write_series_bag
 from ct_mesh.keyframe import KeyframeError, load_keyframe
@@ -90,6 +92,7 @@ class InterpolatorNode(Node):
         self._frames_pub = self.create_publisher(ContactFrameMsg, convert.FRAMES_TOPIC, convert.FRAMES_QOS)
         self._markers_pub = self.create_publisher(MarkerArray, convert.MARKERS_TOPIC, convert.LATCHED_QOS)
         self._series_pub = self.create_publisher(ContactTimeSeriesMsg, convert.SERIES_TOPIC, convert.LATCHED_QOS)
+        self._markers = convert.MarkerWorker(self._markers_pub, self.get_clock(), self.get_logger())
         self.create_service(Interpolate, "~/interpolate", self._on_interpolate, callback_group=self._work_group)
         self.create_service(GetContactFrame, "~/get_contact_frame", self._on_get_contact_frame,
                             callback_group=self._serve_group)
@@ -137,6 +140,22 @@ class InterpolatorNode(Node):
         self.declare_parameter("keyframe_times", Parameter.Type.DOUBLE_ARRAY, _descriptor(
             "startup series: keyframe times in seconds; unset: the times in the files"))
         self.declare_parameter("series_id", DEFAULT_SERIES_ID, _descriptor("startup series: its id"))
+        problem = self._check_parameters([self.get_parameter("path_method")])
+        if problem:
+            raise ValueError(problem)
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+    @staticmethod
+    def _check_parameters(params: list[Parameter]) -> str:
+        """A message naming the first invalid parameter value, or ''."""
+        for p in params:
+            if p.name == "path_method" and p.value not in PATH_METHODS:
+                return f"parameter path_method {p.value!r}: expected one of {', '.join(PATH_METHODS)}"
+        return ""
+
+    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
+        problem = self._check_parameters(params)
+        return SetParametersResult(successful=not problem, reason=problem)
 
     def _param(self, name: str, default=None):
         """A parameter's value; `default` for an array parameter left unset."""
@@ -420,29 +439,39 @@ class InterpolatorNode(Node):
             self.get_logger().error(f"publishing frame {index} of '{prepared.series_id}' failed: {e}")
 
     def _publish_markers(self, prepared: PreparedSeries, index: int) -> None:
-        frame = convert.frame_from_msg(prepared.msg.frames[index])
-        self._markers_pub.publish(convert.frame_markers(frame, prepared.mesh, frame_id=self._param("frame_id"),
-                                                        stamp=self.get_clock().now().to_msg()))
+        # Built on the marker thread: a slow build must not delay the frame stream.
+        self._markers.submit(prepared.msg.frames[index], prepared.mesh, self._param("frame_id"))
+
+    def destroy_node(self) -> None:
+        """Stop the stream and the marker thread, then destroy the node."""
+        with self._lock:
+            self._stop_playback()
+        self._markers.stop()
+        super().destroy_node()
 
 
-def main(args: list[str] | None = None) -> None:
-    """Run the interpolator node until Ctrl-C or shutdown."""
+def main(args: list[str] | None = None) -> int:
+    """Run the interpolator node until Ctrl-C or shutdown; 2 if a parameter is invalid at start."""
     rclpy.init(args=args)
-    node = None
+    try:
+        node = InterpolatorNode()
+    except (ValueError, ParameterException) as e:  # e.g. path_method:=bogus, publish_rate_scale:=0
+        print(f"interpolation_node: {e}", file=sys.stderr)
+        rclpy.try_shutdown()
+        return 2
     # Two cores here; four threads keep GetContactFrame and the stream served during a long Interpolate.
     executor = MultiThreadedExecutor(num_threads=max(4, os.cpu_count() or 1))
     try:
-        node = InterpolatorNode()
         executor.add_node(node)
         executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         executor.shutdown()
-        if node is not None:
-            node.destroy_node()
+        node.destroy_node()
         rclpy.try_shutdown()
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

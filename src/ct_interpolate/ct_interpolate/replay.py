@@ -64,6 +64,7 @@ class ReplayNode(Node):
         self._frames_pub = self.create_publisher(ContactFrameMsg, convert.FRAMES_TOPIC, convert.FRAMES_QOS)
         self._markers_pub = self.create_publisher(MarkerArray, convert.MARKERS_TOPIC, convert.LATCHED_QOS)
         self._series_pub = self.create_publisher(ContactTimeSeriesMsg, convert.SERIES_TOPIC, convert.LATCHED_QOS)
+        self._markers = convert.MarkerWorker(self._markers_pub, self.get_clock(), self.get_logger())
         self.mesh, reason = load_marker_mesh(bag, mesh_path)
         if self.mesh is None:
             self.get_logger().warning(f"no contact_markers: {reason} (give --mesh PATH)")
@@ -112,13 +113,13 @@ class ReplayNode(Node):
         out.header.stamp = stamp
         self._frames_pub.publish(out)
         if self.mesh is not None:
-            self._markers_pub.publish(convert.frame_markers(convert.frame_from_msg(frame), self.mesh,
-                                                            frame_id=frame.header.frame_id, stamp=stamp))
+            self._markers.submit(frame, self.mesh, frame.header.frame_id)
 
     def stop(self) -> None:
         """Stop the playback thread."""
         self._stop.set()
         self._thread.join(timeout=5.0)
+        self._markers.stop()
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:

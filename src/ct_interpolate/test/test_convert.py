@@ -2,9 +2,11 @@
 from __future__ import annotations
 
 import array
+import time
 
 import numpy as np
 import pytest
+from builtin_interfaces.msg import Time
 from visualization_msgs.msg import Marker
 
 from ct_interfaces.msg import PatchEvent as PatchEventMsg
@@ -217,3 +219,55 @@ def test_label_colours_and_ids_are_stable():
     colours = {convert.label_color(n) for n in convert.HAND_PART_COLORS}
     assert len(colours) == len(convert.HAND_PART_COLORS)
     assert all(0.0 <= c <= 1.0 for c in convert.label_color("user label"))
+
+
+class _FakePublisher:
+    def __init__(self) -> None:
+        self.subscribers = 0
+        self.sent: list = []
+
+    def get_subscription_count(self) -> int:
+        return self.subscribers
+
+    def publish(self, msg) -> None:
+        time.sleep(0.02)  # a slow transport: later submissions pile up behind this one
+        self.sent.append(msg)
+
+
+class _FakeClock:
+    def now(self):
+        class _Now:
+            @staticmethod
+            def to_msg():
+                return Time(sec=5, nanosec=0)
+        return _Now()
+
+
+def _wait(predicate, timeout: float = 5.0) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "timed out"
+        time.sleep(0.01)
+
+
+def test_marker_worker_draws_only_the_newest_frame_and_only_for_subscribers():
+    mesh = octahedron()
+    pub = _FakePublisher()
+    worker = convert.MarkerWorker(pub, _FakeClock())
+    try:
+        frames = [convert.frame_to_msg(ContactFrame(i, i * 0.1, [top_patch(mesh, f"label{i}")]), frame_id="object",
+                                       mesh_hash="") for i in range(30)]
+        worker.submit(frames[0], mesh, "object")
+        time.sleep(0.7)  # longer than the worker's re-check period
+        assert pub.sent == []  # nobody listens: nothing built
+        pub.subscribers = 1
+        _wait(lambda: len(pub.sent) == 1)  # the subscriber gets the newest frame without a new submit
+        assert pub.sent[0].markers[1].text == "label0"
+        for f in frames[1:]:
+            worker.submit(f, mesh, "object")
+        _wait(lambda: pub.sent[-1].markers[1].text == "label29")
+        assert len(pub.sent) < 30 and worker.replaced > 0  # frames that came during a build were skipped
+        assert pub.sent[-1].markers[1].header.stamp == Time(sec=5, nanosec=0)
+    finally:
+        worker.stop()
+    assert not worker._thread.is_alive()

@@ -140,7 +140,10 @@ def test_interpolate_stream_get_frame_markers_and_bag(processes, ros, case, tmp_
     assert frames[10][1].patches == series.frames[10].patches
 
     # Markers: DELETEALL first, then the thumb's triangles, target sphere and boundary line.
-    ros.wait_until(lambda: len(markers) >= 21, timeout=10.0, what="marker arrays")
+    # (Built on their own thread: arrays for frames that came while one was being built are skipped,
+    # the newest is always drawn.)
+    ros.wait_until(lambda: markers, timeout=10.0, what="marker arrays")
+    time.sleep(0.5)
     last = markers[-1].markers
     assert last[0].action == Marker.DELETEALL
     kinds = {(m.ns, m.type) for m in last[1:]}
@@ -221,6 +224,19 @@ def test_bad_requests_fail_clearly_and_the_node_keeps_serving(processes, ros, ca
     out = processes.output(proc)
     assert "refused" in out and "Traceback" not in out
     assert proc.poll() is None
+    assert processes.stop(proc) == 0  # Ctrl-C ends it cleanly
+
+
+@pytest.mark.parametrize("param,message", [
+    ("path_method:=bogus", "parameter path_method 'bogus': expected one of flip, dijkstra, euclidean"),
+    ("publish_rate_scale:=0.0", "publish_rate_scale out of range"),
+])
+def test_invalid_startup_parameter_exits_with_a_clear_message(processes, param, message):
+    proc = processes.start([sys.executable, "-m", "ct_interpolate.node", "--ros-args", "-p", param],
+                           name="interpolation_node")
+    assert proc.wait(timeout=30) == 2
+    out = processes.output(proc)
+    assert message in out and "Traceback" not in out
 
 
 def test_startup_series_loops_from_the_parameter_file(processes, ros, case):
