@@ -42,6 +42,8 @@ scanner:
     record_pointcloud: false      # also record /camera/depth/color/points
     capture_timeout: 5.0          # s without a new frame pair before the scan aborts
     angle_tolerance: 0.01         # rad from the target for a view to count as settled
+    discard_pairs: 1              # pairs skipped after settling (may have been exposed before)
     sync_tolerance: 0.005         # s between colour and depth stamps of a pair
+    reliable: true                # RELIABLE subscriptions (no image lost in transport)
     compression_level: 1          # zstd level of the MCAP chunks
     queue_size_mb: 320            # recorder queue bound

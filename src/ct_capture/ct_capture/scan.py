@@ -86,13 +86,17 @@ class FramePairer:
     """Collects `needed` colour/depth pairs with matching stamps, none stamped before `not_before_ns`.
 
     Unmatched messages wait (a few of each) for their partner: the camera publishes colour and
-    aligned depth with the same stamp, in either order.
+    aligned depth with the same stamp, in either order. A camera that stamps frames when it publishes
+    them rather than when it exposed them can deliver, just after `not_before_ns`, a frame exposed
+    before it: `discard` drops that many complete pairs first.
     """
 
     needed: int
     not_before_ns: int
     tolerance_ns: int = 5_000_000
     keep: int = 8
+    discard: int = 0  # complete pairs to throw away first (frames possibly exposed before not_before_ns)
+    discarded: int = 0
     pairs: list[FramePair] = field(default_factory=list)
     colors_seen: int = 0
     depths_seen: int = 0
@@ -126,6 +130,9 @@ class FramePairer:
         # Older unmatched messages can no longer pair in order: drop them.
         for s in [s for s in other if s < match]:
             del other[s]
+        if self.discarded < self.discard:
+            self.discarded += 1
+            return None
         color, depth = (payload, partner) if kind == "color" else (partner, payload)
         pair = FramePair(stamp_ns if kind == "color" else match, color, depth)  # the colour frame's stamp
         self.pairs.append(pair)

@@ -70,10 +70,16 @@ class ScanNode(Node):
         self.declare_parameter("angle_tolerance", 0.01, _desc(
             "radians: a view counts as settled if the measured angle is this close to the target",
             P.PARAMETER_DOUBLE))
+        self.declare_parameter("discard_pairs", 1, _desc(
+            "colour+depth pairs thrown away after settling before capture: a frame published just after the "
+            "turntable settled may have been exposed before (one D415 frame is 33 ms)", P.PARAMETER_INTEGER))
         self.declare_parameter("sync_tolerance", 0.005, _desc(
             "seconds: colour and depth stamps this close form a pair", P.PARAMETER_DOUBLE))
         self.declare_parameter("compression_level", scanbag.DEFAULT_COMPRESSION_LEVEL, _desc(
             "zstd level of the bag's MCAP chunks (1 keeps up with 1280x720 at 30 fps)", P.PARAMETER_INTEGER))
+        self.declare_parameter("reliable", True, _desc(
+            "subscribe to camera and joint states RELIABLE (no frame lost in transport; needs reliable "
+            "publishers, as camera_node and realsense-ros are); false: best effort", P.PARAMETER_BOOL))
         self.declare_parameter("queue_size_mb", scanbag.DEFAULT_QUEUE_BYTES // 2**20, _desc(
             "recorder queue bound, MiB; beyond it messages are dropped and counted", P.PARAMETER_INTEGER))
 
@@ -92,8 +98,11 @@ class ScanNode(Node):
         self._camera_seen = {"color": 0, "depth": 0}
 
         group = ReentrantCallbackGroup()
-        # Best effort subscribers match both best-effort and reliable camera publishers.
-        sensor = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT, history=HistoryPolicy.KEEP_LAST)
+        # Reliable by default: best effort loses large (fragmented) images under load, which is what
+        # makes recorders drop frames; best effort remains for best-effort-only publishers.
+        reliability = ReliabilityPolicy.RELIABLE if self.get_parameter("reliable").value \
+            else ReliabilityPolicy.BEST_EFFORT
+        sensor = QoSProfile(depth=10, reliability=reliability, history=HistoryPolicy.KEEP_LAST)
         sub = self.create_subscription
         sub(Image, scanbag.COLOR_TOPIC, lambda m: self._on_image("color", m), sensor, raw=True, callback_group=group)
         sub(Image, scanbag.DEPTH_TOPIC, lambda m: self._on_image("depth", m), sensor, raw=True, callback_group=group)
@@ -339,7 +348,8 @@ class ScanNode(Node):
         tol = float(self._param("angle_tolerance"))
         settled = rotated and joint is not None and abs(angle_error(joint[1], target)) <= tol \
             and abs(joint[2]) <= 0.05
-        pairer = FramePairer(plan.frames_per_view, time.time_ns(), int(float(self._param("sync_tolerance")) * 1e9))
+        pairer = FramePairer(plan.frames_per_view, time.time_ns(), int(float(self._param("sync_tolerance")) * 1e9),
+                             discard=max(0, int(self._param("discard_pairs"))))
         self._pair_event.clear()
         self._joint_during_capture = []
         with self._lock:

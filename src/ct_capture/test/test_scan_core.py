@@ -70,3 +70,13 @@ def test_pairer_forgets_partnerless_messages() -> None:
     for s in range(5):
         p.offer("color", s * 100_000_000, s)
     assert len(p._colors) == 2
+
+
+def test_pairer_discards_the_first_pairs_when_asked() -> None:
+    p = FramePairer(needed=1, not_before_ns=0, discard=2)
+    for s in (100, 200):
+        p.offer("color", s, f"c{s}")
+        assert p.offer("depth", s, f"d{s}") is None
+    p.offer("color", 300, "c300")
+    assert p.offer("depth", 300, "d300").color == "c300"
+    assert p.done and p.discarded == 2
