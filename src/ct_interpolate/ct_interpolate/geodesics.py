@@ -55,20 +55,28 @@ class PathTracer:
             self.fallbacks += 1
         return self.mesh.vertices[np.asarray(dijkstra_path(self.mesh, int(a), int(b)), dtype=np.int64)]
 
-    def tracks(self, sources: np.ndarray, targets: np.ndarray, frames: int) -> np.ndarray:
-        """(B, frames) vertex matrix M: row j walks from sources[j] to targets[j] at equal arc steps."""
+    def samples(self, sources: np.ndarray, targets: np.ndarray, frames: int) -> np.ndarray:
+        """(B, frames, 3) points: row j at equal arc-length steps along the path sources[j] -> targets[j]."""
         sources = np.asarray(sources, dtype=np.int64)
         targets = np.asarray(targets, dtype=np.int64)
-        out = np.empty((len(sources), frames), dtype=np.int64)
-        samples = np.empty((len(sources), frames, 3))
+        out = np.empty((len(sources), frames, 3))
         for j, (a, b) in enumerate(zip(sources.tolist(), targets.tolist())):
-            samples[j] = resample_polyline(self.polyline(a, b), frames)
-        _, nearest = self.mesh.kdtree.query(samples.reshape(-1, 3))
-        out[:] = np.asarray(nearest, dtype=np.int64).reshape(len(sources), frames)
+            out[j] = resample_polyline(self.polyline(a, b), frames)
+        return out
+
+    def snap(self, points: np.ndarray, sources: np.ndarray, targets: np.ndarray) -> np.ndarray:
+        """(B, T) nearest mesh vertices of (B, T, 3) samples; the first/last column are the endpoints exactly."""
+        b, t = points.shape[:2]
+        _, nearest = self.mesh.kdtree.query(points.reshape(-1, 3))
+        out = np.asarray(nearest, dtype=np.int64).reshape(b, t)
         # The ends are the corresponding IB vertices exactly, whatever the snapping says.
         out[:, 0] = sources
         out[:, -1] = targets
         return out
+
+    def tracks(self, sources: np.ndarray, targets: np.ndarray, frames: int) -> np.ndarray:
+        """(B, frames) vertex matrix M: row j walks from sources[j] to targets[j] at equal arc steps."""
+        return self.snap(self.samples(sources, targets, frames), sources, targets)
 
 
 def resample_polyline(points: np.ndarray, count: int) -> np.ndarray:

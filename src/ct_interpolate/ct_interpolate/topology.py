@@ -98,44 +98,28 @@ def vertex_faces(mesh: ObjectMesh) -> tuple[np.ndarray, np.ndarray]:
 
 def closest_point_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, int]:
     """Closest point to p on a stack of triangles (K,3,3); returns (point, triangle index)."""
+    p = np.asarray(p, dtype=np.float64)
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     ab, ac = b - a, c - a
     n = np.cross(ab, ac)
     nn = np.einsum("ij,ij->i", n, n)
-    # Project onto each plane; if the projection falls outside, clamp to the nearest edge.
-    ap = p - a
-    with np.errstate(invalid="ignore", divide="ignore"):
-        dist = np.einsum("ij,ij->i", ap, n) / np.where(nn > 0, nn, 1.0)
-    q = p - dist[:, None] * n
-    best = np.empty_like(q)
-    for k in range(len(tri)):
-        best[k] = _clamp_to_triangle(q[k], a[k], b[k], c[k])
-    d = np.linalg.norm(best - p, axis=1)
-    i = int(np.argmin(d))
-    return best[i], i
-
-
-def _clamp_to_triangle(q: np.ndarray, a: np.ndarray, b: np.ndarray, c: np.ndarray) -> np.ndarray:
-    """q projected into the plane of abc, clamped into the triangle (barycentric test, then edges)."""
-    v0, v1, v2 = b - a, c - a, q - a
-    d00, d01, d11 = v0 @ v0, v0 @ v1, v1 @ v1
-    d20, d21 = v2 @ v0, v2 @ v1
-    den = d00 * d11 - d01 * d01
-    if den > 0:
-        v = (d11 * d20 - d01 * d21) / den
-        w = (d00 * d21 - d01 * d20) / den
-        if v >= 0 and w >= 0 and v + w <= 1:
-            return q
-    best, bd = a, np.inf
-    for s, e in ((a, b), (b, c), (c, a)):
-        se = e - s
-        ll = se @ se
-        t = 0.0 if ll == 0 else min(1.0, max(0.0, (q - s) @ se / ll))
-        x = s + t * se
-        dx = np.linalg.norm(x - q)
-        if dx < bd:
-            best, bd = x, dx
-    return best
+    safe = np.where(nn > 0, nn, 1.0)
+    # Candidate 1: the projection into each plane, valid where its barycentrics are inside.
+    q = p - (np.einsum("ij,ij->i", p - a, n) / safe)[:, None] * n
+    v = np.einsum("ij,ij->i", np.cross(q - a, ac), n) / safe
+    w = np.einsum("ij,ij->i", np.cross(ab, q - a), n) / safe
+    inside = (nn > 0) & (v >= 0) & (w >= 0) & (v + w <= 1)
+    cands = [np.where(inside[:, None], q, np.inf)]
+    # Candidates 2-4: the nearest point of each edge.
+    for s0, e0 in ((a, b), (b, c), (c, a)):
+        se = e0 - s0
+        ll = np.einsum("ij,ij->i", se, se)
+        t = np.clip(np.einsum("ij,ij->i", p - s0, se) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
+        cands.append(s0 + t[:, None] * se)
+    allc = np.stack(cands, axis=1)  # (K, 4, 3)
+    d = np.linalg.norm(allc - p, axis=2)
+    k, j = np.unravel_index(int(np.argmin(d)), d.shape)
+    return allc[k, j].copy(), int(k)
 
 
 def hop_paths(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 24) -> list[np.ndarray]:
@@ -196,7 +180,6 @@ def hop_paths(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 
     parent = np.concatenate(seen_parent)
     order = np.argsort(keys)
     keys, parent = keys[order], parent[order]
-    out: list[np.ndarray | None] = [None] * len(a)
     # Walk back from every reached b to its a, all pairs in step.
     reached = np.flatnonzero(done)
     steps = [b[reached]]
@@ -208,11 +191,11 @@ def hop_paths(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 
         cur[active] = parent[np.searchsorted(keys, q)]
         steps.append(cur.copy())
         active = cur != a[reached]
-    walk = np.stack(steps, axis=1)  # (pairs, steps) from b back to a, padded with a
+    back = np.stack(steps, axis=1)  # (pairs, S): b back to a, then padded with a
+    lengths = np.argmax(back == a[reached][:, None], axis=1) + 1
+    out: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * len(a)
     for row, j in enumerate(reached.tolist()):
-        w = walk[row]
-        length = int(np.argmax(w == a[j])) + 1
-        out[j] = w[:length][::-1].copy()
+        out[j] = back[row, :lengths[row]][::-1]
     for j in np.flatnonzero(~done).tolist():
         out[j] = shortest_vertex_path(mesh, int(a[j]), int(b[j]))
-    return out  # type: ignore[return-value]
+    return out
