@@ -42,7 +42,7 @@ scanner:
     record_pointcloud: false      # also record /camera/depth/color/points
     capture_timeout: 5.0          # s without a new frame pair before the scan aborts
     angle_tolerance: 0.01         # rad from the target for a view to count as settled
-    discard_pairs: 1              # pairs skipped after settling (may have been exposed before)
+    discard_pairs: 0              # pairs skipped after settling (cameras stamping at publish time)
     sync_tolerance: 0.005         # s between colour and depth stamps of a pair
     reliable: true                # RELIABLE subscriptions (no image lost in transport)
     compression_level: 1          # zstd level of the MCAP chunks

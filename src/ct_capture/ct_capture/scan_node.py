@@ -70,9 +70,9 @@ class ScanNode(Node):
         self.declare_parameter("angle_tolerance", 0.01, _desc(
             "radians: a view counts as settled if the measured angle is this close to the target",
             P.PARAMETER_DOUBLE))
-        self.declare_parameter("discard_pairs", 1, _desc(
-            "colour+depth pairs thrown away after settling before capture: a frame published just after the "
-            "turntable settled may have been exposed before (one D415 frame is 33 ms)", P.PARAMETER_INTEGER))
+        self.declare_parameter("discard_pairs", 0, _desc(
+            "colour+depth pairs thrown away after settling, for cameras that stamp frames when published, not "
+            "when exposed (camera_node and realsense-ros stamp exposure time: 0)", P.PARAMETER_INTEGER))
         self.declare_parameter("sync_tolerance", 0.005, _desc(
             "seconds: colour and depth stamps this close form a pair", P.PARAMETER_DOUBLE))
         self.declare_parameter("compression_level", scanbag.DEFAULT_COMPRESSION_LEVEL, _desc(
