@@ -141,7 +141,12 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
     timings["boundary_counts"] = _time.perf_counter() - t
 
     t = _time.perf_counter()
-    tracer = PathTracer(mesh, options.path_method)
+    try:
+        tracer = PathTracer(mesh, options.path_method)
+    except (RuntimeError, ValueError) as e:
+        raise InterpolationError(
+            f"mesh {mesh.uri or '(in memory)'}: the edge-flip geodesic solver rejected it ({e}); it needs a "
+            "manifold, oriented mesh: repair it (ct_mesh.repair_mesh) or use path_method='dijkstra'") from e
     timings["solver"] = _time.perf_counter() - t
 
     # Plan every track first (cheap) so that progress has a total.
