@@ -177,6 +177,19 @@ def accuracy_table(rows: Sequence[AccuracyRow], methods: Sequence[str]) -> str:
     return text
 
 
+def centroid_table(rows: Sequence[AccuracyRow], methods: Sequence[str]) -> str:
+    """Aligned plain-text table of contact-target (patch centroid) error, mm mean/p95, per method."""
+    header = ["scenario"] + [f"{m} ctr mm" for m in methods]
+    body = []
+    for r in rows:
+        line = [r.scenario]
+        for m in methods:
+            s = r.scores.get(m)
+            line.append("ERROR" if s is None else f"{_f(s.centroid_mean_mm)}/{_f(s.centroid_p95_mm)}")
+        body.append(line)
+    return _table(header, body)
+
+
 def accuracy_targets(rows: Sequence[AccuracyRow]) -> list[tuple[str, str, str, bool]]:
     """(target, measured, requirement, met) lines for the accuracy targets."""
     out = []
@@ -466,6 +479,9 @@ def main(argv: list[str] | None = None) -> int:
         print("\nACCURACY (in-between frames vs. known truth; IoU area-weighted, mean over frames and"
               " patches;\n          bnd mm = symmetric boundary distance mean/p95, millimetres)")
         print(accuracy_table(rows, methods))
+        print("\nCONTACT TARGETS (distance between predicted and true patch centroids, area-weighted;"
+              " mm mean/p95)")
+        print(centroid_table(rows, methods))
         report["accuracy"] = [r.as_dict() for r in rows]
         targets += accuracy_targets(rows)
     if sizes:

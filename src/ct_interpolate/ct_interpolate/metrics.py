@@ -7,6 +7,9 @@ boundary vertex to the nearest true boundary vertex, pooled with the distances f
 boundary vertex to the nearest predicted one; we report the mean and the 95th percentile. Patches
 are a few millimetres to centimetres across, so straight-line and surface distance agree closely.
 
+The centroid error is the distance between the area-weighted centroids of the two vertex sets:
+how far off the contact target (the paper's c_t,i in r_t = -sum ||x_t,i - c_t,i||^2) would be.
+
 Scores are per patch and frame (PatchScore) and aggregated per scenario and method (MethodScore).
 Frames at keyframe times are left out of the aggregates: every method reproduces them exactly.
 """
@@ -70,6 +73,7 @@ class PatchScore:
     predicted_area_m2: float
     true_area_m2: float
     distances: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    centroid_error_m: float = float("nan")  # distance between area-weighted centroids
 
 
 def score_patch(
@@ -83,10 +87,20 @@ def score_patch(
     if p.any() and t.any():
         d = boundary_distances(mesh, p, t)
         mean, p95 = float(d.mean()), float(np.percentile(d, 95))
+        centroid = float(np.linalg.norm(area_centroid(mesh, p) - area_centroid(mesh, t)))
     else:
-        d, mean, p95 = np.zeros(0), float("nan"), float("nan")
+        d, mean, p95, centroid = np.zeros(0), float("nan"), float("nan"), float("nan")
     return PatchScore(label, float(time), area_iou(mesh, p, t), mean, p95,
-                      float(areas[p].sum()), float(areas[t].sum()), d)
+                      float(areas[p].sum()), float(areas[t].sum()), d, centroid)
+
+
+def area_centroid(mesh: ObjectMesh, mask: np.ndarray) -> np.ndarray:
+    """Area-weighted mean position (3,) of a non-empty vertex set, metres."""
+    mask = _mask(mesh, mask, "mask")
+    w = mesh.vertex_areas[mask]
+    if w.sum() <= 0:
+        raise ValueError("area_centroid of an empty vertex set")
+    return (w[:, None] * mesh.vertices[mask]).sum(axis=0) / w.sum()
 
 
 def score_frame(
@@ -107,7 +121,9 @@ class MethodScore:
     """Aggregate accuracy of one method on one scenario over its in-between frames.
 
     mean_iou / min_iou over all scored (frame, patch) pairs; boundary mean and p95 over the pooled
-    symmetric distances of all of them (millimetres); missed = pairs where one side was empty.
+    symmetric distances of all of them (millimetres); centroid mean and p95 over the pairs present
+    on both sides (millimetres: the contact target c_t of the paper's reward); missed = pairs where
+    one side was empty.
     """
 
     scenario: str
@@ -118,6 +134,8 @@ class MethodScore:
     min_iou: float
     boundary_mean_mm: float
     boundary_p95_mm: float
+    centroid_mean_mm: float
+    centroid_p95_mm: float
     missed: int
     per_label_iou: dict[str, float]
     per_frame_iou: list[float]
@@ -133,6 +151,7 @@ def aggregate(scenario: str, method: str, frames: Sequence[list[PatchScore]]) ->
     ious = np.array([s.iou for s in scores]) if scores else np.zeros(0)
     dists = [s.distances for s in scores if len(s.distances)]
     pooled = np.concatenate(dists) if dists else np.zeros(0)
+    centroids = np.array([s.centroid_error_m for s in scores if not np.isnan(s.centroid_error_m)])
     per_label: dict[str, list[float]] = {}
     for s in scores:
         per_label.setdefault(s.label, []).append(s.iou)
@@ -145,6 +164,8 @@ def aggregate(scenario: str, method: str, frames: Sequence[list[PatchScore]]) ->
         min_iou=float(ious.min()) if len(ious) else float("nan"),
         boundary_mean_mm=float(pooled.mean() * 1e3) if len(pooled) else float("nan"),
         boundary_p95_mm=float(np.percentile(pooled, 95) * 1e3) if len(pooled) else float("nan"),
+        centroid_mean_mm=float(centroids.mean() * 1e3) if len(centroids) else float("nan"),
+        centroid_p95_mm=float(np.percentile(centroids, 95) * 1e3) if len(centroids) else float("nan"),
         missed=sum(1 for s in scores if np.isnan(s.boundary_mean_m)),
         per_label_iou={k: float(np.mean(v)) for k, v in sorted(per_label.items())},
         per_frame_iou=[float(np.mean([s.iou for s in f])) if f else float("nan") for f in frames],

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ct_interpolate import bench, metrics
+from ct_interpolate import bench, metrics, synthetic
 
 
 def bench_command() -> list[str]:
@@ -26,7 +26,7 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
         capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr
     text = proc.stdout
-    for heading in ("ACCURACY", "SPEED", "TARGETS", "precompute stage", "frame mean ms",
+    for heading in ("ACCURACY", "CONTACT TARGETS", "SPEED", "TARGETS", "precompute stage", "frame mean ms",
                     "sliding_disks/sphere", "created_patch/cylinder", "ours IoU", "nearest IoU",
                     "euclidean IoU", "dijkstra IoU"):
         assert heading in text, heading
@@ -53,7 +53,10 @@ def test_unknown_scenario_is_a_clear_usage_error():
 
 
 def _score(iou: float, method: str) -> metrics.MethodScore:
-    return metrics.MethodScore("s", method, 1, 1, iou, iou, 0.1, 0.2, 0, {}, [iou])
+    return metrics.MethodScore(
+        scenario="s", method=method, frames=1, patches_scored=1, mean_iou=iou, min_iou=iou,
+        boundary_mean_mm=0.1, boundary_p95_mm=0.2, centroid_mean_mm=0.3, centroid_p95_mm=0.4,
+        missed=0, per_label_iou={}, per_frame_iou=[iou])
 
 
 def test_worse_than_and_margin_flag_baselines_that_beat_ours():
@@ -77,3 +80,14 @@ def test_table_columns_are_aligned():
     lines = text.splitlines()
     assert len({len(line) for line in lines}) == 1
     assert lines[2].startswith("x ") and lines[3].endswith("22")
+
+
+def test_geodesic_paths_beat_straight_lines_over_a_sharp_edge():
+    # The paper's reason for geodesics, as an accuracy property (coarse mesh, wide margins).
+    sc = synthetic.make_scenario("crossing_edge/box", synthetic.QUICK_EDGE_LENGTH)
+    row = bench.evaluate_scenario(sc, ["ours", "euclidean", "nearest"])
+    assert not row.errors
+    ours = row.scores["ours"]
+    assert ours.mean_iou > row.scores["euclidean"].mean_iou + 0.1
+    assert ours.mean_iou > row.scores["nearest"].mean_iou + 0.3
+    assert ours.centroid_mean_mm < row.scores["euclidean"].centroid_mean_mm

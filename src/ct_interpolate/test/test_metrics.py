@@ -99,6 +99,7 @@ def test_boundary_distances_identical_and_shifted(grid):
     score = metrics.score_patch(grid, "index", 0.5, a, b)
     assert score.boundary_mean_m == pytest.approx(H / 2)
     assert score.boundary_p95_m == pytest.approx(H)
+    assert score.centroid_error_m == pytest.approx(H)  # the blocks' centroids are a column apart
     with pytest.raises(ValueError, match="only one"):
         metrics.boundary_distances(grid, a, np.zeros(N * N, bool))
 
@@ -125,6 +126,7 @@ def test_aggregate_pools_frames(grid):
     # Pooled distances: 24 zeros (identical frame) + 12 zeros + 12 at H.
     assert agg.boundary_mean_mm == pytest.approx(12 * H / 48 * 1e3)
     assert agg.missed == 0
+    assert agg.centroid_mean_mm == pytest.approx(H / 2 * 1e3)
     assert agg.per_label_iou == {"index": pytest.approx((1 + iou_shift) / 2)}
 
 
