@@ -9,6 +9,7 @@ bounded queue. Reading decodes with the rosbags typestore, so it needs no ROS in
 from __future__ import annotations
 
 import functools
+import json
 import os
 import struct
 import sys
@@ -29,6 +30,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ct_capture.camera import DEPTH_SCALE_M, Intrinsics
 from ct_capture.images import color_from_image, depth_from_image, intrinsics_from_camera_info
+from ct_capture.scan import ViewTiming
 
 if sys.version_info >= (3, 14):
     from compression import zstd
@@ -413,6 +415,14 @@ class ScanBagReader:
     def status(self) -> str:
         """How the scan ended: complete, cancelled, aborted, interrupted, failed ('' if unknown)."""
         return self.custom_data.get(STATUS_KEY, "")
+
+    def view_timings(self) -> list[ViewTiming]:
+        """Seconds each view spent rotating, settling and capturing (recorded by the scanner)."""
+        try:
+            rows = json.loads(self.custom_data.get("ct.view_timings", "[]"))
+        except json.JSONDecodeError as exc:
+            raise ScanBagError(f"{self.folder}: ct.view_timings in metadata.yaml is not JSON: {exc}") from exc
+        return [ViewTiming(int(r["view"]), float(r["rotate"]), float(r["settle"]), float(r["capture"])) for r in rows]
 
     @property
     def storage_identifier(self) -> str:

@@ -11,7 +11,6 @@ Not a test: numbers depend on the machine and its load.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import random
@@ -197,17 +196,17 @@ def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> 
         return None
     bag = Path(result.bag_path)
     with ScanBagReader(bag) as reader:
-        timings = json.loads(reader.custom_data.get("ct.view_timings", "[]"))
+        timings = reader.view_timings()
         views_rec = reader.views()
         rig_time = float(reader.custom_data.get("ct.rig_time", "nan"))
     rows = []
     for t, v in zip(timings, views_rec):
-        rows.append((t["view"], f"{math.degrees(v.target_angle):.1f}", f"{math.degrees(v.angle):.2f}",
-                     "yes" if v.settled else "NO", f"{t['rotate']:.2f}", f"{t['settle']:.2f}", f"{t['capture']:.2f}",
-                     f"{t['rotate'] + t['settle'] + t['capture']:.2f}"))
+        rows.append((t.view_index, f"{math.degrees(v.target_angle):.1f}", f"{math.degrees(v.angle):.2f}",
+                     "yes" if v.settled else "NO", f"{t.rotate:.2f}", f"{t.settle:.2f}", f"{t.capture:.2f}",
+                     f"{t.total:.2f}"))
     _table(("view", "target deg", "measured deg", "settled", "rotate s", "settle s", "capture s", "view s"), rows)
-    motion = sum(t["rotate"] + t["settle"] for t in timings)
-    capture = sum(t["capture"] for t in timings)
+    motion = sum(t.rotate + t.settle for t in timings)
+    capture = sum(t.capture for t in timings)
     size = _folder_size(bag)
     at_30fps = motion + len(timings) * frames / FPS
     print(f"\nrig time {rig_time:.1f} s (goal to result {wall:.1f} s) for {len(timings)} views; target "

@@ -78,6 +78,10 @@ def test_scan_records_views_frames_and_survives_bad_goals(tmp_path, processes, r
         assert len(js.positions) > 10  # recorded throughout the scan
         assert js.positions.max() == pytest.approx(1.5 * math.pi, abs=0.01)
         assert reader.topics()["/scan/views"][1] == 4
+        timings = reader.view_timings()
+        assert [t.view_index for t in timings] == [0, 1, 2, 3]
+        assert all(t.settle >= 0.05 and t.capture > 0 for t in timings)
+        assert all(t.rotate >= 0.1 for t in timings[1:])  # the fake turntable takes 0.15 s per move
 
     # Output folder not writable (a file is in the way): clear error naming it, the node keeps serving.
     (tmp_path / "blocker").write_text("not a folder")
