@@ -83,6 +83,10 @@ class FakeRig:
         self.js_pub = node.create_publisher(JointState, "/turntable/joint_states", 10)
         self.color_pub = node.create_publisher(Image, "/camera/color/image_raw", 10)
         self.depth_pub = node.create_publisher(Image, "/camera/aligned_depth_to_color/image_raw", 10)
+        from sensor_msgs.msg import PointCloud2
+
+        self.points_pub = node.create_publisher(PointCloud2, "/camera/depth/color/points", 10)
+        self.PointCloud2 = PointCloud2
         self.info_pubs = [node.create_publisher(CameraInfo, t, 10) for t in
                           ("/camera/color/camera_info", "/camera/aligned_depth_to_color/camera_info")]
         self.JointState, self.Image, self.CameraInfo = JointState, Image, CameraInfo
@@ -147,4 +151,7 @@ class FakeRig:
                                    k=[FX, 0.0, CX, 0.0, FY, CY, 0.0, 0.0, 1.0])
             info.header.stamp = now
             pub.publish(info)
+        points = self.PointCloud2(height=1, width=0, point_step=16, row_step=0, is_dense=True)
+        points.header.stamp = now
+        self.points_pub.publish(points)
         self.frames_published += 1

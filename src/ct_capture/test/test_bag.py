@@ -225,3 +225,14 @@ def test_reader_rejects_a_folder_without_metadata(tmp_path: Path) -> None:
     (tmp_path / "bag").mkdir()
     with pytest.raises(ScanBagError, match="metadata.yaml"):
         ScanBagReader(tmp_path / "bag")
+
+
+def test_scan_view_type_hash_matches_rosidl() -> None:
+    """The RIHS01 hash in the bag equals the one rosidl generated for the installed interface."""
+    import json
+
+    found = scanbag.find_interface_file("ct_interfaces", "msg", "ScanView").with_suffix(".json")
+    if not found.is_file():
+        pytest.skip(f"no rosidl type description beside {found} (source tree, not an install)")
+    rosidl = json.loads(found.read_text())["type_hashes"][0]["hash_string"]
+    assert scanbag.scan_typestore().hash_rihs01(scanbag.SCAN_VIEW_TYPE) == rosidl

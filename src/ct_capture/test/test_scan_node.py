@@ -106,6 +106,19 @@ def set_output_dir(ros, path: Path) -> None:
     assert all(r.successful for r in future.result().results)
 
 
+def test_record_pointcloud_adds_the_points_topic(tmp_path, processes, ros) -> None:
+    FakeRig(ros.node)
+    start_scanner(processes, tmp_path, "-p", "record_pointcloud:=true")
+    client = ScanClient(ros)
+    client.wait_ready()
+    r = client.run(trial_id="t1", keyframe_name="initial", view_count=2, frames_per_view=2).result
+    assert r.success, r.message
+    with ScanBagReader(r.bag_path) as reader:
+        kind, count = reader.topics()["/camera/depth/color/points"]
+        assert kind == "sensor_msgs/msg/PointCloud2" and count >= 2
+        assert len(list(reader.frames())) == 4
+
+
 def test_servo_fault_aborts_and_keeps_complete_views(tmp_path, processes, ros) -> None:
     rig = FakeRig(ros.node)
     rig.fail_at_goal = 2
