@@ -67,7 +67,9 @@ class AccuracyRow:
     frames: int
     scores: dict[str, metrics.MethodScore] = field(default_factory=dict)
     errors: dict[str, str] = field(default_factory=dict)
-    seconds: dict[str, float] = field(default_factory=dict)
+    seconds: dict[str, float] = field(default_factory=dict)  # interpolate + score, wall clock
+    precompute_s: dict[str, float] = field(default_factory=dict)  # interpolate() alone
+    ib_points: dict[str, list[int]] = field(default_factory=dict)  # IB count of each patch track
 
     def worse_than(self, method: str = "ours") -> list[str]:
         """Baselines whose mean IoU beats `method`'s (a method that failed is worse than all)."""
@@ -106,7 +108,8 @@ class AccuracyRow:
         return {
             "scenario": self.scenario, "vertices": self.vertices, "frames": self.frames,
             "scores": {k: v.as_dict() for k, v in self.scores.items()},
-            "errors": self.errors, "seconds": self.seconds, "ours_worse_than": self.worse_than(),
+            "errors": self.errors, "seconds": self.seconds, "precompute_s": self.precompute_s,
+            "ours_worse_than": self.worse_than(),
             "ours_minus_best_baseline_iou": margin, "best_baseline": best,
             "margin_stderr": self.margin_stderr(),
         }
@@ -132,7 +135,10 @@ def evaluate_scenario(
                 options = InterpolationOptions(
                     frame_rate=scenario.frame_rate, path_method=path_method,
                     boundary_point_count=boundary_point_count, events=scenario.patch_events())
+                t0 = time.perf_counter()
                 result = interpolate(scenario.mesh, keyframes, options)
+                row.precompute_s[method] = time.perf_counter() - t0
+                row.ib_points[method] = [int(tr.ib.shape[0]) for tr in result.tracks]
                 if len(result.times) != len(times) or not np.allclose(result.times, times, atol=1e-6):
                     raise RuntimeError(
                         f"interpolation frame times {np.round(result.times[:3], 3)}.. (N="
@@ -175,6 +181,40 @@ def accuracy_table(rows: Sequence[AccuracyRow], methods: Sequence[str]) -> str:
     if notes:
         text += "\nerrors:\n" + "\n".join(notes)
     return text
+
+
+#: Scenarios of the IB point count sweep (a smooth slide, a sharp edge, the example trial).
+IB_SWEEP_SCENARIOS = ("sliding_disks/sphere", "crossing_edge/box", "precision_to_extension/box")
+IB_SWEEP_COUNTS = (0, 8, 16, 32, 64)  # 0: the core's default (scales with the perimeter)
+
+
+def ib_sweep(scenarios: Sequence[synthetic.Scenario], counts: Sequence[int]) -> list[dict]:
+    """Ours' accuracy and precompute time per IB point count (0 = the core's default)."""
+    out = []
+    for sc in scenarios:
+        for n in counts:
+            row = evaluate_scenario(sc, ["ours"], boundary_point_count=n or None)
+            s = row.scores.get("ours")
+            used = row.ib_points.get("ours", [])
+            span = f"{min(used)}-{max(used)}" if used and min(used) != max(used) else (
+                str(used[0]) if used else "?")
+            out.append({"scenario": sc.name, "boundary_points": n or f"auto ({span})",
+                        "mean_iou": s.mean_iou if s else float("nan"),
+                        "boundary_mean_mm": s.boundary_mean_mm if s else float("nan"),
+                        "boundary_p95_mm": s.boundary_p95_mm if s else float("nan"),
+                        "centroid_mean_mm": s.centroid_mean_mm if s else float("nan"),
+                        "precompute_s": row.precompute_s.get("ours", float("nan")),
+                        "error": row.errors.get("ours", "")})
+    return out
+
+
+def ib_sweep_table(rows: Sequence[dict]) -> str:
+    """Aligned table of the IB point count sweep."""
+    body = [[r["scenario"], str(r["boundary_points"]), f"{r['mean_iou']:.3f}",
+             f"{_f(r['boundary_mean_mm'])}/{_f(r['boundary_p95_mm'])}", _f(r["centroid_mean_mm"]),
+             f"{r['precompute_s']:.3f}", r["error"][:60] or "-"] for r in rows]
+    return _table(["scenario", "IB points", "ours IoU", "bnd mm", "ctr mm", "precompute s",
+                   "error"], body)
 
 
 def centroid_table(rows: Sequence[AccuracyRow], methods: Sequence[str]) -> str:
@@ -255,7 +295,7 @@ def measure_speed(target_vertices: int, boundary_points: int = BOUNDARY_POINTS) 
                 save_keyframe(kf, folder / sub / f"keyframe_{i}.npz")
         proc = subprocess.run(
             [sys.executable, "-m", "ct_interpolate.bench", "--speed-worker", str(folder),
-             "--boundary-points", str(boundary_points), "--frame-rate", str(scenario.frame_rate)],
+             "--worker-boundary-points", str(boundary_points), "--frame-rate", str(scenario.frame_rate)],
             capture_output=True, text=True)
     if proc.returncode != 0:
         raise RuntimeError(f"speed worker for ~{target_vertices} vertices failed:\n{proc.stderr}")
@@ -439,14 +479,21 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sizes", help="comma-separated speed-trial vertex counts "
                                         "(default 10000,40000,160000; --quick: 10000,40000; 0: none)")
     parser.add_argument("--no-accuracy", action="store_true", help="skip the accuracy benchmark")
+    parser.add_argument("--edge-length", type=float,
+                        help="edge length of the scenario meshes in metres (default 0.0015, "
+                             "--quick 0.004)")
+    parser.add_argument("--ib-counts", default=",".join(str(c) for c in IB_SWEEP_COUNTS),
+                        help="IB point counts of the sweep table, 0 = the core's default "
+                             "(default: %(default)s; empty: no sweep)")
     # Internal: one speed measurement in this (fresh) process, JSON on stdout.
     parser.add_argument("--speed-worker", type=Path, help=argparse.SUPPRESS)
-    parser.add_argument("--boundary-points", type=int, default=BOUNDARY_POINTS, help=argparse.SUPPRESS)
+    parser.add_argument("--worker-boundary-points", type=int, default=BOUNDARY_POINTS,
+                        help=argparse.SUPPRESS)
     parser.add_argument("--frame-rate", type=float, default=synthetic.DEFAULT_FRAME_RATE,
                         help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.speed_worker is not None:
-        print(json.dumps(_speed_worker(args.speed_worker, args.boundary_points, args.frame_rate)))
+        print(json.dumps(_speed_worker(args.speed_worker, args.worker_boundary_points, args.frame_rate)))
         return 0
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
@@ -468,6 +515,16 @@ def main(argv: list[str] | None = None) -> int:
     else:
         sizes = list(QUICK_SIZES if args.quick else FULL_SIZES)
     edge = synthetic.QUICK_EDGE_LENGTH if args.quick else synthetic.FULL_EDGE_LENGTH
+    if args.edge_length is not None:
+        if not 0.0002 <= args.edge_length <= 0.02:
+            parser.error(f"--edge-length is metres in [0.0002, 0.02], got {args.edge_length}")
+        edge = args.edge_length
+    try:
+        ib_counts = [int(c) for c in args.ib_counts.split(",") if c.strip()]
+    except ValueError:
+        parser.error(f"--ib-counts must be comma-separated integers, got {args.ib_counts!r}")
+    if any(c != 0 and c < 3 for c in ib_counts):
+        parser.error(f"--ib-counts: each count is 0 (default) or at least 3, got {ib_counts}")
 
     report: dict = {"quick": args.quick, "edge_length_m": edge, "methods": methods}
     targets: list[tuple[str, str, str, bool]] = []
@@ -484,6 +541,14 @@ def main(argv: list[str] | None = None) -> int:
         print(centroid_table(rows, methods))
         report["accuracy"] = [r.as_dict() for r in rows]
         targets += accuracy_targets(rows)
+        sweep_names = [n for n in IB_SWEEP_SCENARIOS if n in names]
+        if ib_counts and sweep_names and "ours" in methods:
+            print("[accuracy] IB point count sweep ...", file=sys.stderr, flush=True)
+            sweep = ib_sweep([synthetic.make_scenario(n, edge) for n in sweep_names], ib_counts)
+            print("\nIB POINT COUNT (ours only; auto = the core's default, which scales with the"
+                  " perimeter)")
+            print(ib_sweep_table(sweep))
+            report["ib_sweep"] = sweep
     if sizes:
         speed = []
         for n in sizes:

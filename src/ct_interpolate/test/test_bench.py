@@ -26,7 +26,7 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
         capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr
     text = proc.stdout
-    for heading in ("ACCURACY", "CONTACT TARGETS", "SPEED", "TARGETS", "precompute stage", "frame mean ms",
+    for heading in ("ACCURACY", "CONTACT TARGETS", "IB POINT COUNT", "SPEED", "TARGETS", "precompute stage", "frame mean ms",
                     "sliding_disks/sphere", "created_patch/cylinder", "ours IoU", "nearest IoU",
                     "euclidean IoU", "dijkstra IoU"):
         assert heading in text, heading
@@ -43,6 +43,9 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
     assert speed["patches"] == 5 and speed["frames"] == 50 and speed["boundary_points"] == 64
     assert speed["precompute_s"] > 0 and set(speed["stages_s"]) >= {"paths", "patches"}
     assert len(figures["targets"]) == 7
+    sweep = [r for r in figures["ib_sweep"] if r["scenario"] == "sliding_disks/sphere"]
+    assert [r["boundary_points"] for r in sweep][1:] == [8, 16, 32, 64]
+    assert str(sweep[0]["boundary_points"]).startswith("auto")
 
 
 def test_unknown_scenario_is_a_clear_usage_error():
