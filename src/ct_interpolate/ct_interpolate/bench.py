@@ -566,9 +566,20 @@ def main(argv: list[str] | None = None) -> int:
                              for a, b, c, ok in targets]
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+        args.json.write_text(json.dumps(_no_nan(report), indent=2, default=_json_default) + "\n")
         print(f"\nfigures written to {args.json}")
     return 0
+
+
+def _no_nan(obj):
+    """NaN -> None throughout, so the file is strict JSON (NaN marks a figure that is undefined)."""
+    if isinstance(obj, float) and math.isnan(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _no_nan(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_no_nan(v) for v in obj]
+    return obj
 
 
 def _json_default(obj):

@@ -31,7 +31,10 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
                     "euclidean IoU", "dijkstra IoU"):
         assert heading in text, heading
     assert "MET" in text
-    figures = json.loads(out.read_text())
+    def no_constants(name):
+        raise AssertionError(f"{name} in the JSON file: not strict JSON")
+
+    figures = json.loads(out.read_text(), parse_constant=no_constants)
     rows = {r["scenario"]: r for r in figures["accuracy"]}
     assert set(rows["sliding_disks/sphere"]["scores"]) == {"ours", "dijkstra", "euclidean", "nearest"}
     assert not rows["sliding_disks/sphere"]["errors"]
