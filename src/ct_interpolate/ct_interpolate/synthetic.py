@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import json
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Callable, Sequence
@@ -182,8 +182,9 @@ class PadTrajectory:
     Before the first waypoint the pad holds still, or, if `create_time` is set, is absent until
     it and grows linearly from zero radius at `create_time` (a root-only source with no area, as
     in the paper and the core) to the first waypoint. After the last waypoint it holds still, or,
-    if `delete_time` is set, shrinks to zero radius at `delete_time` and is absent afterwards. Between waypoints the centre moves at constant speed along the edge-flip
-    geodesic between the waypoint centres and the radii change linearly.
+    if `delete_time` is set, shrinks to zero radius at `delete_time` and is absent afterwards.
+    Between waypoints the centre moves at constant speed along the edge-flip geodesic between the
+    waypoint centres and the radii (and the major axis direction) change linearly.
     """
 
     label: str
@@ -201,8 +202,8 @@ class PadTrajectory:
             raise ValueError(f"pad {self.label!r}: delete_time must follow the last waypoint")
 
     def present(self, t: float) -> bool:
-        """Whether the pad touches the surface at time t (seconds)."""
-        if self.create_time is not None and t < self.create_time:
+        """Whether the pad touches the surface at time t (seconds); not at its event times."""
+        if self.create_time is not None and t <= self.create_time:
             return False
         if self.delete_time is not None and t >= self.delete_time:
             return False
@@ -239,20 +240,17 @@ def _pad_state(fields: SurfaceFields, pad: PadTrajectory, t: float) -> _PadState
     def minor(wp: PadWaypoint) -> float:
         return wp.radius if wp.minor_radius is None else wp.minor_radius
 
-    # At the event time itself a created/deleted pad is its root-only source/sink: no contact.
+    # At its event time a created/deleted pad is only its root-only source/sink: no contact,
+    # which present() already said.
     if t <= w[0].time:
         scale = 1.0
         if pad.create_time is not None:
             scale = (t - pad.create_time) / (w[0].time - pad.create_time)
-        if scale <= 1e-9:
-            return None
         return _PadState(verts[w[0].vertex], w[0].radius * scale, minor(w[0]) * scale, axis_of(w[0]))
     if t >= w[-1].time:
         scale = 1.0
         if pad.delete_time is not None:
             scale = (pad.delete_time - t) / (pad.delete_time - w[-1].time)
-        if scale <= 1e-9:
-            return None
         return _PadState(verts[w[-1].vertex], w[-1].radius * scale, minor(w[-1]) * scale, axis_of(w[-1]))
     k = int(np.searchsorted([x.time for x in w], t, side="right")) - 1
     a, b = w[k], w[k + 1]

@@ -88,6 +88,10 @@ def test_table_columns_are_aligned():
     assert lines[2].startswith("x ") and lines[3].endswith("22")
 
 
+def test_json_has_no_nan():
+    assert bench._no_nan({"a": [float("nan"), 1.0], "b": np.float64("nan")}) == {"a": [None, 1.0], "b": None}
+
+
 def test_geodesic_paths_beat_straight_lines_over_a_sharp_edge():
     # The paper's reason for geodesics, as an accuracy property (coarse mesh, wide margins).
     sc = synthetic.make_scenario("crossing_edge/box", synthetic.QUICK_EDGE_LENGTH)
