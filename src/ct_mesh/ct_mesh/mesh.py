@@ -198,7 +198,7 @@ def _path_of(path: str | Path) -> Path:
     s = str(path)
     if s.startswith("file://"):
         s = s[len("file://"):]
-    return Path(s)
+    return Path(s).expanduser()
 
 
 def _read_any(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
@@ -494,6 +494,171 @@ def subdivide_midpoint(mesh: ObjectMesh) -> ObjectMesh:
     return ObjectMesh(nv, nf, mesh.uri)
 
 
+def split_long_edges(mesh: ObjectMesh, max_edge_length: float, max_rounds: int = 64) -> ObjectMesh:
+    """A new mesh whose edges are all at most `max_edge_length` metres, by longest-edge bisection.
+
+    Each round splits every too-long edge at its midpoint. A face is first halved across its
+    longest edge (always among the split ones), then each half is halved again across its other
+    split edge, so no short edge is ever split and triangle shapes stay bounded (Rivara).
+    Orientation and sharp edges are preserved.
+    """
+    if max_edge_length <= 0:
+        raise MeshError(f"max_edge_length must be positive metres, got {max_edge_length}")
+    v, f = np.array(mesh.vertices), np.array(mesh.faces)
+    for _ in range(max_rounds):
+        e = np.stack([f[:, [0, 1]], f[:, [1, 2]], f[:, [2, 0]]], axis=1)  # (F,3,2), edge k = (k, k+1)
+        uniq, eid = np.unique(np.sort(e, axis=2).reshape(-1, 2), axis=0, return_inverse=True)
+        eid = eid.reshape(-1, 3)
+        length = np.linalg.norm(v[uniq[:, 0]] - v[uniq[:, 1]], axis=1)
+        marked = length > max_edge_length
+        if not marked.any():
+            break
+        mid = np.full(len(uniq), -1, dtype=np.int64)
+        mid[marked] = len(v) + np.arange(marked.sum())
+        v = np.concatenate([v, 0.5 * (v[uniq[marked, 0]] + v[uniq[marked, 1]])])
+        # Rotate each face so its longest edge is local edge 0: (p0, p1), opposite p2.
+        k = np.argmax(length[eid], axis=1)
+        rows = np.arange(len(f))
+        p0, p1, p2 = f[rows, k], f[rows, (k + 1) % 3], f[rows, (k + 2) % 3]
+        m0, m1, m2 = mid[eid[rows, k]], mid[eid[rows, (k + 1) % 3]], mid[eid[rows, (k + 2) % 3]]
+        keep = m0 < 0  # the longest edge is unmarked, so no edge of this face is marked
+        out = [f[keep]]
+        s_ = ~keep
+        # Halves across the longest edge: A = (p0, m0, p2) holds edge 2, B = (m0, p1, p2) holds edge 1.
+        a_split, b_split = s_ & (m2 >= 0), s_ & (m1 >= 0)
+        a_keep, b_keep = s_ & (m2 < 0), s_ & (m1 < 0)
+        out += [np.stack([p0[a_keep], m0[a_keep], p2[a_keep]], 1),
+                np.stack([m0[b_keep], p1[b_keep], p2[b_keep]], 1),
+                np.stack([p0[a_split], m0[a_split], m2[a_split]], 1),
+                np.stack([m0[a_split], p2[a_split], m2[a_split]], 1),
+                np.stack([m0[b_split], p1[b_split], m1[b_split]], 1),
+                np.stack([m0[b_split], m1[b_split], p2[b_split]], 1)]
+        f = np.concatenate(out)
+    return ObjectMesh(v, f, mesh.uri)
+
+
+def flip_to_delaunay(mesh: ObjectMesh, max_dihedral_deg: float = 0.1, max_passes: int = 100) -> ObjectMesh:
+    """A new mesh with edges flipped towards a Delaunay triangulation inside flat regions.
+
+    Only edges whose two faces are within `max_dihedral_deg` of coplanar are flipped, so the
+    surface shape and its sharp edges do not change; slivers inside flat facets (typical of CAD
+    exports) become well-shaped triangles. Requires consistent orientation.
+    """
+    v = mesh.vertices
+    f = np.array(mesh.faces)
+    cos_thr = np.cos(np.radians(max_dihedral_deg))
+    nf = len(f)
+    for _ in range(max_passes):
+        topo = _edge_topology(f)
+        two = topo.group_count == 2
+        h1 = topo.order[topo.group_start[two]]
+        h2 = topo.order[topo.group_start[two] + 1]
+        ok = topo.half_from[h1] != topo.half_from[h2]  # consistently oriented pairs only
+        h1, h2 = h1[ok], h2[ok]
+        f1, f2 = h1 % nf, h2 % nf
+        i1, i2 = h1 // nf, h2 // nf
+        a, b = f[f1, i1], f[f1, (i1 + 1) % 3]
+        c, d = f[f1, (i1 + 2) % 3], f[f2, (i2 + 2) % 3]
+
+        def angle(p, q, r):  # angle at p in triangle p, q, r
+            x, y = v[q] - v[p], v[r] - v[p]
+            cosv = np.sum(x * y, 1) / np.maximum(np.linalg.norm(x, axis=1) * np.linalg.norm(y, axis=1), 1e-300)
+            return np.arccos(np.clip(cosv, -1, 1))
+
+        bad = angle(c, a, b) + angle(d, b, a) - np.pi
+        n1 = np.cross(v[b] - v[a], v[c] - v[a])
+        n2 = np.cross(v[a] - v[b], v[d] - v[b])
+        ln1, ln2 = np.linalg.norm(n1, axis=1), np.linalg.norm(n2, axis=1)
+        flat = np.sum(n1 * n2, 1) > cos_thr * ln1 * ln2
+        cand = (bad > 1e-9) & flat & (c != d)
+        if cand.any():
+            # New triangles (a, d, c) and (d, b, c) must face the same way as the old pair.
+            m1 = np.cross(v[d] - v[a], v[c] - v[a])
+            m2 = np.cross(v[b] - v[d], v[c] - v[d])
+            nsum = n1 / np.maximum(ln1, 1e-300)[:, None] + n2 / np.maximum(ln2, 1e-300)[:, None]
+            cand &= (np.sum(m1 * nsum, 1) > 0) & (np.sum(m2 * nsum, 1) > 0)
+        if cand.any():
+            n_v = len(v)
+            existing = topo.unique_keys[:, 0] * n_v + topo.unique_keys[:, 1]
+            new_key = np.minimum(c, d) * n_v + np.maximum(c, d)
+            cand &= ~np.isin(new_key, existing)
+        idx = np.flatnonzero(cand)
+        if not idx.size:
+            break
+        # Independent set: an edge flips only if it is the worst candidate of both its faces.
+        score = bad[idx] + 1e-12 * np.arange(len(idx)) / len(idx)
+        best = np.full(nf, -np.inf)
+        np.maximum.at(best, f1[idx], score)
+        np.maximum.at(best, f2[idx], score)
+        win = idx[(best[f1[idx]] == score) & (best[f2[idx]] == score)]
+        keys = np.minimum(c[win], d[win]) * len(v) + np.maximum(c[win], d[win])
+        _, first = np.unique(keys, return_index=True)
+        win = win[np.sort(first)]
+        f[f1[win]] = np.stack([a[win], d[win], c[win]], 1)
+        f[f2[win]] = np.stack([d[win], b[win], c[win]], 1)
+    return ObjectMesh(v, f, mesh.uri)
+
+
+def _smooth_flat_vertices(mesh: ObjectMesh, iterations: int, max_dihedral_deg: float) -> ObjectMesh:
+    """Tangential Laplacian smoothing of vertices whose faces are all coplanar (within the angle).
+
+    Vertices on sharp or curved edges stay put, so the shape does not change; a move that
+    would flip or collapse a face is undone for that face's vertices.
+    """
+    v = np.array(mesh.vertices)
+    f = mesh.faces
+    cos_thr = np.cos(np.radians(max_dihedral_deg))
+    vn = mesh.vertex_normals
+    flat = np.ones(len(v), dtype=bool)
+    for k in range(3):
+        np.logical_and.at(flat, f[:, k], np.sum(mesh.face_normals * vn[f[:, k]], axis=1) > cos_thr)
+    e = mesh.edges
+    n = len(v)
+    adj = sp.coo_matrix((np.ones(2 * len(e)), (np.r_[e[:, 0], e[:, 1]], np.r_[e[:, 1], e[:, 0]])),
+                        shape=(n, n)).tocsr()
+    degree = np.maximum(np.asarray(adj.sum(axis=1)).ravel(), 1)
+
+    def cross(vv):
+        t = vv[f]
+        return np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0])
+
+    for _ in range(iterations):
+        before = cross(v)
+        d = adj @ v / degree[:, None] - v
+        d -= np.sum(d * vn, axis=1)[:, None] * vn  # stay in the tangent plane
+        new = v.copy()
+        new[flat] += d[flat]
+        after = cross(new)
+        bad = np.sum(after * before, axis=1) <= 0.1 * np.sum(before * before, axis=1)
+        for _ in range(10):  # undo moves around faces that would flip or shrink to a sliver
+            if not bad.any():
+                break
+            undo = np.unique(f[bad])
+            new[undo] = v[undo]
+            after = cross(new)
+            bad = np.sum(after * before, axis=1) <= 0.1 * np.sum(before * before, axis=1)
+        v = new
+    return ObjectMesh(v, f, mesh.uri)
+
+
+def remesh(mesh: ObjectMesh, target_edge_length: float, max_dihedral_deg: float = 0.1) -> ObjectMesh:
+    """A new, refined mesh with mean edge near `target_edge_length` metres and better-shaped triangles.
+
+    Longest-edge bisection down to 4/3 of the target, then rounds of edge flips and tangential
+    smoothing restricted to flat regions (faces within `max_dihedral_deg` of coplanar), so the
+    surface, its sharp edges and its curved parts keep their shape. Never coarsens.
+    """
+    if target_edge_length <= 0:
+        raise MeshError(f"target_edge_length must be positive metres, got {target_edge_length}")
+    cap = target_edge_length * 4.0 / 3.0
+    out = flip_to_delaunay(split_long_edges(mesh, cap), max_dihedral_deg)
+    for _ in range(3):
+        out = flip_to_delaunay(_smooth_flat_vertices(out, 5, max_dihedral_deg), max_dihedral_deg)
+    if out.edge_lengths.max() > cap:  # smoothing can stretch a few edges again
+        out = flip_to_delaunay(split_long_edges(out, cap), max_dihedral_deg)
+    return out
+
+
 def _split_nonmanifold_vertices(v: np.ndarray, f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Give each extra fan of a non-manifold vertex its own copy of the vertex."""
     nf = len(f)
@@ -561,8 +726,9 @@ def repair_mesh(mesh: ObjectMesh, target_edge_length: float | None = None,
     merge vertices with identical coordinates; drop degenerate and duplicate faces; split
     non-manifold vertices into one copy per fan; keep the largest connected component; orient
     faces consistently; close simple boundary loops with a centroid fan (`fill_holes`); flip
-    everything if the volume is negative; drop unreferenced vertices; finally subdivide at edge
-    midpoints until the mean edge length is at most `target_edge_length` metres. Edges shared by
+    everything if the volume is negative; drop unreferenced vertices; finally, if `target_edge_length`
+    (metres) is given, refine with `remesh` (edge bisection, flips and smoothing inside flat
+    regions) so the mean edge ends up close to it. Edges shared by
     more than two faces are not cut apart: validate the result. The input mesh is not modified.
     """
     v = np.array(mesh.vertices, dtype=np.float64)
@@ -596,8 +762,7 @@ def repair_mesh(mesh: ObjectMesh, target_edge_length: float | None = None,
     if target_edge_length is not None:
         if target_edge_length <= 0:
             raise MeshError(f"target_edge_length must be positive metres, got {target_edge_length}")
-        while out.mean_edge_length > target_edge_length:
-            out = subdivide_midpoint(out)
+        out = remesh(out, target_edge_length)
     return out
 
 
@@ -608,7 +773,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("output", help="new mesh file to write (never the input)")
     ap.add_argument("--scale", type=float, default=None, help="multiply coordinates (0.001: mm -> m)")
     ap.add_argument("--target-edge-length", type=float, default=None,
-                    help="subdivide until the mean edge is at most this many metres")
+                    help="refine (remesh) to about this mean edge length in metres")
     ap.add_argument("--keep-holes", action="store_true", help="do not close boundary loops")
     ap.add_argument("--overwrite", action="store_true", help="allow replacing an existing OUTPUT")
     a = ap.parse_args(argv)

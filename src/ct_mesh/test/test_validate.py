@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from ct_mesh.mesh import (MeshError, ObjectMesh, check_mesh, load_mesh, main, repair_mesh, save_mesh,
-                          subdivide_midpoint, validate_mesh)
+from ct_mesh.mesh import (MeshError, ObjectMesh, check_mesh, flip_to_delaunay, load_mesh, main, remesh,
+                          repair_mesh, save_mesh, split_long_edges, subdivide_midpoint, validate_mesh)
 from ct_mesh.objects import box, sphere
 
 
@@ -123,11 +123,60 @@ def test_nan_vertices_reported(good):
 
 
 def test_subdivision_to_target_edge_length(good):
-    fine = repair_mesh(good, target_edge_length=good.mean_edge_length / 3)
-    assert fine.mean_edge_length <= good.mean_edge_length / 3
+    target = good.mean_edge_length / 3
+    fine = repair_mesh(good, target_edge_length=target)
+    assert 0.6 * target < fine.mean_edge_length <= 1.1 * target
+    assert fine.edge_lengths.max() <= target * 4 / 3 + 1e-12
     assert validate_mesh(fine) == []
     s = subdivide_midpoint(good)
     assert s.face_count == 4 * good.face_count and np.isclose(s.surface_area, good.surface_area)
+
+
+def cad_cylinder(n=24, r=0.02, h=0.06):
+    """A CAD-style export: one long sliver pair per side facet and fan caps."""
+    a = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    v = np.concatenate([np.c_[r * np.cos(a), r * np.sin(a), np.zeros(n)],
+                        np.c_[r * np.cos(a), r * np.sin(a), np.full(n, h)], [[0, 0, 0], [0, 0, h]]])
+    f = []
+    for i in range(n):
+        j = (i + 1) % n
+        f += [[i, j, n + j], [i, n + j, n + i], [2 * n, j, i], [2 * n + 1, n + i, n + j]]
+    return ObjectMesh(v, f)
+
+
+def min_angles(m):
+    t = m.vertices[m.faces]
+    out = []
+    for i in range(3):
+        a, b = t[:, (i + 1) % 3] - t[:, i], t[:, (i + 2) % 3] - t[:, i]
+        out.append(np.degrees(np.arccos(np.clip(np.sum(a * b, 1) / np.linalg.norm(a, axis=1)
+                                                / np.linalg.norm(b, axis=1), -1, 1))))
+    return np.min(out, axis=0)
+
+
+def test_remesh_of_cad_slivers_keeps_shape_and_improves_triangles():
+    cad = cad_cylinder()
+    assert validate_mesh(cad) == [] and min_angles(cad).min() < 10
+    target = 0.004
+    split = split_long_edges(cad, target * 4 / 3)
+    out = remesh(cad, target)
+    assert validate_mesh(out) == []
+    assert out.edge_lengths.max() <= target * 4 / 3 + 1e-12
+    # Shape unchanged: same area, volume and bounding box (only flat regions were touched).
+    assert np.isclose(out.surface_area, cad.surface_area, rtol=1e-9)
+    assert np.isclose(out.signed_volume, cad.signed_volume, rtol=1e-9)
+    assert np.allclose(out.bounds, cad.bounds)
+    # Triangles: far better than bisection alone.
+    assert np.median(min_angles(out)) > 35 > np.median(min_angles(split))
+    assert np.percentile(min_angles(out), 5) > 15
+    import potpourri3d as pp3d
+    pp3d.EdgeFlipGeodesicSolver(out.vertices, out.faces)
+
+
+def test_flips_only_inside_flat_regions():
+    m = sphere(0.03, 0.008)  # no two faces are coplanar: nothing may change
+    assert np.array_equal(flip_to_delaunay(m).faces, m.faces)
+    assert split_long_edges(m, 1.0).face_count == m.face_count
 
 
 def test_check_and_load_name_file_and_every_problem(tmp_path, good):
