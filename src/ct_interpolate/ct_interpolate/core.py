@@ -11,6 +11,7 @@ into) its root, a source (sink) with no area, at an adjustable event time (defau
 from __future__ import annotations
 
 import math
+import threading
 import time as _time
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -247,6 +248,7 @@ class Interpolation:
         self.frame_count = keyframe_frames[-1] + 1
         self.times = self.keyframe_times[0] + np.arange(self.frame_count) / self.frame_rate
         self._cache: OrderedDict[int, ContactFrame] = OrderedDict()
+        self._lock = threading.Lock()  # frames may be asked for from several executor threads
         self._by_segment: dict[int, list[PatchTrack]] = {}
         for tr in tracks:
             self._by_segment.setdefault(tr.segment, []).append(tr)
@@ -262,14 +264,16 @@ class Interpolation:
         i = int(i)
         if not 0 <= i < self.frame_count:
             raise InterpolationError(f"frame index {i} is outside [0, {self.frame_count})")
-        hit = self._cache.get(i)
-        if hit is not None:
-            self._cache.move_to_end(i)
-            return hit
+        with self._lock:
+            hit = self._cache.get(i)
+            if hit is not None:
+                self._cache.move_to_end(i)
+                return hit
         frame = ContactFrame(index=i, time=float(self.times[i]), patches=self._build(i))
-        self._cache[i] = frame
-        if len(self._cache) > _FRAME_CACHE_SIZE:
-            self._cache.popitem(last=False)
+        with self._lock:
+            self._cache[i] = frame
+            if len(self._cache) > _FRAME_CACHE_SIZE:
+                self._cache.popitem(last=False)
         return frame
 
     def frame_at(self, t: float) -> ContactFrame:
