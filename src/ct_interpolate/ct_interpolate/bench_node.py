@@ -168,12 +168,17 @@ def run(cases: list[str], calls: int, get_calls: int) -> int:
             mesh = load_mesh(mesh_path)
             frame_sizes = [len(serialize_message(f)) for f in series.frames]
             big = int(np.argmax(frame_sizes))
+            core_frames = [convert.frame_from_msg(f) for f in series.frames]
             t0 = time.perf_counter()
-            markers = [convert.frame_markers(convert.frame_from_msg(f), mesh, frame_id="object") for f in series.frames]
-            marker_ms = (time.perf_counter() - t0) / len(series.frames) * 1e3
-            marker_sizes = [len(serialize_message(m)) for m in markers]
+            marker_bytes = [convert.frame_markers_cdr(f, mesh, frame_id="object") for f in core_frames]
+            cdr_ms = (time.perf_counter() - t0) / len(core_frames) * 1e3
+            t0 = time.perf_counter()
+            for f in core_frames:
+                serialize_message(convert.frame_markers(f, mesh, frame_id="object"))
+            objects_ms = (time.perf_counter() - t0) / len(core_frames) * 1e3
+            marker_sizes = [len(b) for b in marker_bytes]
             rows_size.append((name, len(serialize_message(series)), int(np.median(frame_sizes)), frame_sizes[big],
-                              int(np.median(marker_sizes)), max(marker_sizes), marker_ms))
+                              int(np.median(marker_sizes)), max(marker_sizes), cdr_ms, objects_ms))
             # Stream: play the series once, measure the gaps between received frames.
             client.frames.clear()
             client.call(client.play, Trigger.Request())
@@ -199,10 +204,11 @@ def run(cases: list[str], calls: int, get_calls: int) -> int:
     print(f"\nGetContactFrame round trip (ms), {get_calls} calls each: median p95 max")
     for name, a, b in rows_get:
         print(f"{name:10} by index {_stats_ms(a)}   by time {_stats_ms(b)}")
-    print("\nMessage sizes (bytes, CDR) and marker build time per frame")
-    print(f"{'case':10} {'series':>9} {'frame med':>9} {'frame max':>9} {'markers med':>11} {'markers max':>11} {'build ms':>8}")
+    print("\nMessage sizes (bytes, CDR); markers per frame built + serialised (ms): spliced CDR (used) vs Point objects")
+    print(f"{'case':10} {'series':>9} {'frame med':>9} {'frame max':>9} {'markers med':>11} {'markers max':>11} "
+          f"{'cdr ms':>7} {'objs ms':>7}")
     for r in rows_size:
-        print(f"{r[0]:10} {r[1]:9d} {r[2]:9d} {r[3]:9d} {r[4]:11d} {r[5]:11d} {r[6]:8.1f}")
+        print(f"{r[0]:10} {r[1]:9d} {r[2]:9d} {r[3]:9d} {r[4]:11d} {r[5]:11d} {r[6]:7.1f} {r[7]:7.1f}")
     print("\ncontact_frames stream (play once, markers on)")
     print(f"{'case':10} {'fps':>5} {'frames':>6} {'received':>8} {'rate':>6} {'max |gap-1/fps| ms':>18}")
     for r in rows_stream:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import array
 import colorsys
 import math
+import struct
 import threading
 import zlib
 from typing import Iterable, Sequence
@@ -17,6 +18,7 @@ import numpy as np
 from builtin_interfaces.msg import Duration, Time
 from geometry_msgs.msg import Point, Vector3
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.serialization import serialize_message
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker, MarkerArray
 
@@ -282,21 +284,14 @@ def _marker(header: Header, ns: str, marker_id: int, kind: int, rgb, alpha: floa
     return m
 
 
-def frame_markers(frame: ContactFrame, mesh, *, frame_id: str, stamp: Time | None = None,
-                  patch_alpha: float = 0.85, target_diameter: float = 0.004,
-                  boundary_width: float = 0.0008) -> MarkerArray:
-    """MarkerArray drawing a frame's patches in the object frame.
-
-    A DELETEALL first (patches that vanished disappear), then per patch: a TRIANGLE_LIST of the mesh
-    faces inside it, a SPHERE at its centroid (the contact target) and a closed LINE_STRIP along its
-    boundary. Sizes in metres; colours are stable per label.
-    """
+def _marker_parts(frame: ContactFrame, mesh, frame_id: str, stamp: Time | None, patch_alpha: float,
+                  target_diameter: float, boundary_width: float) -> list[tuple[Marker, np.ndarray | None]]:
+    """The markers of frame_markers, each with its points as an (N,3) array (not yet set)."""
     header = Header(frame_id=frame_id, stamp=stamp if stamp is not None else Time())
-    markers: list[Marker] = []
     clear = Marker()
     clear.header = header
     clear.action = Marker.DELETEALL
-    markers.append(clear)
+    parts: list[tuple[Marker, np.ndarray | None]] = [(clear, None)]
     verts = np.asarray(mesh.vertices, dtype=np.float64)
     faces = np.asarray(mesh.faces)
     for patch in frame.patches:
@@ -306,31 +301,84 @@ def frame_markers(frame: ContactFrame, mesh, *, frame_id: str, stamp: Time | Non
         if face_ids.size:
             tri = _marker(header, NS_PATCH, mid, Marker.TRIANGLE_LIST, rgb, patch_alpha)
             tri.text = patch.label
-            tri.points = points_msg(verts[faces[face_ids]].reshape(-1, 3))
-            markers.append(tri)
+            parts.append((tri, verts[faces[face_ids]].reshape(-1, 3)))
         target = _marker(header, NS_TARGET, mid, Marker.SPHERE, rgb, 1.0)
         target.text = patch.label
         target.pose.position = point_msg(patch.centroid)
         target.scale.x = target.scale.y = target.scale.z = float(target_diameter)
-        markers.append(target)
+        parts.append((target, None))
         boundary = np.asarray(patch.boundary_points, dtype=np.float64).reshape(-1, 3)
         if len(boundary) >= 2:
             line = _marker(header, NS_BOUNDARY, mid, Marker.LINE_STRIP, rgb, 1.0)
             line.text = patch.label
             line.scale.x = float(boundary_width)
             line.scale.y = line.scale.z = 0.0
-            line.points = points_msg(np.vstack([boundary, boundary[:1]]))  # close the cycle
-            markers.append(line)
-    return MarkerArray(markers=markers)
+            parts.append((line, np.vstack([boundary, boundary[:1]])))  # close the cycle
+    return parts
+
+
+def frame_markers(frame: ContactFrame, mesh, *, frame_id: str, stamp: Time | None = None,
+                  patch_alpha: float = 0.85, target_diameter: float = 0.004,
+                  boundary_width: float = 0.0008) -> MarkerArray:
+    """MarkerArray drawing a frame's patches in the object frame.
+
+    A DELETEALL first (patches that vanished disappear), then per patch: a TRIANGLE_LIST of the mesh
+    faces inside it, a SPHERE at its centroid (the contact target) and a closed LINE_STRIP along its
+    boundary. Sizes in metres; colours are stable per label.
+    """
+    parts = _marker_parts(frame, mesh, frame_id, stamp, patch_alpha, target_diameter, boundary_width)
+    for marker, points in parts:
+        if points is not None:
+            marker.points = points_msg(points)
+    return MarkerArray(markers=[m for m, _ in parts])
+
+
+_ONE = struct.pack("<I", 1)
+
+
+def frame_markers_cdr(frame: ContactFrame, mesh, *, frame_id: str, stamp: Time | None = None,
+                      patch_alpha: float = 0.85, target_diameter: float = 0.004,
+                      boundary_width: float = 0.0008) -> bytes:
+    """The serialised (CDR) MarkerArray of frame_markers, byte-identical to rclpy's serialize_message.
+
+    rclpy serialises a Point[] by reading every Point object (microseconds each, holding the GIL:
+    ~50 ms and a stalled frame stream for a 40k-vertex mesh). Here each points sequence is serialised
+    with one placeholder point, and the real points are spliced in as one float64 block: every
+    sequence grows by a multiple of 8 bytes, so the alignment of everything after it is unchanged.
+    """
+    parts = _marker_parts(frame, mesh, frame_id, stamp, patch_alpha, target_diameter, boundary_width)
+    splices = []
+    for k, (marker, points) in enumerate(parts):
+        if points is not None and len(points):
+            # A placeholder no real coordinate can equal: huge magnitudes, distinct per marker.
+            placeholder = np.array([1.2345e300 + k * 1e287, -9.8765e299, 7.777e298 + k * 1e285])
+            marker.points = [Point(x=float(placeholder[0]), y=float(placeholder[1]), z=float(placeholder[2]))]
+            splices.append((placeholder.astype("<f8").tobytes(), np.ascontiguousarray(points, dtype="<f8")))
+    raw = serialize_message(MarkerArray(markers=[m for m, _ in parts]))
+    out: list[bytes] = []
+    pos = 0
+    for needle, points in splices:
+        at = raw.find(needle, pos)
+        # The sequence length (uint32) precedes the first point, maybe with 4 bytes of padding.
+        if at >= 4 and raw[at - 4:at] == _ONE:
+            count_at, pad = at - 4, b""
+        elif at >= 8 and raw[at - 8:at - 4] == _ONE:
+            count_at, pad = at - 8, raw[at - 4:at]
+        else:
+            raise RuntimeError("marker serialisation layout not recognised")  # a CDR we do not know
+        out += [raw[pos:count_at], struct.pack("<I", len(points)), pad, points.tobytes()]
+        pos = at + len(needle)
+    out.append(raw[pos:])
+    return b"".join(out)
 
 
 class MarkerWorker:
     """Builds and publishes the MarkerArray of the latest submitted frame on its own thread.
 
-    Serialising a TRIANGLE_LIST costs a few microseconds per point (tens of milliseconds per frame
-    on a 40k-vertex mesh), so markers must never delay contact_frames: frames submitted while a
-    build runs replace each other (only the newest is drawn), and nothing is built while nobody
-    subscribes (the newest frame is drawn as soon as someone does; the topic is latched).
+    Markers are built with frame_markers_cdr (a few ms even on a 40k-vertex mesh) but never on the
+    stream's thread: frames submitted while a build runs replace each other (only the newest is
+    drawn), and nothing is built while nobody subscribes (the newest frame is drawn as soon as
+    someone does; the topic is latched).
     """
 
     def __init__(self, publisher, clock, logger=None, **marker_options) -> None:
@@ -363,9 +411,9 @@ class MarkerWorker:
                     return
                 (frame_msg, mesh, frame_id), self._latest = self._latest, None
             try:
-                markers = frame_markers(frame_from_msg(frame_msg), mesh, frame_id=frame_id,
-                                        stamp=self._clock.now().to_msg(), **self._options)
-                self._pub.publish(markers)
+                markers = frame_markers_cdr(frame_from_msg(frame_msg), mesh, frame_id=frame_id,
+                                            stamp=self._clock.now().to_msg(), **self._options)
+                self._pub.publish(markers)  # already serialised: rclpy publishes the bytes as they are
                 self.published += 1
             except Exception as e:  # shutting down, or a frame that does not fit the mesh: keep going
                 if self._logger is not None and not self._stopping:

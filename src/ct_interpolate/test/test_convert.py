@@ -7,7 +7,8 @@ import time
 import numpy as np
 import pytest
 from builtin_interfaces.msg import Time
-from visualization_msgs.msg import Marker
+from rclpy.serialization import deserialize_message, serialize_message
+from visualization_msgs.msg import Marker, MarkerArray
 
 from ct_interfaces.msg import PatchEvent as PatchEventMsg
 from ct_interpolate import convert
@@ -211,6 +212,37 @@ def test_markers_of_a_frame():
     assert tri.id != by_kind[(convert.NS_TARGET, "palm")].id
 
 
+def test_spliced_marker_bytes_decode_to_the_same_markers():
+    from ct_mesh.objects import make_object
+
+    mesh = make_object("sphere", edge_length=0.004)
+    rng = np.random.default_rng(1)
+    frames = [ContactFrame(0, 0.0, []),
+              ContactFrame(1, 0.1, [root_only_patch(octahedron())]),
+              ContactFrame(2, 0.2, [top_patch(octahedron())])]
+    patches = []
+    for k, label in enumerate(["thumb", "index", "a user label with spaces", "palm"]):
+        centre = mesh.vertices[rng.integers(len(mesh.vertices))]
+        inside = np.flatnonzero(np.linalg.norm(mesh.vertices - centre, axis=1) < 0.006 + 0.002 * k)
+        ring = inside[:5 + k]  # boundary lengths 5..8: odd and even counts of points
+        patches.append(ContactPatch(label, False, inside, mesh.vertices[ring], ring, int(inside[0]),
+                                    mesh.vertices[inside[0]], centre, np.array([0, 0, 1.0]), 1e-4))
+    frames.append(ContactFrame(3, 0.3, patches))
+    frames.append(ContactFrame(4, 0.4, patches[1:2] + [root_only_patch(octahedron(), "pinky")]))
+    points = 0
+    for frame in frames:
+        m = octahedron() if frame.index in (1, 2) else mesh
+        stamp = Time(sec=17, nanosec=5)
+        for frame_id in ("o", "object", "box_frame"):  # string lengths shift the alignment
+            expected = deserialize_message(
+                serialize_message(convert.frame_markers(frame, m, frame_id=frame_id, stamp=stamp)), MarkerArray)
+            got = deserialize_message(convert.frame_markers_cdr(frame, m, frame_id=frame_id, stamp=stamp),
+                                      MarkerArray)
+            assert got == expected, (frame.index, frame_id)
+            points += sum(len(mk.points) for mk in got.markers)
+    assert points > 1000  # the splice was exercised on real triangle lists
+
+
 def test_label_colours_and_ids_are_stable():
     assert convert.label_color("thumb") == convert.HAND_PART_COLORS["thumb"]
     assert convert.label_color("left_knuckle") == convert.label_color("left_knuckle")
@@ -231,7 +263,8 @@ class _FakePublisher:
 
     def publish(self, msg) -> None:
         time.sleep(0.02)  # a slow transport: later submissions pile up behind this one
-        self.sent.append(msg)
+        assert isinstance(msg, bytes)  # pre-serialised by frame_markers_cdr
+        self.sent.append(deserialize_message(msg, MarkerArray))
 
 
 class _FakeClock:
