@@ -57,7 +57,12 @@ def graph_table(edge: float, repeat: int) -> None:
     rng = np.random.default_rng(0)
     pairs = rng.integers(0, m.vertex_count, (repeat, 2))
     z = m.vertices[:, 2]
-    near = [(int(a), int(m.closest_vertices(m.vertices[a] + [0.004, 0, 0]))) for a in pairs[:, 0]]
+    # Partners about 4 mm away along the surface: step along a tangent, snap to the nearest vertex.
+    n = m.vertex_normals[pairs[:, 0]]
+    tangent = np.cross(n, [0.3, 0.5, 0.8])
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    ends = m.closest_vertices(m.vertices[pairs[:, 0]] + 0.004 * tangent)
+    near = [(int(a), int(b)) for a, b in zip(pairs[:, 0], ends)]
     band = np.abs(z) < edge
     print(f"\nSurface graph on the box ({m.vertex_count} vertices), ms per query (min / median)")
     rows = [
