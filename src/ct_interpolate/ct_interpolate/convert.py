@@ -355,6 +355,10 @@ def frame_markers_cdr(frame: ContactFrame, mesh, *, frame_id: str, stamp: Time |
             marker.points = [Point(x=float(placeholder[0]), y=float(placeholder[1]), z=float(placeholder[2]))]
             splices.append((placeholder.astype("<f8").tobytes(), np.ascontiguousarray(points, dtype="<f8")))
     raw = serialize_message(MarkerArray(markers=[m for m, _ in parts]))
+    if raw[:2] != b"\x00\x01":  # not little-endian CDR (a big-endian host): take the slow, sure way
+        for (marker, points), _ in zip([p for p in parts if p[1] is not None and len(p[1])], splices):
+            marker.points = points_msg(points)
+        return serialize_message(MarkerArray(markers=[m for m, _ in parts]))
     out: list[bytes] = []
     pos = 0
     for needle, points in splices:
