@@ -25,6 +25,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ct_mesh.graph import vertex_adjacency
 from ct_mesh.keyframe import Keyframe, save_keyframe
 from ct_mesh.mesh import ObjectMesh, save_mesh
 from ct_mesh.objects import make_object
@@ -303,6 +304,12 @@ class Scenario:
     keyframe_times: list[float]
     frame_rate: float = DEFAULT_FRAME_RATE
     description: str = ""
+    # Annotation errors put into the keyframes (not the truth), like a hand annotation's (IV.C):
+    # this fraction of each patch's interior vertices left unlabelled (holes), and this many
+    # stray labelled vertices just outside each patch (spurs). Seeded: deterministic.
+    hole_fraction: float = 0.0
+    spurs_per_patch: int = 0
+    seed: int = 0
 
     def __post_init__(self) -> None:
         labels = [p.label for p in self.pads]
@@ -370,6 +377,10 @@ class Scenario:
             remap = np.full(len(self.pads) + 1, -1, dtype=np.int32)
             remap[np.array(present, dtype=np.int64)] = np.arange(len(present), dtype=np.int32)
             labels = np.where(truth >= 0, remap[np.maximum(truth, 0)], -1).astype(np.int32)
+            if self.hole_fraction > 0 or self.spurs_per_patch > 0:
+                rng = np.random.default_rng([self.seed, int(round(t * 1e6))])
+                labels = annotation_errors(self.mesh, labels, rng, self.hole_fraction,
+                                           self.spurs_per_patch)
             out.append(
                 Keyframe(
                     labels=labels,
@@ -395,6 +406,41 @@ class Scenario:
         from ct_interpolate.core import PatchEvent
 
         return [PatchEvent(label=l, kind=k, time=t) for l, k, t in self.events()]
+
+
+def annotation_errors(
+    mesh: ObjectMesh, labels: np.ndarray, rng: np.random.Generator, hole_fraction: float,
+    spurs_per_patch: int,
+) -> np.ndarray:
+    """Labels with hand-annotation errors: interior holes and stray vertices outside each patch.
+
+    Holes are interior vertices (all neighbours in the patch), no two adjacent, so the ring of
+    neighbours round each hole stays labelled; spurs are unlabelled vertices touching the patch.
+    Every patch therefore stays one connected region, as extract_patches requires.
+    """
+    from .metrics import boundary_mask
+
+    out = labels.copy()
+    adjacency = vertex_adjacency(mesh)
+    for i in np.unique(labels[labels >= 0]).tolist():
+        mask = labels == i
+        interior = np.flatnonzero(mask & ~boundary_mask(mesh, mask))
+        n_holes = int(round(hole_fraction * len(interior)))
+        taken = np.zeros(len(labels), dtype=bool)
+        holes: list[int] = []
+        for v in rng.permutation(interior).tolist():
+            if len(holes) >= n_holes:
+                break
+            neighbours = adjacency.indices[adjacency.indptr[v]:adjacency.indptr[v + 1]]
+            if not taken[neighbours].any():
+                taken[v] = True
+                holes.append(v)
+        out[np.array(holes, dtype=np.int64)] = -1
+        ring = np.flatnonzero((adjacency @ mask.astype(np.int32) > 0) & (labels == -1))
+        n_spurs = min(spurs_per_patch, len(ring))
+        if n_spurs:
+            out[rng.choice(ring, size=n_spurs, replace=False)] = i
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -527,6 +573,14 @@ def rolling(mesh: ObjectMesh, name: str = "rolling") -> Scenario:
                     description="two-finger roll: opposite pads rolling about 120 deg round the body")
 
 
+def annotation_noise(mesh: ObjectMesh, name: str = "annotation_noise") -> Scenario:
+    """sliding_disks with annotation errors in the keyframes: 10 % interior holes, 4 spurs each."""
+    base = sliding_disks(mesh, name)
+    base.hole_fraction, base.spurs_per_patch, base.seed = 0.10, 4, 7
+    base.description = "sliding disks; keyframes with holes and stray vertices (truth is clean)"
+    return base
+
+
 def multi_keyframe(mesh: ObjectMesh, name: str = "multi_keyframe") -> Scenario:
     """Three keyframes: a disk on a bent path (8 -> 11 -> 7 mm), another sliding out and back, 3 s."""
     f = surface_fields(mesh)
@@ -615,6 +669,7 @@ SCENARIO_SPECS: list[tuple[Callable[[ObjectMesh, str], Scenario], str]] = [
     (deleted_patch, "sphere"),
     (multi_keyframe, "lemon"),
     (rolling, "flashlight"),
+    (annotation_noise, "sphere"),
     (precision_to_extension, "box"),
 ]
 

@@ -161,3 +161,23 @@ def test_example_trial_files_are_written_and_interpolate(tmp_path):
     assert result.frame_count == 31
     assert "palm" not in result.membership(19)
     assert result.membership(25)["palm"].any()
+
+
+def test_annotation_errors_keep_patches_connected_and_are_repaired():
+    from ct_interpolate.patches import extract_patches
+
+    sc = S.make_scenario("annotation_noise/sphere", EDGE)
+    clean = S.make_scenario("sliding_disks/sphere", EDGE)
+    noisy_kf, clean_kf = sc.keyframes()[0], clean.keyframes()[0]
+    assert noisy_kf.names == clean_kf.names
+    assert noisy_kf.labels.tolist() == sc.keyframes()[0].labels.tolist()  # seeded
+    for name in noisy_kf.names:
+        noisy, exact = noisy_kf.mask(name), clean_kf.mask(name)
+        holes, spurs = exact & ~noisy, noisy & ~exact
+        assert holes.any() and spurs.sum() == 4
+        assert len(connected_components(sc.mesh, noisy)) == 1
+    # The truth is clean, and the core's exterior-fill repair closes the holes again.
+    assert np.array_equal(sc.truth_labels(0.0), clean.truth_labels(0.0))
+    for name, patch in extract_patches(sc.mesh, noisy_kf).items():
+        exact = np.flatnonzero(clean_kf.mask(name))
+        assert np.isin(exact, patch.vertices).all()
