@@ -142,6 +142,9 @@ def test_cancel_and_missing_camera(tmp_path, processes, ros) -> None:
     client.wait_ready()
     handle = client.send(trial_id="t1", keyframe_name="initial", view_count=12, frames_per_view=2)
     ros.wait_until(lambda: len(client.feedback) >= 2, 30.0, "two views")
+    second = client.client.send_goal_async(client.Scan.Goal(trial_id="t9", keyframe_name="initial"))
+    ros.wait_until(second.done, 10.0, "second goal response")
+    assert not second.result().accepted  # one scan at a time
     cancel = handle.cancel_goal_async()
     ros.wait_until(cancel.done, 10.0, "cancel response")
     res = client.result(handle)
