@@ -181,9 +181,9 @@ class ObjectMesh:
         """An open3d.geometry.TriangleMesh copy (for Open3D algorithms)."""
         import open3d as o3d
 
-        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(self.vertices),
-                                      o3d.utility.Vector3iVector(self.faces.astype(np.int32)))
-        return m
+        # Copies: Open3D refuses read-only buffers and must not alias this mesh's arrays.
+        return o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(self.vertices)),
+                                         o3d.utility.Vector3iVector(self.faces.astype(np.int32)))
 
     @staticmethod
     def from_open3d(mesh, uri: str = "") -> "ObjectMesh":

@@ -97,3 +97,13 @@ def test_load_errors_name_the_file(tmp_path):
         load_mesh(bad)
     with pytest.raises(MeshError, match="unsupported"):
         load_mesh(bad.with_suffix(".xyz").write_text("1") and bad.with_suffix(".xyz"))
+
+
+def test_open3d_round_trip_and_transform():
+    m = box(edge_length=0.01)
+    o = m.to_open3d()
+    assert len(o.triangles) == m.face_count
+    assert ObjectMesh.from_open3d(o).content_hash == m.content_hash
+    mirror = np.diag([-1.0, 1, 1, 1])
+    t = m.transformed(mirror)
+    assert t.signed_volume > 0 and np.isclose(t.signed_volume, m.signed_volume)
