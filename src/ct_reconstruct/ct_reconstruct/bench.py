@@ -127,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--keyframe", help="true patches (.npz/.ply keyframe on the mesh); default: an initial grasp")
     p.add_argument("--cases", default="clean,noise,fade,noise+fade", help="comma-separated subset")
     p.add_argument("--fade", type=float, default=0.03, help="colour fade rate of the fade cases, 1/s")
-    p.add_argument("--color-method", default="rigid", choices=("rigid", "non_rigid", "projection"))
+    p.add_argument("--color-method", default="projection", choices=("projection", "rigid", "non_rigid"))
     p.add_argument("--keep", help="keep bags and outputs in this folder")
     args = p.parse_args(argv)
     width, height = (320, 180) if args.quick else (1280, 720)

@@ -29,8 +29,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--name", help="output file stem (default: <trial>_<keyframe name>)")
     p.add_argument("--views", type=int, default=12, help="views to use, equal turntable increments (0: all)")
     p.add_argument("--time", type=float, default=0.0, help="keyframe time, seconds")
-    p.add_argument("--color-method", choices=("rigid", "non_rigid", "projection"), default="rigid",
-                   help="Open3D colour map optimisation (rigid / non_rigid) or the projection average")
+    p.add_argument("--color-method", choices=("projection", "rigid", "non_rigid"), default="projection",
+                   help="visibility-weighted projection average (default) or Open3D Color Map Optimization "
+                        "(rigid / non_rigid; refines camera poses, slower)")
     p.add_argument("--min-patch-area", type=float, default=PatchOptions.min_patch_area,
                    help="activated islands smaller than this are removed, m^2")
     p.add_argument("--no-report", action="store_true", help="skip the report image")

@@ -1,14 +1,17 @@
 """Vertex colours on the CAD mesh from the registered RGB-D views (paper IV.B, colour map step).
 
-Primary: Open3D's Color Map Optimization (Zhou & Koltun 2014): `run_rigid_optimizer` (optionally
-`run_non_rigid_optimizer`) over the views' RGB-D images, the ICP extrinsics (camera_from_object)
-and the colour intrinsics.
+Two methods over the views' RGB-D images, the ICP extrinsics (camera_from_object) and the colour
+intrinsics:
+- "projection" (default): the visibility-weighted projection average, each vertex the mean of the
+  colours it projects to in the views that see it, weighted by cos^2 of the viewing angle;
+- "rigid" / "non_rigid": Open3D's Color Map Optimization (Zhou & Koltun 2014), the paper's method,
+  `run_rigid_optimizer` / `run_non_rigid_optimizer`. It also refines the camera poses, which helps
+  when registration is off by more than the ICP here achieves; on the sim rig it blurred patch
+  boundaries (IoU 0.86-0.99 vs 1.00) and took 7-10 s vs 0.2-0.7 s at 720p (docs/reconstruction.md).
+  When it fails, or its colours disagree with the views, the projection average is used and a note says so.
 
-Always computed beside it: per-view vertex visibility (front-facing, first hit of a raycast of the
-mesh from the view's camera, and agreeing with the measured depth), which says which vertices got
-colour at all. Fallback (used when the optimizer fails or returns colours that disagree with the
-views): the visibility-weighted projection average, each vertex the mean of the colours it projects
-to in the views that see it, weighted by cos^2 of the viewing angle.
+Always computed: per-view vertex visibility (front-facing, first hit of a raycast of the mesh from
+the view's camera, and agreeing with the measured depth), which says which vertices got colour.
 """
 from __future__ import annotations
 
@@ -28,7 +31,9 @@ from .segment import Intrinsics, ReconstructionError
 class ColorOptions:
     """Colour mapping parameters; lengths in metres."""
 
-    method: str = "rigid"               # "rigid" | "non_rigid" | "projection" (skip the optimizer)
+    # "projection": visibility-weighted projection average (default: sharper patch boundaries and 10-40x
+    # faster on the sim rig, docs/reconstruction.md); "rigid" / "non_rigid": Open3D Color Map Optimization
+    method: str = "projection"
     iterations: int = 30                # optimizer iterations (0: Open3D's weighted colour assignment only)
     depth_tolerance: float = 0.006      # a vertex is visible if its depth agrees with the raycast and the image
     min_facing_cos: float = 0.25        # vertices seen more obliquely than ~75 deg take no colour

@@ -42,6 +42,9 @@ class PatchOptions:
     min_patch_area: float = 2.0e-5      # smaller activated islands are noise (20 mm^2)
     max_hole_area: float = 6.0e-5       # smaller non-activated components inside one patch are filled
     max_label_distance: float = 0.02    # a label point farther than this from every patch is an error (m)
+    split_touching: bool = True         # split patches joined by a narrow neck (touching finger pads)
+    neck_ratio: float = 0.5             # split where the neck's half-width < this x the smaller pad's radius
+    min_pad_radius: float = 0.003       # pads thinner than this (m, inscribed radius) never split off
 
 
 @dataclass
@@ -165,9 +168,98 @@ def clean_patches(mesh: ObjectMesh, activated: np.ndarray, opts: PatchOptions) -
             filled += 1
     if filled:
         notes.append(f"filled {filled} holes smaller than {opts.max_hole_area * 1e6:.0f} mm^2")
-    comps = connected_components(mesh, keep)
+    comps = [np.sort(np.asarray(c, dtype=np.int64)) for c in connected_components(mesh, keep)]
+    if opts.split_touching:
+        pieces = []
+        for c in comps:
+            parts = split_touching(mesh, c, opts)
+            if len(parts) > 1:
+                notes.append(f"split a patch of {areas[c].sum() * 1e6:.0f} mm^2 at {len(parts) - 1} narrow neck(s)")
+            pieces += parts
+        comps = pieces
     comps.sort(key=lambda c: -areas[c].sum())
-    return keep, [np.sort(np.asarray(c, dtype=np.int64)) for c in comps], notes
+    return keep, comps, notes
+
+
+def _subgraph(mesh: ObjectMesh, comp: np.ndarray):
+    A = vertex_adjacency(mesh)
+    return A[comp][:, comp]
+
+
+def inscribed_radius(mesh: ObjectMesh, comp: np.ndarray) -> np.ndarray:
+    """Per vertex of a patch: surface (edge-graph) distance to the nearest vertex outside it, metres."""
+    from scipy.sparse.csgraph import dijkstra
+
+    A = vertex_adjacency(mesh)
+    inside = np.zeros(len(mesh.vertices), dtype=bool)
+    inside[comp] = True
+    sub = A[comp][:, comp]
+    # distance from each boundary vertex to the outside: its shortest edge leaving the patch
+    rows = A[comp]
+    out_len = np.full(len(comp), np.inf)
+    for k in range(len(comp)):
+        lo, hi = rows.indptr[k], rows.indptr[k + 1]
+        nb, w = rows.indices[lo:hi], rows.data[lo:hi]
+        leave = w[~inside[nb]]
+        if len(leave):
+            out_len[k] = 0.5 * leave.min()  # the patch edge lies about halfway along the edge
+    src = np.flatnonzero(np.isfinite(out_len))
+    if len(src) == 0:
+        return np.full(len(comp), np.inf)
+    # one virtual source joined to every boundary vertex by its outside distance
+    import scipy.sparse as sp
+    n = len(comp)
+    ext = sp.bmat([[sub, sp.csr_matrix((n, 1))],
+                   [sp.csr_matrix((out_len[src], (np.zeros(len(src), int), src)), shape=(1, n)), None]]).tocsr()
+    ext = ext.maximum(ext.T)
+    return dijkstra(ext, indices=n, directed=False)[:n]
+
+
+def split_touching(mesh: ObjectMesh, comp: np.ndarray, opts: PatchOptions) -> list[np.ndarray]:
+    """Split a patch where pads touch through a narrow neck (watershed on the inscribed radius)."""
+    if len(comp) < 8:
+        return [comp]
+    d = inscribed_radius(mesh, comp)
+    sub = _subgraph(mesh, comp)
+    parent = np.arange(len(comp))
+    peak = np.full(len(comp), -1.0)
+    basin = np.full(len(comp), -1)
+
+    def find(a: int) -> int:
+        while parent[a] != a:
+            parent[a] = parent[parent[a]]
+            a = parent[a]
+        return a
+
+    for v in np.argsort(-d, kind="stable"):
+        nb = sub.indices[sub.indptr[v]:sub.indptr[v + 1]]
+        roots = {find(basin[u]) for u in nb if basin[u] >= 0}
+        if not roots:
+            basin[v] = v
+            peak[v] = d[v]
+            continue
+        order = sorted(roots, key=lambda r: -peak[r])
+        top = order[0]
+        basin[v] = top
+        for r in order[1:]:
+            smaller = min(peak[top], peak[r])
+            if smaller < opts.min_pad_radius or d[v] > opts.neck_ratio * smaller:
+                parent[r] = top  # a shallow bump or a wide join: the same pad
+                peak[top] = max(peak[top], peak[r])
+    lab = np.array([find(b) for b in basin])
+    pieces = [np.sort(comp[lab == r]) for r in np.unique(lab)]
+    return pieces if len(pieces) > 1 else [comp]
+
+
+def split_by_seeds(mesh: ObjectMesh, comp: np.ndarray, seeds: list[int]) -> list[np.ndarray]:
+    """Split a patch among seed vertices: each vertex goes to the seed nearest along the surface."""
+    from scipy.sparse.csgraph import dijkstra
+
+    sub = _subgraph(mesh, comp)
+    local = [int(np.searchsorted(comp, s)) for s in seeds]
+    dist = dijkstra(sub, indices=local, directed=False)
+    owner = np.argmin(dist, axis=0)
+    return [np.sort(comp[owner == k]) for k in range(len(seeds))]
 
 
 def load_labels(path: str | Path) -> list[LabelSpec]:
@@ -205,20 +297,22 @@ def load_labels(path: str | Path) -> list[LabelSpec]:
 
 
 def assign_labels(mesh: ObjectMesh, components: list[np.ndarray], specs: list[LabelSpec],
-                  opts: PatchOptions) -> list[str]:
-    """A name per component: the label whose point is nearest to it, else patch_<n>."""
+                  opts: PatchOptions) -> tuple[list[np.ndarray], list[str], list[str]]:
+    """Name components: each label names the patch nearest its point, else patch_<n>.
+
+    Two or more labels on one patch split it among them (each vertex to the label nearest along the
+    surface). Returns the (possibly split) components, their names and notes.
+    """
     names = [f"patch_{i}" for i in range(len(components))]
-    if not specs:
-        return names
+    if not specs or not components:
+        return components, names, []
     comp_of = np.full(len(mesh.vertices), -1)
     for i, c in enumerate(components):
         comp_of[c] = i
     members = np.flatnonzero(comp_of >= 0)
-    if len(members) == 0:
-        return names
     from scipy.spatial import cKDTree
     tree = cKDTree(mesh.vertices[members])
-    taken: dict[int, str] = {}
+    claims: dict[int, list[tuple[str, int]]] = {}
     for s in specs:
         if s.vertex is not None:
             if not 0 <= s.vertex < len(mesh.vertices):
@@ -232,14 +326,29 @@ def assign_labels(mesh: ObjectMesh, components: list[np.ndarray], specs: list[La
             raise ReconstructionError(
                 f"label {s.label!r} at {np.round(p, 4).tolist()} is {dist * 1000:.0f} mm from the nearest patch "
                 f"(more than {opts.max_label_distance * 1000:.0f} mm): no patch to name")
-        ci = int(comp_of[members[k]])
-        if ci in taken:
-            raise ReconstructionError(
-                f"labels {taken[ci]!r} and {s.label!r} both name patch {ci}: the patches touch; split them with "
-                "a per-vertex override file")
-        taken[ci] = s.label
-        names[ci] = s.label
-    return names
+        v = int(members[k])
+        claims.setdefault(int(comp_of[v]), []).append((s.label, v))
+    notes = []
+    out_comps: list[np.ndarray] = []
+    out_names: list[str] = []
+    for i, c in enumerate(components):
+        cl = claims.get(i, [])
+        if len(cl) == 0:
+            out_comps.append(c)
+            out_names.append(names[i])
+        elif len(cl) == 1:
+            out_comps.append(c)
+            out_names.append(cl[0][0])
+        else:
+            seeds = [v for _, v in cl]
+            if len(set(seeds)) < len(seeds):
+                raise ReconstructionError(
+                    f"labels {', '.join(repr(l) for l, _ in cl)} point at the same vertex of patch {i}")
+            for (label, _), piece in zip(cl, split_by_seeds(mesh, c, seeds)):
+                out_comps.append(piece)
+                out_names.append(label)
+            notes.append(f"patch {i} split among the labels {', '.join(l for l, _ in cl)}")
+    return out_comps, out_names, notes
 
 
 def apply_override(labels: np.ndarray, names: list[str], path: str | Path, vertex_count: int) -> tuple[np.ndarray, list[str]]:
@@ -287,7 +396,8 @@ def segment_patches(mesh: ObjectMesh, colors: np.ndarray, colored: np.ndarray,
         raise ReconstructionError(
             f"no activated vertices: no pink patch of at least {opts.min_patch_area * 1e6:.0f} mm^2 on the "
             f"coloured mesh (score threshold {thr:.3f}); was the object touched and scanned soon enough?")
-    comp_names = assign_labels(mesh, comps, specs, opts)
+    comps, comp_names, more = assign_labels(mesh, comps, specs, opts)
+    notes += more
     labels = np.full(len(mesh.vertices), -1, dtype=np.int32)
     for i, c in enumerate(comps):
         labels[c] = i

@@ -138,7 +138,7 @@ def test_labels_file_names_the_nearest_patch(rig, box, tmp_path):
             segment_patches(box, _clean_colors(box, truth >= 0), np.ones(len(box.vertices), bool),
                             labels_file=tmp_path / "far.yaml")
     (tmp_path / "two.yaml").write_text(f"a: [{c2[0]}, {c2[1]}, {c2[2]}]\nb: [{c2[0]}, {c2[1]}, {c2[2]}]\n")
-    with pytest.raises(ReconstructionError, match="both name patch"):
+    with pytest.raises(ReconstructionError, match="point at the same vertex"):
         segment_patches(box, _clean_colors(box, truth >= 0), np.ones(len(box.vertices), bool),
                         labels_file=tmp_path / "two.yaml")
 
@@ -172,3 +172,71 @@ def test_override_file_wins(rig, box, tmp_path):
     with pytest.raises(ReconstructionError, match="labels 10 vertices"):
         segment_patches(box, _clean_colors(box, truth >= 0), np.ones(len(box.vertices), bool),
                         override_file=tmp_path / "bad.npz")
+
+
+def _two_pads(mesh, gap: float):
+    """Two 9 mm pads on the box's +y face, centres 18 mm + gap apart, joined by a 3 mm wide bridge."""
+    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    on_face = mesh.vertices[:, 1] > hi[1] - 1e-6
+    a = np.array([-(9e-3 + gap / 2), hi[1], 0.0])
+    b = np.array([+(9e-3 + gap / 2), hi[1], 0.0])
+    v = mesh.vertices
+    pad_a = np.linalg.norm(v - a, axis=1) <= 9e-3
+    pad_b = np.linalg.norm(v - b, axis=1) <= 9e-3
+    bridge = on_face & (np.abs(v[:, 2]) <= 1.5e-3) & (np.abs(v[:, 0]) <= gap / 2 + 2e-3)
+    return pad_a & on_face, pad_b & on_face, (pad_a | pad_b | bridge) & on_face
+
+
+def test_touching_pads_are_split_at_the_neck():
+    from ct_mesh.objects import make_object
+
+    fine = make_object("box", 0.0015)
+    pad_a, pad_b, joined = _two_pads(fine, 0.004)
+    cols = _clean_colors(fine, joined)
+    ps = segment_patches(fine, cols, np.ones(len(fine.vertices), bool), opts=PatchOptions(smooth_iterations=0))
+    assert len(ps.components) == 2, ps.notes
+    la = np.bincount(ps.labels[pad_a][ps.labels[pad_a] >= 0]).argmax()
+    lb = np.bincount(ps.labels[pad_b][ps.labels[pad_b] >= 0]).argmax()
+    assert la != lb
+    assert (ps.labels[pad_a] == la).mean() > 0.9 and (ps.labels[pad_b] == lb).mean() > 0.9
+    # without splitting it is one patch; a labels file with a point per pad splits it too
+    one = segment_patches(fine, cols, np.ones(len(fine.vertices), bool),
+                          opts=PatchOptions(smooth_iterations=0, split_touching=False))
+    assert len(one.components) == 1
+    ca, cb = fine.vertices[pad_a].mean(0), fine.vertices[pad_b].mean(0)
+    import yaml
+    import tempfile
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
+        yaml.safe_dump({"index": ca.tolist(), "middle": cb.tolist()}, fh)
+    two = segment_patches(fine, cols, np.ones(len(fine.vertices), bool), labels_file=fh.name,
+                          opts=PatchOptions(smooth_iterations=0, split_touching=False))
+    Path(fh.name).unlink()
+    assert sorted(two.names) == ["index", "middle"]
+    assert (np.array(two.names)[two.labels[pad_a]] == "index").mean() > 0.9
+    assert (np.array(two.names)[two.labels[pad_b]] == "middle").mean() > 0.9
+
+
+def test_one_elongated_patch_is_not_split():
+    from ct_mesh.objects import make_object
+
+    fine = make_object("box", 0.0015)
+    v = fine.vertices
+    hi = v.max(0)
+    # an ellipse 40 x 12 mm on the +y face: no neck, one pad
+    on_face = v[:, 1] > hi[1] - 1e-6
+    ell = on_face & ((v[:, 0] / 0.02) ** 2 + (v[:, 2] / 0.006) ** 2 <= 1)
+    ps = segment_patches(fine, _clean_colors(fine, ell), np.ones(len(v), bool))
+    assert len(ps.components) == 1
+
+
+def test_optimizer_failure_falls_back_with_a_note(rig, box, views, monkeypatch):
+    from ct_reconstruct import colormap
+
+    def broken(*a, **k):
+        raise RuntimeError("simulated optimizer fault")
+
+    monkeypatch.setattr(colormap, "_run_optimizer", broken)
+    cm = color_mesh(box, [v[0] for v in views[:4]], [v[1] for v in views[:4]], rig.intrinsics,
+                    [v[2] for v in views[:4]], ColorOptions(method="rigid"))
+    assert cm.method == "projection"
+    assert any("simulated optimizer fault" in n and "projection average" in n for n in cm.notes)
