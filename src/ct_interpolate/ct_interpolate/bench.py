@@ -562,6 +562,9 @@ def main(argv: list[str] | None = None) -> int:
     if targets:
         print("\nTARGETS")
         print(targets_table(targets))
+        if edge != synthetic.FULL_EDGE_LENGTH and not args.no_accuracy:
+            print(f"note: accuracy here is on {edge * 1e3:g} mm meshes; the accuracy targets are meant "
+                  f"for the full run ({synthetic.FULL_EDGE_LENGTH * 1e3:g} mm, the examples' resolution)")
         report["targets"] = [{"target": a, "measured": b, "required": c, "met": ok}
                              for a, b, c, ok in targets]
     if args.json:
