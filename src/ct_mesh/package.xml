@@ -10,6 +10,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-open3d</exec_depend>
+  <exec_depend>python3-pil</exec_depend>
 
   <!-- potpourri3d, rosbags and pyrealsense2 come from PyPI: requirements.txt installs them (README). -->
   <test_depend>python3-pytest</test_depend>
