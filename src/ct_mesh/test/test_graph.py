@@ -80,3 +80,21 @@ def test_components_and_flood_fill(mesh):
     assert set(filled.tolist()) == set(np.flatnonzero(z <= -0.003).tolist())
     assert flood_fill(mesh, south, band, as_mask=True).sum() == len(filled)
     assert flood_fill(mesh, int(np.flatnonzero(band)[0]), band).size == 0
+
+
+def test_multi_seed_flood_fill_and_paths_on_box():
+    from ct_mesh.objects import box
+
+    m = box(edge_length=0.006)
+    z = m.vertices[:, 2]
+    wall = np.abs(z) < 0.004  # a band around the box's middle
+    top, bottom = int(np.argmax(z)), int(np.argmin(z))
+    both = flood_fill(m, [top, bottom], wall)
+    assert set(both.tolist()) == set(np.flatnonzero(~wall).tolist())
+    only_top = flood_fill(m, top, wall)
+    assert np.all(z[only_top] > 0)
+    hop = shortest_vertex_path(m, bottom, top)
+    dij = dijkstra_path(m, bottom, top)
+    assert len(hop) <= len(dij) and path_length(m, dij) <= path_length(m, hop) + 1e-12
+    with pytest.raises(GraphError, match="out of range"):
+        neighbours(m, m.vertex_count)

@@ -5,6 +5,7 @@ import pytest
 
 from ct_mesh.keyframe import (Keyframe, KeyframeError, load_keyframe, load_keyframe_with_mesh,
                               save_keyframe)
+from ct_mesh.mesh import ObjectMesh
 from ct_mesh.objects import box
 
 
@@ -92,3 +93,21 @@ def test_bad_files_name_the_file(tmp_path, mesh):
         load_keyframe(tmp_path / "plain.ply")
     with pytest.raises(KeyframeError, match="does not exist"):
         load_keyframe(tmp_path / "none.npz")
+
+
+def test_hash_mismatch_and_format_checks(tmp_path, mesh):
+    kf = make_kf(mesh)
+    moved = ObjectMesh(mesh.vertices + 1e-6, mesh.faces, "moved.ply")
+    with pytest.raises(KeyframeError, match="annotated on mesh sha256:"):
+        kf.check_mesh(moved)
+    with pytest.raises(KeyframeError, match="annotated on mesh"):
+        save_keyframe(kf, tmp_path / "x.npz", mesh=moved)
+    p = tmp_path / "future.npz"
+    np.savez(p, labels=kf.labels, names=np.array(kf.names), time=1.0, version=np.int32(99))
+    with pytest.raises(KeyframeError, match="newer"):
+        load_keyframe(p)
+    np.savez(p, labels=kf.labels, names=np.array(kf.names), time=1.0, roots=np.array("{not json"))
+    with pytest.raises(KeyframeError, match=r"future\.npz: roots is not valid JSON"):
+        load_keyframe(p)
+    with pytest.raises(KeyframeError, match="unsupported keyframe format"):
+        save_keyframe(kf, tmp_path / "k.json")
