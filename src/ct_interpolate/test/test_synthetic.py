@@ -8,6 +8,7 @@ import pytest
 
 from ct_interpolate import synthetic as S
 from ct_interpolate.core import InterpolationOptions, PatchEvent, interpolate
+from ct_interpolate.metrics import area_iou, boundary_distances
 from ct_mesh.graph import connected_components
 from ct_mesh.keyframe import load_keyframe, save_keyframe
 from ct_mesh.mesh import load_mesh
@@ -181,3 +182,20 @@ def test_annotation_errors_keep_patches_connected_and_are_repaired():
     for name, patch in extract_patches(sc.mesh, noisy_kf).items():
         exact = np.flatnonzero(clean_kf.mask(name))
         assert np.isin(exact, patch.vertices).all()
+
+
+def test_truth_disk_is_the_analytic_geodesic_disk_on_a_sphere():
+    # On a sphere the geodesic distance is R * angle: the heat-method truth must agree with it,
+    # also for a centre inside a face between vertices (the barycentric blend) mid-slide.
+    sc = S.make_scenario("sliding_disks/sphere", 0.0025)
+    mesh = sc.mesh
+    radius = np.linalg.norm(mesh.vertices, axis=1).mean()  # the sphere is centred at the origin
+    pad = sc.pads[0]
+    state = S._pad_state(sc.fields, pad, 1.3)
+    centre = state.point / np.linalg.norm(state.point)
+    unit = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1)[:, None]
+    arc = radius * np.arccos(np.clip(unit @ centre, -1, 1))
+    analytic = arc <= state.radius
+    truth = sc.truth_labels(1.3) == 0
+    assert area_iou(mesh, truth, analytic) > 0.97
+    assert boundary_distances(mesh, truth, analytic).max() < 1.5 * mesh.mean_edge_length
