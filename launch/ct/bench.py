@@ -6,7 +6,7 @@ import shutil
 import subprocess
 import sys
 
-BENCHMARKS = ["ct-bench-interpolate", "ct-bench-capture", "ct-bench-reconstruct"]
+BENCHMARKS = ["ct-bench-mesh", "ct-bench-interpolate", "ct-bench-capture", "ct-bench-reconstruct"]
 
 
 def main(argv: list[str] | None = None) -> int:
