@@ -113,9 +113,15 @@ def field_at(address: int) -> Field | None:
 
 def register_name(address: int, size: int) -> str:
     """A readable name for a register access, e.g. 'Present Position (132)'."""
+    def title(f: Field) -> str:
+        return f"{f.name.replace('_', ' ').title()} ({f.address})"
+
     f = field_at(address)
     if f is not None and f.size == size:
-        return f"{f.name.replace('_', ' ').title()} ({address})"
+        return title(f)
+    inside = [g for g in XM430_CONTROL_TABLE if address <= g.address and g.address + g.size <= address + size]
+    if f is not None and inside and inside[-1].address + inside[-1].size == address + size:
+        return f"{title(inside[0])} .. {title(inside[-1])}"
     return f"address {address} ({size} bytes)"
 
 

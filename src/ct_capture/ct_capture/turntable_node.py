@@ -7,6 +7,7 @@ pseudo-terminal and connects to it, so the simulated rig runs the same node and 
 """
 from __future__ import annotations
 
+import signal
 import sys
 import threading
 import time
@@ -18,6 +19,7 @@ from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from ct_capture.dynamixel import OPERATING_MODES, DynamixelBus
@@ -185,8 +187,13 @@ class TurntableNode(Node):
         except TurntableError as exc:
             self._report_fault(str(exc))
 
+    @property
+    def busy(self) -> bool:
+        """A goal is accepted or running."""
+        return self._busy.locked()
+
     def begin_shutdown(self) -> None:
-        """Stop accepting goals and make a running rotation stop where it is."""
+        """Stop accepting goals; a running rotation stops where it is and its goal is aborted."""
         self._stopping.set()
 
     def destroy_node(self) -> None:
@@ -198,13 +205,32 @@ class TurntableNode(Node):
                                else "shutdown: could not confirm torque off (servo not answering)")
         if self._emulator is not None:
             self._emulator.stop()
-        self._action.destroy()
         super().destroy_node()
+
+
+def _interrupt(signum, frame) -> None:
+    raise KeyboardInterrupt(signal.Signals(signum).name)
+
+
+def _drain(executor: MultiThreadedExecutor, node: TurntableNode, timeout: float = 5.0) -> None:
+    """Spin until a running rotation has stopped and its aborted result has gone out to the client."""
+    deadline = time.monotonic() + timeout
+    try:
+        while node.busy and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        for _ in range(5):
+            executor.spin_once(timeout_sec=0.02)
+    except Exception:  # noqa: BLE001 - the context is already shut down: nothing left to deliver
+        pass
 
 
 def main(args=None) -> int:
     """Run the turntable node until Ctrl-C; exits 1 on bad parameters."""
-    rclpy.init(args=args)
+    # SIGINT/SIGTERM arrive as KeyboardInterrupt (the timers wake the executor), so the context is still
+    # valid while the node stops a running rotation, aborts its goal and turns torque off.
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, _interrupt)
     node = None
     executor = MultiThreadedExecutor()
     code = 0
@@ -220,6 +246,12 @@ def main(args=None) -> int:
     finally:
         if node is not None:
             node.begin_shutdown()
+            _drain(executor, node)
+        # rclpy 7.1's Executor.shutdown() does not wait for dispatched callbacks (its wait is unreachable):
+        # wait for the worker pool first, so no callback touches the executor or node once destroyed.
+        pool = getattr(executor, "_executor", None)
+        if pool is not None:
+            pool.shutdown(wait=True)
         executor.shutdown()
         if node is not None:
             node.destroy_node()
