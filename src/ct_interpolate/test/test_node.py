@@ -82,8 +82,13 @@ def call(ros, client, request, timeout: float = 60.0):
     return future.result()
 
 
-def start_node(processes, *params: str):
-    args = [sys.executable, "-m", "ct_interpolate.node", "--ros-args"]
+def start_node(processes, *params: str, console_script: bool = False):
+    if console_script:  # the installed entry point (setup.py console_scripts), not just the module
+        script = Path(sys.executable).parent / "interpolation_node"
+        assert script.is_file(), f"{script} missing: pip install -e src/ct_interpolate"
+        args = [str(script), "--ros-args"]
+    else:
+        args = [sys.executable, "-m", "ct_interpolate.node", "--ros-args"]
     for p in params:
         args += ["-p", p] if ":=" in p else ["--params-file", p]
     proc = processes.start(args, name="interpolation_node")
@@ -244,7 +249,7 @@ def test_startup_series_loops_from_the_parameter_file(processes, ros, case):
     ros.node.create_subscription(ContactFrame, "/contact_frames", lambda m: frames.append(m.frame_index), 50)
     proc = start_node(processes, str(CONFIG), f"mesh_path:={case.mesh_path}",
                       f"keyframe_paths:=[{case.kf0}, {case.kf1}]", "keyframe_times:=[0.0, 1.0]",
-                      "loop:=true", "publish_rate_scale:=4.0", "series_id:=startup")
+                      "loop:=true", "publish_rate_scale:=4.0", "series_id:=startup", console_script=True)
     processes.wait_for_output(proc, r"startup series 'startup': 11 frames")
     # 11 frames at 10 fps x 4: a pass takes ~0.3 s, so frame 0 comes back again and again.
     ros.wait_until(lambda: frames.count(0) >= 3, timeout=20.0, what="three passes of the looped series")
@@ -293,4 +298,28 @@ def test_get_contact_frame_and_stream_keep_going_during_a_long_interpolate(proce
     assert answered, f"no GetContactFrame answer during the {ended - started:.2f} s Interpolate"
     during = [t for t in frames if started < t < ended]
     assert ended - started < 0.3 or during, "the stream stopped during Interpolate"
+    assert proc.poll() is None
+
+
+def test_unrecordable_series_is_still_served_and_a_changed_mesh_is_reloaded(processes, ros, case, tmp_path):
+    from ct_mesh.mesh import ObjectMesh
+
+    blocker = tmp_path / "bags_is_a_file"
+    blocker.write_text("not a folder")
+    mesh_path = tmp_path / "sphere.ply"
+    save_mesh(case.mesh, mesh_path)
+    proc = start_node(processes, f"series_bag_dir:={blocker}", "publish_markers:=false")
+    interp, get = clients(ros)
+    res = call(ros, interp, case.request(mesh_path=str(mesh_path)))
+    # The series is prepared and served; the answer says loudly that it was not recorded.
+    assert res.success, res.message
+    assert "WARNING: not recorded" in res.message and "bags_is_a_file" in res.message
+    assert call(ros, get, GetContactFrame.Request(by_index=True, frame_index=20)).success
+    # Same path, new content (same size): the cache must not serve the old mesh, so the keyframes,
+    # annotated on the old mesh, are now refused.
+    time.sleep(0.01)
+    save_mesh(ObjectMesh(case.mesh.vertices * 1.01, case.mesh.faces), mesh_path)
+    res = call(ros, interp, case.request(mesh_path=str(mesh_path)))
+    assert not res.success
+    assert f"annotated on mesh {case.mesh.content_hash}" in res.message, res.message
     assert proc.poll() is None

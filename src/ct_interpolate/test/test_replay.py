@@ -52,7 +52,11 @@ def subscribe(ros):
     return got
 
 
-def replay(processes, *args: str):
+def replay(processes, *args: str, console_script: bool = False):
+    if console_script:  # the installed entry point
+        script = Path(sys.executable).parent / "ct-replay"
+        assert script.is_file(), f"{script} missing: pip install -e src/ct_interpolate"
+        return processes.start([str(script), *args], name="ct-replay")
     return processes.start([sys.executable, "-m", "ct_interpolate.replay", *args], name="ct-replay")
 
 
@@ -100,6 +104,6 @@ def test_replay_loop_until_interrupted_and_without_mesh(processes, ros, recorded
 
 
 def test_replay_of_a_missing_bag_fails_clearly(processes, tmp_path):
-    proc = replay(processes, str(tmp_path / "no_bag"))
+    proc = replay(processes, str(tmp_path / "no_bag"), console_script=True)
     assert proc.wait(timeout=30) == 2
     assert "no_bag': no such bag folder" in processes.output(proc)
