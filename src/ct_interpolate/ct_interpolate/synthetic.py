@@ -7,8 +7,9 @@ from a root-only source at the centre of their first waypoint, the paper's creat
 deleted (collapsing to a sink at the centre of their last waypoint). Keyframes are the truth
 sampled at chosen times; every other frame is ground truth for the interpolation in between.
 
-The truth field of a pad at time t is a normalised distance rho(x) (rho <= 1 inside): geodesic
-distance from the centre (heat method, potpourri3d) divided by the radius; for ellipses the
+The truth field of a pad at time t is a normalised distance rho(x) (rho <= 1 inside): the exact
+polyhedral geodesic distance from the centre (MMP, pygeodesic, computed locally) divided by the
+radius; for ellipses the
 distance is stretched by the direction of x in the centre's tangent plane (vector heat log map),
 so rho = d * sqrt((cos(phi)/a)^2 + (sin(phi)/b)^2) with phi the angle (radians) from the major
 axis. The centre is a point inside a face; rho is the barycentric blend of the fields of that
@@ -46,7 +47,7 @@ class SurfaceFields:
     def __init__(self, mesh: ObjectMesh) -> None:
         # A weak reference: the fields live in the mesh's own cache, which must not keep it alive.
         self._mesh = weakref.ref(mesh)
-        self._distance: dict[int, np.ndarray] = {}
+        self._distance: dict[int, tuple[float, np.ndarray]] = {}  # v -> (reach, distances)
         self._angle: dict[int, np.ndarray] = {}
         self._paths: dict[tuple[int, int], np.ndarray] = {}
 
@@ -57,12 +58,6 @@ class SurfaceFields:
         if mesh is None:
             raise RuntimeError("the mesh of these SurfaceFields was garbage collected")
         return mesh
-
-    @cached_property
-    def _heat(self):
-        import potpourri3d as pp3d
-
-        return pp3d.MeshHeatMethodDistanceSolver(self.mesh.vertices, self.mesh.faces)
 
     @cached_property
     def _vector_heat(self):
@@ -95,12 +90,35 @@ class SurfaceFields:
         )
         return scene
 
-    def distance(self, v: int) -> np.ndarray:
-        """Geodesic distance (metres, heat method) from vertex v to every vertex."""
+    def distance(self, v: int, reach: float) -> np.ndarray:
+        """Exact polyhedral geodesic distance (metres) from vertex v, inf beyond `reach` metres.
+
+        MMP (pygeodesic) on the patch of faces around v: a shortest path no longer than `reach`
+        stays inside the ball of that radius round v, so cutting the mesh to that ball (plus two
+        edge lengths, so that every face such a path crosses is kept) changes no distance up to
+        `reach` and keeps the exact computation local and fast.
+        """
         v = int(v)
-        if v not in self._distance:
-            self._distance[v] = np.asarray(self._heat.compute_distance(v), dtype=np.float64)
-        return self._distance[v]
+        cached = self._distance.get(v)
+        if cached is not None and cached[0] >= reach:
+            return cached[1]
+        mesh = self.mesh
+        margin = 2.0 * float(mesh.edge_lengths.max())
+        inside = np.zeros(len(mesh.vertices), dtype=bool)
+        inside[mesh.kdtree.query_ball_point(mesh.vertices[v], reach + margin)] = True
+        faces = mesh.faces[inside[mesh.faces].all(axis=1)]
+        used = np.unique(faces)
+        local = np.full(len(mesh.vertices), -1, dtype=np.int64)
+        local[used] = np.arange(len(used))
+        import pygeodesic.geodesic as geodesic
+
+        solver = geodesic.PyGeodesicAlgorithmExact(mesh.vertices[used], local[faces])
+        d_local, _ = solver.geodesicDistances(np.array([local[v]]), None)
+        d = np.full(len(mesh.vertices), np.inf)
+        d[used] = np.asarray(d_local, dtype=np.float64)
+        d[d > reach] = np.inf
+        self._distance[v] = (float(reach), d)
+        return d
 
     def log_angle(self, v: int) -> np.ndarray:
         """Angle (radians) of every vertex in the tangent frame at v (vector heat log map)."""
@@ -276,10 +294,14 @@ def _normalised_distance(fields: SurfaceFields, state: _PadState) -> tuple[np.nd
     total = 0.0
     a = max(state.radius, 1e-12)
     b = max(state.minor_radius, 1e-12)
+    # Inside needs d <= max(a, b) from the centre, so at most one edge more from each corner;
+    # reach rounds up so that a growing pad does not recompute the same corner every frame.
+    needed = max(a, b) + float(fields.mesh.edge_lengths.max())
+    reach = float(np.ceil(needed / 0.005) * 0.005)
     for c, wc in zip(corners, bary):
         if wc < 1e-6:
             continue
-        d = fields.distance(int(c))
+        d = fields.distance(int(c), reach)
         if state.axis is None or abs(a - b) < 1e-12:
             rc = d / a
         else:

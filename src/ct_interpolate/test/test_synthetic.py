@@ -8,7 +8,6 @@ import pytest
 
 from ct_interpolate import synthetic as S
 from ct_interpolate.core import InterpolationOptions, PatchEvent, interpolate
-from ct_interpolate.metrics import area_iou, boundary_distances
 from ct_mesh.graph import connected_components
 from ct_mesh.keyframe import load_keyframe, save_keyframe
 from ct_mesh.mesh import load_mesh
@@ -195,7 +194,32 @@ def test_truth_disk_is_the_analytic_geodesic_disk_on_a_sphere():
     centre = state.point / np.linalg.norm(state.point)
     unit = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1)[:, None]
     arc = radius * np.arccos(np.clip(unit @ centre, -1, 1))
-    analytic = arc <= state.radius
     truth = sc.truth_labels(1.3) == 0
-    assert area_iou(mesh, truth, analytic) > 0.97
-    assert boundary_distances(mesh, truth, analytic).max() < 1.5 * mesh.mean_edge_length
+    # Every vertex clear of the true circle by more than 0.1 mm is on the right side of it (the
+    # blend of the corners' exact distances is first-order accurate for a centre inside a face).
+    clear = np.abs(arc - state.radius) > 1e-4
+    assert np.array_equal(truth[clear], (arc <= state.radius)[clear])
+    assert truth.sum() > 20
+
+
+def test_truth_disk_folds_over_the_box_edge_like_the_unfolded_plane():
+    # Across the sharp edge between the +x side and the top, the geodesic distance is the planar
+    # distance with the two faces unfolded into one plane.
+    sc = S.make_scenario("crossing_edge/box", 0.0025)
+    mesh, t = sc.mesh, 1.0
+    hi = mesh.vertices.max(axis=0)
+    state = S._pad_state(sc.fields, sc.pads[0], t)
+    p, v = state.point, mesh.vertices
+
+    def unfold(q):  # (u, y): u = signed distance to the edge, negative on the side, positive on top
+        on_side = np.isclose(q[..., 0], hi[0], atol=1e-7)
+        return np.where(on_side, -(hi[2] - q[..., 2]), hi[0] - q[..., 0]), q[..., 1]
+
+    pu, py = unfold(p)
+    vu, vy = unfold(v)
+    near_edge = np.isclose(v[:, 0], hi[0], atol=1e-7) | np.isclose(v[:, 2], hi[2], atol=1e-7)
+    planar = np.where(near_edge, np.hypot(vu - pu, vy - py), np.inf)
+    truth = sc.truth_labels(t) == 0
+    assert (v[truth][:, 0] > hi[0] - 1e-7).any() and (v[truth][:, 2] > hi[2] - 1e-7).any()
+    clear = np.abs(planar - state.radius) > 1e-4
+    assert np.array_equal(truth[clear], (planar <= state.radius)[clear])
