@@ -24,7 +24,9 @@ from scipy.spatial.transform import Rotation
 
 from ct_mesh.keyframe import NO_CONTACT, Keyframe, load_keyframe
 from ct_mesh.mesh import ObjectMesh, load_mesh
-from ct_mesh import objects, render
+from ct_mesh import objects
+# Names, not the module: ct_mesh/__init__ exports a function `render` that shadows the submodule.
+from ct_mesh.render import PinholeCamera, look_at, raycast, shade
 
 from ct_capture.camera import DEPTH_SCALE_M, Frame, Intrinsics, write_realsense_recording
 
@@ -149,9 +151,9 @@ class SimRig:
         target = np.array([0.0, 0.0, float(g("camera.target_height"))])
         eye = target + distance * np.array([math.cos(tilt) * math.cos(azimuth), math.cos(tilt) * math.sin(azimuth),
                                             math.sin(tilt)])
-        self.world_from_camera = render.look_at(eye, target, np.array([0.0, 0.0, 1.0]))
+        self.world_from_camera = look_at(eye, target, np.array([0.0, 0.0, 1.0]))
         i = self.intrinsics
-        self.camera = render.PinholeCamera(i.width, i.height, i.fx, i.fy, i.cx, i.cy, self.world_from_camera)
+        self.camera = PinholeCamera(i.width, i.height, i.fx, i.fy, i.cx, i.cy, self.world_from_camera)
 
         # Props in the world frame.
         table_size = [float(v) for v in g("table.size")]
@@ -276,16 +278,16 @@ class SimRig:
         """Noise-free ray cast of the scene at turntable angle `angle` (radians), cached for the last angle."""
         if self._cache is not None and self._cache.angle == angle:
             return self._cache
-        result = render.raycast(self.props + [self.object_mesh], self.camera,
-                                poses=[None] * len(self.props) + [self.object_pose(angle)])
+        result = raycast(self.props + [self.object_mesh], self.camera,
+                         poses=[None] * len(self.props) + [self.object_pose(angle)])
         depth = np.where(result.hit, result.depth, 0.0).astype(np.float32)
         depth[(depth < self.min_depth) | (depth > self.max_depth)] = 0.0
         # Lambert shading is linear in the vertex colours: shade the black paint and the full pink
         # signature once per angle, then every frame mixes them (fade) and scales them (light drift).
-        shade = lambda obj: render.shade(result, self._prop_colors + [obj], self.light_direction,  # noqa: E731
-                                         self.ambient, self.background).astype(np.float32)
-        base = shade(np.tile(self._black, (self.object_mesh.vertex_count, 1)))
-        pink = shade(np.where(self._contact[:, None], self._pink, self._black))
+        shaded = lambda obj: shade(result, self._prop_colors + [obj], self.light_direction,  # noqa: E731
+                                   self.ambient, self.background).astype(np.float32)
+        base = shaded(np.tile(self._black, (self.object_mesh.vertex_count, 1)))
+        pink = shaded(np.where(self._contact[:, None], self._pink, self._black))
         self._cache = _Geometry(angle, result, depth, self._dropout_probability(depth, result), base, pink - base)
         return self._cache
 
