@@ -139,6 +139,8 @@ class MethodScore:
     missed: int
     per_label_iou: dict[str, float]
     per_frame_iou: list[float]
+    # Every (frame, patch) score: time s, label, iou, boundary mean/p95 mm, centroid mm, areas mm^2.
+    patches: list[dict] = field(default_factory=list)
 
     def as_dict(self) -> dict:
         """Plain-data form for JSON."""
@@ -169,6 +171,10 @@ def aggregate(scenario: str, method: str, frames: Sequence[list[PatchScore]]) ->
         missed=sum(1 for s in scores if np.isnan(s.boundary_mean_m)),
         per_label_iou={k: float(np.mean(v)) for k, v in sorted(per_label.items())},
         per_frame_iou=[float(np.mean([s.iou for s in f])) if f else float("nan") for f in frames],
+        patches=[{"time": s.time, "label": s.label, "iou": s.iou,
+                  "boundary_mean_mm": s.boundary_mean_m * 1e3, "boundary_p95_mm": s.boundary_p95_m * 1e3,
+                  "centroid_mm": s.centroid_error_m * 1e3, "predicted_area_mm2": s.predicted_area_m2 * 1e6,
+                  "true_area_mm2": s.true_area_m2 * 1e6} for s in scores],
     )
 
 

@@ -128,6 +128,9 @@ def test_aggregate_pools_frames(grid):
     assert agg.missed == 0
     assert agg.centroid_mean_mm == pytest.approx(H / 2 * 1e3)
     assert agg.per_label_iou == {"index": pytest.approx((1 + iou_shift) / 2)}
+    assert [(p["time"], p["label"]) for p in agg.patches] == [(0.1, "index"), (0.2, "index")]
+    assert agg.patches[1]["iou"] == pytest.approx(iou_shift)
+    assert agg.patches[1]["true_area_mm2"] == pytest.approx(16 * H * H * 1e6)
 
 
 def test_evaluate_skips_keyframe_times(grid):
