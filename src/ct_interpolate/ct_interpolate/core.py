@@ -223,7 +223,9 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
     timings["total"] = _time.perf_counter() - t_start
     return Interpolation(mesh=mesh, keyframes=keyframes, options=options, patches=patches,
                          labels=labels, keyframe_frames=kf_frames, tracks=tracks,
-                         events=resolved_events, stage_timings=timings, path_fallbacks=tracer.fallbacks)
+                         events=resolved_events, stage_timings=timings, path_fallbacks=tracer.fallbacks,
+                         path_stats={"paths": tracer.paths, "warm_started": tracer.warm_paths,
+                                     "warm_rejected": tracer.warm_rejected, "dijkstra_fallbacks": tracer.fallbacks})
 
 
 class Interpolation:
@@ -232,7 +234,7 @@ class Interpolation:
     def __init__(self, *, mesh: ObjectMesh, keyframes: list[Keyframe], options: InterpolationOptions,
                  patches: list[dict[str, Patch]], labels: list[str], keyframe_frames: list[int],
                  tracks: list[PatchTrack], events: list[PatchEvent], stage_timings: dict[str, float],
-                 path_fallbacks: int = 0) -> None:
+                 path_fallbacks: int = 0, path_stats: dict[str, int] | None = None) -> None:
         self.mesh = mesh
         self.keyframes = keyframes
         self.options = options
@@ -243,6 +245,7 @@ class Interpolation:
         self.events = events  # creation/deletion events as applied (times snapped to frames)
         self.stage_timings = stage_timings  # seconds per precompute stage
         self.path_fallbacks = path_fallbacks  # flip paths replaced by Dijkstra paths
+        self.path_stats = dict(path_stats or {})  # how the paths were traced (counts)
         self.frame_rate = float(options.frame_rate)
         self.keyframe_times = [float(k.time) for k in keyframes]
         self.frame_count = keyframe_frames[-1] + 1

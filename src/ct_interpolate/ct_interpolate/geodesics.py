@@ -5,6 +5,13 @@ per mesh); `dijkstra` follows the edge-graph shortest path; `euclidean` is the s
 between the endpoints (a baseline that ignores the surface). Each path is resampled by arc length
 to the segment's frame count and every sample is snapped to the nearest mesh vertex (KD-tree), which
 gives one row of the paper's B x T vertex matrix M.
+
+Speed: the cost of a flip path is mostly its start, a Dijkstra path grown over a ball of the path's
+length, then flipped straight: ~1 ms for a 20 mm path on a 40k-vertex box, ~20 ms for 70 mm. The
+IB paths of one patch run side by side, so each one after the first is started from waypoints on
+its neighbour's geodesic (find_geodesic_path_poly; the waypoints are not pinned and the path
+shortens freely to the geodesic between its own ends), which costs ~0.5 ms for 70 mm. A warm start
+that fails or comes out longer than the neighbour bound allows is traced from scratch.
 """
 from __future__ import annotations
 
@@ -16,6 +23,10 @@ from ct_mesh.mesh import ObjectMesh
 from .topology import mesh_cache
 
 PATH_METHODS = ("flip", "dijkstra", "euclidean")
+# Warm starts only pay off for paths longer than this many mean edge lengths.
+WARM_MIN_EDGES = 12.0
+# Waypoints every this many mean edge lengths along the neighbour's geodesic.
+WARM_SPACING_EDGES = 5.0
 
 
 def flip_solver(mesh: ObjectMesh):
@@ -38,6 +49,9 @@ class PathTracer:
         self.mesh = mesh
         self.method = method
         self.fallbacks = 0  # flip paths that failed and were replaced by Dijkstra paths
+        self.paths = 0  # polylines traced
+        self.warm_paths = 0  # flip paths started from their neighbour's geodesic
+        self.warm_rejected = 0  # warm starts that failed their checks and were traced from scratch
         self._solver = flip_solver(mesh) if method == "flip" else None
 
     def polyline(self, a: int, b: int) -> np.ndarray:
@@ -60,9 +74,48 @@ class PathTracer:
         sources = np.asarray(sources, dtype=np.int64)
         targets = np.asarray(targets, dtype=np.int64)
         out = np.empty((len(sources), frames, 3))
+        prev = None
         for j, (a, b) in enumerate(zip(sources.tolist(), targets.tolist())):
-            out[j] = resample_polyline(self.polyline(a, b), frames)
+            self.paths += 1
+            line = self._warm(a, b, prev) if prev is not None else None
+            if line is None:
+                line = self.polyline(a, b)
+            prev = line
+            out[j] = resample_polyline(line, frames)
         return out
+
+    def _warm(self, a: int, b: int, neighbour: np.ndarray) -> np.ndarray | None:
+        """The flip geodesic a -> b started from waypoints on a neighbouring geodesic, or None."""
+        if self.method != "flip" or a == b:
+            return None
+        edge = float(self.mesh.mean_edge_length)
+        length = float(np.linalg.norm(np.diff(neighbour, axis=0), axis=1).sum())
+        if length < WARM_MIN_EDGES * edge:
+            return None
+        x = self.mesh.vertices
+        pa, pb = x[a], x[b]
+        pts = resample_polyline(neighbour, int(length / (WARM_SPACING_EDGES * edge)) + 1)[1:-1]
+        _, wp = self.mesh.kdtree.query(pts)
+        # Waypoints close to the new ends would make the first/last Dijkstra legs double back.
+        far = (np.linalg.norm(x[wp] - pa, axis=1) > 3 * edge) & (np.linalg.norm(x[wp] - pb, axis=1) > 3 * edge)
+        wp = [int(v) for v in np.asarray(wp)[far]]
+        verts = [int(a)] + [v for i, v in enumerate(wp) if i == 0 or v != wp[i - 1]] + [int(b)]
+        try:
+            p = np.asarray(self._solver.find_geodesic_path_poly(verts, max_iterations=100000))
+        except RuntimeError:
+            self.warm_rejected += 1
+            return None
+        ok = (len(p) >= 2 and np.isfinite(p).all() and np.allclose(p[0], pa) and np.allclose(p[-1], pb))
+        if ok:
+            # Triangle inequality through the neighbour's ends (short hops bounded by 1.5 x chord).
+            got = float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
+            bound = length + 1.5 * (np.linalg.norm(pa - neighbour[0]) + np.linalg.norm(pb - neighbour[-1])) + edge
+            ok = np.linalg.norm(pb - pa) - 1e-9 <= got <= bound
+        if not ok:
+            self.warm_rejected += 1
+            return None
+        self.warm_paths += 1
+        return p
 
     def snap(self, points: np.ndarray, sources: np.ndarray, targets: np.ndarray) -> np.ndarray:
         """(B, T) nearest mesh vertices of (B, T, 3) samples; the first/last column are the endpoints exactly."""

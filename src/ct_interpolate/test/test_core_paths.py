@@ -137,3 +137,20 @@ def test_delete_then_create_over_three_keyframes_and_off_grid_times(box):
     assert it.frame(3).patch("palm").root_only and it.frame(17).patch("palm").root_only
     assert np.array_equal(it.frame(20).patch("palm").vertices, extract_patch(box, "palm", palm2).vertices)
     assert it.frame_at(2.04).index == 20 and it.frame(20).time == pytest.approx(2.0)
+
+
+def test_warm_started_paths_equal_paths_traced_from_scratch(sphere):
+    a = extract_patch(sphere, "x", disk(sphere, [1, 0, 0.1], 0.008))
+    b = extract_patch(sphere, "x", disk(sphere, [0, 1, -0.1], 0.008))
+    from ct_interpolate.boundary import correspond
+
+    ia, ib = correspond(sphere, a.boundary, b.boundary, 24)
+    warm = PathTracer(sphere, "flip")
+    got = warm.samples(ia, ib, 9)
+    assert warm.warm_paths >= 20 and warm.paths == 24
+    cold = PathTracer(sphere, "flip")
+    cold._warm = lambda *args: None
+    want = cold.samples(ia, ib, 9)
+    assert cold.warm_paths == 0
+    # The same geodesics (flip shortening from another start can stop a hair apart).
+    assert np.abs(got - want).max() < 0.1 * sphere.mean_edge_length
