@@ -21,9 +21,10 @@ from launch_ros.substitutions import FindPackageShare
 def generate_launch_description() -> LaunchDescription:
     """The interpolator node with the bringup's parameter file and a few overrides."""
     arguments = [
-        DeclareLaunchArgument("params_file",
-                              default_value=PathJoinSubstitution([FindPackageShare("ct"), "config", "interpolate.yaml"]),
-                              description="parameter file with an `interpolator` section"),
+        DeclareLaunchArgument(
+            "params_file",
+            default_value=PathJoinSubstitution([FindPackageShare("ct"), "config", "interpolate.yaml"]),
+            description="parameter file with an `interpolator` section"),
         DeclareLaunchArgument("frame_id", default_value="object",
                               description="TF frame of the object (header.frame_id of frames and markers)"),
         DeclareLaunchArgument("series_bag_dir", default_value="",

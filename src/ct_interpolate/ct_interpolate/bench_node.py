@@ -81,7 +81,8 @@ class _Client:
         self.get = self.node.create_client(GetContactFrame, "/interpolator/get_contact_frame")
         self.play = self.node.create_client(Trigger, "/interpolator/play")
         self.frames: list[float] = []
-        self.node.create_subscription(ContactFrame, "/contact_frames", lambda m: self.frames.append(time.monotonic()), 100)
+        self.node.create_subscription(ContactFrame, "/contact_frames",
+                                      lambda m: self.frames.append(time.monotonic()), 100)
         self.executor = MultiThreadedExecutor()
         self.executor.add_node(self.node)
         self.thread = threading.Thread(target=self.executor.spin, daemon=True)
@@ -204,7 +205,8 @@ def run(cases: list[str], calls: int, get_calls: int) -> int:
     print(f"\nGetContactFrame round trip (ms), {get_calls} calls each: median p95 max")
     for name, a, b in rows_get:
         print(f"{name:10} by index {_stats_ms(a)}   by time {_stats_ms(b)}")
-    print("\nMessage sizes (bytes, CDR); markers per frame built + serialised (ms): spliced CDR (used) vs Point objects")
+    print("\nMessage sizes (bytes, CDR); markers per frame built + serialised (ms): "
+          "spliced CDR (used) vs Point objects")
     print(f"{'case':10} {'series':>9} {'frame med':>9} {'frame max':>9} {'markers med':>11} {'markers max':>11} "
           f"{'cdr ms':>7} {'objs ms':>7}")
     for r in rows_size:

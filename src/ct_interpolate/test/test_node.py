@@ -175,7 +175,8 @@ def bad_requests(case: Case) -> list[tuple[str, Interpolate.Request, str]]:
     """(what, request, expected message regex) for every invalid Interpolate input."""
     ev = PatchEvent(label="pinky", kind=PatchEvent.CREATE, time=1.0)
     return [
-        ("unknown mesh path", case.request(mesh_path="/no/such/mesh.ply"), r"mesh_path '/no/such/mesh.ply': no such file"),
+        ("unknown mesh path", case.request(mesh_path="/no/such/mesh.ply"),
+         r"mesh_path '/no/such/mesh.ply': no such file"),
         ("unreadable mesh", case.request(mesh_path=str(case.garbage_mesh)), r"mesh_path '.*garbage.ply'"),
         ("one keyframe", case.request(keyframe_paths=[str(case.kf0)]), r"need two or more keyframes, got 1"),
         ("missing keyframe", case.request(keyframe_paths=[str(case.kf0), "/no/kf.npz"]),
