@@ -324,3 +324,39 @@ def test_unrecordable_series_is_still_served_and_a_changed_mesh_is_reloaded(proc
     assert not res.success
     assert f"annotated on mesh {case.mesh.content_hash}" in res.message, res.message
     assert proc.poll() is None
+
+
+def test_series_ids_eviction_play_and_stop(processes, ros, case):
+    from std_srvs.srv import Trigger
+
+    proc = start_node(processes, "max_series:=2", "autostart:=false", "loop:=true", "publish_rate_scale:=5.0")
+    interp, get = clients(ros)
+    play = ros.node.create_client(Trigger, "/interpolator/play")
+    stop = ros.node.create_client(Trigger, "/interpolator/stop")
+    frames = []
+    ros.node.create_subscription(ContactFrame, "/contact_frames", lambda m: frames.append(m.frame_index), 50)
+    for series_id, fps in (("a", 5.0), ("b", 10.0), ("c", 2.0)):
+        res = call(ros, interp, case.request(series_id=series_id, frame_rate=fps))
+        assert res.success, res.message
+    # Only the newest two are kept; empty series_id means the latest ("c": 2 s at 2 fps = 5 frames).
+    r = call(ros, get, GetContactFrame.Request(series_id="a", by_index=True, frame_index=0))
+    assert not r.success and "series_id 'a': unknown; prepared series: ['b', 'c']" in r.message
+    r = call(ros, get, GetContactFrame.Request(series_id="b", by_index=True, frame_index=20))
+    assert r.success and r.frame.frame_index == 20
+    r = call(ros, get, GetContactFrame.Request(by_index=True, frame_index=5))
+    assert not r.success and "series 'c' has 5 frames" in r.message
+    # autostart false: nothing streams until ~/play; ~/stop ends the loop.
+    time.sleep(0.5)
+    assert frames == []
+    r = call(ros, play, Trigger.Request())
+    assert r.success and "playing series 'c' (5 frames)" in r.message
+    ros.wait_until(lambda: frames.count(0) >= 2, timeout=15.0, what="two passes of series 'c'")
+    assert frames[:6] == [0, 1, 2, 3, 4, 0]
+    r = call(ros, stop, Trigger.Request())
+    assert r.success and r.message == "stopped"
+    time.sleep(0.3)
+    count = len(frames)
+    time.sleep(0.6)  # five frames' worth at 2 fps x 5
+    assert len(frames) == count
+    assert call(ros, stop, Trigger.Request()).message == "nothing was playing"
+    assert proc.poll() is None
