@@ -142,7 +142,8 @@ def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> 
         "turntable": py + ["ct_capture.turntable_node", "--ros-args", "-p", "sim:=true"],
         "camera": py + ["ct_capture.camera_node", "--ros-args", "-p", "backend:=sim", "-p", f"width:={width}",
                         "-p", f"height:={height}"],
-        "scanner": py + ["ct_capture.scan_node", "--ros-args", "-p", f"output_dir:={out}"],
+        # The sim camera renders 1280x720 at ~1-2 fps on a small shared machine: allow it long gaps.
+        "scanner": py + ["ct_capture.scan_node", "--ros-args", "-p", f"output_dir:={out}", "-p", "capture_timeout:=30.0"],
     }
     procs = {name: subprocess.Popen(argv, env=env, stdout=open(out / f"{name}.log", "wb"), stderr=subprocess.STDOUT,
                                     start_new_session=True) for name, argv in commands.items()}
