@@ -763,3 +763,35 @@ def reference_trial(mesh: ObjectMesh, duration: float = 4.9) -> Scenario:
         pads.append(PadTrajectory(label, [_wp(0.0, v0, 0.012), _wp(duration, f.trace(v0, m), 0.012)]))
     return Scenario("reference_trial", mesh, pads, duration, [0.0, duration],
                     description="speed reference: 5 pads, 2 keyframes, 50 frames")
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m ct_interpolate.synthetic OUT_DIR`: write the example trial and print its files."""
+    import argparse
+
+    parser = argparse.ArgumentParser(
+        prog="python -m ct_interpolate.synthetic",
+        description="Write the example trial (box, 3 keyframes, palm created at 2.0 s) with its truth.")
+    parser.add_argument("out_dir", type=Path, help="folder to write into (created if missing)")
+    parser.add_argument("--format", choices=("ply", "npz"), default="ply", help="keyframe file format")
+    parser.add_argument("--edge-length", type=float, default=FULL_EDGE_LENGTH,
+                        help="mesh edge length in metres (default: %(default)s)")
+    args = parser.parse_args(argv)
+    try:
+        mesh_path, keyframe_paths, events = write_example_trial(args.out_dir, args.edge_length,
+                                                                args.format)
+    except ValueError as e:  # e.g. an edge length make_object refuses
+        parser.error(str(e))
+    print(f"mesh:      {mesh_path}")
+    for p in keyframe_paths:
+        print(f"keyframe:  {p}")
+    for e in events:
+        print(f"event:     {e.kind} {e.label} at {e.time:g} s")
+    print(f"truth:     {Path(args.out_dir) / 'truth.npz'}")
+    return 0
+
+
+if __name__ == "__main__":
+    import sys
+
+    sys.exit(main())

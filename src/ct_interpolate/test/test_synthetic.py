@@ -223,3 +223,15 @@ def test_truth_disk_folds_over_the_box_edge_like_the_unfolded_plane():
     assert (v[truth][:, 0] > hi[0] - 1e-7).any() and (v[truth][:, 2] > hi[2] - 1e-7).any()
     clear = np.abs(planar - state.radius) > 1e-4
     assert np.array_equal(truth[clear], (planar <= state.radius)[clear])
+
+
+def test_module_command_writes_the_example_trial(tmp_path):
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "ct_interpolate.synthetic", str(tmp_path / "trial"),
+                           "--edge-length", str(EDGE), "--format", "npz"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.count("keyframe:") == 3 and "event:     create palm at 2 s" in proc.stdout
+    assert len(list((tmp_path / "trial").glob("keyframe_*.npz"))) == 3
