@@ -726,9 +726,9 @@ def write_example_trial(
     """
     if keyframe_format not in ("ply", "npz"):
         raise ValueError(f"keyframe_format must be 'ply' or 'npz', not {keyframe_format!r}")
+    scenario = example_trial(edge_length)  # first: a bad edge length must not leave a folder
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    scenario = example_trial(edge_length)
     mesh_path = out / "box.ply"
     save_mesh(scenario.mesh, mesh_path)
     paths = []
