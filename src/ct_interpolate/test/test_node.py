@@ -169,6 +169,32 @@ def test_interpolate_stream_get_frame_markers_and_bag(processes, ros, case, tmp_
     assert bag.series_id == "moving_thumb" and len(bag.frames) == 21
     assert bag.series.frames == series.frames
     assert proc.poll() is None
+    # ... readable by rosbags with the registered types, and by the independent mcap reader.
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rosbags.rosbag2 import Reader
+
+    from ct_interpolate.series_bag import series_typestore
+
+    with Reader(recorded[0]) as reader:
+        decoded = [series_typestore().deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages()]
+    assert [m.frame_index for m in decoded[1:]] == list(range(21)) and len(decoded[0].frames) == 21
+    with open(next(recorded[0].glob("*.mcap")), "rb") as f:
+        topics = [ch.topic for _, ch, _, _ in make_reader(f, decoder_factories=[DecoderFactory()])
+                  .iter_decoded_messages()]
+    assert topics == ["/contact_series"] + ["/contact_frames"] * 21
+
+    # ct-replay republishes the recorded series on the same topics (the node is stopped first).
+    assert processes.stop(proc) == 0
+    frames.clear()
+    markers.clear()
+    replay = processes.start([sys.executable, "-m", "ct_interpolate.replay", str(recorded[0]),
+                              "--rate", "4", "--wait-subscribers", "1", "--start-delay", "0.3"], name="ct-replay")
+    assert replay.wait(timeout=30) == 0, processes.output(replay)
+    ros.wait_until(lambda: len(frames) >= 21 and markers, timeout=5.0, what="replayed frames and markers")
+    assert [m.frame_index for _, m in frames] == list(range(21))
+    assert [m.patches for _, m in frames] == [f.patches for f in series.frames]
+    assert all(m.header.frame_id == "box" for _, m in frames)
 
 
 def bad_requests(case: Case) -> list[tuple[str, Interpolate.Request, str]]:
