@@ -2,7 +2,8 @@
 
     ct-interpolate MESH KEYFRAME KEYFRAME... --fps 10 --out DIR
         [--boundary-points N | --boundary-spacing M] [--create LABEL@T] [--delete LABEL@T]
-        [--path-method flip|dijkstra|euclidean] [--times T0,T1,...] [--no-frame-ply] [--overwrite]
+        [--events FILE] [--path-method flip|dijkstra|euclidean] [--times T0,T1,...] [--no-frame-ply]
+        [--overwrite]
 
 Writes DIR/series.npz, DIR/series.json, DIR/frames/frame_NNNNN.ply, DIR/contact_sheet.png and
 DIR/areas.png (formats: docs/interpolation.md). Bad input prints one line and exits with code 2.
@@ -11,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import re
 import sys
 import time
@@ -42,6 +44,17 @@ def _event(kind: str):
     return parse
 
 
+def read_events(path: str | Path) -> list[PatchEvent]:
+    """Events from a JSON list of {"label", "kind", "time"} objects (UsageError naming the file)."""
+    try:
+        data = json.loads(Path(path).read_text())
+        return [PatchEvent(str(e["label"]), str(e["kind"]), float(e["time"])) for e in data]
+    except OSError as e:
+        raise UsageError(f"--events {path}: cannot read ({e.strerror})") from None
+    except (ValueError, TypeError, KeyError) as e:
+        raise UsageError(f"--events {path}: expected a JSON list of {{label, kind, time}} objects ({e})") from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The ct-interpolate argument parser."""
     p = argparse.ArgumentParser(
@@ -60,6 +73,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="time (s) a patch absent from the earlier keyframe appears (default: interval midpoint)")
     p.add_argument("--delete", type=_event("delete"), action="append", default=[], metavar="LABEL@T",
                    help="time (s) a patch absent from the later keyframe vanishes (default: interval midpoint)")
+    p.add_argument("--events", metavar="FILE",
+                   help='JSON list of {"label", "kind": "create"|"delete", "time": seconds} (as written by the '
+                        'synthetic example trial), added to --create/--delete')
     p.add_argument("--path-method", choices=PATH_METHODS, default="flip",
                    help="flip = edge-flip geodesics (default); dijkstra / euclidean are baselines")
     p.add_argument("--times", metavar="T0,T1,...", help="override the keyframe times (seconds), one per keyframe")
@@ -88,9 +104,12 @@ def run(args: argparse.Namespace) -> dict[str, Path]:
         if len(times) != len(keyframes):
             raise UsageError(f"--times gives {len(times)} times for {len(keyframes)} keyframes")
         keyframes = [dataclasses.replace(k, time=t) for k, t in zip(keyframes, times)]
+    events = list(args.create) + list(args.delete)
+    if args.events:
+        events += read_events(args.events)
     options = InterpolationOptions(frame_rate=args.fps, boundary_point_count=args.boundary_points,
                                    boundary_point_spacing=args.boundary_spacing, path_method=args.path_method,
-                                   events=list(args.create) + list(args.delete))
+                                   events=events)
     bar = tqdm(total=0, desc="geodesic paths", unit="patch", disable=args.quiet, file=sys.stderr)
 
     def step(done: int, total: int) -> None:

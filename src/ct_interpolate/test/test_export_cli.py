@@ -125,7 +125,10 @@ def test_cli_end_to_end_and_bad_input(mesh, tmp_path, capsys):
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--fps", "0"], "zero frames"),
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--delete", "palm@0.5"], "delete event for 'palm'"),
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--times", "0,1,2"], "--times gives 3 times"),
+        ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--events", tmp_path / "bad.json"], "bad.json: expected a JSON list"),
+        ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--events", tmp_path / "none.json"], "none.json: cannot read"),
     ]
+    (tmp_path / "bad.json").write_text('[{"label": "palm"}]')
     # The same main() in-process (the subprocess route is covered above), to keep the test fast.
     for k, (argv, message) in enumerate(cases):
         assert main([*map(str, argv), "--out", str(tmp_path / f"bad{k}"), "--quiet"]) == 2, argv
@@ -133,6 +136,13 @@ def test_cli_end_to_end_and_bad_input(mesh, tmp_path, capsys):
         assert message in err and "Traceback" not in err, err
         assert err.startswith("ct-interpolate: error: ") and err.strip().count("\n") == 0, err
         assert not (tmp_path / f"bad{k}" / "series.json").exists()
+    # Events from a JSON file (the synthetic example trial writes one).
+    (tmp_path / "events.json").write_text(json.dumps([{"label": "palm", "kind": "create", "time": 0.8}]))
+    assert main([str(mp), str(tmp_path / "k0.npz"), str(tmp_path / "k1.ply"), "--out", str(tmp_path / "ev"),
+                 "--events", str(tmp_path / "events.json"), "--quiet", "--no-frame-ply"]) == 0
+    capsys.readouterr()
+    assert json.loads((tmp_path / "ev" / "series.json").read_text())["events"][0]["time"] == pytest.approx(0.8)
+    assert not (tmp_path / "ev" / "frames").exists()
     with pytest.raises(SystemExit) as exc:
         main([str(mp), str(tmp_path / "k0.npz"), "--out", str(tmp_path / "x"), "--create", "palm"])
     assert exc.value.code == 2 and "LABEL@SECONDS" in capsys.readouterr().err
