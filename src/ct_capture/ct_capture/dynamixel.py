@@ -218,9 +218,12 @@ class DynamixelBus:
     Communication failures (no or corrupt status packet) are retried `retries` times, `retry_delay`
     seconds apart (a late answer then lands before the SDK flushes the input at the next send), then
     raise `DynamixelError`. A servo that answers with an error byte (range, access, ...) is not retried.
+    `packet_timeout` (seconds) is the least time to wait for a status packet: the SDK's own ~34 ms
+    (2 x the FTDI latency timer + 2 ms) is tight on a loaded host.
     """
 
-    def __init__(self, port: str, baud_rate: int = 57600, retries: int = 3, retry_delay: float = 0.02) -> None:
+    def __init__(self, port: str, baud_rate: int = 57600, retries: int = 3, retry_delay: float = 0.02,
+                 packet_timeout: float = 0.05) -> None:
         if baud_rate not in BAUD_RATES:
             raise ValueError(f"baud_rate {baud_rate} is not one the XM430 supports: {sorted(BAUD_RATES)}")
         if retries < 0:
@@ -229,6 +232,7 @@ class DynamixelBus:
         self.baud_rate = baud_rate
         self.retries = retries
         self.retry_delay = retry_delay
+        self.packet_timeout = packet_timeout
         self._lock = threading.Lock()
         self._port_handler = None
         self._packet_handler = None
@@ -246,7 +250,8 @@ class DynamixelBus:
         with self._lock:
             if self._port_handler is not None and self._port_handler.is_open:
                 return
-            handler = PortHandler(self.port)
+            handler = _port_handler_class(PortHandler)(self.port)
+            handler.min_packet_timeout_ms = self.packet_timeout * 1000.0
             try:
                 ok = handler.openPort() and handler.setBaudRate(self.baud_rate)
             except Exception as exc:  # pyserial raises SerialException / OSError for a missing device
@@ -309,6 +314,7 @@ class DynamixelBus:
                 try:
                     value, result, error = call(ph, port)
                 except OSError as exc:  # the adapter went away under us (USB unplugged)
+                    port.is_using = False  # the SDK leaves its busy flag set when a read/write raises
                     value, result, error, last = None, None, 0, f"port error: {exc}"
                 else:
                     if result == COMM_SUCCESS:
@@ -328,6 +334,19 @@ class DynamixelBus:
             f"Dynamixel {op} of {register} on {self.port}, id {servo_id} failed after {attempts} attempts: {last} "
             f"(check power, cable, baud rate {self.baud_rate} and servo id)",
             port=self.port, servo_id=servo_id, register=register, detail=last)
+
+
+def _port_handler_class(base: type) -> type:
+    """The SDK's PortHandler with a lower bound on the status-packet timeout."""
+
+    class _PortHandler(base):
+        min_packet_timeout_ms = 0.0
+
+        def setPacketTimeout(self, packet_length):  # noqa: N802 - the SDK's name
+            super().setPacketTimeout(packet_length)
+            self.packet_timeout = max(self.packet_timeout, self.min_packet_timeout_ms)
+
+    return _PortHandler
 
 
 # -- one XM430 on a bus --------------------------------------------------------------------------------

@@ -130,6 +130,8 @@ class Turntable:
         """Open the bus, ping and check the model, then torque off -> mode and profile -> torque on."""
         self.ready = False
         try:
+            if not self.connected:
+                self.bus.close()  # after a communication fault: a fresh handle (a replugged USB adapter)
             self.bus.open()
             model = self.servo.ping()
             self.connected = True
@@ -186,10 +188,14 @@ class Turntable:
         return velocity_units_to_rad_s(self.servo.present_velocity())
 
     def state(self) -> tuple[float, float, bool]:
-        """(angle rad, velocity rad/s, moving) from one bus read; faults raise TurntableError, torque off."""
+        """(angle rad, velocity rad/s, moving) from one bus read; faults raise TurntableError, torque off.
+
+        A hardware error raises once (when it turns the ready turntable off); afterwards the state is
+        still returned, so the plate's angle stays observable while the servo reports the error.
+        """
         try:
             m = self.servo.motion_state()
-            if m.alert:  # the status packet says Hardware Error Status is set
+            if m.alert and self.ready:  # the status packet says Hardware Error Status is set
                 self._check_hardware_error()
         except HardwareFault as exc:
             self._fault(str(exc))

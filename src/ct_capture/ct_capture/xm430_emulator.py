@@ -287,6 +287,11 @@ class Xm430Emulator:
             self._x += ticks
             self._update()
 
+    def set_field(self, name: str, value: int) -> None:
+        """Set a control-table field directly, bypassing access rules (tests: a different model, ...)."""
+        with self._lock:
+            self._set(name, value)
+
     @property
     def state(self) -> EmulatorState:
         """A snapshot of the servo, brought up to the current time."""

@@ -78,14 +78,14 @@ def test_unplug_retries_then_clear_error(servo, emulator):
     assert e.communication and e.register == "Present Position (132)"
     assert "failed after 3 attempts" in str(e) and "There is no status packet" in str(e)
     assert emulator.port in str(e) and "id 1" in str(e) and "baud rate 57600" in str(e)
-    assert elapsed < 1.0  # bounded: 3 x SDK packet timeout (~34 ms)
+    assert elapsed < 1.0  # bounded: 3 x (50 ms packet timeout + 20 ms retry delay)
     assert emulator.state.packets_received == before  # unplugged: nothing arrived
     emulator.replug()
     assert servo.ping() == 1020  # the same bus works again
 
 
 def test_latency_longer_than_timeout_is_retried(servo, emulator):
-    emulator.latency = 0.2  # far beyond the SDK's ~37 ms packet timeout at 57600 baud
+    emulator.latency = 0.2  # far beyond the 50 ms packet timeout
     before = emulator.state
     with pytest.raises(DynamixelError, match="failed after 3 attempts"):
         servo.present_position()
@@ -135,3 +135,23 @@ def test_unit_conversions():
     assert velocity_units_to_rad_s(330) == pytest.approx(330 * 0.229 * 2 * 3.141592653589793 / 60)
     assert rad_s2_to_acceleration_units(acceleration_units_to_rad_s2(27)) == 27
     assert acceleration_units_to_rad_s2(1) == pytest.approx(214.577 / 3600 * 2 * 3.141592653589793)
+
+
+def test_adapter_error_is_a_clear_error_and_reopen_recovers(emulator):
+    bus = DynamixelBus(emulator.port, retries=1)
+    bus.open()
+    bus._port_handler.ser.close()  # the serial device vanished under the SDK (USB adapter pulled)
+    with pytest.raises(DynamixelError, match=r"Present Position \(132\).*failed after 2 attempts: port error"):
+        Xm430(bus, 1).present_position()
+    bus.close()
+    bus.open()
+    assert Xm430(bus, 1).present_position() == 2048  # not stuck on the SDK's "port is in use" flag
+    bus.close()
+
+
+def test_packet_timeout_waits_longer_than_the_sdk_default(emulator):
+    emulator.latency = 0.04  # later than the SDK's own ~37 ms, within the bus's 50 ms
+    bus = DynamixelBus(emulator.port, retries=0, packet_timeout=0.08)
+    bus.open()
+    assert Xm430(bus, 1).present_position() == 2048
+    bus.close()

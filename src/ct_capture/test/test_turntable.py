@@ -109,6 +109,10 @@ def test_hardware_error_torque_off_and_decoded_message(emulator):
         tt.rotate_to(6.0, feedback_cb=overload_after_a_while)
     assert err.value.bits == 0x20
     assert not emulator.state.torque_enabled and not tt.ready
+    angle, velocity, moving = tt.state()  # still observable after the fault was raised once
+    assert 0 < angle < 6.0 and velocity == 0.0 and not moving
+    with pytest.raises(HardwareFault, match="overload"):
+        tt.check_health()
     with pytest.raises(HardwareFault, match="overload"):  # still there: the next goal is refused
         tt.rotate_to(1.0)
     assert not emulator.state.torque_enabled
@@ -167,10 +171,10 @@ def test_cancel_stops_between_start_and_goal(emulator):
 
 
 def test_wrong_model_and_too_fast_profile_are_refused(emulator):
-    emulator._set("model_number", 1060)  # an XL430 answers instead
+    emulator.set_field("model_number", 1060)  # an XL430 answers instead
     with pytest.raises(TurntableError, match="model 1060, expected an XM430-W210"):
         make(emulator).connect()
-    emulator._set("model_number", 1020)
+    emulator.set_field("model_number", 1020)
     with pytest.raises(TurntableError, match="exceeds the servo's Velocity Limit"):
         make(emulator, profile_velocity=9.0).connect()
     assert not emulator.state.torque_enabled

@@ -150,6 +150,8 @@ def test_node_survives_unplug_and_hardware_error(processes, ros, emulator):
     res = client.result(client.send(2.0))
     assert res.status == GoalStatus.STATUS_ABORTED and "overload error" in res.result.message
     assert not emulator.state.torque_enabled
+    n = len(client.joint_states)
+    ros.wait_until(lambda: len(client.joint_states) > n + 5, what="joint states during the hardware error")
     assert proc.poll() is None
     assert processes.stop(proc) == 0
 
