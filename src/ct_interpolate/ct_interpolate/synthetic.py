@@ -716,26 +716,33 @@ def standard_scenarios(quick: bool = False) -> list[Scenario]:
 
 
 def write_example_trial(
-    out_dir: str | Path, edge_length: float = FULL_EDGE_LENGTH, keyframe_format: str = "ply"
+    out_dir: str | Path, edge_length: float = FULL_EDGE_LENGTH, keyframe_format: str = "ply",
+    overwrite: bool = False,
 ) -> tuple[Path, list[Path], list]:
     """Write the example trial's mesh PLY, keyframes and truth into out_dir.
 
     Returns (mesh_path, keyframe_paths, events) with events as ct_interpolate.core.PatchEvent.
     Also writes `events.json` (the events as plain data) and `truth.npz` (frame times, labels
-    (N, V) int8 indexing `names`, the truth at every 10 fps frame). Deterministic.
+    (N, V) int8 indexing `names`, the truth at every 10 fps frame). Deterministic. Existing
+    files of those names raise FileExistsError (a user's edited keyframes are never replaced)
+    unless overwrite=True.
     """
     if keyframe_format not in ("ply", "npz"):
         raise ValueError(f"keyframe_format must be 'ply' or 'npz', not {keyframe_format!r}")
     scenario = example_trial(edge_length)  # first: a bad edge length must not leave a folder
+    keyframes = scenario.keyframes()
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     mesh_path = out / "box.ply"
+    paths = [out / f"keyframe_{i}_t{kf.time:.1f}s.{keyframe_format}" for i, kf in enumerate(keyframes)]
+    targets = [mesh_path, *paths, out / "events.json", out / "truth.npz"]
+    existing = [str(p) for p in targets if p.exists()]
+    if existing and not overwrite:
+        raise FileExistsError(f"example trial: would overwrite {', '.join(existing)} "
+                              "(choose an empty folder or pass overwrite=True)")
+    out.mkdir(parents=True, exist_ok=True)
     save_mesh(scenario.mesh, mesh_path)
-    paths = []
-    for i, kf in enumerate(scenario.keyframes()):
-        path = out / f"keyframe_{i}_t{kf.time:.1f}s.{keyframe_format}"
+    for kf, path in zip(keyframes, paths):
         save_keyframe(kf, path, mesh=scenario.mesh)
-        paths.append(path)
     events = scenario.events()
     (out / "events.json").write_text(
         json.dumps([{"label": l, "kind": k, "time": t} for l, k, t in events], indent=2) + "\n"
@@ -776,11 +783,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--format", choices=("ply", "npz"), default="ply", help="keyframe file format")
     parser.add_argument("--edge-length", type=float, default=FULL_EDGE_LENGTH,
                         help="mesh edge length in metres (default: %(default)s)")
+    parser.add_argument("--overwrite", action="store_true", help="replace existing trial files")
     args = parser.parse_args(argv)
     try:
         mesh_path, keyframe_paths, events = write_example_trial(args.out_dir, args.edge_length,
-                                                                args.format)
-    except ValueError as e:  # e.g. an edge length make_object refuses
+                                                                args.format, args.overwrite)
+    except (ValueError, FileExistsError) as e:  # a refused edge length, files already there
         parser.error(str(e))
     print(f"mesh:      {mesh_path}")
     for p in keyframe_paths:

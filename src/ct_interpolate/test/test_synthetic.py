@@ -153,8 +153,10 @@ def test_example_trial_files_are_written_and_interpolate(tmp_path):
     truth = np.load(tmp_path / "truth.npz")
     assert truth["labels"].shape == (31, len(mesh.vertices))
     assert np.array_equal(truth["labels"][15], keyframes[1].labels)  # names are in the same order
-    # Deterministic: writing again gives the same keyframes.
-    _, again, _ = S.write_example_trial(tmp_path / "again", edge_length=EDGE)
+    # Never replaces files silently; deterministic when asked to.
+    with pytest.raises(FileExistsError, match="box.ply"):
+        S.write_example_trial(tmp_path, edge_length=EDGE)
+    _, again, _ = S.write_example_trial(tmp_path, edge_length=EDGE, overwrite=True)
     assert all(np.array_equal(load_keyframe(a).labels, b.labels) for a, b in zip(again, keyframes))
     # The trial runs through the core, and the palm first appears after its event.
     result = interpolate(mesh, keyframes, InterpolationOptions(events=events))
