@@ -242,15 +242,16 @@ class ScanBagWriter:
 
     # -- hot path -------------------------------------------------------------------------------
     def write(self, topic: str, msgtype: str, timestamp_ns: int, data: bytes | memoryview) -> bool:
-        """Queue one serialised message; False if it was dropped (queue full, closed, or writer failed)."""
+        """Queue one serialised message; False if not queued (dropped: queue full or writer failed; or closed)."""
         size = len(data)
         with self._cond:
+            if self._closing or self._bag is None:
+                return False  # not recording (yet / any more): not part of the bag, not a drop
             counts = self.stats.per_topic.setdefault(topic, [0, 0, 0])
             self.stats.delivered += 1
             self.stats.bytes_delivered += size
             counts[0] += 1
-            if self._closing or self._error is not None or self._bag is None \
-                    or self._queued_bytes + size > self.queue_bytes:
+            if self._error is not None or self._queued_bytes + size > self.queue_bytes:
                 self.stats.dropped += 1
                 counts[2] += 1
                 return False

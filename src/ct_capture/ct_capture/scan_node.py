@@ -269,6 +269,9 @@ class ScanNode(Node):
             writer.set_custom_data("ct.rig_time", f"{rig_time:.3f}")
             pairs = writer.stats.per_topic.get(scanbag.COLOR_TOPIC, [0, 0, 0])[0]
             summary = f"{views_done}/{plan.view_count} views, {pairs} frame pairs"
+            dropped = writer.stats.dropped  # final: nothing is written any more, the queue only drains
+            if dropped and status == "complete":
+                status, message = "aborted", f"the recorder dropped {dropped} messages (queue full: disk too slow?)"
             text = f"scan {status}: {summary} in {rig_time:.1f} s" + (f"; {message}" if message else "")
             if status != "complete":
                 text += f"; the bag {folder} is closed and readable with every complete frame"
@@ -276,9 +279,6 @@ class ScanNode(Node):
             try:
                 stats = writer.close()
                 text += f" (recorder: {stats.written}/{stats.delivered} messages written, {stats.dropped} dropped)"
-                if stats.dropped:
-                    status = "aborted" if status == "complete" else status
-                    text += " -- the recorder dropped messages"
             except ScanBagError as exc:
                 status, text = "aborted", f"{text}; {exc}"
         result.view_count = views_done

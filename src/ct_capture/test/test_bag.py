@@ -236,3 +236,22 @@ def test_scan_view_type_hash_matches_rosidl() -> None:
         pytest.skip(f"no rosidl type description beside {found} (source tree, not an install)")
     rosidl = json.loads(found.read_text())["type_hashes"][0]["hash_string"]
     assert scanbag.scan_typestore().hash_rihs01(scanbag.SCAN_VIEW_TYPE) == rosidl
+
+
+def test_writer_failure_is_reported_and_earlier_messages_stay_readable(tmp_path: Path) -> None:
+    """A message the writer cannot store (unknown type) stops writing; close() says so, the rest reads."""
+    from rclpy.serialization import serialize_message
+
+    folder = tmp_path / "bag"
+    writer = ScanBagWriter(folder).open()
+    c, d, *_ = make_messages(1_000, seed=0)
+    writer.write(COLOR_TOPIC, scanbag.IMAGE_TYPE, 1, serialize_message(c))
+    writer.write(DEPTH_TOPIC, scanbag.IMAGE_TYPE, 1, serialize_message(d))
+    writer.write("/x", "no_pkg/msg/Unknown", 2, b"\0\1\0\0")
+    with pytest.raises(ScanBagError, match="failed after 2 messages"):
+        writer.close()
+    assert writer.write(COLOR_TOPIC, scanbag.IMAGE_TYPE, 3, serialize_message(c)) is False
+    assert writer.stats.dropped == 1 and writer.stats.written == 2
+    with ScanBagReader(folder) as reader:
+        assert reader.status == "failed"
+        assert len(list(reader.frames())) == 1
