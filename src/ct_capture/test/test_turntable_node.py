@@ -173,3 +173,25 @@ def test_bad_parameter_exits_with_a_clear_error(processes):
     proc = start_node(processes, "-p", "sim:=true", "-p", "operating_mode:=velocity")
     assert proc.wait(20) == 1
     assert "operating mode 'velocity' is not one of" in processes.output(proc)
+
+
+def test_node_against_a_standalone_emulator_process(processes, ros, tmp_path):
+    """The sim rig's other route: `python -m ct_capture.xm430_emulator` in its own process."""
+    from ct_capture.dynamixel import DynamixelBus, Xm430
+
+    emu = processes.start([sys.executable, "-m", "ct_capture.xm430_emulator", "--port-file",
+                           str(tmp_path / "port")], name="emulator")
+    port = processes.wait_for_output(emu, r"on (/dev/\S+)").group(1)
+    proc = start_node(processes, "-p", f"port:={port}")
+    processes.wait_for_output(proc, r"turntable ready")
+    client = Client(ros)
+    res = client.result(client.send(math.pi / 6))
+    assert res.result.success and abs(res.result.final_angle - math.pi / 6) <= TOLERANCE
+    assert processes.stop(proc) == 0
+    # ask the servo itself, over the protocol, what the node left behind
+    bus = DynamixelBus(port)
+    bus.open()
+    servo = Xm430(bus, 1)
+    assert not servo.torque_enabled()
+    assert abs(servo.present_position() - round(4096 / 12)) <= 1
+    bus.close()
