@@ -440,7 +440,8 @@ class InterpolatorNode(Node):
 
     def _publish_markers(self, prepared: PreparedSeries, index: int) -> None:
         # Built on the marker thread: a slow build must not delay the frame stream.
-        self._markers.submit(prepared.msg.frames[index], prepared.mesh, self._param("frame_id"))
+        frame = prepared.msg.frames[index]
+        self._markers.submit(frame, prepared.mesh, frame.header.frame_id)  # the series' frame, as its frames
 
     def destroy_node(self) -> None:
         """Stop the stream and the marker thread, then destroy the node."""
