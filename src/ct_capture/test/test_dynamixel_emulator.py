@@ -251,3 +251,15 @@ def test_standalone_prints_port_and_writes_port_file(processes, tmp_path):
     assert os.path.realpath(link) == m.group(1)
     assert processes.stop(proc) == 0
     assert not link.exists()
+
+
+def test_homing_offset_and_turning_by_hand():
+    emu = Xm430Emulator(initial_position=500)
+    assert write(emu, 20, u32(100)) == 0  # Homing Offset shifts Present Position
+    assert read(emu, 132, 4) == 600
+    emu.turn_by_hand(-50)
+    assert read(emu, 132, 4) == 550
+    write(emu, 64, b"\x01")
+    assert read(emu, 116, 4) == 550  # torque on: Goal Position = Present Position, no jump
+    with pytest.raises(RuntimeError, match="holds its position"):
+        emu.turn_by_hand(10)
