@@ -2,14 +2,14 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 from tqdm import tqdm
 
 from .patches import PatchOptions
-from .pipeline import STAGE_START, ReconstructOptions, reconstruct, rig_prior_from_yaml, write_outputs
+from .pipeline import STAGE_START, ReconstructOptions, reconstruct, write_outputs
+from .rig import load_rig_prior
 from .segment import ReconstructionError
 
 
@@ -68,7 +68,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         if args.rig:
-            opts.rig = rig_prior_from_yaml(args.rig)
+            opts.rig = load_rig_prior(args.rig)
         result = reconstruct(args.bag, args.mesh, options=opts, progress=progress)
         for b in bars.values():
             b.update(100 - b.n)
@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     for note in result.notes:
         print(f"note: {note}")
     for k, v in paths.as_dict().items():
-        if k == "report" and args.no_report:
+        if k in ("report", "patches_image") and args.no_report:
             continue
         print(f"{k:>13}: {v}")
     print(f"total {result.timings['total']:.1f} s (" +

@@ -61,9 +61,7 @@ class ColoredMesh:
 
 def to_open3d(mesh: ObjectMesh, colors: np.ndarray | None = None) -> o3d.geometry.TriangleMesh:
     """Open3D TriangleMesh of an ObjectMesh (with vertex normals and optional colours)."""
-    # copies: ObjectMesh arrays are read-only, which Open3D's vector constructors refuse
-    m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(np.array(mesh.vertices, dtype=np.float64)),
-                                  o3d.utility.Vector3iVector(np.array(mesh.faces, dtype=np.int32)))
+    m = mesh.to_open3d()
     m.vertex_normals = o3d.utility.Vector3dVector(np.array(mesh.vertex_normals, dtype=np.float64))
     if colors is not None:
         m.vertex_colors = o3d.utility.Vector3dVector(np.clip(colors, 0, 1))

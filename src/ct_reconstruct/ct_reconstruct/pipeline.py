@@ -10,12 +10,11 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
-import yaml
 
 from ct_capture.bag import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC,
                             ScanBagError, ScanBagReader, ScanViewRecord)
@@ -24,7 +23,7 @@ from ct_mesh.mesh import MeshError, ObjectMesh, load_mesh, save_mesh
 
 from .colormap import ColoredMesh, ColorOptions, color_mesh, vertex_visibility
 from .patches import PatchOptions, PatchSegmentation, segment_patches
-from .register import (RegisterOptions, RigPrior, ViewRegistration, check_mesh_size, invert, register_view)
+from .register import RegisterOptions, RigPrior, ViewRegistration, check_mesh_size, register_view
 from .segment import Intrinsics, ReconstructionError, SegmentedView, SegmentOptions, segment_view
 
 Progress = Callable[[str, float, str], None]
@@ -123,12 +122,6 @@ class ReconstructionResult:
         }
 
 
-def rig_prior_from_yaml(path: str | os.PathLike) -> RigPrior:
-    """The registration prior from a rig parameter file (launch/config/rig_*.yaml)."""
-    from .rig import load_rig_prior  # one reader of the rig file format
-    return load_rig_prior(path)
-
-
 def laplacian_variance(color: np.ndarray) -> float:
     """Variance of the 4-neighbour Laplacian of the grey image: low means blurred."""
     g = color.astype(np.float32).mean(axis=2)
@@ -180,7 +173,7 @@ def read_scan(bag: str | os.PathLike, opts: ReconstructOptions, progress: Progre
         by_index = {r.view_index: r for r in records}
         best: dict[int, ViewFrame] = {}
         skipped: dict[int, str] = {}
-        candidates: dict[int, list[tuple[float, float]]] = {}
+        candidates: dict[int, int] = {}  # view -> frames seen
         total = max(1, reader.frame_count())
         for n, fr in enumerate(reader.frames()):
             _emit(progress, "reading", (n + 1) / total, f"frame {n + 1}/{total}")
@@ -192,7 +185,7 @@ def read_scan(bag: str | os.PathLike, opts: ReconstructOptions, progress: Progre
                 vel = float(np.abs(joints.velocities[near]).max()) if near.any() else \
                     float(abs(np.interp(fr.stamp_ns, joints.stamps_ns, joints.velocities)))
             sharp = laplacian_variance(fr.color)
-            candidates.setdefault(fr.view_index, []).append((sharp, vel))
+            candidates[fr.view_index] = candidates.get(fr.view_index, 0) + 1
             if vel > opts.max_velocity:
                 continue
             cur = best.get(fr.view_index)
@@ -202,13 +195,9 @@ def read_scan(bag: str | os.PathLike, opts: ReconstructOptions, progress: Progre
                         f"scan bag {bag}: depth {fr.depth.shape} is not aligned to colour {fr.color.shape[:2]}")
                 best[fr.view_index] = ViewFrame(by_index[fr.view_index], fr.color, fr.depth_m, fr.stamp_ns,
                                                 sharp, vel)
-    for idx, cands in candidates.items():
+    for idx in candidates:
         if idx not in best:
-            skipped[idx] = f"every frame taken while the turntable moved (>{opts.max_velocity} rad/s)"
-            continue
-        top = max(s for s, _ in cands)
-        if best[idx].sharpness < opts.min_sharpness_ratio * top:
-            skipped[idx] = "blurred"  # cannot happen for the sharpest still frame, kept for clarity
+            skipped[idx] = f"every frame taken while the turntable moved (> {opts.max_velocity} rad/s)"
     for r in records:
         if r.view_index not in candidates:
             skipped[r.view_index] = "no frames recorded"
@@ -229,15 +218,14 @@ def _segment_options(opts: ReconstructOptions) -> SegmentOptions:
     s = opts.segment
     if opts.rig is not None:
         if opts.rig.world_from_camera is not None:
-            s = SegmentOptions(**{**s.__dict__, "expected_up": opts.rig.world_from_camera[:3, :3].T[:, 2],
-                                  "max_normal_angle_deg": min(s.max_normal_angle_deg, 25.0)})
+            s = replace(s, expected_up=opts.rig.world_from_camera[:3, :3].T[:, 2],
+                        max_normal_angle_deg=min(s.max_normal_angle_deg, 25.0))
         if opts.rig.turntable_height is not None and s.disk_height is None:
-            s = SegmentOptions(**{**s.__dict__, "disk_height": opts.rig.turntable_height})
+            s = replace(s, disk_height=opts.rig.turntable_height)
     return s
 
 
-def process_view(mesh: ObjectMesh, frame: ViewFrame, intr: Intrinsics, opts: ReconstructOptions,
-                 prior: RigPrior) -> tuple[SegmentedView, float]:
+def process_view(frame: ViewFrame, intr: Intrinsics, opts: ReconstructOptions) -> tuple[SegmentedView, float]:
     """Segment one view; returns the segmented view and the seconds it took."""
     t0 = time.perf_counter()
     seg = segment_view(frame.color, frame.depth_m, intr, _segment_options(opts), frame.record.view_index)
@@ -250,7 +238,7 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
     """Scan bag + CAD mesh -> coloured mesh, patches and annotated keyframe (nothing is written)."""
     opts = options or ReconstructOptions()
     if labels is not None:
-        opts.labels_file = str(labels)
+        opts = replace(opts, labels_file=str(labels))
     timings: dict[str, float] = {}
     notes: list[str] = []
     t_all = time.perf_counter()
@@ -286,7 +274,7 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
     segs: list[tuple[ViewFrame, SegmentedView]] = []
     for k, r in enumerate(chosen):
         _emit(progress, "segmenting", k / len(chosen), f"view {r.view_index}")
-        seg, dt = process_view(mesh, frames[r.view_index], intr, opts, prior)
+        seg, dt = process_view(frames[r.view_index], intr, opts)
         t_seg += dt
         segs.append((frames[r.view_index], seg))
     _emit(progress, "segmenting", 1.0, f"{len(segs)} views segmented")
@@ -300,24 +288,21 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
         if prior.world_from_camera is None and reg.converged and yaw is None:
             yaw = _found_yaw(prior, reg, seg, fr.record.angle)  # later views start from the found azimuth
         if not reg.converged:
-            failures.append(f"ICP did not converge in view {fr.record.view_index} (fitness {reg.fitness:.2f} "
-                            f"< {opts.register.min_fitness}" if reg.fitness < opts.register.min_fitness else
-                            f"ICP did not converge in view {fr.record.view_index} (RMSE {reg.inlier_rmse * 1000:.1f} mm "
-                            f"> {opts.register.max_rmse * 1000:.1f} mm")
-            skipped[fr.record.view_index] = failures[-1] + ")"
+            why = (f"fitness {reg.fitness:.2f} < {opts.register.min_fitness}" if reg.fitness < opts.register.min_fitness
+                   else f"RMSE {reg.inlier_rmse * 1000:.1f} mm > {opts.register.max_rmse * 1000:.1f} mm")
+            failures.append(f"ICP did not converge in view {fr.record.view_index} ({why})")
+            skipped[fr.record.view_index] = failures[-1]
             continue
         processed.append(ProcessedView(fr, seg, reg))
     _emit(progress, "registering", 1.0, f"{len(processed)} views registered")
     if failures:
-        fits = [v.registration.fitness for v in processed]
         if len(failures) > len(segs) / 2:
             raise ReconstructionError(
                 f"the mesh does not match the scanned object: ICP failed in {len(failures)} of {len(segs)} views "
-                f"({'; '.join(f + ')' for f in failures[:3])}{'; ...' if len(failures) > 3 else ''})")
+                f"({'; '.join(failures[:3])}{'; ...' if len(failures) > 3 else ''})")
         if len(failures) > opts.max_failed_views:
-            raise ReconstructionError("; ".join(f + ")" for f in failures))
-        notes.append(f"dropped {len(failures)} views whose ICP failed (best fitness of the rest "
-                     f"{max(fits) if fits else 0:.2f})")
+            raise ReconstructionError("; ".join(failures))
+        notes.append(f"dropped {len(failures)} views whose ICP failed: " + "; ".join(failures))
     timings["segmenting"] = t_seg
     timings["registering"] = t_reg
 
@@ -375,7 +360,7 @@ def _extra_views(mesh: ObjectMesh, processed: list[ProcessedView], spare: list[S
     cands = []
     for r in spare:
         try:
-            seg, _ = process_view(mesh, frames[r.view_index], intr, opts, prior)
+            seg, _ = process_view(frames[r.view_index], intr, opts)
             reg = register_view(mesh, seg, intr, r.angle, prior, opts.register, yaw=yaw)
         except ReconstructionError:
             continue
@@ -406,6 +391,7 @@ class OutputPaths:
     keyframe: Path
     keyframe_ply: Path
     report: Path
+    patches_image: Path
     quality: Path
 
     def as_dict(self) -> dict[str, str]:
@@ -417,7 +403,7 @@ def output_paths(out_dir: Path, stem: str) -> OutputPaths:
     for n in range(1000):
         s = stem if n == 0 else f"{stem}_{n}"
         p = OutputPaths(out_dir / f"{s}_colored.ply", out_dir / f"{s}_keyframe.npz", out_dir / f"{s}_keyframe.ply",
-                        out_dir / f"{s}_report.png", out_dir / f"{s}_quality.json")
+                        out_dir / f"{s}_report.png", out_dir / f"{s}_patches.png", out_dir / f"{s}_quality.json")
         if not any(x.exists() for x in p.__dict__.values()):
             return p
     raise ReconstructionError(f"{out_dir}: outputs {stem}_* exist up to {stem}_999; choose another folder")
@@ -435,7 +421,11 @@ def _publish(tmp: Path, final: Path) -> None:
 
 def write_outputs(result: ReconstructionResult, out_dir: str | os.PathLike, stem: str | None = None,
                   report: bool = True) -> OutputPaths:
-    """Write coloured mesh PLY, keyframe (npz + ply), report PNG and quality JSON; never overwrite."""
+    """Write coloured mesh PLY, keyframe (npz + ply), report and numbered-patch PNGs and quality JSON.
+
+    Never overwrites: the stem gets a _1, _2, ... suffix when any of its files exists, and each file
+    is hard-linked into place from a temp file (which fails rather than replace a file).
+    """
     out_dir = Path(out_dir)
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -452,13 +442,16 @@ def write_outputs(result: ReconstructionResult, out_dir: str | os.PathLike, stem
         save_keyframe(result.keyframe, tmp["keyframe"], mesh=result.mesh)
         save_keyframe(result.keyframe, tmp["keyframe_ply"], mesh=result.mesh)
         quality = result.quality()
-        quality["files"] = paths.as_dict()
+        quality["files"] = {k: v for k, v in paths.as_dict().items()
+                            if report or k not in ("report", "patches_image")}
         tmp["quality"].write_text(json.dumps(quality, indent=2))
         if report:
-            from .report import draw_report
+            from .report import draw_patch_image, draw_report
             draw_report(result, tmp["report"])
+            draw_patch_image(result.mesh, result.patches.components, result.patches.component_names,
+                             tmp["patches_image"])
         for k, final in paths.__dict__.items():
-            if k == "report" and not report:
+            if k in ("report", "patches_image") and not report:
                 continue
             _publish(tmp[k], final)
             written.append(final)

@@ -110,14 +110,15 @@ def test_cli_end_to_end(scan_bag, box, tmp_path, capsys):
     mesh_path = tmp_path / "box.ply"
     save_mesh(box, mesh_path)
     out = tmp_path / "out"
-    argv = [str(scan_bag), str(mesh_path), "--out", str(out), "--rig", str(default_rig_file()), "--views", "8",
+    argv = [str(scan_bag), str(mesh_path), "--out", str(out), "--rig", str(default_rig_file()), "--views", "6",
             "--color-method", "projection", "--quiet", "--time", "1.0"]
     assert cli.main(argv) == 0
     text = capsys.readouterr().out
     assert "patches" in text and "keyframe" in text
     assert (out / "sim_initial_report.png").exists() and (out / "sim_initial_keyframe.npz").exists()
+    assert (out / "sim_initial_patches.png").exists()
     q = json.loads((out / "sim_initial_quality.json").read_text())
-    assert len(q["view_indices"]) == 8
+    assert len(q["view_indices"]) == 6
     # second run: new names, first outputs untouched
     before = (out / "sim_initial_keyframe.npz").read_bytes()
     assert cli.main(argv + ["--no-report"]) == 0
@@ -209,3 +210,26 @@ def test_no_activated_vertices(tmp_path, box, prior):
     bag = write_sim_scan(cfg_rig, tmp_path / "untouched", 6, 1)
     with pytest.raises(ReconstructionError, match="no activated vertices"):
         reconstruct(bag, box, options=_opts(prior, view_count=6))
+
+
+def test_extra_views_where_colouring_is_poor(scan_bag, box, prior):
+    opts = _opts(prior, view_count=3, min_colored_fraction=0.95, extra_views=3)
+    res = reconstruct(scan_bag, box, options=opts)
+    assert 3 < len(res.views) <= 6
+    note = next(n for n in res.notes if "added views" in n)
+    added = [v.index for v in res.views if v.index not in (0, 4, 8)]  # 0, 4, 8: the three equal increments
+    assert added and all(str(i) in note for i in added)
+
+
+def test_without_a_rig_file(scan_bag, box, rig):
+    # identity placement is wrong for the rig's 20 deg placement, but the azimuth search absorbs a
+    # rotation about the table normal; the turntable disk is found by the second plane fit
+    opts = ReconstructOptions(view_count=4)
+    opts.color.method = "projection"
+    res = reconstruct(scan_bag, box, options=opts)
+    assert any("no rig file" in n for n in res.notes)
+    for v in res.views:
+        est = box.transformed(v.registration.camera_from_object)
+        true = box.transformed(true_camera_from_object(rig, v.frame.record.angle))
+        assert true.kdtree.query(est.vertices)[0].mean() < 0.003, v.index
+        assert v.segmented.disk_height == pytest.approx(rig.turntable_height, abs=0.003)
