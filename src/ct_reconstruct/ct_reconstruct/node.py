@@ -1,0 +1,340 @@
+"""Reconstruct node `reconstructor`: the `/reconstructor/reconstruct` action runs the pipeline on a scan bag.
+
+A goal names a scan bag, the CAD mesh and optionally a labels file; the node runs
+`ct_reconstruct.pipeline.reconstruct()` with its parameters as the core's options, forwards the
+core's progress as feedback, writes the outputs with `write_outputs()` (never overwriting) and
+answers with their paths and the quality figures. One goal at a time: a goal sent while one runs is
+rejected. Cancel is honoured between frames/views/stages up to the moment the files are written;
+nothing is written before that, so a cancelled or failed goal leaves no output behind.
+
+    ros2 run ct_reconstruct reconstruct_node --ros-args -p rig_file:=/path/rig_sim.yaml
+    ros2 action send_goal --feedback /reconstructor/reconstruct ct_interfaces/action/Reconstruct \
+        "{scan_bag_path: /data/t1_initial_20261212T090000, cad_mesh_path: /data/box.ply}"
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+from pathlib import Path
+
+import rclpy
+from rclpy.action import ActionServer, CancelResponse, GoalResponse
+from rclpy.callback_groups import ReentrantCallbackGroup
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+
+from ct_interfaces.action import Reconstruct
+from ct_interfaces.msg import ReconstructionQuality
+
+from .colormap import ColorOptions
+from .patches import PatchOptions
+from .pipeline import ReconstructOptions, reconstruct, write_outputs
+from .register import RegisterOptions
+from .rig import load_rig_prior
+from .segment import ReconstructionError, SegmentOptions
+
+# Share of the goal's fraction the core's stages take; the rest is writing the files (the report
+# image takes about as long as a small reconstruction).
+CORE_SHARE = 0.95
+COLOR_METHODS = ("projection", "rigid", "non_rigid")
+
+# Core options a deployment sets, as (parameter name, options section, field, description). The
+# defaults are read from the core's dataclasses, so node and core cannot disagree.
+_SECTIONS = {"": ReconstructOptions, "segment": SegmentOptions, "register": RegisterOptions,
+             "color": ColorOptions, "patches": PatchOptions}
+CORE_PARAMETERS: list[tuple[str, str, str, str]] = [
+    ("max_velocity", "", "max_velocity", "frames taken while the turntable turned faster than this (rad/s) are skipped"),
+    ("min_sharpness_ratio", "", "min_sharpness_ratio",
+     "frames (and views) blurrier than this fraction of the sharpest / median are skipped"),
+    ("extra_views", "", "extra_views", "at most this many extra views are added where colouring is poor"),
+    ("min_colored_fraction", "", "min_colored_fraction", "below this coloured vertex fraction, extra views are tried"),
+    ("max_failed_views", "", "max_failed_views", "views whose ICP fails are dropped up to this count, else the goal fails"),
+    ("segment.near", "segment", "near", "depth culling: points closer than this to the camera are dropped, m"),
+    ("segment.far", "segment", "far", "depth culling: points farther than this from the camera are dropped, m"),
+    ("segment.plane_distance", "segment", "plane_distance", "RANSAC inlier distance of the table plane, m"),
+    ("segment.max_disk_height", "segment", "max_disk_height",
+     "the turntable disk is searched up to this height above the table, m (rig file: its height is used)"),
+    ("segment.height_margin", "segment", "height_margin", "object points start this far above the table/disk, m"),
+    ("segment.max_height", "segment", "max_height", "the box grown from the table ends this high above it, m"),
+    ("segment.hull_margin", "segment", "hull_margin", "the box's footprint is the table's hull shrunk by this, m"),
+    ("segment.cluster_distance", "segment", "cluster_distance",
+     "object points farther apart than this are separate clusters, m"),
+    ("segment.voxel_size", "segment", "voxel_size", "object cloud downsampling for registration, m"),
+    ("segment.min_object_points", "segment", "min_object_points",
+     "fewer object points (after downsampling) means the object is not in view"),
+    ("register.min_fitness", "register", "min_fitness",
+     "ICP fitness below this (fraction of object points matched) counts as not converged"),
+    ("register.max_rmse", "register", "max_rmse", "ICP inlier RMSE above this counts as not converged, m"),
+    ("register.iterations", "register", "iterations", "ICP iterations per coarse-to-fine stage"),
+    ("color.method", "color", "method",
+     "projection (visibility-weighted average) | rigid | non_rigid (Open3D Color Map Optimization, slower)"),
+    ("color.iterations", "color", "iterations", "Color Map Optimization iterations (rigid / non_rigid)"),
+    ("color.depth_tolerance", "color", "depth_tolerance",
+     "a vertex is visible in a view if its depth agrees with the image this closely, m"),
+    ("color.min_facing_cos", "color", "min_facing_cos",
+     "vertices seen more obliquely than this cosine of the view angle take no colour"),
+    ("patches.min_patch_area", "patches", "min_patch_area", "activated islands smaller than this are removed, m^2"),
+    ("patches.max_hole_area", "patches", "max_hole_area", "holes smaller than this inside a patch are filled, m^2"),
+    ("patches.max_label_distance", "patches", "max_label_distance",
+     "a labels-file point farther than this from every patch is an error, m"),
+    ("patches.split_touching", "patches", "split_touching",
+     "split patches joined by a narrow neck (touching finger pads)"),
+]
+# Values that must lie in [0, 1]; every other number must be >= 0.
+_UNIT_INTERVAL = {"min_sharpness_ratio", "min_colored_fraction", "register.min_fitness", "color.min_facing_cos"}
+
+
+class GoalStopped(Exception):
+    """The running goal ends early: cancelled by its client or interrupted by shutdown."""
+
+    def __init__(self, status: str, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def _kind(value) -> int:
+    if isinstance(value, bool):
+        return ParameterType.PARAMETER_BOOL
+    if isinstance(value, int):
+        return ParameterType.PARAMETER_INTEGER
+    if isinstance(value, float):
+        return ParameterType.PARAMETER_DOUBLE
+    return ParameterType.PARAMETER_STRING
+
+
+def _desc(text: str, kind: int) -> ParameterDescriptor:
+    return ParameterDescriptor(description=text, type=kind)
+
+
+def core_default(section: str, field_name: str):
+    """The core's default for one option (ReconstructOptions or one of its sections)."""
+    return getattr(_SECTIONS[section](), field_name)
+
+
+def check_parameters(values: dict) -> list[str]:
+    """Problems with a set of parameter values (name -> value), each naming the parameter."""
+    problems = []
+    for name, value in values.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            continue
+        if not math.isfinite(value) or value < 0:
+            problems.append(f"{name} must be a finite number >= 0 (got {value})")
+        elif name in _UNIT_INTERVAL and value > 1:
+            problems.append(f"{name} must be within 0..1 (got {value})")
+    if values.get("color.method") not in COLOR_METHODS:
+        problems.append(f"color.method must be one of {', '.join(COLOR_METHODS)} (got {values.get('color.method')!r})")
+    if values.get("segment.near", 0) >= values.get("segment.far", math.inf):
+        problems.append(f"segment.near ({values['segment.near']} m) must be less than segment.far "
+                        f"({values['segment.far']} m)")
+    return problems
+
+
+def options_from_parameters(values: dict, view_count: int, keyframe_time: float) -> ReconstructOptions:
+    """ReconstructOptions from the node's parameter values (name -> value) and the goal's choices."""
+    sections = {s: {} for s in _SECTIONS}
+    for name, section, field_name, _ in CORE_PARAMETERS:
+        sections[section][field_name] = values[name]
+    opts = ReconstructOptions(view_count=view_count, keyframe_time=keyframe_time, **sections[""])
+    for s in ("segment", "register", "color", "patches"):
+        setattr(opts, s, dataclasses.replace(getattr(opts, s), **sections[s]))
+    rig_file = str(values.get("rig_file") or "")
+    if rig_file:
+        opts.rig = load_rig_prior(Path(rig_file).expanduser())
+    return opts
+
+
+def quality_message(quality: dict) -> ReconstructionQuality:
+    """The quality figures of ReconstructionResult.quality() as the interface message."""
+    return ReconstructionQuality(
+        view_indices=[int(i) for i in quality["view_indices"]],
+        icp_fitness=[float(x) for x in quality["icp_fitness"]],
+        icp_rmse=[float(x) for x in quality["icp_rmse"]],
+        colored_vertex_fraction=float(quality["colored_vertex_fraction"]),
+        activated_fraction=float(quality["activated_fraction"]),
+        patch_count=int(quality["patch_count"]))
+
+
+class ReconstructNode(Node):
+    """Serves `~/reconstruct`: scan bag + CAD mesh -> coloured mesh, keyframe, report (one goal at a time)."""
+
+    def __init__(self) -> None:
+        super().__init__("reconstructor")
+        P = ParameterType
+        self.declare_parameter("output_dir", "", _desc(
+            "folder for the outputs when the goal leaves output_dir empty; empty: beside the scan bag",
+            P.PARAMETER_STRING))
+        self.declare_parameter("view_count", ReconstructOptions.view_count, _desc(
+            "views used when the goal asks for 0 (equal turntable increments); 0 here: every usable view",
+            P.PARAMETER_INTEGER))
+        self.declare_parameter("rig_file", "", _desc(
+            "rig parameter file (e.g. the ct package's config/rig_sim.yaml) used as the registration prior: camera "
+            "pose, object placement, turntable height; empty: none (azimuth searched, disk fitted), as ct-reconstruct",
+            P.PARAMETER_STRING))
+        self.declare_parameter("write_report", True, _desc(
+            "also draw the report image (views, registration overlay, coloured mesh, patches)", P.PARAMETER_BOOL))
+        for name, section, field_name, text in CORE_PARAMETERS:
+            default = core_default(section, field_name)
+            self.declare_parameter(name, default, _desc(text, _kind(default)))
+        problems = check_parameters(self._values())
+        if problems:
+            raise ValueError("reconstructor parameters: " + "; ".join(problems))
+        self.add_on_set_parameters_callback(self._on_set_parameters)
+
+        self._lock = threading.Lock()
+        self._busy = False
+        self._stop_reason: str | None = None
+        self._idle = threading.Event()
+        self._idle.set()
+        self._server = ActionServer(self, Reconstruct, "~/reconstruct", execute_callback=self._execute,
+                                    goal_callback=self._on_goal, cancel_callback=self._on_cancel,
+                                    callback_group=ReentrantCallbackGroup())
+        self.get_logger().info(f"reconstruct action ready on {self.get_fully_qualified_name()}/reconstruct")
+
+    # -- parameters ---------------------------------------------------------------------------
+    def _values(self) -> dict:
+        names = ["output_dir", "view_count", "rig_file", "write_report"] + [p[0] for p in CORE_PARAMETERS]
+        return {n: self.get_parameter(n).value for n in names}
+
+    def _on_set_parameters(self, params) -> SetParametersResult:
+        values = self._values()
+        values.update({p.name: p.value for p in params})
+        problems = check_parameters(values)
+        return SetParametersResult(successful=not problems, reason="; ".join(problems))
+
+    # -- action server ------------------------------------------------------------------------
+    def _on_goal(self, request) -> GoalResponse:
+        with self._lock:
+            if self._busy or self._stop_reason:
+                self.get_logger().warn(f"reconstruct goal for {request.scan_bag_path} rejected: "
+                                       "a reconstruction is already running")
+                return GoalResponse.REJECT
+            self._busy = True
+            self._idle.clear()
+        return GoalResponse.ACCEPT
+
+    def _on_cancel(self, goal_handle) -> CancelResponse:
+        return CancelResponse.ACCEPT
+
+    def _check(self, goal_handle) -> None:
+        """Raise GoalStopped if the goal was cancelled or the node is shutting down."""
+        if self._stop_reason:
+            raise GoalStopped("interrupted", self._stop_reason)
+        if goal_handle.is_cancel_requested:
+            raise GoalStopped("canceled", "reconstruction cancelled; no output was written")
+
+    def _execute(self, goal_handle) -> Reconstruct.Result:
+        try:
+            return self._run(goal_handle)
+        finally:
+            with self._lock:
+                self._busy = False
+            self._idle.set()
+
+    def _run(self, goal_handle) -> Reconstruct.Result:
+        req = goal_handle.request
+        log = self.get_logger()
+        result = Reconstruct.Result(success=False)
+        values = self._values()
+        t0 = time.monotonic()
+        status = "aborted"
+
+        def feedback(stage: str, fraction: float, detail: str) -> None:
+            goal_handle.publish_feedback(Reconstruct.Feedback(stage=stage, fraction=float(fraction), detail=detail))
+
+        def progress(stage: str, fraction: float, detail: str) -> None:
+            self._check(goal_handle)  # the core has no cancel hook: stopping it means raising here
+            if stage == "done":  # the core is done; the files are not written yet
+                feedback("writing", CORE_SHARE, f"{detail}; writing the outputs")
+            else:
+                feedback(stage, CORE_SHARE * min(max(fraction, 0.0), 1.0), detail)
+
+        try:
+            if not req.scan_bag_path:
+                raise ReconstructionError("the goal names no scan bag (scan_bag_path is empty)")
+            if not req.cad_mesh_path:
+                raise ReconstructionError("the goal names no CAD mesh (cad_mesh_path is empty)")
+            bag = Path(req.scan_bag_path).expanduser()
+            out_dir = Path(req.output_dir or values["output_dir"] or bag.resolve().parent).expanduser()
+            opts = options_from_parameters(values, int(req.view_count) or int(values["view_count"]),
+                                           float(req.keyframe_time))
+            log.info(f"reconstructing {bag} with {req.cad_mesh_path} ({opts.view_count or 'all'} views) -> {out_dir}")
+            res = reconstruct(bag, Path(req.cad_mesh_path).expanduser(),
+                              Path(req.labels_path).expanduser() if req.labels_path else None, opts, progress)
+            self._check(goal_handle)  # last chance to stop: from here the goal finishes
+            paths = write_outputs(res, out_dir, report=bool(values["write_report"]))
+            quality = res.quality()
+            images = ("report", "patches_image")  # drawn only with write_report
+            extra = [v for k, v in paths.as_dict().items() if k not in ("colored_mesh", "keyframe", "report")
+                     and (values["write_report"] or k not in images)]
+            result.colored_mesh_path = str(paths.colored_mesh)
+            result.keyframe_path = str(paths.keyframe)
+            result.report_path = str(paths.report) if values["write_report"] else ""
+            result.quality = quality_message(quality)
+            result.success = True
+            status = "succeeded"
+            result.message = (
+                f"{quality['patch_count']} patches ({', '.join(quality['patch_names'])}) from "
+                f"{len(quality['view_indices'])} views in {time.monotonic() - t0:.1f} s; coloured "
+                f"{quality['colored_vertex_fraction']:.1%}, activated {quality['activated_fraction']:.1%}; "
+                f"also written: {', '.join(extra)}"
+                + "".join(f"; note: {n}" for n in res.notes))
+            feedback("done", 1.0, f"wrote {paths.keyframe.name} and the other outputs in {out_dir}")
+        except GoalStopped as exc:
+            status, result.message = exc.status, str(exc)
+        except ReconstructionError as exc:
+            result.message = str(exc)
+        except Exception as exc:  # a bug or a library failure: report it, keep serving
+            result.message = f"reconstruction failed: {type(exc).__name__}: {exc}"
+            log.error(result.message)
+        # two call sites: an rclpy logger call site may not change severity between calls
+        if result.success:
+            log.info(f"reconstruct goal succeeded: {result.message}")
+        else:
+            log.warn(f"reconstruct goal {status}: {result.message}")
+        try:
+            if status == "succeeded":
+                goal_handle.succeed()
+            elif status == "canceled":
+                goal_handle.canceled()
+            else:
+                goal_handle.abort()
+        except Exception as exc:  # the context may already be gone when the node was interrupted
+            log.warn(f"could not report the reconstruct result: {exc}")
+        return result
+
+    # -- shutdown -----------------------------------------------------------------------------
+    def interrupt(self, reason: str, timeout: float = 10.0) -> bool:
+        """Stop a running goal at its next progress report and wait until it ended; True if idle."""
+        with self._lock:
+            self._stop_reason = reason
+        return self._idle.wait(timeout)
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the reconstruct node until Ctrl-C."""
+    rclpy.init(args=args)
+    try:
+        node = ReconstructNode()
+    except ValueError as exc:  # bad parameter values: say which, do not start
+        rclpy.logging.get_logger("reconstructor").fatal(str(exc))
+        rclpy.try_shutdown()
+        raise SystemExit(2) from None
+    executor = MultiThreadedExecutor(num_threads=4)  # one thread runs the goal, the others serve
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if not node.interrupt("interrupted: the reconstruct node was shut down"):
+            node.get_logger().error("the running reconstruction did not stop within 10 s")
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
