@@ -271,9 +271,15 @@ def mesh_with_vertices(name: str, target: int) -> ObjectMesh:
 
 
 def measure_speed(target_vertices: int, boundary_points: int = BOUNDARY_POINTS) -> dict:
-    """Precompute stages, per-frame times and peak memory of the reference trial at one size.
+    """Precompute stages, per-frame times and peak memory of the reference trial at one size."""
+    base = mesh_with_vertices(SPEED_OBJECT, target_vertices)
+    return measure_scenario(synthetic.reference_trial(base), boundary_points)
 
-    The trial's mesh and keyframes are written to files and measured by a fresh worker process
+
+def measure_scenario(scenario: synthetic.Scenario, boundary_points: int | None) -> dict:
+    """Speed figures of interpolating one scenario's keyframes (None: the core's IB default).
+
+    The mesh, keyframes and events are written to files and measured by a fresh worker process
     (`_speed_worker`), so the figures start from loaded files with nothing cached, and the
     kernel's peak-RSS counter of that process measures memory without a sampling thread.
     """
@@ -283,8 +289,6 @@ def measure_speed(target_vertices: int, boundary_points: int = BOUNDARY_POINTS) 
     from ct_mesh.keyframe import save_keyframe
     from ct_mesh.mesh import save_mesh
 
-    base = mesh_with_vertices(SPEED_OBJECT, target_vertices)
-    scenario = synthetic.reference_trial(base)
     warm = synthetic.reference_trial(synthetic.scenario_mesh(SPEED_OBJECT, 0.005))
     with tempfile.TemporaryDirectory(prefix="ct-bench-speed-") as tmp:
         folder = Path(tmp)
@@ -293,13 +297,18 @@ def measure_speed(target_vertices: int, boundary_points: int = BOUNDARY_POINTS) 
             save_mesh(sc.mesh, folder / sub / "mesh.ply")
             for i, kf in enumerate(sc.keyframes()):
                 save_keyframe(kf, folder / sub / f"keyframe_{i}.npz")
+            (folder / sub / "events.json").write_text(json.dumps(sc.events()))
         proc = subprocess.run(
             [sys.executable, "-m", "ct_interpolate.bench", "--speed-worker", str(folder),
-             "--worker-boundary-points", str(boundary_points), "--frame-rate", str(scenario.frame_rate)],
+             "--worker-boundary-points", str(boundary_points or 0),
+             "--frame-rate", str(scenario.frame_rate)],
             capture_output=True, text=True)
     if proc.returncode != 0:
-        raise RuntimeError(f"speed worker for ~{target_vertices} vertices failed:\n{proc.stderr}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+        raise RuntimeError(f"speed worker for {scenario.name} (V={len(scenario.mesh.vertices)}) "
+                           f"failed:\n{proc.stderr}")
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    out["trial"] = scenario.name
+    return out
 
 
 def _rss_bytes() -> int:
@@ -337,21 +346,26 @@ def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict
     from ct_mesh.keyframe import load_keyframe
     from ct_mesh.mesh import load_mesh
 
+    from .core import PatchEvent
+
     def load(sub: str):
+        events = [PatchEvent(label, kind, t)
+                  for label, kind, t in json.loads((folder / sub / "events.json").read_text())]
         return (load_mesh(folder / sub / "mesh.ply"),
-                [load_keyframe(p) for p in sorted((folder / sub).glob("keyframe_*.npz"))])
+                [load_keyframe(p) for p in sorted((folder / sub).glob("keyframe_*.npz"))], events)
 
     # Warm-up on a small trial (not reported): first-call set-up in numpy/scipy/potpourri3d.
     # Both come from files so that nothing else (e.g. Open3D for truth generation) is loaded.
-    warm = interpolate(*load("warmup"), InterpolationOptions(boundary_point_count=16))
+    mesh, keyframes, _ = load("warmup")
+    warm = interpolate(mesh, keyframes, InterpolationOptions(boundary_point_count=16))
     for i in range(warm.frame_count):
         warm.frame(i)
-    del warm
+    del warm, mesh, keyframes
     gc.collect()
 
-    mesh, keyframes = load("trial")
-    options = InterpolationOptions(frame_rate=frame_rate, boundary_point_count=boundary_points,
-                                   path_method="flip")
+    mesh, keyframes, events = load("trial")
+    options = InterpolationOptions(frame_rate=frame_rate, boundary_point_count=boundary_points or None,
+                                   path_method="flip", events=events)
     gc.collect()
     # The peak mark also holds the parent's size at fork and the warm-up: reset it here.
     reset = _reset_peak_rss()
@@ -374,7 +388,9 @@ def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict
     return {
         "vertices": len(mesh.vertices),
         "patches": patches,
-        "boundary_points": boundary_points,
+        "boundary_points": boundary_points or "auto",
+        "ib_points": sorted({int(tr.ib.shape[0]) for tr in result.tracks}),
+        "keyframes": len(keyframes),
         "frames": result.frame_count,
         "precompute_s": precompute,
         "stages_s": {k: float(v) for k, v in result.stage_timings.items()},
@@ -395,30 +411,47 @@ def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict
     }
 
 
-def speed_tables(rows: Sequence[dict]) -> str:
-    """The reference-trial stage breakdown and the growth table, aligned plain text."""
-    ref = min(rows, key=lambda r: abs(r["vertices"] - REFERENCE_VERTICES))
-    stages = list(dict.fromkeys(k for r in rows for k in r["stages_s"]))
-    lines = [f"Reference trial: V={ref['vertices']}, {ref['patches']} patches, "
-             f"{ref['boundary_points']} boundary points each, {ref['frames']} frames"]
-    body = [[s, f"{ref['stages_s'][s]:.3f}"] for s in stages if s in ref["stages_s"] and s != "total"]
-    body.append(["total (wall clock of interpolate())", f"{ref['precompute_s']:.3f}"])
-    lines.append(_table(["precompute stage", "seconds"], body))
-    lines.append("")
-    header = ["V", "precompute s", "(cpu s)", "frame mean ms", "(cpu ms)", "frame p95 ms",
-              "frame max ms", "peak RSS delta MB", "load avg"]
-    body = [[str(r["vertices"]), f"{r['precompute_s']:.2f}", f"{r['precompute_cpu_s']:.2f}",
-             f"{r['frame_mean_s'] * 1e3:.1f}", f"{r['frame_cpu_mean_s'] * 1e3:.1f}",
-             f"{r['frame_p95_s'] * 1e3:.1f}", f"{r['frame_max_s'] * 1e3:.1f}",
-             ("" if r["peak_rss_exceeded_before"] else "<= ")
-             + f"{r['peak_rss_delta_bytes'] / 2**20:.0f}", f"{r['load_average_1min']:.1f}"]
-            for r in rows]
-    lines.append("Growth with mesh size (same trial, each size in a fresh process after a warm-up;")
-    lines.append("frame = all patches of one frame, on demand; memory = the process's peak RSS")
-    lines.append("(kernel VmHWM, reset just before) minus its RSS then, over precompute + all frames;")
-    lines.append(f"cpu = process CPU time; load avg = 1-minute load before the run, on {os.cpu_count()} cores)")
-    lines.append(_table(header, body))
+def speed_tables(rows: Sequence[dict], example: dict | None = None) -> str:
+    """Reference-trial stage breakdown, growth with size (totals and by stage), example trial."""
+    lines = []
+    if rows:
+        ref = min(rows, key=lambda r: abs(r["vertices"] - REFERENCE_VERTICES))
+        stages = [s for s in dict.fromkeys(k for r in rows for k in r["stages_s"]) if s != "total"]
+        lines.append(f"Reference trial: V={ref['vertices']}, {ref['patches']} patches, "
+                     f"{ref['boundary_points']} boundary points each, {ref['frames']} frames")
+        body = [[s, f"{ref['stages_s'][s]:.3f}"] for s in stages if s in ref["stages_s"]]
+        body.append(["total (wall clock of interpolate())", f"{ref['precompute_s']:.3f}"])
+        lines.append(_table(["precompute stage", "seconds"], body))
+        lines.append("")
+        lines.append("Growth with mesh size (same trial, each size in a fresh process after a warm-up;")
+        lines.append("frame = all patches of one frame, on demand; memory = the process's peak RSS")
+        lines.append("(kernel VmHWM, reset just before) minus its RSS then, over precompute + all frames;")
+        lines.append(f"cpu = process CPU time; load avg = 1-minute load before the run, on "
+                     f"{os.cpu_count()} cores)")
+        lines.append(_table(_SPEED_HEADER, [_speed_cells(r, str(r["vertices"])) for r in rows]))
+        lines.append("")
+        lines.append("Precompute stages by mesh size, seconds")
+        lines.append(_table(["V"] + stages, [[str(r["vertices"])] + [
+            f"{r['stages_s'].get(s, float('nan')):.3f}" for s in stages] for r in rows]))
+    if example is not None:
+        if lines:
+            lines.append("")
+        lines.append(f"Example trial ({example['trial']}: the README's; {example['keyframes']} keyframes, "
+                     f"{example['patches']} patches, default IB counts {example['ib_points']})")
+        lines.append(_table(_SPEED_HEADER, [_speed_cells(example, str(example["vertices"]))]))
     return "\n".join(lines)
+
+
+_SPEED_HEADER = ["V", "precompute s", "(cpu s)", "frame mean ms", "(cpu ms)", "frame p95 ms",
+                 "frame max ms", "peak RSS delta MB", "load avg"]
+
+
+def _speed_cells(r: dict, first: str) -> list[str]:
+    return [first, f"{r['precompute_s']:.2f}", f"{r['precompute_cpu_s']:.2f}",
+            f"{r['frame_mean_s'] * 1e3:.1f}", f"{r['frame_cpu_mean_s'] * 1e3:.1f}",
+            f"{r['frame_p95_s'] * 1e3:.1f}", f"{r['frame_max_s'] * 1e3:.1f}",
+            ("" if r["peak_rss_exceeded_before"] else "<= ")
+            + f"{r['peak_rss_delta_bytes'] / 2**20:.0f}", f"{r['load_average_1min']:.1f}"]
 
 
 def speed_targets(rows: Sequence[dict]) -> list[tuple[str, str, str, bool]]:
@@ -479,6 +512,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--sizes", help="comma-separated speed-trial vertex counts "
                                         "(default 10000,40000,160000; --quick: 10000,40000; 0: none)")
     parser.add_argument("--no-accuracy", action="store_true", help="skip the accuracy benchmark")
+    parser.add_argument("--no-example", action="store_true",
+                        help="skip the example trial's speed row")
     parser.add_argument("--edge-length", type=float,
                         help="edge length of the scenario meshes in metres (default 0.0015, "
                              "--quick 0.004)")
@@ -549,16 +584,22 @@ def main(argv: list[str] | None = None) -> int:
                   " perimeter)")
             print(ib_sweep_table(sweep))
             report["ib_sweep"] = sweep
-    if sizes:
+    if sizes or not args.no_example:
         speed = []
         for n in sizes:
             print(f"[speed] reference trial at ~{n} vertices ...", file=sys.stderr, flush=True)
             speed.append(measure_speed(n))
             gc.collect()
+        example = None
+        if not args.no_example:
+            print("[speed] example trial ...", file=sys.stderr, flush=True)
+            example = measure_scenario(synthetic.example_trial(edge), None)
+            report["example_trial_speed"] = example
         print("\nSPEED")
-        print(speed_tables(speed))
+        print(speed_tables(speed, example))
         report["speed"] = speed
-        targets += speed_targets(speed)
+        if speed:
+            targets += speed_targets(speed)
     if targets:
         print("\nTARGETS")
         print(targets_table(targets))

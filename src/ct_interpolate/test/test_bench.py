@@ -22,7 +22,7 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
     # A subset of the quick run keeps the test in seconds; the full --quick run is the same code.
     proc = subprocess.run(
         bench_command() + ["--quick", "--scenarios", "sliding_disks/sphere,created_patch/cylinder",
-                           "--sizes", "3000", "--json", str(out)],
+                           "--sizes", "3000", "--ib-counts", "0,8", "--json", str(out)],
         capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr
     text = proc.stdout
@@ -46,8 +46,11 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
     assert speed["patches"] == 5 and speed["frames"] == 50 and speed["boundary_points"] == 64
     assert speed["precompute_s"] > 0 and set(speed["stages_s"]) >= {"paths", "patches"}
     assert len(figures["targets"]) == 7
+    example = figures["example_trial_speed"]
+    assert example["keyframes"] == 3 and example["patches"] == 5 and example["frames"] == 31
+    assert "Example trial" in text and "Precompute stages by mesh size" in text
     sweep = [r for r in figures["ib_sweep"] if r["scenario"] == "sliding_disks/sphere"]
-    assert [r["boundary_points"] for r in sweep][1:] == [8, 16, 32, 64]
+    assert [r["boundary_points"] for r in sweep][1:] == [8]
     assert str(sweep[0]["boundary_points"]).startswith("auto")
 
 
