@@ -67,8 +67,10 @@ def start_node(processes, *params: str):
 def test_node_rotates_tracks_cancels_refuses_and_turns_torque_off(processes, ros, emulator):
     from action_msgs.msg import GoalStatus
 
-    proc = start_node(processes, "-p", f"port:={emulator.port}")
-    processes.wait_for_output(proc, r"turntable ready .*torque on")
+    # the default profile (3 rad/s, 10 rad/s^2): slow enough that a cancel lands mid-motion on a busy host
+    proc = start_node(processes, "-p", f"port:={emulator.port}", "-p", "profile_velocity:=3.0",
+                      "-p", "profile_acceleration:=10.0")
+    processes.wait_for_output(proc, r"turntable ready .*3.0 rad/s, 10.0 rad/s\^2\): torque on")
     assert emulator.state.torque_enabled
     client = Client(ros)
 
