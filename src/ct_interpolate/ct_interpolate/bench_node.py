@@ -165,7 +165,14 @@ def run(cases: list[str], calls: int, get_calls: int) -> int:
             by_time = [client.call(client.get, GetContactFrame.Request(series_id=name, by_index=False,
                                                                        time=float(t)))[1]
                        for t in rng.uniform(0, series.keyframe_times[-1], get_calls)]
-            rows_get.append((name, by_index, by_time))
+            # While the same case is interpolated again (service busy for seconds), GetContactFrame on it.
+            pending = client.interpolate.call_async(req)
+            during = []
+            while not pending.done():
+                r, dt = client.call(client.get, GetContactFrame.Request(series_id=name, by_index=True, frame_index=0))
+                if not pending.done():
+                    during.append(dt)
+            rows_get.append((name, by_index, by_time, during))
             mesh = load_mesh(mesh_path)
             frame_sizes = [len(serialize_message(f)) for f in series.frames]
             big = int(np.argmax(frame_sizes))
@@ -202,9 +209,11 @@ def run(cases: list[str], calls: int, get_calls: int) -> int:
     print(f"{'case':10} {'V':>7} {'frames':>6} {'labels':>6} {'first':>7} {'again':>7} {'core':>7} {'to msgs':>7}")
     for r in rows_interp:
         print(f"{r[0]:10} {r[1]:7d} {r[2]:6d} {r[3]:6d} {r[4]:7.2f} {r[5]:7.2f} {r[6]:7.2f} {r[7]:7.2f}")
-    print(f"\nGetContactFrame round trip (ms), {get_calls} calls each: median p95 max")
-    for name, a, b in rows_get:
-        print(f"{name:10} by index {_stats_ms(a)}   by time {_stats_ms(b)}")
+    print(f"\nGetContactFrame round trip (ms), {get_calls} calls each: median p95 max; "
+          "'during': calls answered while an Interpolate ran")
+    for name, a, b, c in rows_get:
+        print(f"{name:10} by index {_stats_ms(a)}   by time {_stats_ms(b)}   "
+              f"during ({len(c):3d}) {_stats_ms(c) if c else '      --'}")
     print("\nMessage sizes (bytes, CDR); markers per frame built + serialised (ms): "
           "spliced CDR (used) vs Point objects")
     print(f"{'case':10} {'series':>9} {'frame med':>9} {'frame max':>9} {'markers med':>11} {'markers max':>11} "
