@@ -322,6 +322,10 @@ class InterpolatorNode(Node):
                 raise RequestError(f"keyframe_paths[{i}] '{p}': unreadable keyframe: {e}") from e
             if times:
                 kf = dataclasses.replace(kf, time=float(times[i]))
+            if kf.time < 0.0:  # time_from_start is a non-negative Duration
+                source = "keyframe_times" if times else "its file's time"
+                raise RequestError(f"keyframe_paths[{i}] '{p}': time {kf.time:g} s ({source}) is negative; "
+                                   "times are seconds from the start of the manipulation")
             keyframes.append(kf)
         return keyframes
 

@@ -221,6 +221,8 @@ def bad_requests(case: Case) -> list[tuple[str, Interpolate.Request, str]]:
         ("patch over two components", case.request(keyframe_paths=[str(case.kf0), str(case.kf_two)]),
          r"patch 'thumb' covers 2 separate components.*kf_two.npz"),
         ("times not increasing", case.request(keyframe_times=[1.0, 0.5]), r"keyframe times must increase"),
+        ("negative time", case.request(keyframe_times=[-1.0, 1.0]),
+         r"keyframe_paths\[0\] '.*kf0.npz': time -1 s \(keyframe_times\) is negative"),
         ("wrong number of times", case.request(keyframe_times=[0.0, 1.0, 2.0]),
          r"keyframe_times: 3 times for 2 keyframe_paths"),
         ("zero frames", case.request(keyframe_times=[0.0, 0.01]), r"zero frames"),
