@@ -169,6 +169,7 @@ def test_scan_rig_stops_every_node_when_one_dies(tmp_path, processes) -> None:
     assert proc.returncode == 1, out
     assert re.search(r"camera exited with code 1: stopping the rig", out), out
     assert "starting turntable" in out and "starting scanner" in out
+    assert not _node_processes(tmp_path), "ct-scan-rig left nodes running"
 
 
 def test_launch_file_runs_where_launch_is_installed(tmp_path) -> None:
@@ -214,3 +215,38 @@ def test_scan_rig_sim_scan_writes_a_bag(tmp_path, processes) -> None:
     assert bag.parent == tmp_path and "scan complete: 3/3 views" in out
     with ScanBagReader(bag) as reader:
         assert len(reader.views()) == 3 and reader.frame_count() == 3
+
+
+def _node_processes(marker: Path) -> list:
+    """Live processes whose command line mentions `marker` (the scanner gets it as output_dir)."""
+    import psutil
+
+    found = []
+    for p in psutil.process_iter(["cmdline"]):
+        try:
+            if any(str(marker) in part for part in (p.info["cmdline"] or [])):
+                found.append(p)
+        except psutil.Error:
+            pass
+    return found
+
+
+def test_scan_rig_ctrl_c_cancels_the_scan_and_keeps_the_bag(tmp_path, processes) -> None:
+    """Ctrl-C during `ct-scan-rig --scan`: the goal is cancelled, the bag closed readable, every node stopped."""
+    from ct_capture.bag import ScanBagReader
+
+    proc = processes.start([sys.executable, "-m", "ct.run", "--sim", "--scan", "t1", "initial", "--views", "24",
+                            "--frames", "2", "--camera-arg", "width:=128", "--camera-arg", "height:=72",
+                            "--output-dir", str(tmp_path)], name="ct-scan-rig")
+    processes.wait_for_output(proc, r"view 1 at", timeout=120)
+    code = processes.stop(proc, timeout=60)
+    out = processes.output(proc)
+    assert code == 1, out  # the scan did not complete
+    assert "scan cancelled" in out and "closed and readable" in out, out
+    assert not _node_processes(tmp_path), "ct-scan-rig left nodes running"
+    bag = Path(re.search(r"bag: (\S+)", out).group(1))
+    with ScanBagReader(bag) as reader:
+        assert reader.status == "cancelled"
+        n = len(reader.views())
+        assert 2 <= n < 24
+        assert sum(f.view_index is not None for f in reader.frames()) == 2 * n
