@@ -108,6 +108,22 @@ def test_servo_unplugged_mid_scan_aborts_with_a_readable_bag(tmp_path, processes
         assert not servo.state.torque_enabled  # power loss with the unplug
 
 
+def test_servo_hardware_error_mid_scan_aborts_naming_it(tmp_path, processes, ros) -> None:
+    from ct_capture.xm430_emulator import Xm430Emulator
+
+    with Xm430Emulator() as servo:
+        start_rig(processes, tmp_path, ["-p", f"port:={servo.port}"])
+        client = ScanClient(ros)
+        client.wait_ready()
+        handle = client.send(trial_id="t1", keyframe_name="initial", view_count=8, frames_per_view=1)
+        ros.wait_until(lambda: len(client.feedback) >= 2, 60.0, "two views")
+        servo.inject_hardware_error(0x20)  # overload
+        r = client.result(handle, timeout=60).result
+        assert not r.success and "hardware error" in r.message, r.message
+        with ScanBagReader(r.bag_path) as reader:
+            assert reader.status == "aborted" and len(reader.views()) == r.view_count >= 2
+
+
 def test_camera_missing_is_a_clear_abort(tmp_path, processes, ros) -> None:
     start_rig(processes, tmp_path, ["-p", "sim:=true"], camera=False)
     client = ScanClient(ros)
