@@ -401,6 +401,7 @@ def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict
         # CPU time of this process (all its threads): less sensitive to other load than wall time.
         "precompute_cpu_s": precompute_cpu,
         "frame_cpu_mean_s": float(np.mean(frame_cpu)),
+        "frame_cpu_max_s": float(np.max(frame_cpu)),
         "load_average_1min": float(load_before),
         # If the process had peaked higher before (warm-up, loading), the peak during the trial
         # is unknown and the delta only an upper bound: flagged so the table can say so.
@@ -443,13 +444,14 @@ def speed_tables(rows: Sequence[dict], example: dict | None = None) -> str:
 
 
 _SPEED_HEADER = ["V", "precompute s", "(cpu s)", "frame mean ms", "(cpu ms)", "frame p95 ms",
-                 "frame max ms", "peak RSS delta MB", "load avg"]
+                 "frame max ms", "(cpu ms)", "peak RSS delta MB", "load avg"]
 
 
 def _speed_cells(r: dict, first: str) -> list[str]:
     return [first, f"{r['precompute_s']:.2f}", f"{r['precompute_cpu_s']:.2f}",
             f"{r['frame_mean_s'] * 1e3:.1f}", f"{r['frame_cpu_mean_s'] * 1e3:.1f}",
             f"{r['frame_p95_s'] * 1e3:.1f}", f"{r['frame_max_s'] * 1e3:.1f}",
+            f"{r['frame_cpu_max_s'] * 1e3:.1f}",
             ("" if r["peak_rss_exceeded_before"] else "<= ")
             + f"{r['peak_rss_delta_bytes'] / 2**20:.0f}", f"{r['load_average_1min']:.1f}"]
 
