@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from ct_capture.sim_rig import SimRig, default_rig_file
+from ct_capture.sim_rig import SimRig, default_rig_file, synthetic_keyframe
 from ct_mesh.keyframe import Keyframe, load_keyframe
 from ct_mesh.mesh import ObjectMesh, load_mesh
 from ct_mesh.objects import make_object
@@ -81,11 +81,11 @@ def patch_ious(mesh: ObjectMesh, true_labels: np.ndarray, found_labels: np.ndarr
 
 
 def run_case(name: str, cfg: dict, mesh: ObjectMesh, keyframe: Keyframe, width: int, height: int, views: int,
-             workdir: Path, color_method: str) -> dict:
+             workdir: Path, color_method: str, angle_noise: float = 0.0) -> dict:
     """Scan, reconstruct and score one case; returns the figures."""
     rig = SimRig(cfg, mesh, keyframe, width=width, height=height, source=f"bench:{name}")
     t0 = time.perf_counter()
-    bag = write_sim_scan(rig, workdir / f"bag_{name}", views, 1)
+    bag = write_sim_scan(rig, workdir / f"bag_{name}", views, 1, angle_noise=angle_noise)
     t_scan = time.perf_counter() - t0
     rig_file = workdir / f"rig_{name}.yaml"
     rig_file.write_text(yaml.safe_dump(cfg))
@@ -123,24 +123,35 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="ct-bench-reconstruct", description=__doc__.split("\n\n")[0])
     p.add_argument("--quick", action="store_true", help="320x180 and a 4 mm box (a smoke run; targets are for 720p)")
     p.add_argument("--views", type=int, default=12)
-    p.add_argument("--mesh", help="object mesh (default: the example box at 1.5 mm edges)")
-    p.add_argument("--keyframe", help="true patches (.npz/.ply keyframe on the mesh); default: an initial grasp")
+    p.add_argument("--object", default="box", help="ct_mesh object name (box, lemon, flashlight, ...) at 1.5 mm edges")
+    p.add_argument("--mesh", help="object mesh file instead of --object")
+    p.add_argument("--keyframe", help="true patches (.npz/.ply keyframe on the mesh); default: an initial grasp "
+                                      "on the box, the rig's synthetic patches on other objects")
+    p.add_argument("--angle-noise-deg", type=float, default=0.0,
+                   help="std dev of the recorded turntable angle around the true one, degrees")
     p.add_argument("--cases", default="clean,noise,fade,noise+fade", help="comma-separated subset")
     p.add_argument("--fade", type=float, default=0.03, help="colour fade rate of the fade cases, 1/s")
     p.add_argument("--color-method", default="projection", choices=("projection", "rigid", "non_rigid"))
     p.add_argument("--keep", help="keep bags and outputs in this folder")
     args = p.parse_args(argv)
     width, height = (320, 180) if args.quick else (1280, 720)
-    mesh = load_mesh(args.mesh) if args.mesh else make_object("box", 0.004 if args.quick else 0.0015)
-    keyframe = load_keyframe(args.keyframe) if args.keyframe else initial_grasp_keyframe(mesh)
+    mesh = load_mesh(args.mesh) if args.mesh else make_object(args.object, 0.004 if args.quick else 0.0015)
+    if args.keyframe:
+        keyframe = load_keyframe(args.keyframe)
+    elif args.object == "box" and not args.mesh:
+        keyframe = initial_grasp_keyframe(mesh)
+    else:
+        sp = yaml.safe_load(default_rig_file().read_text())["object"]["synthetic_patches"]
+        keyframe = synthetic_keyframe(mesh, int(sp["count"]), float(sp["radius"]), int(sp["seed"]))
     base = yaml.safe_load(default_rig_file().read_text())
     specs = {"clean": (False, 0.0), "noise": (True, 0.0), "fade": (False, args.fade), "noise+fade": (True, args.fade)}
     cases = [c.strip() for c in args.cases.split(",") if c.strip()]
     unknown = [c for c in cases if c not in specs]
     if unknown:
         p.error(f"unknown cases {unknown}; known: {', '.join(specs)}")
-    print(f"ct-bench-reconstruct: {len(mesh.vertices)}-vertex mesh, {len(keyframe.names)} true patches "
-          f"({', '.join(keyframe.names)}), {args.views} views at {width}x{height}, colour: {args.color_method}")
+    print(f"ct-bench-reconstruct: {args.mesh or args.object}, {len(mesh.vertices)} vertices, {len(keyframe.names)} "
+          f"true patches ({', '.join(keyframe.names)}), {args.views} views at {width}x{height}, colour: "
+          f"{args.color_method}, recorded-angle noise {args.angle_noise_deg} deg")
     results = []
     with tempfile.TemporaryDirectory(prefix="ct-bench-reconstruct-") as tmp:
         work = Path(args.keep) if args.keep else Path(tmp)
@@ -149,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
             noise, fade = specs[c]
             print(f"  case {c}: rendering the scan and reconstructing ...", flush=True)
             results.append(run_case(c.replace("+", "_"), case_config(base, noise, fade), mesh, keyframe, width,
-                                    height, args.views, work, args.color_method))
+                                    height, args.views, work, args.color_method,
+                                    np.radians(args.angle_noise_deg)))
     print("\nPose error per view vs SimRig.object_pose (ICP camera extrinsic)")
     print(f"{'case':<12}{'mean mm':>9}{'max mm':>9}{'mean deg':>10}{'max deg':>9}{'min fitness':>13}")
     for r in results:

@@ -107,6 +107,9 @@ class RegisterOptions:
     mesh_samples: int = 20000                  # points sampled on the visible faces
     visibility_scale: float = 0.25             # resolution of the visibility raycast (fraction of the image)
     yaw_candidates: int = 12                   # azimuth starts tried when the camera pose is not known
+    # rotation about the turntable axis counts as unobservable when the surface's sensitivity to it
+    # is below this fraction of a generic shape's (surfaces of revolution: lemon, flashlight)
+    twist_observability: float = 0.08
     seed: int = 0
 
 
@@ -122,6 +125,7 @@ class ViewRegistration:
     initial_camera_from_object: np.ndarray
     visible_faces: int = 0
     stages: list[tuple[float, float, float]] = field(default_factory=list)  # (distance, fitness, rmse)
+    twist_locked: bool = False       # rotation about the turntable axis kept from the turntable angle
 
 
 def _camera(intr: Intrinsics, object_from_camera: np.ndarray, scale: float) -> PinholeCamera:
@@ -170,9 +174,8 @@ def _initial_pose(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, R: np
     return T, faces
 
 
-def _icp(mesh: ObjectMesh, view: SegmentedView, T0: np.ndarray, faces: np.ndarray,
+def _icp(mesh: ObjectMesh, view: SegmentedView, T0: np.ndarray, pts: np.ndarray, nrm: np.ndarray,
          opts: RegisterOptions) -> tuple[np.ndarray, list[tuple[float, float, float]]]:
-    pts, nrm = sample_faces(mesh, faces, opts.mesh_samples, opts.seed)
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     target.normals = o3d.utility.Vector3dVector(nrm)
     source = o3d.geometry.PointCloud(view.object_cloud.points)
@@ -185,6 +188,47 @@ def _icp(mesh: ObjectMesh, view: SegmentedView, T0: np.ndarray, faces: np.ndarra
         T = np.asarray(res.transformation)
         stages.append((dist, float(res.fitness), float(res.inlier_rmse)))
     return invert(T), stages
+
+
+def twist_observability(pts: np.ndarray, nrm: np.ndarray, axis: np.ndarray, centre: np.ndarray) -> float:
+    """How much the surface constrains a rotation about `axis` through `centre` (object frame), 0..1.
+
+    Point-to-plane residuals change with such a rotation by n . (axis x (p - c)); on a surface of
+    revolution about that axis this is zero everywhere, so ICP cannot tell the angle. Normalised by
+    the lever arm |axis x (p - c)|: about 0.3-0.6 for a box, near 0 for a lemon standing upright.
+    """
+    a = axis / np.linalg.norm(axis)
+    lever = np.cross(a, pts - centre)
+    num = np.sqrt(np.mean(np.sum(nrm * lever, axis=1) ** 2))
+    den = np.sqrt(np.mean(np.sum(lever ** 2, axis=1)))
+    return float(num / den) if den > 0 else 0.0
+
+
+def remove_twist(T: np.ndarray, T0: np.ndarray, axis_cam: np.ndarray, centre_obj: np.ndarray) -> np.ndarray:
+    """T with its rotation about `axis_cam` (through the object's centre) reset to T0's; the rest kept."""
+    from scipy.spatial.transform import Rotation
+
+    a = axis_cam / np.linalg.norm(axis_cam)
+    q = Rotation.from_matrix(T[:3, :3] @ T0[:3, :3].T).as_quat()  # x, y, z, w
+    proj = (q[:3] @ a) * a
+    twist = np.array([*proj, q[3]])
+    if np.linalg.norm(twist) < 1e-12:
+        return T
+    R_twist = Rotation.from_quat(twist / np.linalg.norm(twist)).as_matrix()
+    R_new = (T[:3, :3] @ T0[:3, :3].T) @ R_twist.T @ T0[:3, :3]
+    out = np.eye(4)
+    out[:3, :3] = R_new
+    c_cam = T[:3, :3] @ centre_obj + T[:3, 3]
+    out[:3, 3] = c_cam - R_new @ centre_obj
+    return out
+
+
+def _evaluate(view: SegmentedView, T: np.ndarray, pts: np.ndarray, nrm: np.ndarray, dist: float) -> tuple[float, float]:
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    target.normals = o3d.utility.Vector3dVector(nrm)
+    source = o3d.geometry.PointCloud(view.object_cloud.points)
+    ev = _reg.evaluate_registration(source, target, dist, invert(T))
+    return float(ev.fitness), float(ev.inlier_rmse)
 
 
 def register_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, angle: float, prior: RigPrior,
@@ -201,11 +245,19 @@ def register_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, angle
         if len(faces) == 0:
             continue
         # visibility again from the refined pose would change little; the initial one is the paper's
-        T, stages = _icp(mesh, view, T0, faces, opts)
+        pts, nrm = sample_faces(mesh, faces, opts.mesh_samples, opts.seed)
+        T, stages = _icp(mesh, view, T0, pts, nrm, opts)
+        locked = False
+        if twist_observability(pts, nrm, T[:3, :3].T @ n, mesh.vertices.mean(axis=0)) < opts.twist_observability:
+            T = remove_twist(T, T0, n, mesh.vertices.mean(axis=0))
+            locked = True
+            fit, rmse = _evaluate(view, T, pts, nrm, opts.distances[-1])
+            stages.append((opts.distances[-1], fit, rmse))
         fit, rmse = stages[-1][1], stages[-1][2]
         reg = ViewRegistration(view_index=view.view_index, camera_from_object=T, fitness=fit, inlier_rmse=rmse,
                                converged=bool(fit >= opts.min_fitness and rmse <= opts.max_rmse),
-                               initial_camera_from_object=T0, visible_faces=len(faces), stages=stages)
+                               initial_camera_from_object=T0, visible_faces=len(faces), stages=stages,
+                               twist_locked=locked)
         if best is None or (reg.fitness, -reg.inlier_rmse) > (best.fitness, -best.inlier_rmse):
             best = reg
     if best is None:

@@ -107,3 +107,26 @@ def test_a_mesh_of_another_size_is_refused(rig, prior, box):
     check_mesh_size(box, views, prior)  # the right mesh passes
     with pytest.raises(ReconstructionError, match="the mesh does not match the scanned object"):
         check_mesh_size(make_object("sphere", 0.006), views, prior)
+
+
+def test_rotation_about_a_symmetry_axis_follows_the_turntable(prior):
+    # a flashlight standing upright is a surface of revolution about the turntable axis: ICP cannot
+    # see that rotation and would drift; it is kept from the recorded turntable angle
+    from ct_capture.sim_rig import SimRig
+    from ct_mesh.objects import make_object
+
+    torch = make_object("flashlight", 0.004)
+    rig = SimRig.from_yaml(None, object_mesh=torch, width=320, height=180)
+    for angle in (0.4, 2.9):
+        fr = rig.render(angle, 0)
+        sv = segment_view(fr.color, depth_m(fr), rig.intrinsics, _seg_opts(prior), 0)
+        reg = register_view(torch, sv, rig.intrinsics, angle, prior)
+        t, r = pose_error(reg.camera_from_object, true_camera_from_object(rig, angle), torch.vertices)
+        assert reg.twist_locked and reg.converged
+        assert t < 0.002 and np.degrees(r) < 1.0, (t, np.degrees(r))
+
+
+def test_a_box_is_not_twist_locked(rig, prior, box):
+    fr = rig.render(1.2, 0)
+    sv = segment_view(fr.color, depth_m(fr), rig.intrinsics, _seg_opts(prior), 0)
+    assert not register_view(box, sv, rig.intrinsics, 1.2, prior).twist_locked
