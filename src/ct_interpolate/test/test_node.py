@@ -323,6 +323,13 @@ def test_get_contact_frame_and_stream_keep_going_during_a_long_interpolate(proce
     res = pending.result()
     assert res.success, res.message
     assert len(res.series.frames) == 31 and "palm" in res.series.labels
+    # The request's creation event reached the core: the palm appears (root-only) at its time,
+    # 2.0 s, not at the default midpoint of its keyframe interval (2.25 s).
+    (event,) = events
+    first = next(f for f in res.series.frames if any(p.label == "palm" for p in f.patches))
+    palm = next(p for p in first.patches if p.label == "palm")
+    assert first.time_from_start.sec + first.time_from_start.nanosec * 1e-9 == pytest.approx(event.time)
+    assert palm.root_only and palm.area == 0.0
     # GetContactFrame answered and frames kept flowing while Interpolate was running.
     assert answered, f"no GetContactFrame answer during the {ended - started:.2f} s Interpolate"
     during = [t for t in frames if started < t < ended]
