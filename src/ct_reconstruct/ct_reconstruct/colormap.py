@@ -23,7 +23,7 @@ import open3d as o3d
 from ct_mesh.mesh import ObjectMesh
 from ct_mesh.render import raycast
 
-from .register import _camera, invert
+from .register import scaled_camera, invert
 from .segment import Intrinsics, ReconstructionError
 
 
@@ -94,7 +94,7 @@ def vertex_visibility(mesh: ObjectMesh, depth_m: np.ndarray, intr: Intrinsics, c
     cos = np.sum(n_cam * view_dir, axis=1)
     ok &= cos >= opts.min_facing_cos
     # first hit of the mesh itself (self-occlusion), at reduced resolution
-    cam = _camera(intr, invert(camera_from_object), opts.visibility_scale)
+    cam = scaled_camera(intr, invert(camera_from_object), opts.visibility_scale)
     rc = raycast(mesh, cam)
     rd = np.asarray(rc.depth)
     s = cam.width / intr.width

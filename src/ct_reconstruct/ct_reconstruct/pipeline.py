@@ -77,6 +77,7 @@ class ProcessedView:
 
     @property
     def index(self) -> int:
+        """The scan's view index."""
         return self.frame.record.view_index
 
 
@@ -395,6 +396,7 @@ class OutputPaths:
     quality: Path
 
     def as_dict(self) -> dict[str, str]:
+        """Field name -> path string."""
         return {k: str(v) for k, v in self.__dict__.items()}
 
 

@@ -128,7 +128,8 @@ class ViewRegistration:
     twist_locked: bool = False       # rotation about the turntable axis kept from the turntable angle
 
 
-def _camera(intr: Intrinsics, object_from_camera: np.ndarray, scale: float) -> PinholeCamera:
+def scaled_camera(intr: Intrinsics, object_from_camera: np.ndarray, scale: float) -> PinholeCamera:
+    """A ct_mesh PinholeCamera for the intrinsics at `scale` x the resolution, posed at object_from_camera."""
     w = max(8, int(round(intr.width * scale)))
     h = max(8, int(round(intr.height * scale)))
     sx, sy = w / intr.width, h / intr.height
@@ -139,7 +140,7 @@ def _camera(intr: Intrinsics, object_from_camera: np.ndarray, scale: float) -> P
 
 def visible_faces(mesh: ObjectMesh, intr: Intrinsics, camera_from_object: np.ndarray, scale: float) -> np.ndarray:
     """Indices of faces seen by a camera at camera_from_object (raycast at `scale` resolution)."""
-    res = raycast(mesh, _camera(intr, invert(camera_from_object), scale))
+    res = raycast(mesh, scaled_camera(intr, invert(camera_from_object), scale))
     return np.unique(np.asarray(res.triangle_ids)[np.asarray(res.hit)]).astype(np.int64)
 
 

@@ -13,7 +13,7 @@ from ct_mesh.keyframe import label_colors  # noqa: E402
 from ct_mesh.mesh import ObjectMesh  # noqa: E402
 from ct_mesh.render import PinholeCamera, orbit_camera, raycast, shade  # noqa: E402
 
-from .register import _camera, invert  # noqa: E402
+from .register import scaled_camera, invert  # noqa: E402
 
 
 def orbit_cameras(mesh: ObjectMesh, count: int = 4, size: int = 320, elevation: float = 0.5) -> list[PinholeCamera]:
@@ -75,7 +75,7 @@ def draw_patch_image(mesh: ObjectMesh, components: list[np.ndarray], names: list
 
 def _overlay(image: np.ndarray, mesh: ObjectMesh, intr, camera_from_object: np.ndarray) -> np.ndarray:
     """The colour image with the registered mesh's silhouette tinted green and its outline drawn."""
-    cam = _camera(intr, invert(camera_from_object), 0.5)
+    cam = scaled_camera(intr, invert(camera_from_object), 0.5)
     hit = np.asarray(raycast(mesh, cam).hit)
     img = image[::2, ::2][: hit.shape[0], : hit.shape[1]].astype(np.float64)
     h, w = min(img.shape[0], hit.shape[0]), min(img.shape[1], hit.shape[1])
