@@ -22,6 +22,7 @@ setup(
             "ct-interpolate = ct_interpolate.cli:main",
             "ct-replay = ct_interpolate.replay:main",
             "ct-bench-interpolate = ct_interpolate.bench:main",
+            "ct-bench-interpolation-node = ct_interpolate.bench_node:main",
         ],
     },
 )
