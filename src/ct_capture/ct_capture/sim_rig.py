@@ -13,7 +13,7 @@ from __future__ import annotations
 import math
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -26,7 +26,7 @@ from ct_mesh.keyframe import NO_CONTACT, Keyframe, load_keyframe
 from ct_mesh.mesh import ObjectMesh, load_mesh
 from ct_mesh import objects
 # Names, not the module: ct_mesh/__init__ exports a function `render` that shadows the submodule.
-from ct_mesh.render import PinholeCamera, look_at, raycast, shade
+from ct_mesh.render import PinholeCamera, camera_rays, look_at, raycast, shade
 
 from ct_capture.camera import DEPTH_SCALE_M, Frame, Intrinsics, write_realsense_recording
 
@@ -119,11 +119,12 @@ class _Geometry:
     """What one turntable angle costs to compute once: the ray cast and the per-pixel terms derived from it."""
 
     angle: float
-    result: Any  # ct_mesh.render.RaycastResult
+    result: Any  # ct_mesh.render.RaycastResult of the whole image (props + object)
     depth: np.ndarray  # (H,W) float32 metres, 0 = no hit or out of range
     dropout_probability: np.ndarray  # (H,W) float32, edges and grazing angles
     base: np.ndarray  # (H,W,3) float32 shaded colour with no signature (all paint black)
-    signature: np.ndarray  # (H,W,3) float32 shaded colour added by a full-strength pink signature
+    signature: np.ndarray  # (h,w,3) float32 colour a full-strength pink signature adds inside `window`
+    window: tuple[slice, slice]  # rows, cols of the image that the object can cover
 
 
 class SimRig:
@@ -221,6 +222,7 @@ class SimRig:
         self.grazing_cos = math.cos(math.radians(n("grazing_deg")))
         self.grazing_dropout = n("grazing_dropout")
         self._cache: _Geometry | None = None
+        self._static_cache: _Geometry | None = None
         self._noise_bank: tuple[np.ndarray, np.ndarray] | None = None
 
     # ---------------------------------------------------------------------------------------------
@@ -274,24 +276,93 @@ class SimRig:
         """Remaining fraction of the pink signature after `time_s` seconds (exp decay)."""
         return math.exp(-self.color_fade * max(0.0, time_s))
 
+    def _static(self) -> _Geometry:
+        """The props alone (table, turntable, wall) seen by the fixed camera: cast and shaded once."""
+        if self._static_cache is None:
+            result = raycast(self.props, self.camera)
+            depth = self._in_range(result.depth)
+            base = shade(result, self._prop_colors, self.light_direction, self.ambient,
+                         self.background).astype(np.float32)
+            self._static_cache = _Geometry(math.nan, result, depth, self._dropout_probability(depth), base,
+                                           np.zeros((0, 0, 3), np.float32), (slice(0, 0), slice(0, 0)))
+        return self._static_cache
+
+    def _in_range(self, depth: np.ndarray) -> np.ndarray:
+        out = depth.astype(np.float32, copy=True)
+        out[(out < self.min_depth) | (out > self.max_depth)] = 0.0
+        return out
+
+    def _object_window(self, pose: np.ndarray, margin: int) -> tuple[slice, slice]:
+        """Image rows/cols covering the object's projection at `pose`, grown by `margin` pixels."""
+        pts = self.object_mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
+        uv, z = self.camera.project(pts)
+        i = self.intrinsics
+        if not np.all(z > 1e-6):  # the object reaches behind the camera: cast everything
+            return slice(0, i.height), slice(0, i.width)
+        u0, v0 = np.floor(uv.min(axis=0)).astype(int) - margin
+        u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + margin + 1
+        u0, u1 = max(0, u0), min(i.width, u1)
+        v0, v1 = max(0, v0), min(i.height, v1)
+        if u1 <= u0 or v1 <= v0:
+            return slice(0, 0), slice(0, 0)
+        return slice(v0, v1), slice(u0, u1)
+
     def geometry(self, angle: float) -> _Geometry:
-        """Noise-free ray cast of the scene at turntable angle `angle` (radians), cached for the last angle."""
+        """Noise-free ray cast of the scene at turntable angle `angle` (radians), cached for the last angle.
+
+        The props never move: they are cast once. Each angle only casts the object's rays inside
+        its projected bounding box and composites them over the props by depth.
+        """
         if self._cache is not None and self._cache.angle == angle:
             return self._cache
-        result = raycast(self.props + [self.object_mesh], self.camera,
-                         poses=[None] * len(self.props) + [self.object_pose(angle)])
-        depth = np.where(result.hit, result.depth, 0.0).astype(np.float32)
-        depth[(depth < self.min_depth) | (depth > self.max_depth)] = 0.0
-        # Lambert shading is linear in the vertex colours: shade the black paint and the full pink
-        # signature once per angle, then every frame mixes them (fade) and scales them (light drift).
-        shaded = lambda obj: shade(result, self._prop_colors + [obj], self.light_direction,  # noqa: E731
-                                   self.ambient, self.background).astype(np.float32)
-        base = shaded(np.tile(self._black, (self.object_mesh.vertex_count, 1)))
-        pink = shaded(np.where(self._contact[:, None], self._pink, self._black))
-        self._cache = _Geometry(angle, result, depth, self._dropout_probability(depth, result), base, pink - base)
+        static = self._static()
+        pose = self.object_pose(angle)
+        n_props = len(self.props)
+        margin = self.edge_band + 2  # the edge band and gradients reach this far outside the object
+        rows, cols = win = self._object_window(pose, margin)
+        s = static.result
+        depth_ray = s.depth.copy()
+        hit, mesh_ids, tri, bary = s.hit.copy(), s.mesh_ids.copy(), s.triangle_ids.copy(), s.barycentrics.copy()
+        h, w = rows.stop - rows.start, cols.stop - cols.start
+        if h > 0 and w > 0:
+            crop = PinholeCamera(w, h, self.camera.fx, self.camera.fy, self.camera.cx - cols.start,
+                                 self.camera.cy - rows.start, self.camera.world_from_camera)
+            obj = raycast([self.object_mesh], crop, poses=[pose])
+            wins = obj.hit & (~s.hit[win] | (obj.depth < s.depth[win]))
+            depth_ray[win] = np.where(wins, obj.depth, s.depth[win])
+            hit[win] |= obj.hit
+            mesh_ids[win] = np.where(wins, n_props, s.mesh_ids[win])
+            tri[win] = np.where(wins, obj.triangle_ids, s.triangle_ids[win])
+            bary[win] = np.where(wins[..., None], obj.barycentrics, s.barycentrics[win])
+        result = replace(s, depth=depth_ray, hit=hit, mesh_ids=mesh_ids, triangle_ids=tri, barycentrics=bary,
+                         meshes=tuple(self.props) + (self.object_mesh,), poses=tuple(s.poses) + (pose,))
+        depth = self._in_range(depth_ray)
+        base = static.base.copy()
+        dropout = static.dropout_probability.copy()
+        signature = np.zeros((h, w, 3), np.float32)
+        if h > 0 and w > 0:
+            # Lambert shading is linear in the vertex colours: shade the window with black paint and
+            # with the full pink signature once per angle; every frame mixes them (fade) and scales
+            # them (light drift).
+            window_result = replace(result, depth=depth_ray[win], hit=hit[win], mesh_ids=mesh_ids[win],
+                                    triangle_ids=tri[win], barycentrics=bary[win], camera=crop,
+                                    rays=camera_rays(crop))
+            shaded = lambda obj_colors: shade(window_result, self._prop_colors + [obj_colors],  # noqa: E731
+                                              self.light_direction, self.ambient, self.background).astype(np.float32)
+            black = shaded(np.tile(self._black, (self.object_mesh.vertex_count, 1)))
+            signature = shaded(np.where(self._contact[:, None], self._pink, self._black)) - black
+            base[win] = black
+            # Dropouts near the object from a slightly larger window, so edge bands and gradients see
+            # the neighbours; pasted back without that border (unless it is the image border).
+            big = (slice(max(0, rows.start - margin), min(depth.shape[0], rows.stop + margin)),
+                   slice(max(0, cols.start - margin), min(depth.shape[1], cols.stop + margin)))
+            local = self._dropout_probability(depth[big], (big[0].start, big[1].start))
+            r0, c0 = rows.start - big[0].start, cols.start - big[1].start
+            dropout[win] = local[r0:r0 + h, c0:c0 + w]
+        self._cache = _Geometry(angle, result, depth, dropout, base, signature, win)
         return self._cache
 
-    def _dropout_probability(self, depth: np.ndarray, result: Any) -> np.ndarray:
+    def _dropout_probability(self, depth: np.ndarray, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
         """Per-pixel probability of no depth: depth edges (stereo matching fails) and grazing surfaces."""
         valid = depth > 0
         jump = np.zeros(depth.shape, dtype=bool)
@@ -304,17 +375,32 @@ class SimRig:
         if self.edge_band > 1:
             jump = binary_dilation(jump, iterations=self.edge_band - 1)
         p = np.where(jump, self.edge_dropout, 0.0).astype(np.float32)
-        # Grazing: angle between the surface normal and the ray from the camera.
-        centre = self.world_from_camera[:3, 3]
-        rays = result.points - centre
-        norms = np.linalg.norm(rays, axis=2)
-        cos = np.abs(np.einsum("hwk,hwk->hw", rays, result.normals)) / np.maximum(norms, 1e-9)
+        cos = self.view_cosines(depth, origin)
         graze = valid & (cos < self.grazing_cos)
         ramp = (self.grazing_cos - cos) / max(self.grazing_cos, 1e-9)
         p = np.maximum(p, np.where(graze, self.grazing_dropout * ramp, 0.0).astype(np.float32))
         p = np.maximum(p, np.float32(self.random_dropout))
         p[~valid] = 1.0
         return p
+
+    def view_cosines(self, depth: np.ndarray, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
+        """|cos| of the angle between surface normal and viewing ray per pixel, from a depth map (metres).
+
+        `depth` may be a window of the image whose first pixel is (row, col) = `origin`. Normals come
+        from the depth map itself (like the stereo matcher sees the surface), which is also far
+        cheaper than looking up mesh normals; unreliable only across depth edges.
+        """
+        i = self.intrinsics
+        a = ((np.arange(depth.shape[1], dtype=np.float32) + origin[1] - i.cx) / i.fx)[None, :]
+        b = ((np.arange(depth.shape[0], dtype=np.float32) + origin[0] - i.cy) / i.fy)[:, None]
+        z_v, z_u = np.gradient(depth.astype(np.float32))
+        # dP/du and dP/dv of the camera-frame point P = (a z, b z, z); the normal is their cross product.
+        pu = (a * z_u + depth / i.fx, b * z_u, z_u)
+        pv = (a * z_v, b * z_v + depth / i.fy, z_v)
+        n = (pu[1] * pv[2] - pu[2] * pv[1], pu[2] * pv[0] - pu[0] * pv[2], pu[0] * pv[1] - pu[1] * pv[0])
+        n_norm = np.sqrt(n[0] ** 2 + n[1] ** 2 + n[2] ** 2)
+        ray_norm = np.sqrt(a * a + b * b + 1.0)
+        return np.abs(n[0] * a + n[1] * b + n[2]) / np.maximum(n_norm * ray_norm, 1e-20)
 
     def _noise(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """Per-frame colour noise (H,W,3) and unit depth noise (H,W): random windows of a fixed noise bank.
@@ -340,7 +426,9 @@ class SimRig:
         strength = self.signature_strength(t)
         brightness = 1.0 + self.light_variation * math.sin(2 * math.pi * t / self.light_period) \
             + self.light_flicker * float(rng.standard_normal())
-        color = geo.base + np.float32(strength) * geo.signature
+        color = geo.base.copy()
+        if geo.signature.size:
+            color[geo.window] += np.float32(strength) * geo.signature
         color_noise, depth_noise = self._noise(rng)
         if self.color_sigma > 0:
             color += color_noise
@@ -388,3 +476,67 @@ def record_sim_to_realsense_file(rig: SimRig, path: str | Path, angles: Sequence
     frames = rig.render_views(angles, frames_per_view)
     write_realsense_recording(path, frames, rig.intrinsics, fps=max(1, int(round(rig.fps))))
     return frames
+
+
+def benchmark(width: int = 1280, height: int = 720, angles: int = 3, frames: int = 20) -> list[tuple[str, float]]:
+    """Time the sim camera: rig load, first and further new-angle geometry, settled frames; (name, ms) rows."""
+    import time
+
+    rows = []
+    t = time.perf_counter()
+    rig = SimRig.from_yaml(None, width=width, height=height)
+    rows.append(("load rig + object mesh", 1e3 * (time.perf_counter() - t)))
+    times = []
+    for k in range(angles):
+        t = time.perf_counter()
+        rig.geometry(0.1 + k * 2 * math.pi / max(angles, 1))
+        times.append(1e3 * (time.perf_counter() - t))
+    rows.append(("geometry, first angle (scene build)", times[0]))
+    if len(times) > 1:
+        rows.append(("geometry, new angle (median)", float(np.median(times[1:]))))
+    rig.render(rig._cache.angle, 0)  # noise bank
+    times = []
+    for i in range(frames):
+        t = time.perf_counter()
+        rig.render(rig._cache.angle, i + 1)
+        times.append(1e3 * (time.perf_counter() - t))
+    rows.append(("frame at a settled angle (median)", float(np.median(times))))
+    return rows
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """`python -m ct_capture.sim_rig bench|record`: render timings, or a RealSense recording of a sim scan."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m ct_capture.sim_rig", description=main.__doc__)
+    sub = parser.add_subparsers(dest="command", required=True)
+    bench = sub.add_parser("bench", help="print render timings")
+    rec = sub.add_parser("record", help="write a RealSense recording (.db3) of views at equal turntable increments")
+    rec.add_argument("path", type=Path)
+    rec.add_argument("--views", type=int, default=12)
+    rec.add_argument("--frames-per-view", type=int, default=1)
+    for p in (bench, rec):
+        p.add_argument("--width", type=int, default=1280)
+        p.add_argument("--height", type=int, default=720)
+    bench.add_argument("--frames", type=int, default=20)
+    args = parser.parse_args(argv)
+    if args.command == "bench":
+        rows = benchmark(args.width, args.height, frames=args.frames)
+        print(f"sim camera at {args.width}x{args.height} (load average {os.getloadavg()[0]:.1f})")
+        print(f"{'step':40s} {'ms':>9s}")
+        for name, ms in rows:
+            print(f"{name:40s} {ms:9.1f}")
+        return 0
+    rig = SimRig.from_yaml(None, width=args.width, height=args.height)
+    angles = [2 * math.pi * k / args.views for k in range(args.views)]
+    try:
+        frames = record_sim_to_realsense_file(rig, args.path, angles, args.frames_per_view)
+    except Exception as exc:  # CameraError / RigError: say why, no traceback
+        print(f"error: {exc}", file=sys.stderr)
+        return 1
+    print(f"wrote {len(frames)} frames ({args.views} views) to {args.path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

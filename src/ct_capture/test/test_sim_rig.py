@@ -53,6 +53,22 @@ def _rot_z(a: float) -> np.ndarray:
     return m
 
 
+@pytest.mark.parametrize("angle", [0.0, 2.2])
+def test_windowed_object_cast_equals_casting_the_whole_scene(rig, angle):
+    """Props are cast once and the object only inside its projected window: same as one full cast."""
+    from ct_mesh.render import raycast, shade
+
+    geo = rig.geometry(angle)
+    full = raycast(rig.props + [rig.object_mesh], rig.camera, poses=[None] * len(rig.props) + [rig.object_pose(angle)])
+    assert np.array_equal(geo.result.mesh_ids, full.mesh_ids)
+    assert np.array_equal(geo.result.triangle_ids, full.triangle_ids)
+    assert np.allclose(geo.result.depth, full.depth, atol=1e-6)
+    assert np.allclose(geo.dropout_probability, rig._dropout_probability(rig._in_range(full.depth)), atol=1e-6)
+    black = np.tile(rig._black, (rig.object_mesh.vertex_count, 1))
+    want = shade(full, rig._prop_colors + [black], rig.light_direction, rig.ambient, rig.background)
+    assert np.abs(geo.base - want).max() <= 1.0
+
+
 def test_rendered_object_points_lie_on_the_posed_mesh(rig):
     """object_pose is what the renderer used: hit points mapped back to the object frame are on its surface."""
     angle = 0.7
@@ -129,6 +145,19 @@ def test_dropouts_at_depth_edges_and_not_elsewhere(rig):
     interior_missing = np.mean(frame.depth[interior] == 0)
     assert edge_missing > 0.4 and interior_missing < 0.01
     assert np.all(frame.depth[~valid_geometry] == 0)
+
+
+def test_grazing_angles_from_depth_match_the_mesh_normals(rig):
+    geo = rig.geometry(0.4)
+    cos = rig.view_cosines(geo.depth)
+    rays = geo.result.points - rig.world_from_camera[:3, 3]
+    mesh_cos = np.abs(np.sum(rays * geo.result.normals, axis=2)) / np.maximum(np.linalg.norm(rays, axis=2), 1e-9)
+    smooth = (geo.depth > 0) & (geo.dropout_probability < rig.edge_dropout)
+    smooth[[0, -1], :] = smooth[:, [0, -1]] = False
+    assert np.percentile(np.abs(cos - mesh_cos)[smooth], 95) < 0.05
+    # The turntable's rim and the box's side faces are seen obliquely: some pixels are grazing.
+    assert np.sum(smooth & (mesh_cos < rig.grazing_cos)) > 20
+    assert np.mean((geo.dropout_probability > rig.random_dropout)[smooth & (mesh_cos < rig.grazing_cos - 0.05)]) > 0.5
 
 
 def test_fade_lowers_pink_saturation():
