@@ -180,7 +180,21 @@ def test_cancel_mid_run_leaves_no_output(tmp_path, processes, ros, scan_bag, box
     assert processes.stop(proc) == 0  # Ctrl-C: clean exit
 
 
-def test_parameters_default_to_the_core_and_bad_values_are_refused(processes, ros) -> None:
+def test_ctrl_c_mid_run_stops_cleanly_without_output(tmp_path, processes, ros, scan_bag, box_ply) -> None:
+    out = tmp_path / "out"
+    proc = start_node(processes)
+    client = ReconstructClient(ros)
+    client.wait_ready()
+    assert client.send(scan_bag_path=str(scan_bag), cad_mesh_path=str(box_ply), output_dir=str(out),
+                       view_count=12).accepted
+    ros.wait_until(lambda: any(f.stage == "segmenting" for f in client.feedback), 60.0, "segmenting feedback")
+    assert processes.stop(proc) == 0, processes.output(proc)
+    assert "interrupted: the reconstruct node was shut down" in processes.output(proc)
+    assert outputs(out) == []
+
+
+def test_parameters_default_to_the_core_and_bad_values_are_refused(tmp_path, processes, ros, box_ply,
+                                                                    scan_bag) -> None:
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
@@ -203,9 +217,16 @@ def test_parameters_default_to_the_core_and_bad_values_are_refused(processes, ro
         ros.wait_until(future.done, 10.0, "set parameter")
         result = future.result().results[0]
         assert not result.successful and reason in result.reason, result.reason
-    future = params.set_parameters([Parameter("segment.far", Parameter.Type.DOUBLE, 0.8)])
+    future = params.set_parameters([Parameter("segment.far", Parameter.Type.DOUBLE, 0.8),
+                                    Parameter("rig_file", Parameter.Type.STRING, str(tmp_path / "no_rig.yaml"))])
     ros.wait_until(future.done, 10.0, "set parameter")
-    assert future.result().results[0].successful
+    assert all(r.successful for r in future.result().results)
+    # Parameters are read per goal: the missing rig file fails the next goal, naming the file.
+    client = ReconstructClient(ros)
+    client.wait_ready()
+    res = client.run(scan_bag_path=str(scan_bag), cad_mesh_path=str(box_ply), output_dir=str(tmp_path / "out"))
+    assert not res.result.success and "rig file" in res.result.message and "no_rig.yaml" in res.result.message
+    assert outputs(tmp_path / "out") == []
 
 
 def test_bad_parameter_at_startup_is_named(processes) -> None:
