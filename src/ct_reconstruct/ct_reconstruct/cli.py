@@ -84,6 +84,9 @@ def main(argv: list[str] | None = None) -> int:
           f"RMSE <= {max(q['icp_rmse']) * 1000:.1f} mm")
     print(f"coloured {q['colored_vertex_fraction']:.1%} of vertices ({q['color_method']}), "
           f"activated {q['activated_fraction']:.1%}, {q['patch_count']} patches: {', '.join(q['patch_names'])}")
+    print("labels file template (object frame, metres; rename the keys to hand parts):")
+    for name, point in zip(q["patch_names"], q["patch_points"]):
+        print(f"  {name}: [{point[0]}, {point[1]}, {point[2]}]")
     for note in result.notes:
         print(f"note: {note}")
     for k, v in paths.as_dict().items():

@@ -97,6 +97,12 @@ class ReconstructionResult:
     notes: list[str]
     skipped: dict[int, str]            # view index -> why it was not used
 
+    def _patch_point(self, i: int) -> list[float]:
+        """A vertex of patch i near its centroid (object frame, metres): what a labels file points at."""
+        idx = np.flatnonzero(self.patches.labels == i)
+        p = self.mesh.vertices[idx]
+        return [round(float(x), 5) for x in p[np.argmin(np.linalg.norm(p - p.mean(axis=0), axis=1))]]
+
     def quality(self) -> dict:
         """Figures of merit (mirrors ct_interfaces/msg/ReconstructionQuality, plus detail)."""
         return {
@@ -110,6 +116,7 @@ class ReconstructionResult:
             "patch_names": list(self.patches.names),
             "patch_areas_m2": [float(self.mesh.vertex_areas[self.patches.labels == i].sum())
                                for i in range(len(self.patches.names))],
+            "patch_points": [self._patch_point(i) for i in range(len(self.patches.names))],
             "score_threshold": self.patches.threshold,
             "color_method": self.colored.method,
             "vertex_count": int(len(self.mesh.vertices)),

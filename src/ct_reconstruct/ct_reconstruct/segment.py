@@ -187,7 +187,9 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
     hull_points = p[inliers][hull.vertices] - np.outer(heights[inliers][hull.vertices], n)
     # inside the hull shrunk by hull_margin: the table's rim touches walls and clutter
     eq = hull.equations  # rows (a, b, c): a*u + b*v + c <= 0 inside, (a, b) unit
-    inside = np.all(uv @ eq[:, :2].T + eq[:, 2] <= -opts.hull_margin, axis=1)
+    inside = np.ones(len(uv), dtype=bool)
+    for a, b, c in eq:  # per facet: elementwise is ~10x faster than a (N,2)x(2,K) BLAS product here
+        inside &= uv[:, 0] * a + uv[:, 1] * b + c <= -opts.hull_margin
     in_box = inside & (heights > opts.height_margin) & (heights <= opts.max_height)
     counts["in_box"] = int(in_box.sum())
     disk = opts.disk_height if opts.disk_height is not None else _fit_disk(p[in_box], heights[in_box], n, opts)
