@@ -11,10 +11,13 @@ from pathlib import Path
 
 import pytest
 
+from ct_capture.bag import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC
 from ct_capture.sim_rig import default_rig_file
 from ct_mesh.keyframe import load_keyframe
 from ct_mesh.mesh import load_mesh, load_vertex_colors, save_mesh
 from ct_mesh.objects import make_object
+
+from ct_reconstruct.simscan import write_sim_scan
 
 ACTION = "/reconstructor/reconstruct"
 STAGES = ["reading", "segmenting", "registering", "coloring", "labelling", "writing", "done"]
@@ -75,7 +78,7 @@ def outputs(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir()) if folder.exists() else []
 
 
-def test_goal_feedback_outputs_bad_goals_and_busy(tmp_path, processes, ros, scan_bag, box, box_ply) -> None:
+def test_goal_feedback_outputs_bad_goals_and_busy(tmp_path, processes, ros, scan_bag, rig, box, box_ply) -> None:
     from action_msgs.msg import GoalStatus
 
     out = tmp_path / "out"
@@ -140,6 +143,13 @@ def test_goal_feedback_outputs_bad_goals_and_busy(tmp_path, processes, ros, scan
     assert "the mesh does not match the scanned object" in res.result.message, res.result.message
     res = client.run(scan_bag_path=str(scan_bag), cad_mesh_path=str(tmp_path / "none.ply"), output_dir=str(out))
     assert res.status == GoalStatus.STATUS_ABORTED and "CAD mesh" in res.result.message
+    no_depth = write_sim_scan(rig, tmp_path / "no_depth", 2, 1, topics=(COLOR_TOPIC, COLOR_INFO_TOPIC, VIEWS_TOPIC))
+    res = client.run(scan_bag_path=str(no_depth), cad_mesh_path=str(box_ply), output_dir=str(out))
+    assert res.status == GoalStatus.STATUS_ABORTED and f"lacks the topics {DEPTH_TOPIC}" in res.result.message
+    (tmp_path / "a_file").write_text("in the way")
+    res = client.run(scan_bag_path=str(scan_bag), cad_mesh_path=str(box_ply), output_dir=str(tmp_path / "a_file" / "o"),
+                     view_count=4)
+    assert res.status == GoalStatus.STATUS_ABORTED and "cannot create output folder" in res.result.message
     res = client.run(scan_bag_path="", cad_mesh_path=str(box_ply))
     assert res.status == GoalStatus.STATUS_ABORTED and "scan_bag_path is empty" in res.result.message
     assert {name: (out / name).read_bytes() for name in outputs(out)} == before
