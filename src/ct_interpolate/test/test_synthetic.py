@@ -237,3 +237,18 @@ def test_module_command_writes_the_example_trial(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.count("keyframe:") == 3 and "event:     create palm at 2 s" in proc.stdout
     assert len(list((tmp_path / "trial").glob("keyframe_*.npz"))) == 3
+
+
+@pytest.mark.parametrize("t", [0.0, 1.0, 2.0])
+def test_ellipse_major_axis_follows_its_turning_axis(t):
+    sc = S.make_scenario("ellipses/ellipsoid", 0.0025)
+    pad = sc.pads[0]  # 12 x 6 mm, axis turning from (0, 0, 1) to (0, 1, 1) over 2 s
+    state = S._pad_state(sc.fields, pad, t)
+    p = sc.mesh.vertices[sc.truth_labels(t) == 0]
+    q = p - p.mean(axis=0)
+    major = np.linalg.svd(q, full_matrices=False)[2][0]
+    normal = sc.mesh.vertex_normals[sc.fields.nearest_vertex(state.point)]
+    want = state.axis - (state.axis @ normal) * normal
+    want /= np.linalg.norm(want)
+    angle = np.degrees(np.arccos(min(1.0, abs(float(major @ want)))))
+    assert angle < 10.0, angle
