@@ -46,4 +46,5 @@ scanner:
     sync_tolerance: 0.005         # s between colour and depth stamps of a pair
     reliable: true                # RELIABLE subscriptions (no image lost in transport)
     compression_level: 1          # zstd level of the MCAP chunks
+    adaptive_compression: true    # raw chunks while the recorder queue is deep, instead of drops
     queue_size_mb: 320            # recorder queue bound

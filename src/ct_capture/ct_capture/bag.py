@@ -53,9 +53,16 @@ POINTS_TYPE = "sensor_msgs/msg/PointCloud2"
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 SCAN_VIEW_TYPE = "ct_interfaces/msg/ScanView"
 
-# zstd level 1: measured (ct-bench-capture) about 3-5x faster than the default level 3 on colour
-# frames for a few per cent more size; the recorder must sustain ~140 MB/s on a shared core.
+# zstd level 1: measured (ct-bench-capture) about 3-4x faster than the default level 3 on sim-rig
+# frames for 6 % more size; the recorder must sustain ~140 MB/s on one (shared) core.
 DEFAULT_COMPRESSION_LEVEL = 1
+# At level 1 a smaller hash table and longer minimum match compress those frames about a third
+# faster for 1 % more size (measured); the chunks stay plain zstd frames every reader decodes.
+LEVEL1_TUNING = {zstd.CompressionParameter.hash_log: 10, zstd.CompressionParameter.min_match: 6}
+# Backlog (fraction of the queue bound) above which chunks are stored uncompressed until it falls
+# below the low mark: MCAP allows per-chunk compression, and keeping every delivered frame matters
+# more than bag size when the CPU is short.
+BACKLOG_HIGH, BACKLOG_LOW = 0.25, 0.05
 # About two seconds of 1280x720 colour + depth at 30 fps: absorbs disk hiccups without unbounded memory.
 DEFAULT_QUEUE_BYTES = 320 * 2**20
 # Status written into metadata.yaml custom_data so a reader can tell a complete scan from an interrupted one.
@@ -116,6 +123,10 @@ def cdr_header_stamp(data: bytes | memoryview) -> int:
     return sec * 1_000_000_000 + nanosec
 
 
+def _identity(data: bytes) -> bytes:
+    return data
+
+
 def decode_cdr(store, raw: bytes | memoryview, msgtype: str):
     """Deserialise CDR bytes with a rosbags typestore, accepting the trailing padding rclpy writes."""
     try:
@@ -149,6 +160,7 @@ class RecorderStats:
     write_seconds: float = 0.0  # time the writer thread spent inside rosbags (serialise, compress, disk)
     wall_seconds: float = 0.0  # from open to close
     peak_queue_bytes: int = 0
+    written_uncompressed: int = 0  # messages stored in uncompressed chunks while the queue was deep
     per_topic: dict[str, list[int]] = field(default_factory=dict)  # topic -> [delivered, written, dropped]
 
     @property
@@ -166,10 +178,13 @@ class ScanBagWriter:
     """
 
     def __init__(self, folder: str | os.PathLike, *, compression_level: int = DEFAULT_COMPRESSION_LEVEL,
-                 queue_bytes: int = DEFAULT_QUEUE_BYTES) -> None:
+                 queue_bytes: int = DEFAULT_QUEUE_BYTES, adaptive: bool = True) -> None:
         self.folder = Path(folder)
         self.compression_level = int(compression_level)
         self.queue_bytes = int(queue_bytes)
+        self.adaptive = adaptive
+        self._zstd = None  # (compression name, compressor) of the storage while compressing
+        self._raw = False
         self.stats = RecorderStats()
         self._bag: Writer | None = None
         self._typestore = scan_typestore()
@@ -206,7 +221,11 @@ class ScanBagWriter:
             raise ScanBagError(f"cannot create bag folder {self.folder}: {exc}") from exc
         storage = bag.storage
         if hasattr(storage, "compressor"):  # rosbags uses zstd's default level; choose ours (see above)
-            storage.compressor = functools.partial(zstd.compress, level=self.compression_level)
+            options = {zstd.CompressionParameter.compression_level: self.compression_level}
+            if self.compression_level == 1:
+                options.update(LEVEL1_TUNING)
+            storage.compressor = functools.partial(zstd.compress, options=options)
+            self._zstd = (storage.compression, storage.compressor)
         self._bag = bag
         self._opened_at = time.monotonic()
         self._thread = threading.Thread(target=self._run, name=f"bag-writer:{self.folder.name}", daemon=True)
@@ -277,6 +296,12 @@ class ScanBagWriter:
                 if not self._queue:
                     return  # closing and drained
                 topic, msgtype, stamp, data = self._queue.popleft()
+                backlog = (self._queued_bytes - len(data)) / self.queue_bytes  # waiting behind this one
+            if self.adaptive and self._zstd is not None:
+                if not self._raw and backlog > BACKLOG_HIGH:
+                    self._set_raw(True)
+                elif self._raw and backlog < BACKLOG_LOW:
+                    self._set_raw(False)
             t0 = time.perf_counter()
             try:
                 if self._error is None:
@@ -289,12 +314,20 @@ class ScanBagWriter:
                 counts = self.stats.per_topic[topic]
                 if self._error is None:
                     self.stats.written += 1
+                    self.stats.written_uncompressed += self._raw
                     self.stats.bytes_written += len(data)
                     self.stats.write_seconds += busy
                     counts[1] += 1
                 else:
                     self.stats.dropped += 1
                     counts[2] += 1
+
+    def _set_raw(self, raw: bool) -> None:
+        """Store the following chunks uncompressed (raw) or zstd-compressed again (writer thread only)."""
+        storage = self._bag.storage
+        # rosbags' MCAP writer reads these two attributes for every chunk it closes.
+        storage.compression, storage.compressor = ("", _identity) if raw else self._zstd
+        self._raw = raw
 
     def pending_bytes(self) -> int:
         """Bytes queued and not yet written."""

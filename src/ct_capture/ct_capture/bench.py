@@ -49,14 +49,14 @@ def _sample_messages(width: int, height: int, count: int) -> tuple[list[tuple[by
 
 
 def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced: bool,
-          queue_bytes: int = scanbag.DEFAULT_QUEUE_BYTES) -> dict:
+          queue_bytes: int = scanbag.DEFAULT_QUEUE_BYTES, adaptive: bool = True) -> dict:
     """Write colour + depth (+ camera info, joint states) at 30 fps (or flat out) through the writer."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
     joint = serialize_message(JointState(name=["turntable"], position=[0.0], velocity=[0.0]))
     n = int(round(seconds * FPS))
-    writer = ScanBagWriter(folder, compression_level=level, queue_bytes=queue_bytes)
+    writer = ScanBagWriter(folder, compression_level=level, queue_bytes=queue_bytes, adaptive=adaptive)
     writer.open()
     t0 = time.monotonic()
     late = 0.0
@@ -81,7 +81,8 @@ def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced:
     size = _folder_size(folder)
     with ScanBagReader(folder) as reader:
         readable = reader.frame_count()
-    return dict(level=level, mode="30 fps" if paced else "flat out", frames=n,
+    return dict(level=level, mode=("30 fps" if paced else "flat out") + ("" if adaptive else ", zstd only"),
+                frames=n, uncompressed=stats.written_uncompressed,
                 delivered=min(c[0] for c in images), written=min(c[1] for c in images),
                 dropped=sum(c[2] for c in images), readable=readable, offered_mb_s=stats.bytes_delivered / 1e6 / (t_fed - t0),
                 sustained_mb_s=raw / 1e6 / (t_closed - t0), busy_mb_s=stats.write_throughput_mb_s,
@@ -101,17 +102,23 @@ def bench_recorder(seconds: float, levels: list[int], width: int, height: int, r
     with tempfile.TemporaryDirectory(prefix="ct-bench-capture-") as tmp:
         for i, level in enumerate(levels):
             rows.append(_feed(Path(tmp) / f"paced_{i}", samples, info, seconds, level, paced=True))
+            rows.append(_feed(Path(tmp) / f"paced_fixed_{i}", samples, info, seconds, level, paced=True,
+                              adaptive=False))
+        # Capacity: everything queued at once (a queue that never fills), compression never skipped.
         rows.append(_feed(Path(tmp) / "flat", samples, info, min(seconds, 5.0), levels[0], paced=False,
-                          queue_bytes=8 * 2**30))
-    header = ("zstd", "feed", "frames", "delivered", "written", "dropped", "in bag", "offered MB/s",
+                          queue_bytes=8 * 2**30, adaptive=False))
+    header = ("zstd", "feed", "frames", "delivered", "written", "dropped msgs", "uncompressed msgs", "in bag", "offered MB/s",
               "sustained MB/s", "writer busy MB/s", "writer busy %", "flush s", "peak queue MiB", "bag MB", "ratio")
     print("\nRecorder: 1280x720-class colour (rgb8) + aligned depth (16UC1) pairs through ScanBagWriter")
-    _table(header, [(r["level"], r["mode"], r["frames"], r["delivered"], r["written"], r["dropped"], r["readable"],
+    _table(header, [(r["level"], r["mode"], r["frames"], r["delivered"], r["written"], r["dropped"], r["uncompressed"],
+                     r["readable"],
                      f"{r['offered_mb_s']:.0f}", f"{r['sustained_mb_s']:.0f}", f"{r['busy_mb_s']:.0f}",
                      f"{100 * r['busy_fraction']:.0f}", f"{r['flush_s']:.2f}", f"{r['peak_queue_mb']:.0f}",
                      f"{r['bag_mb']:.0f}", f"{r['ratio']:.2f}") for r in rows])
-    print("offered: raw bytes handed to write() per second of feeding; sustained: raw bytes in the bag per "
-          "second from open to closed; writer busy: raw bytes per second of writer-thread time (capacity).")
+    print("delivered/written/dropped: colour+depth pairs; uncompressed: messages stored in raw chunks while the "
+          "queue was deep (adaptive); offered: raw bytes handed to write() per second of feeding; sustained: raw "
+          "bytes in the bag per second from open to closed; writer busy: raw bytes per second of writer-thread "
+          "time (its capacity).")
     return rows
 
 
@@ -246,7 +253,7 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     if not args.no_recorder:
         rows = bench_recorder(args.seconds, levels, 1280, 720, args.renders)
-        ok &= all(r["dropped"] == 0 for r in rows if r["mode"] == "30 fps" and r["level"] == levels[0])
+        ok &= all(r["dropped"] == 0 for r in rows if r["mode"] == "30 fps" and r["level"] == levels[0])  # the default
     if not args.no_scan:
         w, h = (int(v) for v in args.scan_size.lower().split("x"))
         scan = bench_scan(args.views, args.frames, w, h, args.keep)

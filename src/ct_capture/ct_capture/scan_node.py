@@ -80,6 +80,9 @@ class ScanNode(Node):
         self.declare_parameter("reliable", True, _desc(
             "subscribe to camera and joint states RELIABLE (no frame lost in transport; needs reliable "
             "publishers, as camera_node and realsense-ros are); false: best effort", P.PARAMETER_BOOL))
+        self.declare_parameter("adaptive_compression", True, _desc(
+            "store chunks uncompressed while the recorder queue is deep instead of dropping frames",
+            P.PARAMETER_BOOL))
         self.declare_parameter("queue_size_mb", scanbag.DEFAULT_QUEUE_BYTES // 2**20, _desc(
             "recorder queue bound, MiB; beyond it messages are dropped and counted", P.PARAMETER_INTEGER))
 
@@ -212,7 +215,8 @@ class ScanNode(Node):
                              float(self._param("start_angle")))
             folder = bag_folder(self._param("output_dir"), plan.trial_id, plan.keyframe_name)
             writer = ScanBagWriter(folder, compression_level=int(self._param("compression_level")),
-                                   queue_bytes=int(self._param("queue_size_mb")) * 2**20)
+                                   queue_bytes=int(self._param("queue_size_mb")) * 2**20,
+                                   adaptive=bool(self._param("adaptive_compression")))
             writer.open()
         except (ScanError, ScanBagError) as exc:
             result.message = f"scan not started: {exc}"

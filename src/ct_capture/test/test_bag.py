@@ -4,6 +4,7 @@ from __future__ import annotations
 import math
 import os
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -255,3 +256,45 @@ def test_writer_failure_is_reported_and_earlier_messages_stay_readable(tmp_path:
     with ScanBagReader(folder) as reader:
         assert reader.status == "failed"
         assert len(list(reader.frames())) == 1
+
+
+def test_deep_backlog_stores_chunks_uncompressed_and_every_reader_still_reads_them(tmp_path: Path) -> None:
+    """When the writer falls behind it stops compressing (no drop) and compresses again once caught up."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+    from rclpy.serialization import serialize_message
+    from sensor_msgs.msg import Image
+
+    def image(i: int) -> bytes:
+        pixels = np.full((256, 1024, 3), i, np.uint8)  # 768 KiB, compresses well
+        msg = Image(height=256, width=1024, encoding="rgb8", step=3072, data=pixels.tobytes())
+        _stamp(msg, 1_000 + i)
+        return serialize_message(msg)
+
+    folder = tmp_path / "bag"
+    writer = ScanBagWriter(folder, queue_bytes=8 * 2**20).open()
+    gate = threading.Event()
+    real = writer._bag.write
+    writer._bag.write = lambda *a: (gate.wait(), real(*a))
+    for i in range(6):  # ~4.5 MiB queued behind the held writer: backlog above the high mark
+        assert writer.write(COLOR_TOPIC, scanbag.IMAGE_TYPE, 1_000 + i, image(i))
+    gate.set()
+    while writer.pending_bytes():
+        time.sleep(0.01)
+    for i in range(6, 10):  # caught up: compressed again
+        assert writer.write(COLOR_TOPIC, scanbag.IMAGE_TYPE, 1_000 + i, image(i))
+        while writer.pending_bytes():
+            time.sleep(0.01)
+    stats = writer.close()
+    assert stats.dropped == 0 and stats.written == 10
+    assert 0 < stats.written_uncompressed < 10
+    with open(folder / "bag.mcap", "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        kinds = {c.compression for c in reader.get_summary().chunk_indexes}
+        assert kinds == {"", "zstd"}
+        values = [int(d.data[0]) for _, _, _, d in reader.iter_decoded_messages()]
+    assert values == list(range(10))
+    with ScanBagReader(folder) as bag:
+        assert bag.topics()[COLOR_TOPIC][1] == 10
+        raws = [raw for _, _, raw in bag._messages(COLOR_TOPIC)]
+        assert [scanbag.cdr_header_stamp(r) for r in raws] == [1_000 + i for i in range(10)]
