@@ -9,6 +9,7 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from ct_capture.bag import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC
@@ -154,10 +155,29 @@ def test_goal_feedback_outputs_bad_goals_and_busy(tmp_path, processes, ros, scan
     assert res.status == GoalStatus.STATUS_ABORTED and "scan_bag_path is empty" in res.result.message
     assert {name: (out / name).read_bytes() for name in outputs(out)} == before
 
-    # The node still serves: the next good goal succeeds under new names, the first outputs untouched.
-    res = client.run(scan_bag_path=str(scan_bag), cad_mesh_path=str(box_ply), output_dir=str(out), view_count=4)
+    res = client.run(scan_bag_path=str(scan_bag), cad_mesh_path=str(box_ply), output_dir=str(out),
+                     labels_path=str(tmp_path / "no_labels.yaml"))
+    assert res.status == GoalStatus.STATUS_ABORTED and "labels file" in res.result.message
+    assert "no_labels.yaml" in res.result.message
+
+    # The node still serves: the next good goal (with a labels file: a vertex in each true patch)
+    # succeeds under new names, the first outputs untouched.
+    names = ["thumb", "index", "middle"]
+    inside = {}
+    for i, name in enumerate(names):
+        members = np.flatnonzero(rig.true_labels == i)
+        centre = box.vertices[members].mean(axis=0)
+        inside[name] = int(members[np.linalg.norm(box.vertices[members] - centre, axis=1).argmin()])
+    labels = tmp_path / "labels.yaml"
+    labels.write_text("".join(f"{name}: {v}\n" for name, v in inside.items()))
+    res = client.run(scan_bag_path=str(scan_bag), cad_mesh_path=str(box_ply), output_dir=str(out), view_count=4,
+                     labels_path=str(labels))
     assert res.result.success, res.result.message
     assert Path(res.result.keyframe_path).name == "sim_initial_1_keyframe.npz"
+    kf = load_keyframe(res.result.keyframe_path)
+    assert sorted(kf.names) == sorted(names)
+    for name, v in inside.items():
+        assert kf.names[kf.labels[v]] == name
     assert len(res.result.quality.view_indices) == 4
     assert all((out / name).read_bytes() == data for name, data in before.items())
     assert not [n for n in outputs(out) if ".tmp" in n]
