@@ -109,6 +109,7 @@ class AccuracyRow:
             "scenario": self.scenario, "vertices": self.vertices, "frames": self.frames,
             "scores": {k: v.as_dict() for k, v in self.scores.items()},
             "errors": self.errors, "seconds": self.seconds, "precompute_s": self.precompute_s,
+            "ib_points": self.ib_points,
             "ours_worse_than": self.worse_than(),
             "ours_minus_best_baseline_iou": margin, "best_baseline": best,
             "margin_stderr": self.margin_stderr(),
