@@ -46,12 +46,14 @@ COLOR_METHODS = ("projection", "rigid", "non_rigid")
 _SECTIONS = {"": ReconstructOptions, "segment": SegmentOptions, "register": RegisterOptions,
              "color": ColorOptions, "patches": PatchOptions}
 CORE_PARAMETERS: list[tuple[str, str, str, str]] = [
-    ("max_velocity", "", "max_velocity", "frames taken while the turntable turned faster than this (rad/s) are skipped"),
+    ("max_velocity", "", "max_velocity",
+     "frames taken while the turntable turned faster than this (rad/s) are skipped"),
     ("min_sharpness_ratio", "", "min_sharpness_ratio",
      "frames (and views) blurrier than this fraction of the sharpest / median are skipped"),
     ("extra_views", "", "extra_views", "at most this many extra views are added where colouring is poor"),
     ("min_colored_fraction", "", "min_colored_fraction", "below this coloured vertex fraction, extra views are tried"),
-    ("max_failed_views", "", "max_failed_views", "views whose ICP fails are dropped up to this count, else the goal fails"),
+    ("max_failed_views", "", "max_failed_views",
+     "views whose ICP fails are dropped up to this count, else the goal fails"),
     ("segment.near", "segment", "near", "depth culling: points closer than this to the camera are dropped, m"),
     ("segment.far", "segment", "far", "depth culling: points farther than this from the camera are dropped, m"),
     ("segment.plane_distance", "segment", "plane_distance", "RANSAC inlier distance of the table plane, m"),
