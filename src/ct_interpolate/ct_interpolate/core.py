@@ -15,7 +15,7 @@ import threading
 import time as _time
 from collections import OrderedDict
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Iterator
 
 import numpy as np
 
@@ -279,6 +279,11 @@ class Interpolation:
                 self._cache.popitem(last=False)
         return frame
 
+    def frames(self) -> Iterator[ContactFrame]:
+        """Every frame in order (a generator; each is built on first use and cached)."""
+        for i in range(self.frame_count):
+            yield self.frame(i)
+
     def frame_at(self, t: float) -> ContactFrame:
         """The frame nearest to time t (seconds; clamped to the series)."""
         t = float(t)
@@ -336,10 +341,12 @@ class Interpolation:
 
     def _root_only(self, label: str, root: int) -> ContactPatch:
         m = self.mesh
-        return ContactPatch(label=label, root_only=True, vertices=np.zeros(0, dtype=np.int64),
-                            boundary_points=np.zeros((0, 3)), boundary_vertices=np.zeros(0, dtype=np.int64),
-                            root_vertex=root, root_point=m.vertices[root].copy(),
-                            centroid=m.vertices[root].copy(), normal=m.vertex_normals[root].copy(), area=0.0)
+        patch = ContactPatch(label=label, root_only=True, vertices=np.zeros(0, dtype=np.int64),
+                             boundary_points=np.zeros((0, 3)), boundary_vertices=np.zeros(0, dtype=np.int64),
+                             root_vertex=root, root_point=m.vertices[root].copy(),
+                             centroid=m.vertices[root].copy(), normal=m.vertex_normals[root].copy(), area=0.0)
+        _freeze(patch)
+        return patch
 
     def _reconstruct(self, label: str, ib: np.ndarray, root: int, expected_area: float) -> ContactPatch:
         vertices, walk = reconstruct_patch(self.mesh, ib, root, expected_area)
@@ -362,10 +369,18 @@ class Interpolation:
         norm = float(np.linalg.norm(n))
         normal = n / norm if norm > 1e-12 else np.asarray(m.face_normals[fids[which]], dtype=np.float64)
         boundary = np.asarray(boundary, dtype=np.int64)
-        return ContactPatch(label=label, root_only=False, vertices=np.asarray(vertices, dtype=np.int64),
-                            boundary_points=m.vertices[boundary].copy(), boundary_vertices=boundary,
-                            root_vertex=int(root), root_point=m.vertices[int(root)].copy(),
-                            centroid=np.asarray(centroid, dtype=np.float64), normal=normal, area=area)
+        patch = ContactPatch(label=label, root_only=False, vertices=np.asarray(vertices, dtype=np.int64),
+                             boundary_points=m.vertices[boundary], boundary_vertices=boundary,
+                             root_vertex=int(root), root_point=m.vertices[int(root)].copy(),
+                             centroid=np.asarray(centroid, dtype=np.float64), normal=normal, area=area)
+        _freeze(patch)
+        return patch
+
+
+def _freeze(patch: ContactPatch) -> None:
+    """Make a cached patch's arrays read-only: frames (and keyframe patches) share them."""
+    for name in ("vertices", "boundary_points", "boundary_vertices", "root_point", "centroid", "normal"):
+        getattr(patch, name).setflags(write=False)
 
 
 def reconstruct_patch(mesh: ObjectMesh, ib: np.ndarray, root: int,

@@ -84,6 +84,11 @@ def test_three_keyframes_come_back_exactly_and_every_frame_is_valid(sphere):
     assert it.frame_at(-3.0).index == 0 and it.frame_at(99).index == 25
     assert it.frame_at(1.04).index == 10
     assert set(it.stage_timings) >= {"patches", "solver", "correspondence", "paths", "total"}
+    assert [f.index for f in it.frames()] == list(range(26))
+    # Frames are cached and share arrays with the keyframe patches: they are read-only.
+    with pytest.raises(ValueError):
+        it.frame(0).patches[0].vertices[0] = 1
+    assert it.path_stats["paths"] == 2 * 2 * (24 + 1) and it.path_stats["dijkstra_fallbacks"] == 0
 
 
 def test_pure_growth_of_a_disk_never_shrinks(sphere):
