@@ -413,11 +413,14 @@ class SimBackend:
 
 
 def write_realsense_recording(path: str | Path, frames: Sequence[Frame], intrinsics: Intrinsics,
-                              fps: int = 30) -> Path:
+                              fps: int = 30, depth_intrinsics: Intrinsics | None = None,
+                              color_from_depth: np.ndarray | None = None) -> Path:
     """Record frames into a librealsense recording file (2.59 writes .db3) via a software_device.
 
-    Depth is stored as already aligned to colour (same intrinsics, identity extrinsics), so
-    PlaybackBackend returns it bit-exactly. Refuses to overwrite an existing file.
+    By default depth is stored as already aligned to colour (same intrinsics, identity extrinsics),
+    so PlaybackBackend returns it bit-exactly. With `depth_intrinsics` (and `color_from_depth`, a 4x4
+    rigid transform in metres) Frame.depth is the depth camera's own image, which playback then aligns
+    to colour like a live D415's. Refuses to overwrite an existing file.
     """
     rs = _rs()
     path = Path(path)
@@ -425,13 +428,17 @@ def write_realsense_recording(path: str | Path, frames: Sequence[Frame], intrins
         raise CameraError(f"recording {path} already exists; not overwriting it")
     if not frames:
         raise CameraError(f"recording {path}: no frames to write")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    w, h = intrinsics.width, intrinsics.height
+    depth_intrinsics = depth_intrinsics or intrinsics
     for f in frames:
-        if f.color.shape[:2] != (h, w):
-            raise CameraError(f"recording {path}: frame {f.frame_number} is {f.color.shape[1]}x{f.color.shape[0]}, "
-                              f"intrinsics say {w}x{h}")
-    _write_with_software_device(rs, path, frames, intrinsics, fps)
+        for name, img, intr in (("colour", f.color, intrinsics), ("depth", f.depth, depth_intrinsics)):
+            if img.shape[:2] != (intr.height, intr.width):
+                raise CameraError(f"recording {path}: frame {f.frame_number} {name} is {img.shape[1]}x{img.shape[0]}, "
+                                  f"its intrinsics say {intr.width}x{intr.height}")
+    transform = np.eye(4) if color_from_depth is None else np.asarray(color_from_depth, dtype=np.float64)
+    if transform.shape != (4, 4) or not np.allclose(transform[:3, :3] @ transform[:3, :3].T, np.eye(3), atol=1e-6):
+        raise CameraError(f"recording {path}: color_from_depth must be a 4x4 rigid transform")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    _write_with_software_device(rs, path, frames, intrinsics, depth_intrinsics, transform, fps)
     import gc
 
     gc.collect()  # the recorder finalises the file when its last reference is gone
@@ -440,34 +447,38 @@ def write_realsense_recording(path: str | Path, frames: Sequence[Frame], intrins
     return path
 
 
-def _write_with_software_device(rs: Any, path: Path, frames: Sequence[Frame], intrinsics: Intrinsics,
-                                fps: int) -> None:
-    """Push frames through a software_device wrapped in a recorder; every rs object dies on return."""
+def _rs_intrinsics(rs: Any, intrinsics: Intrinsics) -> Any:
     intr = rs.intrinsics()
     intr.width, intr.height = intrinsics.width, intrinsics.height
     intr.fx, intr.fy, intr.ppx, intr.ppy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
     intr.model = getattr(rs.distortion, intrinsics.distortion_model)
     intr.coeffs = list(intrinsics.distortion_coeffs) + [0.0] * (5 - len(intrinsics.distortion_coeffs))
+    return intr
 
+
+def _write_with_software_device(rs: Any, path: Path, frames: Sequence[Frame], intrinsics: Intrinsics,
+                                depth_intrinsics: Intrinsics, color_from_depth: np.ndarray, fps: int) -> None:
+    """Push frames through a software_device wrapped in a recorder; every rs object dies on return."""
     device = rs.software_device()
     device.register_info(rs.camera_info.name, "ct_capture software device (simulated D415)")
     device.register_info(rs.camera_info.serial_number, "sim")
     depth_sensor = device.add_sensor("Depth")
     color_sensor = device.add_sensor("Color")
     streams = []
-    for uid, (stype, fmt, bpp) in enumerate(((rs.stream.depth, rs.format.z16, 2), (rs.stream.color, rs.format.rgb8, 3))):
+    for uid, (stype, fmt, bpp, intr) in enumerate(((rs.stream.depth, rs.format.z16, 2, depth_intrinsics),
+                                                   (rs.stream.color, rs.format.rgb8, 3, intrinsics))):
         vs = rs.video_stream()
         vs.type, vs.index, vs.uid = stype, 0, uid
-        vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = intrinsics.width, intrinsics.height, fps, bpp, fmt
-        vs.intrinsics = intr
+        vs.width, vs.height, vs.fps, vs.bpp, vs.fmt = intr.width, intr.height, fps, bpp, fmt
+        vs.intrinsics = _rs_intrinsics(rs, intr)
         streams.append(vs)
     depth_profile = depth_sensor.add_video_stream(streams[0])
     color_profile = color_sensor.add_video_stream(streams[1])
     depth_sensor.add_read_only_option(rs.option.depth_units, DEPTH_SCALE_M)
-    identity = rs.extrinsics()  # the default has a zero rotation matrix, not the identity
-    identity.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-    identity.translation = [0.0, 0.0, 0.0]
-    depth_profile.register_extrinsics_to(color_profile, identity)
+    extrinsics = rs.extrinsics()  # the default has a zero rotation matrix, not the identity
+    extrinsics.rotation = [float(v) for v in color_from_depth[:3, :3].ravel(order="F")]  # column-major
+    extrinsics.translation = [float(v) for v in color_from_depth[:3, 3]]
+    depth_profile.register_extrinsics_to(color_profile, extrinsics)
     device.create_matcher(rs.matchers.default)
     recorder = rs.recorder(str(path), device)
     queue = rs.frame_queue(2 * len(frames) + 2)
@@ -475,14 +486,13 @@ def _write_with_software_device(rs: Any, path: Path, frames: Sequence[Frame], in
     color_sensor.open(color_profile)
     depth_sensor.start(queue)
     color_sensor.start(queue)
-    w = intrinsics.width
     for f in frames:
         stamp_ms = f.timestamp * 1000.0
         for sensor, profile, pixels, bpp in ((depth_sensor, depth_profile, f.depth, 2),
                                              (color_sensor, color_profile, f.color, 3)):
             sf = rs.software_video_frame()
             sf.pixels = np.ascontiguousarray(pixels)
-            sf.bpp, sf.stride = bpp, w * bpp
+            sf.bpp, sf.stride = bpp, pixels.shape[1] * bpp
             sf.timestamp, sf.frame_number = stamp_ms, int(f.frame_number)
             sf.domain = rs.timestamp_domain.hardware_clock
             sf.profile = profile.as_video_stream_profile()

@@ -97,6 +97,34 @@ def test_recording_round_trip_is_bit_exact(tmp_path):
         assert have.timestamp == pytest.approx(want.timestamp, abs=1e-6)
 
 
+def test_playback_aligns_depth_from_a_separate_depth_camera(tmp_path):
+    """The live-camera path: depth in its own grid (own intrinsics, 50 mm baseline) is aligned to colour by rs.align."""
+    color_intr = Intrinsics(96, 54, 68.6, 68.6, 47.5, 26.5)
+    depth_intr = Intrinsics(96, 54, 68.6, 68.6, 47.5, 27.0)
+    color_from_depth = np.eye(4)
+    color_from_depth[0, 3] = 0.05  # depth camera 50 mm to the left of the colour camera
+    rng = np.random.default_rng(3)
+    frames = [Frame(rng.integers(0, 256, (54, 96, 3), dtype=np.uint8), np.full((54, 96), 500, np.uint16), i / 30, i)
+              for i in range(3)]
+    path = write_realsense_recording(tmp_path / "d415.db3", frames, color_intr, depth_intrinsics=depth_intr,
+                                     color_from_depth=color_from_depth)
+    backend = PlaybackBackend(path)
+    backend.start()
+    try:
+        played = []
+        with pytest.raises(EndOfRecording):
+            while True:
+                played.append(backend.wait_for_frame(timeout=1.0))
+    finally:
+        backend.stop()
+    assert [f.frame_number for f in played] == [0, 1, 2]
+    for want, got in zip(frames, played):
+        assert np.array_equal(got.color, want.color)
+        # A fronto-parallel plane keeps its depth; the baseline shifts it right by fx * 0.05 / 0.5 = 6.9 px.
+        assert np.all(got.depth[:, :6] == 0)
+        assert np.all(got.depth[1:-1, 8:] == 500)
+
+
 def test_recording_never_overwrites(tmp_path):
     path = tmp_path / "rec.db3"
     path.write_bytes(b"user data")
