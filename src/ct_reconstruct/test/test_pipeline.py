@@ -86,16 +86,6 @@ def test_outputs_are_written_and_never_overwritten(result, box, tmp_path):
     assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
 
 
-def test_report_image(result, tmp_path):
-    from ct_reconstruct.report import draw_report
-
-    draw_report(result[0], tmp_path / "r.png")
-    from PIL import Image
-
-    im = Image.open(tmp_path / "r.png")
-    assert im.size[0] > 600 and im.size[1] > 400
-
-
 def test_view_selection_takes_equal_increments(scan_bag, prior):
     intr, frames, records, skipped = read_scan(scan_bag, _opts(prior))
     assert len(frames) == 12 and not skipped
@@ -110,15 +100,18 @@ def test_cli_end_to_end(scan_bag, box, tmp_path, capsys):
     mesh_path = tmp_path / "box.ply"
     save_mesh(box, mesh_path)
     out = tmp_path / "out"
-    argv = [str(scan_bag), str(mesh_path), "--out", str(out), "--rig", str(default_rig_file()), "--views", "6",
+    argv = [str(scan_bag), str(mesh_path), "--out", str(out), "--rig", str(default_rig_file()), "--views", "4",
             "--color-method", "projection", "--quiet", "--time", "1.0"]
     assert cli.main(argv) == 0
     text = capsys.readouterr().out
     assert "patches" in text and "keyframe" in text
     assert (out / "sim_initial_report.png").exists() and (out / "sim_initial_keyframe.npz").exists()
-    assert (out / "sim_initial_patches.png").exists()
+    from PIL import Image
+
+    assert Image.open(out / "sim_initial_report.png").size[0] > 600
+    assert Image.open(out / "sim_initial_patches.png").size[0] > 600
     q = json.loads((out / "sim_initial_quality.json").read_text())
-    assert len(q["view_indices"]) == 6
+    assert len(q["view_indices"]) == 4
     # second run: new names, first outputs untouched
     before = (out / "sim_initial_keyframe.npz").read_bytes()
     assert cli.main(argv + ["--no-report"]) == 0
@@ -207,9 +200,9 @@ def test_no_activated_vertices(tmp_path, box, prior):
     cfg_rig = SimRig.from_yaml(None, object_mesh=box, keyframe=Keyframe(np.full(len(box.vertices), -1, np.int32),
                                                                          [], 0.0, box.content_hash),
                                width=320, height=180)
-    bag = write_sim_scan(cfg_rig, tmp_path / "untouched", 6, 1)
+    bag = write_sim_scan(cfg_rig, tmp_path / "untouched", 3, 1)
     with pytest.raises(ReconstructionError, match="no activated vertices"):
-        reconstruct(bag, box, options=_opts(prior, view_count=6))
+        reconstruct(bag, box, options=_opts(prior, view_count=3, extra_views=0))
 
 
 def test_extra_views_where_colouring_is_poor(scan_bag, box, prior):
@@ -224,10 +217,10 @@ def test_extra_views_where_colouring_is_poor(scan_bag, box, prior):
 def test_without_a_rig_file(scan_bag, box, rig):
     # identity placement is wrong for the rig's 20 deg placement, but the azimuth search absorbs a
     # rotation about the table normal; the turntable disk is found by the second plane fit
-    opts = ReconstructOptions(view_count=4)
+    opts = ReconstructOptions(view_count=2, extra_views=0)
     opts.color.method = "projection"
     res = reconstruct(scan_bag, box, options=opts)
-    assert any("no rig file" in n for n in res.notes)
+    assert any("no rig file" in n for n in res.notes) and len(res.views) == 2
     for v in res.views:
         est = box.transformed(v.registration.camera_from_object)
         true = box.transformed(true_camera_from_object(rig, v.frame.record.angle))

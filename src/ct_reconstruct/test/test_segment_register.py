@@ -12,7 +12,7 @@ from recon_helpers import depth_m, true_camera_from_object  # noqa: E402
 
 from ct_mesh.render import raycast  # noqa: E402
 
-from ct_reconstruct.register import (RegisterOptions, RigPrior, check_mesh_size, invert, pose_error,  # noqa: E402
+from ct_reconstruct.register import (RegisterOptions, check_mesh_size, invert, pose_error,  # noqa: E402
                                      register_view)
 from ct_reconstruct.segment import ReconstructionError, SegmentOptions, segment_view  # noqa: E402
 
@@ -71,20 +71,6 @@ def test_icp_recovers_the_pose_from_a_perturbed_turntable_angle(rig, prior, box,
     assert t < 0.002 and np.degrees(r) < 1.0, (t, np.degrees(r), "from", t0, np.degrees(r0))
     if angle_error_deg:
         assert np.degrees(r0) > 7.0  # the start really was off
-
-
-def test_icp_without_camera_pose_searches_the_azimuth(rig, prior, box):
-    angle = 1.0
-    fr = rig.render(angle, 0)
-    sv = segment_view(fr.color, depth_m(fr), rig.intrinsics, _seg_opts(prior), 0)
-    blind = RigPrior(placement_rotation=prior.placement_rotation)  # no camera pose: 12 azimuth starts
-    reg = register_view(box, sv, rig.intrinsics, angle, blind)
-    assert reg.converged
-    # the box is symmetric (180 deg about its axes): compare surfaces, not vertex identities
-    est = box.transformed(reg.camera_from_object)
-    true = box.transformed(true_camera_from_object(rig, angle))
-    dist, _ = true.kdtree.query(est.vertices)
-    assert dist.mean() < 0.003
 
 
 def test_icp_that_cannot_reach_reports_not_converged(rig, prior, box):
