@@ -116,15 +116,23 @@ class CameraBackend(Protocol):
         """Stop streaming and release the device (safe to call twice)."""
 
 
-def deproject(depth: np.ndarray, intrinsics: Intrinsics, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def deproject(depth: np.ndarray, intrinsics: Intrinsics, stride: int = 1,
+              dtype: type = np.float64) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame points (N,3) metres of the valid depth pixels, and their (N,2) (row, col) indices."""
     d = depth[::stride, ::stride]
-    rows, cols = np.nonzero(d)
-    z = d[rows, cols].astype(np.float64) * intrinsics.depth_scale
-    rows, cols = rows * stride, cols * stride
-    x = (cols - intrinsics.cx) / intrinsics.fx * z
-    y = (rows - intrinsics.cy) / intrinsics.fy * z
-    return np.stack([x, y, z], axis=1), np.stack([rows, cols], axis=1)
+    flat = np.flatnonzero(d)
+    rows, cols = np.divmod(flat, d.shape[1])
+    rows *= stride
+    cols *= stride
+    # Per-column / per-row ray slopes: two small tables instead of per-pixel arithmetic.
+    a = ((np.arange(depth.shape[1]) - intrinsics.cx) / intrinsics.fx).astype(dtype)
+    b = ((np.arange(depth.shape[0]) - intrinsics.cy) / intrinsics.fy).astype(dtype)
+    points = np.empty((len(flat), 3), dtype=dtype)
+    points[:, 2] = d.ravel()[flat]
+    points[:, 2] *= dtype(intrinsics.depth_scale)
+    np.multiply(a[cols], points[:, 2], out=points[:, 0])
+    np.multiply(b[rows], points[:, 2], out=points[:, 1])
+    return points, np.stack([rows, cols], axis=1)
 
 
 # --------------------------------------------------------------------------------------------------

@@ -139,11 +139,11 @@ def pointcloud_message(depth: np.ndarray, color: np.ndarray, intrinsics: Intrins
     """An unorganised PointCloud2 (x, y, z float32 metres + rgb packed like PCL) of the valid depth pixels."""
     from sensor_msgs.msg import PointCloud2, PointField
 
-    points, pixels = deproject(depth, intrinsics, stride)
-    rgb = color[pixels[:, 0], pixels[:, 1]].astype(np.uint32)
+    points, pixels = deproject(depth, intrinsics, stride, dtype=np.float32)
+    rgb = color[pixels[:, 0], pixels[:, 1]]
     cloud = np.empty(len(points), dtype=_POINT_DTYPE)
     cloud["x"], cloud["y"], cloud["z"] = points[:, 0], points[:, 1], points[:, 2]
-    cloud["rgb"] = (rgb[:, 0] << 16) | (rgb[:, 1] << 8) | rgb[:, 2]
+    cloud["rgb"] = (rgb[:, 0].astype(np.uint32) << 16) | (rgb[:, 1].astype(np.uint32) << 8) | rgb[:, 2]
     msg = PointCloud2()
     _header(msg, stamp, frame_id)
     msg.height, msg.width = 1, len(cloud)
