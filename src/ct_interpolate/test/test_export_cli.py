@@ -143,6 +143,14 @@ def test_cli_end_to_end_and_bad_input(mesh, tmp_path, capsys):
     capsys.readouterr()
     assert json.loads((tmp_path / "ev" / "series.json").read_text())["events"][0]["time"] == pytest.approx(0.8)
     assert not (tmp_path / "ev" / "frames").exists()
+    # Baseline path method, spacing and keyframe-time override reach the core.
+    assert main([str(mp), str(tmp_path / "k0.npz"), str(tmp_path / "k1.ply"), "--out", str(tmp_path / "dj"),
+                 "--path-method", "dijkstra", "--boundary-spacing", "0.004", "--times", "0,2",
+                 "--quiet", "--no-frame-ply"]) == 0
+    capsys.readouterr()
+    dj = json.loads((tmp_path / "dj" / "series.json").read_text())
+    assert dj["options"]["path_method"] == "dijkstra" and dj["options"]["boundary_point_spacing"] == 0.004
+    assert dj["keyframe_times"] == [0.0, 2.0] and dj["frame_count"] == 21
     with pytest.raises(SystemExit) as exc:
         main([str(mp), str(tmp_path / "k0.npz"), "--out", str(tmp_path / "x"), "--create", "palm"])
     assert exc.value.code == 2 and "LABEL@SECONDS" in capsys.readouterr().err
