@@ -154,3 +154,28 @@ def test_warm_started_paths_equal_paths_traced_from_scratch(sphere):
     assert cold.warm_paths == 0
     # The same geodesics (flip shortening from another start can stop a hair apart).
     assert np.abs(got - want).max() < 0.1 * sphere.mean_edge_length
+
+
+def test_a_non_manifold_mesh_is_refused_by_name_not_by_a_crash():
+    from ct_mesh.mesh import ObjectMesh
+
+    from ct_interpolate.core import InterpolationError
+
+    m = make_object("sphere", edge_length=0.004)
+    v1, f1 = m.vertices, m.faces
+    top, bot = int(np.argmax(v1[:, 2])), int(np.argmin(v1[:, 2]))
+    # A second sphere standing on the first, sharing one vertex: an hourglass (non-manifold) vertex.
+    v2, f2 = v1 + (v1[top] - v1[bot]), f1 + len(v1)
+    f2[f2 == bot + len(v1)] = top
+    keep = np.ones(2 * len(v1), bool)
+    keep[bot + len(v1)] = False
+    remap = np.cumsum(keep) - 1
+    bad = ObjectMesh(np.vstack([v1, v2])[keep], remap[np.vstack([f1, f2])])
+    a = np.full(len(bad.vertices), -1, np.int32)
+    b = a.copy()
+    a[np.linalg.norm(bad.vertices - v1[5], axis=1) < 0.008] = 0
+    b[np.linalg.norm(bad.vertices - v1[40], axis=1) < 0.008] = 0
+    kfs = [Keyframe(a, ["index"], 0.0), Keyframe(b, ["index"], 1.0)]
+    with pytest.raises(InterpolationError, match="not manifold.*path_method='dijkstra'"):
+        interpolate(bad, kfs)
+    assert interpolate(bad, kfs, InterpolationOptions(path_method="dijkstra")).frame_count == 11
