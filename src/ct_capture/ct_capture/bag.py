@@ -564,3 +564,51 @@ class ScanBagReader:
                             depth=depth_from_image(self._decode(d_conn, d_raw)),
                             intrinsics=info_at(COLOR_INFO_TOPIC, c_ts), depth_intrinsics=info_at(DEPTH_INFO_TOPIC, c_ts),
                             color_frame_id=str(color_msg.header.frame_id))
+
+
+def describe(folder: str | os.PathLike) -> str:
+    """A human-readable summary of a scan bag: status, topics, views, intrinsics, timings."""
+    import math
+
+    with ScanBagReader(folder) as bag:
+        custom = bag.custom_data
+        lines = [f"scan bag {bag.folder}", f"  status: {bag.status or 'unknown'}: {custom.get(MESSAGE_KEY, '')}",
+                 f"  storage: {bag.storage_identifier}, {bag.metadata.get('message_count', 0)} messages", "  topics:"]
+        for topic, (kind, count) in sorted(bag.topics().items()):
+            lines.append(f"    {topic:45s} {kind:32s} {count:6d}")
+        timings = {t.view_index: t for t in bag.view_timings()}
+        views = bag.views()
+        lines.append(f"  views: {len(views)}")
+        for v in views:
+            t = timings.get(v.view_index)
+            times = f"  rotate {t.rotate:.2f} s, settle {t.settle:.2f} s, capture {t.capture:.2f} s" if t else ""
+            lines.append(f"    {v.view_index:3d}  target {math.degrees(v.target_angle):7.2f} deg  measured "
+                         f"{math.degrees(v.angle):7.2f} deg  {'settled' if v.settled else 'NOT settled'}  "
+                         f"{v.frames_recorded} pairs{times}")
+        if bag.topics().get(COLOR_INFO_TOPIC, ("", 0))[1]:
+            i = bag.camera_info()
+            lines.append(f"  colour camera: {i.width}x{i.height} fx={i.fx:.1f} fy={i.fy:.1f} cx={i.cx:.1f} "
+                         f"cy={i.cy:.1f} {i.distortion_model}")
+        lines.append(f"  frame pairs: {bag.frame_count()}, rig time {custom.get('ct.rig_time', '?')} s")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """`python -m ct_capture.bag FOLDER...`: print each scan bag's summary (no ROS needed)."""
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m ct_capture.bag", description=describe.__doc__)
+    parser.add_argument("folders", nargs="+", type=Path, help="scan bag folders")
+    args = parser.parse_args(argv)
+    code = 0
+    for folder in args.folders:
+        try:
+            print(describe(folder))
+        except ScanBagError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            code = 1
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -298,3 +298,19 @@ def test_deep_backlog_stores_chunks_uncompressed_and_every_reader_still_reads_th
         assert bag.topics()[COLOR_TOPIC][1] == 10
         raws = [raw for _, _, raw in bag._messages(COLOR_TOPIC)]
         assert [scanbag.cdr_header_stamp(r) for r in raws] == [1_000 + i for i in range(10)]
+
+
+def test_describe_cli_summarises_a_bag(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    folder = tmp_path / "t1_initial_x"
+    write_scan(folder, views=3, frames=2)
+    out = subprocess.run([sys.executable, "-m", "ct_capture.bag", str(folder)], capture_output=True, text=True,
+                         timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert "status: complete" in out.stdout and "views: 3" in out.stdout and "frame pairs: 6" in out.stdout
+    assert "target  120.00 deg" in out.stdout and "fx=45.0" in out.stdout
+    bad = subprocess.run([sys.executable, "-m", "ct_capture.bag", str(tmp_path / "missing")], capture_output=True,
+                         text=True, timeout=60)
+    assert bad.returncode == 1 and "no scan bag folder" in bad.stderr
