@@ -105,7 +105,7 @@ def run_case(name: str, cfg: dict, mesh: ObjectMesh, keyframe: Keyframe, width: 
     return {
         "name": name, "views": len(res.views), "scan_s": t_scan, "total_s": t_total, "timings": res.timings,
         "t_mm": [e[0] * 1000 for e in errs], "r_deg": [np.degrees(e[1]) for e in errs],
-        "fitness": [v.registration.fitness for v in res.views],
+        "fitness": [v.registration.fitness for v in res.views], "view_indices": [v.index for v in res.views],
         "accuracy": float((act == truth).mean()),
         "accuracy_seen": float((act == truth)[res.colored.colored].mean()),
         "activated_iou": float(w[act & truth].sum() / w[act | truth].sum()),
@@ -121,7 +121,7 @@ def _met(ok: bool) -> str:
 def main(argv: list[str] | None = None) -> int:
     """Run the benchmark cases and print the tables."""
     p = argparse.ArgumentParser(prog="ct-bench-reconstruct", description=__doc__.split("\n\n")[0])
-    p.add_argument("--quick", action="store_true", help="320x180 and a 4 mm box (a smoke run; targets are for 720p)")
+    p.add_argument("--quick", action="store_true", help="320x180 and a 2.5 mm mesh (a smoke run; the targets are for 720p)")
     p.add_argument("--views", type=int, default=12)
     p.add_argument("--object", default="box", help="ct_mesh object name (box, lemon, flashlight, ...) at 1.5 mm edges")
     p.add_argument("--mesh", help="object mesh file instead of --object")
@@ -133,9 +133,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--fade", type=float, default=0.03, help="colour fade rate of the fade cases, 1/s")
     p.add_argument("--color-method", default="projection", choices=("projection", "rigid", "non_rigid"))
     p.add_argument("--keep", help="keep bags and outputs in this folder")
+    p.add_argument("--per-view", action="store_true", help="also print the pose error of every view")
     args = p.parse_args(argv)
     width, height = (320, 180) if args.quick else (1280, 720)
-    mesh = load_mesh(args.mesh) if args.mesh else make_object(args.object, 0.004 if args.quick else 0.0015)
+    mesh = load_mesh(args.mesh) if args.mesh else make_object(args.object, 0.0025 if args.quick else 0.0015)
     if args.keyframe:
         keyframe = load_keyframe(args.keyframe)
     elif args.object == "box" and not args.mesh:
@@ -167,6 +168,11 @@ def main(argv: list[str] | None = None) -> int:
     for r in results:
         print(f"{r['name']:<12}{np.mean(r['t_mm']):9.2f}{np.max(r['t_mm']):9.2f}{np.mean(r['r_deg']):10.2f}"
               f"{np.max(r['r_deg']):9.2f}{np.min(r['fitness']):13.2f}")
+    if args.per_view:
+        for r in results:
+            print(f"\n{r['name']}: view, pose error mm, deg, ICP fitness")
+            for k, (t, a, f) in enumerate(zip(r["t_mm"], r["r_deg"], r["fitness"])):
+                print(f"  {r['view_indices'][k]:>4}{t:8.2f}{a:8.2f}{f:8.2f}")
     print("\nActivated vertices and patches vs the rig's true labels")
     print(f"{'case':<12}{'vertex acc':>11}{'acc (seen)':>11}{'act IoU':>9}{'patches':>9}"
           f"{'patch IoU mean':>16}{'min':>7}  target IoU >= {IOU_TARGET}")

@@ -231,6 +231,9 @@ def split_touching(mesh: ObjectMesh, comp: np.ndarray, opts: PatchOptions) -> li
             a = parent[a]
         return a
 
+    # graph distances are quantised by the edges: on coarse meshes demand deeper necks and bigger pads
+    edge = mesh.mean_edge_length
+    min_radius = max(opts.min_pad_radius, 1.5 * edge)
     for v in np.argsort(-d, kind="stable"):
         nb = sub.indices[sub.indptr[v]:sub.indptr[v + 1]]
         roots = {find(basin[u]) for u in nb if basin[u] >= 0}
@@ -243,7 +246,7 @@ def split_touching(mesh: ObjectMesh, comp: np.ndarray, opts: PatchOptions) -> li
         basin[v] = top
         for r in order[1:]:
             smaller = min(peak[top], peak[r])
-            if smaller < opts.min_pad_radius or d[v] > opts.neck_ratio * smaller:
+            if smaller < min_radius or d[v] > opts.neck_ratio * smaller or smaller - d[v] < 1.5 * edge:
                 parent[r] = top  # a shallow bump or a wide join: the same pad
                 peak[top] = max(peak[top], peak[r])
     lab = np.array([find(b) for b in basin])
