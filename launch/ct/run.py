@@ -152,6 +152,14 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
         result = result_future.result().result
         print(f"[ct-scan-rig] {result.message}", flush=True)
         print(f"[ct-scan-rig] bag: {result.bag_path}", flush=True)
+        if result.bag_path and (Path(result.bag_path) / "metadata.yaml").is_file():
+            from ct_capture.bag import ScanBagError, describe
+
+            try:
+                print(describe(result.bag_path), flush=True)
+            except ScanBagError as exc:
+                print(f"[ct-scan-rig] cannot read the bag back: {exc}", file=sys.stderr)
+                return 1
         return 0 if result.success else 1
     finally:
         executor.shutdown()

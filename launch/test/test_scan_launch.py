@@ -213,6 +213,7 @@ def test_scan_rig_sim_scan_writes_a_bag(tmp_path, processes) -> None:
     assert proc.returncode == 0, out
     bag = Path(re.search(r"bag: (\S+)", out).group(1))
     assert bag.parent == tmp_path and "scan complete: 3/3 views" in out
+    assert "views: 3" in out and "status: complete" in out  # the bag read back and summarised
     with ScanBagReader(bag) as reader:
         assert len(reader.views()) == 3 and reader.frame_count() == 3
 
