@@ -410,5 +410,11 @@ def segment_patches(mesh: ObjectMesh, colors: np.ndarray, colored: np.ndarray,
         notes.append(f"per-vertex override from {override_file}")
         if not names:
             raise ReconstructionError(f"no activated vertices left after the override {override_file}")
+        for i, name in enumerate(names):  # a patch is one connected region (ct_interpolate needs that)
+            parts = connected_components(mesh, labels == i)
+            if len(parts) > 1:
+                raise ReconstructionError(
+                    f"override file {override_file}: label {name!r} covers {len(parts)} separate regions "
+                    f"(sizes {', '.join(str(len(p)) for p in parts[:5])} vertices); a patch must be one region")
     return PatchSegmentation(score=score, threshold=thr, activated=labels >= 0, components=comps,
                              component_names=comp_names, labels=labels, names=names, notes=notes)

@@ -167,6 +167,14 @@ def test_override_file_wins(rig, box, tmp_path):
     assert (ps.labels[truth == 1] == -1).all()
     assert [ps.names[i] for i in np.unique(ps.labels[extra])] == ["palm"]
     assert "none" not in ps.names and len(ps.names) == 3
+    # an override that gives one label to two separate regions: refused, naming the label
+    split = np.full(len(box.vertices), -1, np.int32)
+    split[truth == 0] = 0
+    split[truth == 2] = 0
+    save_keyframe(Keyframe(split, ["thumb"], 0.0, box.content_hash), tmp_path / "split.npz", mesh=box)
+    with pytest.raises(ReconstructionError, match="label 'thumb' covers 2 separate regions"):
+        segment_patches(box, _clean_colors(box, truth >= 0), np.ones(len(box.vertices), bool),
+                        override_file=tmp_path / "split.npz")
     bad = Keyframe(np.zeros(10, np.int32), ["x"], 0.0)
     save_keyframe(bad, tmp_path / "bad.npz")
     with pytest.raises(ReconstructionError, match="labels 10 vertices"):
