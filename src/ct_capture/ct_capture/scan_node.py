@@ -128,7 +128,12 @@ class ScanNode(Node):
             pairer, writer = self._pairer, self._writer
             if pairer is None or writer is None:
                 return
-            pair = pairer.offer(kind, cdr_header_stamp(raw), (recv, raw))
+            try:
+                stamp = cdr_header_stamp(raw)
+            except ScanBagError as exc:  # a malformed message must not take the node down
+                self.get_logger().warn(f"ignoring a {kind} image: {exc}", throttle_duration_sec=5.0)
+                return
+            pair = pairer.offer(kind, stamp, (recv, raw))
             if pair is None:
                 return
             (c_recv, c_raw), (_, d_raw) = pair.color, pair.depth
