@@ -94,7 +94,6 @@ class ScanNode(Node):
         self._writer: ScanBagWriter | None = None
         self._pairer: FramePairer | None = None
         self._pair_event = threading.Event()
-        self._record_points = False
         self._infos: dict[str, tuple[int, bytes]] = {}
         self._joint: tuple[int, float, float] | None = None  # (receive ns, position rad, velocity rad/s)
         self._joint_during_capture: list[float] = []
@@ -138,6 +137,9 @@ class ScanNode(Node):
                 return
             (c_recv, c_raw), (_, d_raw) = pair.color, pair.depth
             if len(pairer.pairs) == 1:  # intrinsics once per view, just before its frames
+                if scanbag.COLOR_INFO_TOPIC not in self._infos:
+                    self.get_logger().warn(f"no {scanbag.COLOR_INFO_TOPIC} received yet: this view's frames are "
+                                           "recorded without intrinsics", throttle_duration_sec=5.0)
                 for topic, (_, info) in self._infos.items():
                     writer.write(topic, scanbag.CAMERA_INFO_TYPE, c_recv, info)
             writer.write(scanbag.COLOR_TOPIC, scanbag.IMAGE_TYPE, c_recv, c_raw)
