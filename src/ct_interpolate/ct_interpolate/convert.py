@@ -185,10 +185,11 @@ def patch_from_msg(msg: ContactPatchMsg) -> ContactPatch:
 
 
 def frame_to_msg(frame: ContactFrame, *, frame_id: str, mesh_hash: str,
-                 stamp: Time | None = None) -> ContactFrameMsg:
+                 stamp: Time | None = None, series_id: str = "") -> ContactFrameMsg:
     """ct_interfaces/ContactFrame of a core ContactFrame, in the object frame `frame_id`."""
     msg = ContactFrameMsg()
     msg.header = Header(frame_id=frame_id, stamp=stamp if stamp is not None else Time())
+    msg.series_id = series_id
     msg.frame_index = int(frame.index)
     msg.time_from_start = duration_from_seconds(float(frame.time))
     msg.mesh_hash = mesh_hash
@@ -223,19 +224,20 @@ def event_from_msg(msg: PatchEventMsg) -> PatchEvent:
 
 
 def series_to_msg(interpolation, *, frame_id: str, mesh_uri: str | None = None,
-                  stamp: Time | None = None) -> ContactTimeSeriesMsg:
+                  stamp: Time | None = None, series_id: str = "") -> ContactTimeSeriesMsg:
     """ct_interfaces/ContactTimeSeries of a core Interpolation: every frame reconstructed once."""
     mesh = interpolation.mesh
     identity = mesh_identity_msg(mesh, mesh_uri)
     stamp = stamp if stamp is not None else Time()
     msg = ContactTimeSeriesMsg()
     msg.header = Header(frame_id=frame_id, stamp=stamp)
+    msg.series_id = series_id
     msg.mesh = identity
     msg.frame_rate = float(interpolation.frame_rate)
     msg.keyframe_times = array.array("d", np.asarray(interpolation.keyframe_times, dtype=np.float64).tobytes())
     msg.labels = [str(label) for label in interpolation.labels]
     msg.frames = [frame_to_msg(interpolation.frame(i), frame_id=frame_id, mesh_hash=identity.content_hash,
-                               stamp=stamp)
+                               stamp=stamp, series_id=series_id)
                   for i in range(interpolation.frame_count)]
     return msg
 

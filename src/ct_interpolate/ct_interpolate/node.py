@@ -183,6 +183,7 @@ class InterpolatorNode(Node):
         response.success = True
         response.message = summary
         response.series = prepared.msg
+        response.series_bag = str(prepared.bag_path or "")
         self.get_logger().info(f"Interpolate '{series_id}': {summary} (service {time.perf_counter() - started:.2f} s)")
         return response
 
@@ -222,7 +223,7 @@ class InterpolatorNode(Node):
             t1 = time.perf_counter()
             frame_id = self._param("frame_id")
             msg = convert.series_to_msg(result, frame_id=frame_id, mesh_uri=str(mesh_path),
-                                        stamp=self.get_clock().now().to_msg())
+                                        stamp=self.get_clock().now().to_msg(), series_id=series_id)
             t2 = time.perf_counter()
         stages = ", ".join(f"{k} {v:.3f}" for k, v in getattr(result, "stage_timings", {}).items())
         self.get_logger().info(f"series '{series_id}': core stages (s): {stages}")
@@ -355,6 +356,7 @@ class InterpolatorNode(Node):
         try:
             prepared = self._lookup(request.series_id)
             n = prepared.frame_count
+            response.frame_count = n
             if request.by_index:
                 index = int(request.frame_index)
                 if index >= n:
@@ -379,7 +381,8 @@ class InterpolatorNode(Node):
 
     def _stamped(self, frame: ContactFrameMsg) -> ContactFrameMsg:
         """A copy of a stored frame stamped now (patches shared, not copied)."""
-        out = ContactFrameMsg(frame_index=frame.frame_index, time_from_start=frame.time_from_start,
+        out = ContactFrameMsg(series_id=frame.series_id, frame_index=frame.frame_index,
+                              time_from_start=frame.time_from_start,
                               mesh_hash=frame.mesh_hash, patches=frame.patches)
         out.header.frame_id = frame.header.frame_id
         out.header.stamp = self.get_clock().now().to_msg()

@@ -121,6 +121,8 @@ def test_interpolate_stream_get_frame_markers_and_bag(processes, ros, case, tmp_
     assert series.header.frame_id == "box" and series.mesh.content_hash == case.mesh.content_hash
     assert series.mesh.vertex_count == len(case.mesh.vertices)
     assert [f.frame_index for f in series.frames] == list(range(21))
+    assert series.series_id == "moving_thumb" and {f.series_id for f in series.frames} == {"moving_thumb"}
+    assert res.series_bag and res.series_bag in res.message
     # The keyframe comes back exactly at its own time.
     np.testing.assert_array_equal(np.asarray(series.frames[0].patches[0].vertex_indices),
                                   np.flatnonzero(case.kf0_mask))
@@ -129,6 +131,7 @@ def test_interpolate_stream_get_frame_markers_and_bag(processes, ros, case, tmp_
     r = call(ros, get, GetContactFrame.Request(series_id="moving_thumb", by_index=True, frame_index=5))
     assert r.success, r.message
     assert r.frame.frame_index == 5 and r.frame.patches == series.frames[5].patches
+    assert r.frame_count == 21 and r.frame.series_id == "moving_thumb"
     assert r.frame.header.frame_id == "box"
     r = call(ros, get, GetContactFrame.Request(by_index=False, time=0.73))
     assert r.success and r.frame.frame_index == 7, r.message
