@@ -68,3 +68,4 @@ noise:
   grazing_deg: 75.0       # surfaces seen more obliquely than this may drop out
   grazing_dropout: 0.7    # probability at 90 deg (linear from grazing_deg)
   random_dropout: 0.002   # probability that any pixel has no depth
+  baseline: 0.055         # m, D415 stereo baseline: the right imager's occlusion shadow has no depth; 0 = off

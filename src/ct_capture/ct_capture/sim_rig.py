@@ -221,6 +221,7 @@ class SimRig:
         self.edge_dropout, self.random_dropout = n("edge_dropout"), n("random_dropout")
         self.grazing_cos = math.cos(math.radians(n("grazing_deg")))
         self.grazing_dropout = n("grazing_dropout")
+        self.baseline = n("baseline")
         self._cache: _Geometry | None = None
         self._static_cache: _Geometry | None = None
         self._noise_bank: tuple[np.ndarray, np.ndarray] | None = None
@@ -354,11 +355,17 @@ class SimRig:
             base[win] = black
             # Dropouts near the object from a slightly larger window, so edge bands and gradients see
             # the neighbours; pasted back without that border (unless it is the image border).
-            big = (slice(max(0, rows.start - margin), min(depth.shape[0], rows.stop + margin)),
-                   slice(max(0, cols.start - margin), min(depth.shape[1], cols.stop + margin)))
+            # The stereo shadow of the object falls up to `reach` pixels left of it and depends on
+            # what lies up to `reach` pixels right of a pixel.
+            near = depth[win][depth[win] > 0]
+            reach = int(math.ceil(self.intrinsics.fx * self.baseline / near.min())) if near.size else 0
+            H, W = depth.shape
+            paste = (rows, slice(max(0, cols.start - reach), cols.stop))
+            big = (slice(max(0, rows.start - margin), min(H, rows.stop + margin)),
+                   slice(max(0, paste[1].start - margin), min(W, cols.stop + reach + margin)))
             local = self._dropout_probability(depth[big], (big[0].start, big[1].start))
-            r0, c0 = rows.start - big[0].start, cols.start - big[1].start
-            dropout[win] = local[r0:r0 + h, c0:c0 + w]
+            r0, c0 = paste[0].start - big[0].start, paste[1].start - big[1].start
+            dropout[paste] = local[r0:r0 + h, c0:c0 + (paste[1].stop - paste[1].start)]
         self._cache = _Geometry(angle, result, depth, dropout, base, signature, win)
         return self._cache
 
@@ -380,8 +387,25 @@ class SimRig:
         ramp = (self.grazing_cos - cos) / max(self.grazing_cos, 1e-9)
         p = np.maximum(p, np.where(graze, self.grazing_dropout * ramp, 0.0).astype(np.float32))
         p = np.maximum(p, np.float32(self.random_dropout))
-        p[~valid] = 1.0
+        p[~valid | self.stereo_shadow(depth)] = 1.0
         return p
+
+    def stereo_shadow(self, depth: np.ndarray) -> np.ndarray:
+        """Pixels the second IR imager (`baseline` to the right) cannot see: no stereo match, no depth.
+
+        A pixel at column u and depth z appears in the right imager at u - fx * baseline / z; it is
+        hidden when some pixel to its right (in the same row) lands at or left of that. This makes the
+        D4xx's invalid band on the left of near objects, fx * baseline * (1/z_near - 1/z_far) wide.
+        """
+        if self.baseline <= 0:
+            return np.zeros(depth.shape, dtype=bool)
+        cols = np.arange(depth.shape[1], dtype=np.float32)[None, :]
+        with np.errstate(divide="ignore"):
+            shifted = np.where(depth > 0, cols - np.float32(self.intrinsics.fx * self.baseline) / depth, np.inf)
+        # Minimum over the pixels strictly to the right: a reversed running minimum, shifted by one.
+        right_min = np.full(depth.shape, np.inf, dtype=np.float32)
+        right_min[:, :-1] = np.minimum.accumulate(shifted[:, :0:-1], axis=1)[:, ::-1]
+        return (depth > 0) & (right_min < shifted - 0.5)
 
     def view_cosines(self, depth: np.ndarray, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
         """|cos| of the angle between surface normal and viewing ray per pixel, from a depth map (metres).

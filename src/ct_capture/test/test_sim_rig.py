@@ -160,6 +160,31 @@ def test_grazing_angles_from_depth_match_the_mesh_normals(rig):
     assert np.mean((geo.dropout_probability > rig.random_dropout)[smooth & (mesh_cos < rig.grazing_cos - 0.05)]) > 0.5
 
 
+def test_stereo_shadow_left_of_the_object(rig):
+    """D4xx-like invalid band left of near objects, fx * baseline * (1/z_near - 1/z_far) wide."""
+    geo = rig.geometry(0.0)
+    obj = _object_pixels(rig, 0.0)
+    shadow = rig.stereo_shadow(geo.depth)
+    widths = []
+    for row in range(H // 3, H // 2, 4):
+        cols = np.flatnonzero(obj[row])
+        if cols.size == 0 or cols[0] < 40:
+            continue
+        left = cols[0]
+        z_near = geo.depth[row, left + 1]
+        band = np.flatnonzero(shadow[row, :left])
+        assert band.size and band.max() == left - 1, f"row {row}: shadow touches the object's left edge"
+        start = band.min()
+        z_far = geo.depth[row, start - 1]
+        expected = rig.intrinsics.fx * rig.baseline * (1 / z_near - 1 / z_far)
+        widths.append((left - start, expected))
+    assert len(widths) >= 3
+    for got, want in widths:
+        assert abs(got - want) <= 2.0 + 0.1 * want
+    assert np.all(geo.dropout_probability[shadow] == 1.0)
+    assert not shadow[obj].any() or shadow[obj].mean() < 0.01  # the object itself faces both imagers
+
+
 def test_fade_lowers_pink_saturation():
     faded = SimRig.from_yaml(None, width=W, height=H, color_fade=0.02)
     geo = faded.geometry(0.0)
