@@ -282,10 +282,19 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
     segs: list[tuple[ViewFrame, SegmentedView]] = []
     for k, r in enumerate(chosen):
         _emit(progress, "segmenting", k / len(chosen), f"view {r.view_index}")
-        seg, dt = process_view(frames[r.view_index], intr, opts)
+        try:
+            seg, dt = process_view(frames[r.view_index], intr, opts)
+        except ReconstructionError as exc:
+            if opts.max_failed_views == 0:
+                raise
+            failures.append(str(exc))  # counted with the ICP failures against max_failed_views
+            skipped[r.view_index] = str(exc)
+            continue
         t_seg += dt
         segs.append((frames[r.view_index], seg))
     _emit(progress, "segmenting", 1.0, f"{len(segs)} views segmented")
+    if not segs:
+        raise ReconstructionError("no view could be segmented: " + "; ".join(failures))
     check_mesh_size(mesh, [s for _, s in segs], prior)
     yaw: float | None = None
     for k, (fr, seg) in enumerate(segs):
@@ -304,13 +313,14 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
         processed.append(ProcessedView(fr, seg, reg))
     _emit(progress, "registering", 1.0, f"{len(processed)} views registered")
     if failures:
-        if len(failures) > len(segs) / 2:
+        icp_failures = [f for f in failures if f.startswith("ICP")]
+        if len(icp_failures) > len(segs) / 2:
             raise ReconstructionError(
-                f"the mesh does not match the scanned object: ICP failed in {len(failures)} of {len(segs)} views "
-                f"({'; '.join(failures[:3])}{'; ...' if len(failures) > 3 else ''})")
+                f"the mesh does not match the scanned object: ICP failed in {len(icp_failures)} of {len(segs)} views "
+                f"({'; '.join(icp_failures[:3])}{'; ...' if len(icp_failures) > 3 else ''})")
         if len(failures) > opts.max_failed_views:
             raise ReconstructionError("; ".join(failures))
-        notes.append(f"dropped {len(failures)} views whose ICP failed: " + "; ".join(failures))
+        notes.append(f"dropped {len(failures)} views: " + "; ".join(failures))
     timings["segmenting"] = t_seg
     timings["registering"] = t_reg
 

@@ -276,6 +276,11 @@ def check_mesh_size(mesh: ObjectMesh, views: list[SegmentedView], prior: RigPrio
         seen.append(float(np.percentile(h, 99.5)) - (v.disk_height or 0.0))
     obj_h = float(np.median(seen))
     if mesh_h <= 0 or abs(obj_h - mesh_h) > tolerance * mesh_h:
+        ratio = mesh_h / obj_h if obj_h > 0 else 0.0
+        hint = ""
+        for scale, unit in ((1000.0, "millimetres"), (100.0, "centimetres"), (39.37, "inches")):
+            if abs(ratio / scale - 1) < tolerance:
+                hint = f"; is the mesh in {unit}? it must be in metres"
         raise ReconstructionError(
             f"the mesh does not match the scanned object: the object stands {obj_h * 1000:.0f} mm tall "
-            f"on the turntable, the mesh {mesh_h * 1000:.0f} mm (placed as the rig says)")
+            f"on the turntable, the mesh {mesh_h * 1000:.0f} mm (placed as the rig says){hint}")

@@ -226,3 +226,26 @@ def test_without_a_rig_file(scan_bag, box, rig):
         true = box.transformed(true_camera_from_object(rig, v.frame.record.angle))
         assert true.kdtree.query(est.vertices)[0].mean() < 0.003, v.index
         assert v.segmented.disk_height == pytest.approx(rig.turntable_height, abs=0.003)
+
+
+def test_failed_views_can_be_dropped(scan_bag, box, prior, monkeypatch):
+    # one view's ICP fails (forced): an error by default, dropped with a note when allowed
+    import dataclasses
+
+    from ct_reconstruct import pipeline
+
+    real = pipeline.register_view
+
+    def fail_view_2(mesh, seg, *args, **kw):
+        reg = real(mesh, seg, *args, **kw)
+        if seg.view_index == 3:
+            reg = dataclasses.replace(reg, fitness=0.12, converged=False)
+        return reg
+
+    monkeypatch.setattr(pipeline, "register_view", fail_view_2)
+    with pytest.raises(ReconstructionError, match=r"^ICP did not converge in view 3 \(fitness 0.12 < 0.5\)$"):
+        reconstruct(scan_bag, box, options=_opts(prior, view_count=4))
+    res = reconstruct(scan_bag, box, options=_opts(prior, view_count=4, max_failed_views=1, extra_views=0))
+    assert [v.index for v in res.views] == [0, 6, 9]
+    assert any(n.startswith("dropped 1 views: ICP did not converge in view 3") for n in res.notes)
+    assert "view 3" in res.skipped[3] or "ICP" in res.skipped[3]

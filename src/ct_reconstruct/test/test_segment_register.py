@@ -116,3 +116,11 @@ def test_a_box_is_not_twist_locked(rig, prior, box):
     fr = rig.render(1.2, 0)
     sv = segment_view(fr.color, depth_m(fr), rig.intrinsics, _seg_opts(prior), 0)
     assert not register_view(box, sv, rig.intrinsics, 1.2, prior).twist_locked
+
+
+def test_a_mesh_in_millimetres_is_named(rig, prior, box):
+    fr = rig.render(0.0, 0)
+    views = [segment_view(fr.color, depth_m(fr), rig.intrinsics, _seg_opts(prior), 0)]
+    mm = box.transformed(np.diag([1000.0, 1000.0, 1000.0, 1.0]))
+    with pytest.raises(ReconstructionError, match="is the mesh in millimetres"):
+        check_mesh_size(mm, views, prior)
