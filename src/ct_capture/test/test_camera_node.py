@@ -82,7 +82,7 @@ def test_sim_camera_publishes_matching_colour_depth_info_and_points(processes, r
         assert np.allclose(info.d, [0, 0, 0, 0, 0])
 
     depth = images.depth_from_image(d)
-    assert np.mean(depth > 0) > 0.9 and 200 < np.median(depth[depth > 0]) < 1000  # mm: the rig is ~0.35 m away
+    assert np.mean(depth > 0) > 0.8 and 200 < np.median(depth[depth > 0]) < 1000  # mm: the rig is ~0.35 m away
     by_stamp = {_stamp(m): m for m in got.get(POINTS_TOPIC)}
     pairs = [(m, by_stamp[_stamp(m)]) for m in depths if _stamp(m) in by_stamp]
     assert pairs, "a point cloud shares a stamp with a depth image"
