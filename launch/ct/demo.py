@@ -599,16 +599,47 @@ def output_folder(requested: Path | None) -> Path:
     raise ValueError(f"no free output folder name out/demo-{stamp}_N")
 
 
+def quiet_domain(tries: int = 6, listen_s: float = 0.8) -> tuple[int, str]:
+    """A random ROS domain (1..101, valid on every OS) in which no other node shows up within listen_s.
+
+    A domain someone else uses would mix their graph with ours (a second /scanner/scan server, say);
+    returns (domain, "") or, if every try was busy, the last one and the nodes seen there.
+    """
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    rng = random.SystemRandom()
+    domain, seen = 0, ""
+    for _ in range(tries):
+        domain = rng.randint(1, 101)
+        context = rclpy.Context()
+        rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        try:
+            node = rclpy.create_node("ct_demo_domain_probe", context=context)
+            time.sleep(listen_s)  # discovery runs in the middleware's threads: no spinning needed
+            others = [f"{ns.rstrip('/')}/{n}" for n, ns in node.get_node_names_and_namespaces()
+                      if n != "ct_demo_domain_probe"]
+            node.destroy_node()
+        finally:
+            rclpy.try_shutdown(context=context)
+        if not others:
+            return domain, ""
+        seen = ", ".join(others[:4])
+    return domain, seen
+
+
 def isolate_ros(out: Path) -> list[str]:
     """Private ROS settings for this run unless the user set them; what was chosen, for the summary."""
     notes = []
-    if "ROS_DOMAIN_ID" not in os.environ:
-        os.environ["ROS_DOMAIN_ID"] = str(random.SystemRandom().randint(1, 101))  # 1..101: safe on every OS
-        notes.append(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (random; set ROS_DOMAIN_ID to choose)")
-    else:
-        notes.append(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (yours)")
     if "ROS_AUTOMATIC_DISCOVERY_RANGE" not in os.environ and "ROS_LOCALHOST_ONLY" not in os.environ:
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    if "ROS_DOMAIN_ID" not in os.environ:
+        domain, seen = quiet_domain()
+        os.environ["ROS_DOMAIN_ID"] = str(domain)
+        notes.append(f"ROS_DOMAIN_ID={domain} (random, {'no other node seen in it' if not seen else 'busy: ' + seen}; "
+                     "set ROS_DOMAIN_ID to choose)")
+    else:
+        notes.append(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (yours)")
     notes.append(f"discovery {os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') or 'ROS_LOCALHOST_ONLY=' + os.environ.get('ROS_LOCALHOST_ONLY', '')}")
     if "ROS_LOG_DIR" not in os.environ:
         os.environ["ROS_LOG_DIR"] = str(out / "logs" / "ros")

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 import re
 import signal
 import subprocess
@@ -22,6 +23,13 @@ pytestmark = pytest.mark.ros
 def demo_argv(*args: str) -> list[str]:
     """ct-demo as installed (console script beside this Python), else `python -m ct.demo`."""
     return executable("ct-demo", "ct.demo") + list(args)
+
+
+def demo_env() -> dict[str, str]:
+    """The test's environment without ROS_DOMAIN_ID: the demo picks a quiet random domain itself."""
+    env = dict(os.environ)
+    env.pop("ROS_DOMAIN_ID", None)
+    return env
 
 
 def processes_mentioning(text: str) -> list[str]:
@@ -77,12 +85,12 @@ def check_series_outputs(out: Path, frames: int) -> dict:
 
 def test_quick_demo_runs_through_the_ros_graph(tmp_path: Path, processes) -> None:
     out = tmp_path / "demo"
-    proc = processes.start(demo_argv("--quick", "--out", str(out)), name="ct-demo")
+    proc = processes.start(demo_argv("--quick", "--out", str(out)), name="ct-demo", env=demo_env())
     code = wait_for_exit(proc, 240.0)
     text = processes.output(proc)
     assert code == 0, text
     # One progress line per stage, then the summary.
-    for line in (r"started interpolation_node", r"trial written in", r"Interpolate: 31 frames at 10 fps",
+    for line in (r"ROS_DOMAIN_ID=\d+ \(random, no other node seen in it", r"started interpolation_node", r"trial written in", r"Interpolate: 31 frames at 10 fps",
                  r"writing the exports", r"ct-demo summary: quick"):
         assert re.search(line, text), f"no line matching {line!r} in:\n{text}"
     assert re.search(r"31 frames published on /contact_frames .*, 31 received", text), text
@@ -131,16 +139,16 @@ def test_ctrl_c_stops_every_child(tmp_path: Path, processes) -> None:
 
 @pytest.mark.slow
 def test_full_pipeline_small(tmp_path: Path, processes) -> None:
-    """Scan -> Reconstruct action -> interpolate, at a low resolution so it fits in about two minutes."""
+    """Scan -> Reconstruct action -> interpolate, 8 views x 2 pairs at 480x270: about 70-120 s here."""
     out = tmp_path / "demo"
-    proc = processes.start(demo_argv("--out", str(out), "--views", "8", "--frames-per-view", "1",
-                                     "--resolution", "320x180"), name="ct-demo")
+    proc = processes.start(demo_argv("--out", str(out), "--views", "8", "--frames-per-view", "2",
+                                     "--resolution", "480x270"), name="ct-demo", env=demo_env())
     code = wait_for_exit(proc, 420.0)
     text = processes.output(proc)
     assert code == 0, text
     assert "ct-demo summary: full pipeline" in text and "the Reconstruct action" in text
     for k in ("kf0", "kf1", "kf2"):
-        assert re.search(rf"scan {k}: scan complete: 8/8 views", text), text
+        assert re.search(rf"scan {k}: scan complete: 8/8 views, 16 frame pairs", text), text
         assert re.search(rf"reconstructed keyframe {k} .* mean (\d\.\d+)", text), text
     summary = check_series_outputs(out, 31)
     assert len(list((out / "scans").iterdir())) == 3
@@ -148,6 +156,8 @@ def test_full_pipeline_small(tmp_path: Path, processes) -> None:
     # Every true patch was found and named by the labels file (the palm only exists at kf2).
     ious = summary["keyframe_iou"]
     assert set(ious["kf2"]) == {"thumb", "index", "middle", "ring", "palm"}
+    # At 480x270 the patch boundaries blur by about a vertex ring (about 0.85 measured; 0.9 at 640x360).
     assert min(v for kf in ious.values() for v in kf.values()) > 0.6
-    assert summary["interpolation_accuracy"]["mean_iou"] > 0.6
+    assert all(np.mean(list(kf.values())) > 0.75 for kf in ious.values()), ious
+    assert summary["interpolation_accuracy"]["mean_iou"] > 0.75
     assert not processes_mentioning(str(out)), "child processes left behind"
