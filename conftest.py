@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import os
+import random
 import re
 import signal
 import subprocess
@@ -19,8 +20,8 @@ from typing import Iterator
 
 import pytest
 
-# Start from the pid so that concurrent pytest runs on one machine rarely share a domain.
-_domain_ids = itertools.count(os.getpid() % 232)
+# A random start, so that concurrent pytest runs on one machine rarely share a domain.
+_domain_ids = itertools.count(random.SystemRandom().randrange(231))
 
 
 @pytest.fixture(scope="session", autouse=True)
