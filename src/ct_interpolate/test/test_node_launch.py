@@ -1,7 +1,7 @@
 """interpolate.launch.py and config/interpolate.yaml agree with the node (checked from source).
 
 `launch` / `launch_ros` cannot be installed here, so the launch file is parsed, not run; the
-parameter file itself is loaded by a real node in test_node.py (startup series test).
+parameter file itself is loaded by a real node in test_interpolation_node.py (startup series test).
 """
 from __future__ import annotations
 
