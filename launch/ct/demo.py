@@ -223,8 +223,11 @@ class ServedSeries:
 # ---------------------------------------------------------------------------------------------
 # Accuracy
 # ---------------------------------------------------------------------------------------------
-def interpolation_accuracy(series: ServedSeries, truth_npz: Path):
-    """MethodScore of the served frames against the trial's truth (keyframe frames left out)."""
+def interpolation_accuracy(series, truth_npz: Path, method: str = "served"):
+    """MethodScore of a series' frames (ServedSeries or core Interpolation) against the trial's truth.
+
+    Frames at keyframe times are left out (every method reproduces its keyframes there).
+    """
     from ct_interpolate.metrics import evaluate
 
     with np.load(truth_npz, allow_pickle=False) as z:
@@ -235,8 +238,15 @@ def interpolation_accuracy(series: ServedSeries, truth_npz: Path):
         out = {name: row == j for j, name in enumerate(t_names)}
         return {k: m for k, m in out.items() if m.any()}
 
-    return evaluate(series.mesh, SERIES_ID, "served", series.times, lambda i, t: series.membership(i), truth,
+    return evaluate(series.mesh, SERIES_ID, method, series.times, lambda i, t: series.membership(i), truth,
                     series.keyframe_times)
+
+
+def describe_score(score) -> str:
+    """One line of a MethodScore: IoU, boundary and centroid error."""
+    return (f"{score.frames} in-between frames, {score.patches_scored} patch-frames: mean IoU {score.mean_iou:.3f} "
+            f"(min {score.min_iou:.3f}), boundary error mean {score.boundary_mean_mm:.2f} mm "
+            f"(p95 {score.boundary_p95_mm:.2f} mm), centroid error mean {score.centroid_mean_mm:.2f} mm")
 
 
 def keyframe_iou(mesh, reconstructed, true) -> dict[str, float]:
@@ -430,11 +440,7 @@ def interpolate_through_graph(run: Run, ros: RosClient, children: Children, node
                     contact_sheet=str(sheet), area_plot=str(areas))
 
     score = interpolation_accuracy(series, truth_npz)
-    run.accuracy.append(
-        f"interpolated frames vs the trial's truth ({score.frames} in-between frames, {score.patches_scored} "
-        f"patch-frames): mean IoU {score.mean_iou:.3f} (min {score.min_iou:.3f}), boundary error mean "
-        f"{score.boundary_mean_mm:.2f} mm (p95 {score.boundary_p95_mm:.2f} mm), centroid error mean "
-        f"{score.centroid_mean_mm:.2f} mm")
+    run.accuracy.append(f"interpolated frames vs the trial's truth ({describe_score(score)})")
     run.accuracy.append("  per patch IoU: " + ", ".join(f"{k} {v:.3f}" for k, v in score.per_label_iou.items()))
     run.data["interpolation_accuracy"] = {k: getattr(score, k) for k in (
         "frames", "patches_scored", "mean_iou", "min_iou", "boundary_mean_mm", "boundary_p95_mm",
@@ -454,10 +460,14 @@ def scan_keyframe(run: Run, children: Children, index: int, name: str, mesh_path
     log = children.log_of(proc)
     say(f"scan {name}: simulated rig painted from {keyframe_path.name}, {views} views x {frames} pairs at "
         f"{resolution[0]}x{resolution[1]} (log {log}) ...")
-    shown = 0
+    shown, rig_up = 0, False
     while proc.poll() is None:
         time.sleep(0.25)
-        views_done = len(re.findall(r"^\[ct-scan-rig\] view \d+ at", log.read_text(errors="replace"), re.M))
+        text = log.read_text(errors="replace")
+        if not rig_up and f"scan {TRIAL_ID}/{name}:" in text:  # the scanner took the goal
+            rig_up = True
+            say(f"  scan {name}: rig up after {time.monotonic() - t:.0f} s, scanning")
+        views_done = len(re.findall(r"^\[ct-scan-rig\] view \d+ at", text, re.M))
         if views_done >= shown + max(1, views // 3) or (views_done == views and shown < views):
             say(f"  scan {name}: {views_done}/{views} views, {time.monotonic() - t:.0f} s")
             shown = views_done
@@ -780,13 +790,27 @@ def main(argv: list[str] | None = None) -> int:
                 run.timed("reconstructor stopped", time.monotonic() - t)
         interpolate_through_graph(run, ros, children, interpolator, mesh_path, interp_keyframes, times, events,
                                   out / "bags", out / "series", truth)
+        if not args.quick:
+            # What the interpolation alone loses: the true keyframes through the same core, in-process.
+            from ct_interpolate.core import InterpolationOptions, interpolate
+
+            t = time.monotonic()
+            ideal = interpolate(mesh, true_keyframes, InterpolationOptions(events=events,
+                                                                           path_method=path_method_of_params()))
+            score = interpolation_accuracy(ideal, truth, "true keyframes")
+            run.timed("reference: true keyframes interpolated (core)", time.monotonic() - t)
+            run.accuracy.append(f"for reference, the trial's true keyframes interpolated by the same core "
+                                f"({describe_score(score)})")
+            run.data["reference_accuracy"] = {"mean_iou": score.mean_iou,
+                                              "boundary_mean_mm": score.boundary_mean_mm}
         run.files.append(("child logs", str(out / "logs")))
         run.timed("total", time.monotonic() - t_start)
     except KeyboardInterrupt:
         say("interrupted: stopping every child process")
         code = EXIT_INTERRUPTED
     except (DemoError, OSError, ValueError) as e:
-        print(f"{PREFIX} FAILED: {e}", file=sys.stderr, flush=True)
+        print(f"{PREFIX} FAILED: {e}\n{PREFIX} what was written so far, and every child's log, is in {out}",
+              file=sys.stderr, flush=True)
         code = EXIT_FAILED
     finally:
         if ros is not None:
