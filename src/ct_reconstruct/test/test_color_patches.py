@@ -248,3 +248,12 @@ def test_optimizer_failure_falls_back_with_a_note(rig, box, views, monkeypatch):
                     [v[2] for v in views[:4]], ColorOptions(method="rigid"))
     assert cm.method == "projection"
     assert any("simulated optimizer fault" in n and "projection average" in n for n in cm.notes)
+
+
+def test_non_rigid_optimizer_runs_or_falls_back_with_a_note(rig, box, views):
+    cm = color_mesh(box, [v[0] for v in views[::3]], [v[1] for v in views[::3]], rig.intrinsics,
+                    [v[2] for v in views[::3]], ColorOptions(method="non_rigid", iterations=5))
+    assert cm.method == "open3d_non_rigid" or (cm.method == "projection" and cm.notes)
+    truth = rig.true_labels >= 0
+    score = activation_score(cm.colors)
+    assert np.median(score[truth & cm.colored]) > 0.15 > np.median(score[~truth & cm.colored])
