@@ -15,6 +15,8 @@ import numpy as np
 
 #: Metres per depth unit that every backend delivers (millimetres).
 DEPTH_SCALE_M = 0.001
+#: Seconds a playback waits for frames still in the pipeline after its file reader stopped.
+_END_GRACE = 0.3
 
 #: librealsense distortion model names -> ROS CameraInfo distortion_model (as realsense-ros maps them).
 _ROS_DISTORTION = {
@@ -186,12 +188,13 @@ class _PipelineBackend:
         self._depth_to_mm = 1.0
         self._playback = None
         self.device_info: dict[str, str] = {}
+        self.warnings: list[str] = []  # settings the device could not take (the node logs them)
 
     def _configure(self, rs: Any, config: Any) -> None:
         raise NotImplementedError
 
-    def _after_start(self, rs: Any, profile: Any) -> None:
-        """Hook for device options once streaming."""
+    def _configure_device(self, rs: Any, device: Any) -> None:
+        """Hook for device options, before streaming starts (append to self.warnings what was skipped)."""
 
     def start(self) -> None:
         """Open the device and start the pipeline; raises CameraError."""
@@ -209,6 +212,7 @@ class _PipelineBackend:
         if device.is_playback():
             # Before start, or real-time playback races ahead and drops the first frames.
             device.as_playback().set_real_time(False)
+        self._configure_device(rs, device)
         try:
             profile = pipeline.start(config)
         except RuntimeError as exc:
@@ -221,7 +225,6 @@ class _PipelineBackend:
             except RuntimeError:
                 pass
         try:
-            self._after_start(rs, profile)
             color = profile.get_stream(rs.stream.color)
             depth = profile.get_stream(rs.stream.depth)
             scale = device.first_depth_sensor().get_depth_scale()
@@ -244,12 +247,7 @@ class _PipelineBackend:
         if self._pipeline is None:
             raise CameraError(f"{self._describe()}: not started")
         rs = _rs()
-        try:
-            frames = self._pipeline.wait_for_frames(max(1, int(timeout * 1000)))
-        except RuntimeError as exc:
-            if self._playback is not None and self._playback.current_status() == rs.playback_status.stopped:
-                raise EndOfRecording(f"{self._describe()}: end of recording") from exc
-            raise CameraTimeout(f"{self._describe()}: no frame within {timeout:.2f} s ({exc})") from exc
+        frames = self._next_frameset(rs, timeout)
         if self._align is not None:
             frames = self._align.process(frames)
         color_frame = frames.get_color_frame()
@@ -264,6 +262,29 @@ class _PipelineBackend:
         else:
             depth = np.clip(np.rint(depth * self._depth_to_mm), 0, 65535).astype(np.uint16)
         return Frame(color, depth, color_frame.get_timestamp() / 1000.0, int(color_frame.get_frame_number()))
+
+    def _next_frameset(self, rs: Any, timeout: float) -> Any:
+        """Wait for a frameset; a playback whose reader has stopped ends after a short grace period."""
+        if self._playback is None:
+            try:
+                return self._pipeline.wait_for_frames(max(1, int(timeout * 1000)))
+            except RuntimeError as exc:
+                raise CameraTimeout(f"{self._describe()}: no frame within {timeout:.2f} s ({exc})") from exc
+        # The file reader stops at the end of the file while its last frames may still be in the
+        # pipeline: end only when it has been stopped and nothing came for _END_GRACE seconds.
+        deadline = time.monotonic() + timeout
+        stopped_since = None
+        while True:
+            ok, frames = self._pipeline.try_wait_for_frames(100)
+            if ok:
+                return frames
+            now = time.monotonic()
+            if self._playback.current_status() == rs.playback_status.stopped:
+                stopped_since = stopped_since or now
+                if now - stopped_since >= _END_GRACE:
+                    raise EndOfRecording(f"{self._describe()}: end of recording")
+            if now >= deadline:
+                raise CameraTimeout(f"{self._describe()}: no frame within {timeout:.2f} s")
 
     def stop(self) -> None:
         """Stop the pipeline (idempotent)."""
@@ -314,17 +335,30 @@ class RealSenseBackend(_PipelineBackend):
         config.enable_stream(rs.stream.color, self.width, self.height, rs.format.rgb8, self.fps)
         config.enable_stream(rs.stream.depth, self.width, self.height, rs.format.z16, self.fps)
 
-    def _after_start(self, rs: Any, profile: Any) -> None:
-        sensor = profile.get_device().first_depth_sensor()
-        if self.visual_preset and sensor.supports(rs.option.visual_preset):
-            sensor.set_option(rs.option.visual_preset, float(int(getattr(rs.rs400_visual_preset, self.visual_preset))))
-        if sensor.supports(rs.option.emitter_enabled):
-            sensor.set_option(rs.option.emitter_enabled, 1.0 if self.emitter_enabled else 0.0)
+    def _configure_device(self, rs: Any, device: Any) -> None:
+        try:
+            sensor = device.first_depth_sensor()
+        except RuntimeError as exc:
+            raise CameraError(f"{self._describe()}: has no depth sensor: {exc}") from exc
+        name = device.get_info(rs.camera_info.name) if device.supports(rs.camera_info.name) else "device"
+        settings = [(rs.option.emitter_enabled, 1.0 if self.emitter_enabled else 0.0, "emitter_enabled")]
+        if self.visual_preset:
+            # Before the emitter: a preset sets the emitter too.
+            settings.insert(0, (rs.option.visual_preset, float(int(getattr(rs.rs400_visual_preset, self.visual_preset))),
+                                f"visual_preset {self.visual_preset}"))
+        for option, value, what in settings:
+            if not sensor.supports(option):
+                self.warnings.append(f"{name} has no {what} option; ignored")
+                continue
+            try:
+                sensor.set_option(option, value)
+            except RuntimeError as exc:
+                raise CameraError(f"{self._describe()}: cannot set {what}: {exc}") from exc
         if sensor.supports(rs.option.depth_units):
             try:  # deliver millimetres without rescaling where the device allows it
                 sensor.set_option(rs.option.depth_units, DEPTH_SCALE_M)
             except RuntimeError:
-                pass
+                pass  # the depth scale read after start converts to millimetres instead
 
 
 class PlaybackBackend(_PipelineBackend):

@@ -124,6 +124,8 @@ class CameraNode(Node):
 
     def _open(self) -> None:
         self._backend.start()
+        for warning in getattr(self._backend, "warnings", []):
+            self.get_logger().warning(warning)
         intr = self._backend.intrinsics()
         self._info = images.camera_info_message(intr, frame_id=self._frame_id)
         self._intrinsics = intr

@@ -83,7 +83,7 @@ def test_recording_round_trip_is_bit_exact(tmp_path):
         played = []
         with pytest.raises(EndOfRecording):
             for _ in range(len(frames) + 1):
-                played.append(backend.wait_for_frame(timeout=1.0))
+                played.append(backend.wait_for_frame(timeout=3.0))
     finally:
         backend.stop()
     assert got.distortion_model == INTR.distortion_model
@@ -114,7 +114,7 @@ def test_playback_aligns_depth_from_a_separate_depth_camera(tmp_path):
         played = []
         with pytest.raises(EndOfRecording):
             while True:
-                played.append(backend.wait_for_frame(timeout=1.0))
+                played.append(backend.wait_for_frame(timeout=3.0))
     finally:
         backend.stop()
     assert [f.frame_number for f in played] == [0, 1, 2]

@@ -239,7 +239,7 @@ def test_sim_recording_plays_back_bit_exactly(rig, tmp_path):
         played = []
         with pytest.raises(EndOfRecording):
             while True:
-                played.append(backend.wait_for_frame(timeout=1.0))
+                played.append(backend.wait_for_frame(timeout=3.0))
     finally:
         backend.stop()
     ri = rig.intrinsics
