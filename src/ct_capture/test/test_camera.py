@@ -68,6 +68,33 @@ def test_unknown_visual_preset_lists_the_valid_ones():
         RealSenseBackend(visual_preset="close")
 
 
+def _software_d415(options: bool):
+    dev = rs.software_device()
+    dev.register_info(rs.camera_info.name, "Intel RealSense D415 (software)")
+    sensor = dev.add_sensor("Stereo Module")
+    sensor.add_read_only_option(rs.option.depth_units, 0.001)
+    if options:
+        sensor.add_option(rs.option.visual_preset, rs.option_range(0, 7, 1, 1), True)
+        sensor.add_option(rs.option.emitter_enabled, rs.option_range(0, 1, 1, 1), True)
+    return dev, sensor
+
+
+def test_realsense_options_reach_the_depth_sensor():
+    """Visual preset by name and emitter through librealsense's option API (a software device stands in)."""
+    dev, sensor = _software_d415(options=True)
+    backend = RealSenseBackend(visual_preset="high_accuracy", emitter_enabled=False)
+    backend._configure_device(rs, dev)
+    assert sensor.get_option(rs.option.visual_preset) == int(rs.rs400_visual_preset.high_accuracy) == 3
+    assert sensor.get_option(rs.option.emitter_enabled) == 0.0
+    assert backend.warnings == []
+    bare, _ = _software_d415(options=False)
+    backend = RealSenseBackend(visual_preset="high_density")
+    backend._configure_device(rs, bare)
+    assert backend.warnings == [
+        "Intel RealSense D415 (software) has no visual_preset high_density option; ignored",
+        "Intel RealSense D415 (software) has no emitter_enabled option; ignored"]
+
+
 def test_playback_of_missing_file_names_it(tmp_path):
     with pytest.raises(CameraError, match="nothing.db3 does not exist"):
         PlaybackBackend(tmp_path / "nothing.db3").start()
