@@ -35,7 +35,8 @@ JOINT_STATES_TOPIC = "/turntable/joint_states"
 
 
 def _descriptor(text: str, kind: int) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, type=kind)
+    # Read-only: the backend is configured once at start; a later change would silently not apply.
+    return ParameterDescriptor(description=text, type=kind, read_only=True)
 
 
 class CameraNode(Node):
@@ -70,7 +71,7 @@ class CameraNode(Node):
             if name == "serial_number":
                 # Serials are digits: `-p serial_number:=817612070123` and yaml both give an integer.
                 descriptor = ParameterDescriptor(description=text + " (integer values are accepted)",
-                                                 dynamic_typing=True)
+                                                 dynamic_typing=True, read_only=True)
             self.declare_parameter(name, default, descriptor)
         p = {name: self.get_parameter(name).value for name in params}
         p["serial_number"] = "" if p["serial_number"] is None else str(p["serial_number"])
