@@ -78,11 +78,11 @@ class CameraNode(Node):
         self._params = p
         if p["backend"] not in BACKENDS:
             raise CameraError(f"parameter backend={p['backend']!r} is not one of {list(BACKENDS)}")
-        if p["width"] <= 0 or p["height"] <= 0 or p["fps"] <= 0:
-            raise CameraError(f"width/height/fps must be positive, got {p['width']}x{p['height']} @ {p['fps']}")
+        if p["width"] <= 0 or p["height"] <= 0 or p["fps"] <= 0 or p["pointcloud_stride"] <= 0:
+            raise CameraError(f"width/height/fps/pointcloud_stride must be positive, got {p['width']}x{p['height']} "
+                              f"@ {p['fps']}, stride {p['pointcloud_stride']}")
         self._frame_id = p["frame_id"]
         self._angle = 0.0  # radians, the turntable's last reported position (sim)
-        self._have_angle = False
 
         qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
         self._color_pub = self.create_publisher(Image, COLOR_TOPIC, qos)
@@ -116,9 +116,12 @@ class CameraNode(Node):
             return PlaybackBackend(p["playback_file"], real_time=p["playback_real_time"])
         from ct_capture.sim_rig import SimRig  # the sim pulls in ct_mesh/open3d: only when used
 
-        rig = SimRig.from_yaml(p["rig_file"] or None, object_mesh=p["object_mesh"] or None,
-                               keyframe=p["object_keyframe"] or None, width=p["width"], height=p["height"],
-                               color_fade=p["color_fade"] if p["color_fade"] >= 0 else None)
+        try:
+            rig = SimRig.from_yaml(p["rig_file"] or None, object_mesh=p["object_mesh"] or None,
+                                   keyframe=p["object_keyframe"] or None, width=p["width"], height=p["height"],
+                                   color_fade=p["color_fade"] if p["color_fade"] >= 0 else None)
+        except (ValueError, OSError) as exc:  # RigError, MeshError, KeyframeError name the file and problem
+            raise CameraError(f"sim camera: {exc}") from exc
         # The sim's frame times are ROS clock seconds: frames are stamped with when their angle was read.
         return SimBackend(rig, lambda: self._angle, fps=p["fps"],
                           clock=lambda: self.get_clock().now().nanoseconds * 1e-9)
@@ -149,7 +152,6 @@ class CameraNode(Node):
             position = msg.position[msg.name.index(TURNTABLE_JOINT)]
             if math.isfinite(position):
                 self._angle = float(position)
-                self._have_angle = True
 
     def _capture_loop(self) -> None:
         log = self.get_logger()

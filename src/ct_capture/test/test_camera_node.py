@@ -133,6 +133,7 @@ def test_playback_backend_publishes_the_recorded_frames(processes, ros, tmp_path
     (["backend:=realsense", "serial_number:=123456789012"], r"no RealSense connected"),
     (["backend:=playback", "playback_file:=/nonexistent/rec.db3"], r"playback file /nonexistent/rec.db3 does not exist"),
     (["backend:=kinect"], r"backend='kinect' is not one of \['realsense', 'playback', 'sim'\]"),
+    (["backend:=sim", "object_mesh:=/nonexistent/teapot.ply"], r"sim camera: object mesh '/nonexistent/teapot.ply'"),
 ])
 def test_missing_camera_is_a_clear_error_and_exit_code(processes, params, message):
     proc = _node(processes, *params)
