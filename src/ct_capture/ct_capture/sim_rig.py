@@ -5,8 +5,10 @@ the turntable top and turns with it (positive angle = counter-clockwise seen fro
 Geometry, colours, light and sensor noise come from one yaml (launch/config/rig_sim.yaml).
 
 Rendering ray casts the scene with ct_mesh.render (Open3D RaycastingScene, no GL) and shades it
-with Lambert + ambient; the per-angle geometry is cached, so frames of a settled view only pay for
-the per-frame appearance (lighting drift, colour fade, colour and depth noise, depth dropouts).
+with Lambert + ambient. The props (table, turntable, wall) are cast once; each new turntable angle
+casts only the object's rays inside its projected window; frames of a settled view only pay for the
+per-frame appearance (lighting drift, colour fade, colour and depth noise, depth dropouts). Depth
+has D415-like z^2 noise, dropouts at depth edges and grazing angles, and the stereo shadow.
 """
 from __future__ import annotations
 

@@ -218,6 +218,29 @@ def test_true_labels_cover_the_mesh(rig):
     assert sorted(set(rig.true_labels.tolist())) == [-1, 0, 1, 2]
 
 
+def test_keyframe_file_paints_its_patches(tmp_path, config):
+    """object.keyframe (relative to the rig file) decides the pink vertices and the true labels."""
+    from ct_mesh import make_object, save_keyframe
+    from ct_mesh.keyframe import Keyframe
+
+    box = make_object("box", edge_length=0.004)
+    labels = np.where(box.vertices[:, 2] > 0.03, 0, -1).astype(np.int32)  # the top 2 cm: "palm"
+    save_keyframe(Keyframe(labels, ["palm"], 1.5, box.content_hash), tmp_path / "grasp.npz")
+    edited = yaml.safe_load(yaml.safe_dump(config))
+    edited["object"]["keyframe"] = "grasp.npz"
+    (tmp_path / "rig.yaml").write_text(yaml.safe_dump(edited))
+    rig = SimRig.from_yaml(tmp_path / "rig.yaml", object_mesh=box, width=W, height=H)
+    assert np.array_equal(rig.true_labels, labels) and rig.patch_names == ["palm"]
+    geo, frame = rig.geometry(0.0), rig.render(0.0, 0)
+    sel = geo.result.mesh_ids == len(rig.props)
+    top = rig.object_in_world(0.0).vertices[:, 2].max()
+    z = geo.result.points[..., 2]
+    high, low = sel & (z > top - 0.015), sel & (z < top - 0.03)
+    assert np.median(frame.color[high][:, 0]) > 120 and np.median(frame.color[low][:, 0]) < 50
+    with pytest.raises(Exception, match="vertices"):  # a keyframe of another mesh is refused
+        SimRig.from_yaml(tmp_path / "rig.yaml", object_mesh="sphere", width=W, height=H)
+
+
 def test_rig_file_errors_name_the_key(tmp_path, config):
     broken = dict(config)
     broken["camera"] = {k: v for k, v in config["camera"].items() if k != "tilt_deg"}
