@@ -107,8 +107,9 @@ class RegisterOptions:
     mesh_samples: int = 20000                  # points sampled on the visible faces
     visibility_scale: float = 0.25             # resolution of the visibility raycast (fraction of the image)
     yaw_candidates: int = 12                   # azimuth starts tried when the camera pose is not known
-    # rotation about the turntable axis counts as unobservable when the surface's sensitivity to it
-    # is below this fraction of a generic shape's (surfaces of revolution: lemon, flashlight)
+    # a rotation counts as unobservable when the surface's sensitivity to it is below this fraction of
+    # its lever arm (surfaces of revolution: lemon, flashlight, upright or lying); it is then kept
+    # from the initial guess (the recorded turntable angle and the placement)
     twist_observability: float = 0.08
     seed: int = 0
 
@@ -125,7 +126,8 @@ class ViewRegistration:
     initial_camera_from_object: np.ndarray
     visible_faces: int = 0
     stages: list[tuple[float, float, float]] = field(default_factory=list)  # (distance, fitness, rmse)
-    twist_locked: bool = False       # rotation about the turntable axis kept from the turntable angle
+    twist_locked: bool = False       # a rotation ICP could not see was kept from the initial guess
+    locked_axes: list[np.ndarray] = field(default_factory=list)  # those rotation axes (object frame)
 
 
 def scaled_camera(intr: Intrinsics, object_from_camera: np.ndarray, scale: float) -> PinholeCamera:
@@ -191,18 +193,24 @@ def _icp(mesh: ObjectMesh, view: SegmentedView, T0: np.ndarray, pts: np.ndarray,
     return invert(T), stages
 
 
-def twist_observability(pts: np.ndarray, nrm: np.ndarray, axis: np.ndarray, centre: np.ndarray) -> float:
-    """How much the surface constrains a rotation about `axis` through `centre` (object frame), 0..1.
+def weak_rotation_axes(pts: np.ndarray, nrm: np.ndarray, centre: np.ndarray,
+                       threshold: float) -> list[tuple[np.ndarray, float]]:
+    """Rotation axes (object frame, through `centre`) the surface does not constrain, with their score.
 
-    Point-to-plane residuals change with such a rotation by n . (axis x (p - c)); on a surface of
-    revolution about that axis this is zero everywhere, so ICP cannot tell the angle. Normalised by
-    the lever arm |axis x (p - c)|: about 0.3-0.6 for a box, near 0 for a lemon standing upright.
+    Point-to-plane ICP's information about a rotation about axis a, once translation has taken up
+    what it can (Schur complement), is a^T S a; the score sqrt(a^T S a / N) / lever arm is 0 for a
+    surface of revolution about a and about 0.3-0.6 for a box. Axes scoring below `threshold`.
     """
-    a = axis / np.linalg.norm(axis)
-    lever = np.cross(a, pts - centre)
-    num = np.sqrt(np.mean(np.sum(nrm * lever, axis=1) ** 2))
-    den = np.sqrt(np.mean(np.sum(lever ** 2, axis=1)))
-    return float(num / den) if den > 0 else 0.0
+    q = pts - centre
+    lever = float(np.sqrt(np.mean(np.sum(q ** 2, axis=1))))
+    if lever <= 0:
+        return []
+    jr = np.cross(q, nrm) / lever          # rotation columns, scaled to be unitless like the normals
+    jt = nrm
+    hrr, hrt, htt = jr.T @ jr, jr.T @ jt, jt.T @ jt
+    schur = hrr - hrt @ np.linalg.pinv(htt) @ hrt.T
+    w, v = np.linalg.eigh(schur / len(pts))
+    return [(v[:, k], float(np.sqrt(max(w[k], 0.0)))) for k in range(3) if np.sqrt(max(w[k], 0.0)) < threshold]
 
 
 def remove_twist(T: np.ndarray, T0: np.ndarray, axis_cam: np.ndarray, centre_obj: np.ndarray) -> np.ndarray:
@@ -248,17 +256,19 @@ def register_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, angle
         # visibility again from the refined pose would change little; the initial one is the paper's
         pts, nrm = sample_faces(mesh, faces, opts.mesh_samples, opts.seed)
         T, stages = _icp(mesh, view, T0, pts, nrm, opts)
-        locked = False
-        if twist_observability(pts, nrm, T[:3, :3].T @ n, mesh.vertices.mean(axis=0)) < opts.twist_observability:
-            T = remove_twist(T, T0, n, mesh.vertices.mean(axis=0))
-            locked = True
+        centre = mesh.vertices.mean(axis=0)
+        weak = weak_rotation_axes(pts, nrm, centre, opts.twist_observability)
+        for axis_obj, _ in weak:  # keep what the surface cannot tell from the initial guess
+            T = remove_twist(T, T0, T[:3, :3] @ axis_obj, centre)
+        if weak:
             fit, rmse = _evaluate(view, T, pts, nrm, opts.distances[-1])
             stages.append((opts.distances[-1], fit, rmse))
+        locked = bool(weak)
         fit, rmse = stages[-1][1], stages[-1][2]
         reg = ViewRegistration(view_index=view.view_index, camera_from_object=T, fitness=fit, inlier_rmse=rmse,
                                converged=bool(fit >= opts.min_fitness and rmse <= opts.max_rmse),
                                initial_camera_from_object=T0, visible_faces=len(faces), stages=stages,
-                               twist_locked=locked)
+                               twist_locked=locked, locked_axes=[a for a, _ in weak])
         if best is None or (reg.fitness, -reg.inlier_rmse) > (best.fitness, -best.inlier_rmse):
             best = reg
     if best is None:

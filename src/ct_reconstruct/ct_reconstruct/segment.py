@@ -82,7 +82,7 @@ class SegmentedView:
 
     view_index: int
     object_cloud: o3d.geometry.PointCloud   # camera frame, coloured, voxel-downsampled, outliers removed
-    object_mask: np.ndarray                 # (H,W) bool: pixels whose points were kept as object
+    object_mask: np.ndarray                 # (H,W) bool: pixels (on the sampling stride's grid) kept as object
     table: TablePlane
     disk_height: float | None               # turntable top above the table (known or fitted), metres
     counts: dict[str, int] = field(default_factory=dict)  # points after each step

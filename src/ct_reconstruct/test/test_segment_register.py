@@ -112,6 +112,33 @@ def test_rotation_about_a_symmetry_axis_follows_the_turntable(prior):
         assert t < 0.002 and np.degrees(r) < 1.0, (t, np.degrees(r))
 
 
+def test_a_lying_flashlight_keeps_its_roll_from_the_placement(prior):
+    # lying lengthwise (the paper's flashlight case) its own axis is horizontal: the roll about it
+    # is what ICP cannot see now, and it is kept from the placement and turntable angle
+    import yaml
+
+    from ct_capture.sim_rig import SimRig, default_rig_file
+    from ct_mesh.objects import make_object
+    from ct_reconstruct.rig import load_rig_prior
+
+    cfg = yaml.safe_load(default_rig_file().read_text())
+    cfg["object"]["rotation_deg"] = [90.0, 0.0, 20.0]
+    torch = make_object("flashlight", 0.004)
+    rig = SimRig(cfg, torch, width=320, height=180)
+    import tempfile
+    with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
+        yaml.safe_dump(cfg, fh)
+    lying = load_rig_prior(fh.name)
+    Path(fh.name).unlink()
+    for angle in (0.0, 2.0):
+        fr = rig.render(angle, 0)
+        sv = segment_view(fr.color, depth_m(fr), rig.intrinsics, _seg_opts(lying), 0)
+        reg = register_view(torch, sv, rig.intrinsics, angle, lying)
+        t, r = pose_error(reg.camera_from_object, true_camera_from_object(rig, angle), torch.vertices)
+        assert reg.twist_locked and any(abs(a[2]) > 0.99 for a in reg.locked_axes)  # the torch's own z axis
+        assert t < 0.002 and np.degrees(r) < 1.0, (t, np.degrees(r))
+
+
 def test_a_box_is_not_twist_locked(rig, prior, box):
     fr = rig.render(1.2, 0)
     sv = segment_view(fr.color, depth_m(fr), rig.intrinsics, _seg_opts(prior), 0)
