@@ -54,11 +54,12 @@ FRAMES_TOPIC = "/contact_frames"
 INTERPOLATE_SERVICE = "/interpolator/interpolate"
 GET_FRAME_SERVICE = "/interpolator/get_contact_frame"
 RECONSTRUCT_ACTION = "/reconstructor/reconstruct"
-# Full-pipeline scan defaults: 12 views x 2 frame pairs at 640x360 keeps a scan near 10 s and a
-# reconstruction near 20-30 s per keyframe on this 2-core machine (docs/demo.md has the figures).
+# Full-pipeline scan defaults: the D415's 1280x720 with 12 views x 2 frame pairs: a scan is 15-20 s
+# (rig start included) and a reconstruction 10-15 s per keyframe on this 2-core machine, and the
+# patches come back at IoU ~0.98 (640x360: ~0.9, hardly faster). docs/demo.md has the figures.
 DEFAULT_VIEWS = 12
 DEFAULT_FRAMES_PER_VIEW = 2
-DEFAULT_RESOLUTION = (640, 360)
+DEFAULT_RESOLUTION = (1280, 720)
 EXIT_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 1, 2, 130
 
 
