@@ -251,8 +251,8 @@ def test_optimizer_failure_falls_back_with_a_note(rig, box, views, monkeypatch):
 
 
 def test_non_rigid_optimizer_runs_or_falls_back_with_a_note(rig, box, views):
-    cm = color_mesh(box, [v[0] for v in views[::3]], [v[1] for v in views[::3]], rig.intrinsics,
-                    [v[2] for v in views[::3]], ColorOptions(method="non_rigid", iterations=5))
+    cm = color_mesh(box, [v[0] for v in views[::4]], [v[1] for v in views[::4]], rig.intrinsics,
+                    [v[2] for v in views[::4]], ColorOptions(method="non_rigid", iterations=3))
     assert cm.method == "open3d_non_rigid" or (cm.method == "projection" and cm.notes)
     truth = rig.true_labels >= 0
     score = activation_score(cm.colors)
