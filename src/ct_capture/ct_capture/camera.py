@@ -231,7 +231,9 @@ class _PipelineBackend:
         except RuntimeError as exc:
             pipeline.stop()
             raise CameraError(f"{self._describe()}: needs a colour and a depth stream: {exc}") from exc
-        self._depth_to_mm = scale / DEPTH_SCALE_M
+        ratio = scale / DEPTH_SCALE_M
+        # The option is a float32: 0.001 reads back as 0.0010000000475, which is millimetres still.
+        self._depth_to_mm = 1.0 if abs(ratio - 1.0) < 1e-6 else ratio
         self._align = None if _same_pixel_grid(depth, color) else rs.align(rs.stream.color)
         self._intrinsics = _intrinsics_from_rs(color.as_video_stream_profile().get_intrinsics())
         self._pipeline = pipeline

@@ -13,7 +13,7 @@ import time
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.executors import ExternalShutdownException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
@@ -207,16 +207,22 @@ def main(args=None) -> int:
     """Run the camera node; exits 1 with the reason when the camera cannot be opened."""
     rclpy.init(args=args)
     node = None
+    executor = SingleThreadedExecutor()
     code = 0
     try:
         node = CameraNode()
-        rclpy.spin(node)
+        executor.add_node(node)
+        # Bounded waits, not rclpy.spin: with the capture thread busy, a Ctrl-C's wake-up of an
+        # unbounded wait was seen lost here (the process kept waiting after its context shut down).
+        while rclpy.ok(context=node.context):
+            executor.spin_once(timeout_sec=0.25)
     except CameraError as exc:
         rclpy.logging.get_logger("camera").error(str(exc))
         code = 1
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown()
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
