@@ -26,21 +26,27 @@ def demo_argv(*args: str) -> list[str]:
 
 
 def demo_env() -> dict[str, str]:
-    """The test's environment without ROS_DOMAIN_ID: the demo picks a quiet random domain itself."""
+    """The test's environment without ROS_DOMAIN_ID and ROS_LOG_DIR: the demo chooses both itself.
+
+    Its children then inherit ROS_LOG_DIR=<out>/logs/ros, which finds every one of them, also
+    the rig nodes whose command lines do not name the output folder.
+    """
     env = dict(os.environ)
     env.pop("ROS_DOMAIN_ID", None)
+    env.pop("ROS_LOG_DIR", None)
     return env
 
 
 def processes_mentioning(text: str) -> list[str]:
-    """Command lines of running processes that mention `text` (the demo's children name its folder)."""
+    """Running processes whose command line or ROS_LOG_DIR mentions `text` (the demo's folder)."""
     found = []
     for p in psutil.process_iter(["cmdline"]):
         try:
             cmd = " ".join(p.info["cmdline"] or [])
-        except (psutil.NoSuchProcess, psutil.AccessDenied):
+            log_dir = p.environ().get("ROS_LOG_DIR", "") if p.pid != os.getpid() else ""
+        except (psutil.NoSuchProcess, psutil.AccessDenied, psutil.ZombieProcess):
             continue
-        if text in cmd:
+        if text in cmd or text in log_dir:
             found.append(f"{p.pid}: {cmd[:200]}")
     return found
 
@@ -107,8 +113,9 @@ def test_quick_demo_runs_through_the_ros_graph(tmp_path: Path, processes) -> Non
     assert (out / "summary.txt").read_text().startswith("=" * 20)
     for key in ("example trial written", "interpolate (service round trip)", "total"):
         assert key in summary["timings_s"]
-    # Node logs went into the output folder (ROS_LOG_DIR is the test's here, so only ours).
+    # Node output and ROS logs went into the output folder.
     assert (out / "logs" / "interpolation_node.log").read_text().count("recorded to") == 1
+    assert any((out / "logs" / "ros").iterdir())
     assert not processes_mentioning(str(out)), "child processes left behind"
 
 
@@ -124,7 +131,7 @@ def test_demo_refuses_a_folder_with_files(tmp_path: Path) -> None:
 
 def test_ctrl_c_stops_every_child(tmp_path: Path, processes) -> None:
     out = tmp_path / "demo"
-    proc = processes.start(demo_argv("--quick", "--out", str(out)), name="ct-demo")
+    proc = processes.start(demo_argv("--quick", "--out", str(out)), name="ct-demo", env=demo_env())
     processes.wait_for_output(proc, r"started interpolation_node", timeout=60.0)
     deadline = time.monotonic() + 30.0
     while not processes_mentioning(f"series_bag_dir:={out}") and time.monotonic() < deadline:
@@ -135,6 +142,27 @@ def test_ctrl_c_stops_every_child(tmp_path: Path, processes) -> None:
     assert code == 130, processes.output(proc)
     assert "interrupted: stopping every child process" in processes.output(proc)
     assert not processes_mentioning(str(out)), "child processes left behind"
+
+
+@pytest.mark.slow
+def test_ctrl_c_during_a_scan_stops_the_rig(tmp_path: Path, processes) -> None:
+    """The rig's nodes are ct-scan-rig's children in their own sessions: they must stop too."""
+    out = tmp_path / "demo"
+    proc = processes.start(demo_argv("--out", str(out), "--resolution", "320x180"), name="ct-demo", env=demo_env())
+    processes.wait_for_output(proc, r"scan kf0: rig up after", timeout=120.0)
+    rig = [p for p in processes_mentioning(str(out)) if re.search(r"turntable_node|camera_node|scan_node", p)]
+    assert len(rig) == 3, rig
+    proc.send_signal(signal.SIGINT)
+    code = wait_for_exit(proc, 60.0)
+    assert code == 130, processes.output(proc)
+    assert not processes_mentioning(str(out)), "child processes left behind"
+    # The cancelled scan's bag was closed and is readable (nothing recorded is lost).
+    from ct_capture.bag import ScanBagReader
+
+    bags = list((out / "scans").iterdir())
+    assert len(bags) == 1
+    with ScanBagReader(bags[0]) as reader:
+        assert reader.status == "cancelled", reader.custom_data
 
 
 @pytest.mark.slow
