@@ -212,8 +212,8 @@ def main(args=None) -> int:
     try:
         node = CameraNode()
         executor.add_node(node)
-        # Bounded waits, not rclpy.spin: with the capture thread busy, a Ctrl-C's wake-up of an
-        # unbounded wait was seen lost here (the process kept waiting after its context shut down).
+        # Bounded waits, not rclpy.spin: a background job inherits SIGINT ignored, so `kill -INT`
+        # shuts the context down without a KeyboardInterrupt, and rclpy.spin was seen never to return.
         while rclpy.ok(context=node.context):
             executor.spin_once(timeout_sec=0.25)
     except CameraError as exc:
