@@ -40,13 +40,14 @@ def box_blur(color: np.ndarray, radius: int = 3) -> np.ndarray:
 def write_sim_scan(rig, folder: str | os.PathLike, view_count: int = 12, frames_per_view: int = 1,
                    trial_id: str = "sim", keyframe_name: str = "initial", moving_frame: bool = False,
                    blurred_frame: bool = False, view_time_s: float = 2.0, topics: tuple[str, ...] | None = None,
-                   angle_noise: float = 0.0, seed: int = 0) -> Path:
+                   angle_noise: float = 0.0, seed: int = 0, blurred_views: tuple[int, ...] = ()) -> Path:
     """Render a turntable scan of `rig` into a new bag folder; returns the folder.
 
     moving_frame: each view starts with an extra frame rendered 0.1 rad short of the target and
     recorded while the joint velocity is 0.5 rad/s (the reader must skip it). blurred_frame: each view
     gets an extra blurred copy of its frame. topics: restrict what is written (bad-input tests).
-    angle_noise: std dev (radians) of the measured angle around the true one.
+    angle_noise: std dev (radians) of the measured angle around the true one. blurred_views: views
+    whose every frame is blurred (a camera shaken for the whole view).
     """
     from rclpy.serialization import serialize_message
     from ct_interfaces.msg import ScanView
@@ -100,7 +101,7 @@ def write_sim_scan(rig, folder: str | os.PathLike, view_count: int = 12, frames_
                 joint(t, target, 0.0)
                 fr = rig.render(target, frame_index, time_s=(t - t0) / 1e9)
                 frame_index += 1
-                frame(t, fr.color, fr.depth)
+                frame(t, box_blur(fr.color) if k in blurred_views else fr.color, fr.depth)
                 n += 1
                 if blurred_frame and j == 0:
                     t = first + n * 33_000_000 + 100_000_000

@@ -245,3 +245,37 @@ def test_failed_views_can_be_dropped(scan_bag, box, prior, monkeypatch):
     assert [v.index for v in res.views] == [0, 6, 9]
     assert any(n.startswith("dropped 1 views: ICP did not converge in view 3") for n in res.notes)
     assert "view 3" in res.skipped[3] or "ICP" in res.skipped[3]
+
+
+def test_select_views_on_irregular_angles():
+    from ct_capture.bag import ScanViewRecord
+
+    rng = np.random.default_rng(3)
+    angles = np.sort(np.mod(np.arange(24) * 2 * np.pi / 24 + rng.normal(0, 0.02, 24), 2 * np.pi))
+    recs = [ScanViewRecord(0, "t", "k", i, 24, a, a, True, 1) for i, a in enumerate(angles)]
+    chosen = select_views(recs, 12)
+    assert len(chosen) == 12 and len({r.view_index for r in chosen}) == 12
+    steps = np.diff([r.angle for r in chosen])
+    assert np.allclose(steps, 2 * np.pi / 12, atol=0.1)
+
+
+def test_frames_taken_while_turning_are_never_used(rig, tmp_path, prior):
+    # every frame of every view was taken while the turntable moved: no usable view, and why
+    bag = write_sim_scan(rig, tmp_path / "moving", 2, 0, moving_frame=True)
+    with pytest.raises(ReconstructionError, match="no usable view .*view 0: every frame taken while the turntable moved"):
+        read_scan(bag, _opts(prior))
+
+
+def test_blur_lowers_the_sharpness_measure(rig):
+    from ct_reconstruct.pipeline import laplacian_variance
+    from ct_reconstruct.simscan import box_blur
+
+    fr = rig.render(0.0, 0)
+    assert laplacian_variance(box_blur(fr.color)) < 0.5 * laplacian_variance(fr.color)
+
+
+def test_a_blurred_view_is_skipped(rig, tmp_path, prior):
+    bag = write_sim_scan(rig, tmp_path / "shaken", 4, 1, blurred_views=(2,))
+    intr, frames, records, skipped = read_scan(bag, _opts(prior))
+    assert sorted(frames) == [0, 1, 3]
+    assert skipped[2].startswith("blurred (Laplacian variance")
