@@ -651,7 +651,9 @@ def isolate_ros(out: Path) -> list[str]:
                      "set ROS_DOMAIN_ID to choose)")
     else:
         notes.append(f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (yours)")
-    notes.append(f"discovery {os.environ.get('ROS_AUTOMATIC_DISCOVERY_RANGE') or 'ROS_LOCALHOST_ONLY=' + os.environ.get('ROS_LOCALHOST_ONLY', '')}")
+    discovery = os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE") or \
+        f"ROS_LOCALHOST_ONLY={os.environ.get('ROS_LOCALHOST_ONLY', '')}"
+    notes.append(f"discovery {discovery}")
     if "ROS_LOG_DIR" not in os.environ:
         os.environ["ROS_LOG_DIR"] = str(out / "logs" / "ros")
     return notes
@@ -730,7 +732,8 @@ def main(argv: list[str] | None = None) -> int:
         reconstructor = None
         if not args.quick and args.reconstruct == "action":
             reconstructor = children.start("reconstruct_node", reconstructor_argv(out / "reconstruction"))
-            say(f"started reconstruct_node (pid {reconstructor.pid}, --params-file reconstruct.yaml, rig_sim.yaml prior)")
+            say(f"started reconstruct_node (pid {reconstructor.pid}, --params-file reconstruct.yaml, "
+                "rig_sim.yaml prior)")
 
         from ct_interpolate.synthetic import write_example_trial
         from ct_mesh.keyframe import load_keyframe
@@ -748,7 +751,8 @@ def main(argv: list[str] | None = None) -> int:
         run.files += [("trial mesh", str(mesh_path))] + [(f"true keyframe {i}", str(p))
                                                           for i, p in enumerate(keyframe_paths)]
         run.files += [("trial events", str(trial_dir / "events.json")), ("trial truth", str(truth))]
-        run.facts.append(f"trial: box {len(mesh.vertices)} vertices; keyframes at {', '.join(f'{x:g}' for x in times)} s "
+        run.facts.append(f"trial: box {len(mesh.vertices)} vertices; keyframes at "
+                         f"{', '.join(f'{x:g}' for x in times)} s "
                          f"with {', '.join('/'.join(k.names) for k in true_keyframes)}; "
                          + ", ".join(f"{e.kind} {e.label} at {e.time:g} s" for e in events))
         say(f"trial written in {time.monotonic() - t:.1f} s: {trial_dir}")
@@ -772,7 +776,8 @@ def main(argv: list[str] | None = None) -> int:
                 labels = labels_file_from_keyframe(mesh, kf, out / f"labels_{n}.yaml")
                 run.files.append((f"labels file {n}", str(labels)))
                 if reconstructor is not None:
-                    kp = reconstruct_action(run, ros, client, children, reconstructor, n, bag, mesh_path, labels, rec_dir, kt)
+                    kp = reconstruct_action(run, ros, client, children, reconstructor, n, bag, mesh_path, labels,
+                                            rec_dir, kt)
                 else:
                     kp = reconstruct_core(run, n, bag, mesh_path, labels, rec_dir, kt)
                 rec = load_keyframe(kp)

@@ -6,7 +6,6 @@ import os
 import re
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -96,7 +95,8 @@ def test_quick_demo_runs_through_the_ros_graph(tmp_path: Path, processes) -> Non
     text = processes.output(proc)
     assert code == 0, text
     # One progress line per stage, then the summary.
-    for line in (r"ROS_DOMAIN_ID=\d+ \(random, no other node seen in it", r"started interpolation_node", r"trial written in", r"Interpolate: 31 frames at 10 fps",
+    for line in (r"ROS_DOMAIN_ID=\d+ \(random, no other node seen in it", r"started interpolation_node",
+                 r"trial written in", r"Interpolate: 31 frames at 10 fps",
                  r"writing the exports", r"ct-demo summary: quick"):
         assert re.search(line, text), f"no line matching {line!r} in:\n{text}"
     assert re.search(r"31 frames published on /contact_frames .*, 31 received", text), text
