@@ -718,10 +718,13 @@ def main(argv: list[str] | None = None) -> int:
     say(f"{mode}")
     say(f"output folder {out}; {run.facts[0]}")
 
-    # SIGTERM ends the demo like Ctrl-C: the finally below stops every child.
+    # SIGTERM ends the demo like Ctrl-C: the finally below stops every child. SIGINT gets Python's
+    # handler even when we were started as a background job with SIGINT ignored: an ignored SIGINT
+    # would be inherited by the children, and a node that ignores it cannot be stopped like Ctrl-C.
     def on_term(signum, frame):
         raise KeyboardInterrupt
-    previous = signal.signal(signal.SIGTERM, on_term)
+    previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, on_term),
+                signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
     children = Children(out / "logs")
     ros = None
     code = 0
@@ -819,10 +822,14 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr, flush=True)
         code = EXIT_FAILED
     finally:
+        # A second Ctrl-C must not cut the clean-up short (each child's stop is bounded: <= 21 s).
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if ros is not None:
             ros.close()
         children.stop_all()
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     if code == 0:
         text = print_summary(run)
         (out / "summary.txt").write_text(text.strip() + "\n")
