@@ -129,9 +129,16 @@ def test_demo_refuses_a_folder_with_files(tmp_path: Path) -> None:
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
 
 
-def test_ctrl_c_stops_every_child(tmp_path: Path, processes) -> None:
+def ignore_sigint() -> None:
+    """What a shell does to a background job's SIGINT (inherited by every child it starts)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@pytest.mark.parametrize("background", [False, True], ids=["foreground", "background-job"])
+def test_ctrl_c_stops_every_child(tmp_path: Path, processes, background: bool) -> None:
     out = tmp_path / "demo"
-    proc = processes.start(demo_argv("--quick", "--out", str(out)), name="ct-demo", env=demo_env())
+    proc = processes.start(demo_argv("--quick", "--out", str(out)), name="ct-demo", env=demo_env(),
+                           preexec_fn=ignore_sigint if background else None)
     processes.wait_for_output(proc, r"started interpolation_node", timeout=60.0)
     deadline = time.monotonic() + 30.0
     while not processes_mentioning(f"series_bag_dir:={out}") and time.monotonic() < deadline:
