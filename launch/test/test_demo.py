@@ -127,6 +127,10 @@ def test_demo_refuses_a_folder_with_files(tmp_path: Path) -> None:
     assert res.returncode == 2
     assert "not an empty folder" in res.stderr
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
+    res = subprocess.run(demo_argv("--resolution", "64x36", "--out", str(tmp_path / "new")), capture_output=True,
+                         text=True, timeout=60)
+    assert res.returncode == 2 and "--resolution '64x36'" in res.stderr
+    assert not (tmp_path / "new").exists()
 
 
 def ignore_sigint() -> None:
