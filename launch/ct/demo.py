@@ -303,6 +303,12 @@ class Run:
         self.timings.append((name, seconds))
 
 
+def patch_sets(frame) -> list[tuple[str, bool, tuple[int, ...], int]]:
+    """A frame's patches as comparable plain data: label, root_only, vertices, root vertex."""
+    return sorted((p.label, bool(p.root_only), tuple(int(v) for v in p.vertices), int(p.root_vertex))
+                  for p in frame.patches)
+
+
 def interpolator_argv(bag_dir: Path) -> list[str]:
     """interpolation_node with the launch file's parameter file and the series bag folder."""
     return executable("interpolation_node", "ct_interpolate.node") + [
@@ -336,12 +342,12 @@ def interpolate_through_graph(run: Run, ros: RosClient, children: Children, node
     from ct_mesh.render import save_png
 
     alive = lambda: children.check_alive(node)  # noqa: E731
-    received: dict[int, float] = {}
+    received: dict[int, tuple[float, object]] = {}  # frame index -> (arrival time, message)
     lock = threading.Lock()
 
     def on_frame(msg) -> None:
         with lock:
-            received.setdefault(int(msg.frame_index), time.monotonic())
+            received.setdefault(int(msg.frame_index), (time.monotonic(), msg))
 
     ros.node.create_subscription(ContactFrameMsg, FRAMES_TOPIC, on_frame, FRAMES_QOS)
     interp_client = ros.node.create_client(Interpolate, INTERPOLATE_SERVICE)
@@ -379,11 +385,16 @@ def interpolate_through_graph(run: Run, ros: RosClient, children: Children, node
     stream_s = n / msg.frame_rate
     ros.wait(lambda: len(received) >= n, stream_s * 3 + 15.0, f"{n} frames on {FRAMES_TOPIC}", alive)
     with lock:
-        arrivals = sorted(received.values())
+        streamed = dict(received)
+    arrivals = sorted(a for a, _ in streamed.values())
+    differ = [i for i in range(n) if i not in streamed
+              or patch_sets(frame_from_msg(streamed[i][1])) != patch_sets(frame_from_msg(msg.frames[i]))]
+    if differ:
+        raise DemoError(f"streamed frames {differ[:5]} differ from the served series' frames")
     run.timed("stream received (after the response)", arrivals[-1] - (t + t_service))
     run.facts.append(f"stream: {n} frames published on {FRAMES_TOPIC} (autostart, played once at "
-                     f"{msg.frame_rate:g} fps), {len(received)} received by ct-demo over "
-                     f"{arrivals[-1] - arrivals[0]:.2f} s")
+                     f"{msg.frame_rate:g} fps), {len(streamed)} received by ct-demo over "
+                     f"{arrivals[-1] - arrivals[0]:.2f} s, every one equal to the served series' frame")
 
     # One frame on demand, as a controller polling at its own rate would ask.
     ask_t = float(np.mean(times[-2:])) if len(times) > 1 else float(times[0])
@@ -396,11 +407,8 @@ def interpolate_through_graph(run: Run, ros: RosClient, children: Children, node
     if not gres.success:
         raise DemoError(f"GetContactFrame t={ask_t:g} s failed: {gres.message}")
     got = frame_from_msg(gres.frame)
-    served = frame_from_msg(msg.frames[got.index])
-    same = sorted((p.label, tuple(p.vertices)) for p in got.patches) == \
-        sorted((p.label, tuple(p.vertices)) for p in served.patches)
-    if not same:
-        raise DemoError(f"GetContactFrame t={ask_t:g} s returned frame {got.index} unlike the series' frame")
+    if patch_sets(got) != patch_sets(frame_from_msg(streamed[got.index][1])):
+        raise DemoError(f"GetContactFrame t={ask_t:g} s returned frame {got.index} unlike the streamed frame")
     run.timed("GetContactFrame (round trip)", g_s)
     run.facts.append(f"GetContactFrame t={ask_t:g} s -> frame {got.index} at {got.time:g} s, patches "
                      f"{', '.join(f'{p.label} {p.area * 1e4:.2f} cm2' for p in got.patches)}; "
