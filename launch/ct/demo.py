@@ -444,7 +444,7 @@ def interpolate_through_graph(run: Run, ros: RosClient, children: Children, node
         run.files.append(("series bag (node)", str(bag_path)))
     else:
         run.facts.append(f"WARNING: the node did not record the series bag: {response.message}")
-    run.data.update(series_bag=str(bag_path) if bag_path else None, frames=n, frames_received=len(received),
+    run.data.update(series_bag=str(bag_path) if bag_path else None, frames=n, frames_received=len(streamed),
                     series_npz=str(written["npz"]), series_json=str(written["json"]),
                     contact_sheet=str(sheet), area_plot=str(areas))
 
@@ -457,7 +457,7 @@ def interpolate_through_graph(run: Run, ros: RosClient, children: Children, node
     return series
 
 
-def scan_keyframe(run: Run, children: Children, index: int, name: str, mesh_path: Path, keyframe_path: Path,
+def scan_keyframe(run: Run, children: Children, name: str, mesh_path: Path, keyframe_path: Path,
                   scan_dir: Path, views: int, frames: int, resolution: tuple[int, int]) -> Path:
     """One Scan goal on the simulated rig painted from a keyframe (`ct-scan-rig --sim --scan`); the bag."""
     argv = executable("ct-scan-rig", "ct.run") + [
@@ -774,8 +774,8 @@ def main(argv: list[str] | None = None) -> int:
         else:
             names = [f"kf{i}" for i in range(len(keyframe_paths))]
             scan_dir, rec_dir = out / "scans", out / "reconstruction"
-            bags = [scan_keyframe(run, children, i, n, mesh_path, kp, scan_dir, args.views, args.frames_per_view,
-                                  (w, h)) for i, (n, kp) in enumerate(zip(names, keyframe_paths))]
+            bags = [scan_keyframe(run, children, n, mesh_path, kp, scan_dir, args.views, args.frames_per_view,
+                                  (w, h)) for n, kp in zip(names, keyframe_paths)]
             interp_keyframes = []
             if reconstructor is not None:
                 from rclpy.action import ActionClient
