@@ -82,28 +82,3 @@ def test_every_parameter_in_the_file_and_launch_is_declared_by_the_node(processe
     (node,) = checks.launch_nodes()
     assert set(node["overrides"]) == {"output_dir", "rig_file", "view_count", "color.method"}
     assert set(node["overrides"]) <= set(declared)
-
-
-def test_launch_file_runs_where_launch_is_installed(tmp_path) -> None:
-    try:
-        import launch
-        import launch_ros  # noqa: F401
-    except ImportError:
-        launch = None
-    if launch is None or not hasattr(launch, "LaunchService"):
-        pytest.skip("ROS 2 `launch`/`launch_ros` are not installable here (no ROS 2 install; PyPI has no "
-                    "ros2 launch): the launch file is checked from its source instead")
-    import importlib.util
-    import threading
-
-    spec = importlib.util.spec_from_file_location("reconstruct_launch", LAUNCH_FILE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    service = launch.LaunchService(argv=[f"output_dir:={tmp_path}"])
-    service.include_launch_description(module.generate_launch_description())
-    timer = threading.Timer(15.0, service.shutdown)
-    timer.start()
-    try:
-        assert service.run() == 0
-    finally:
-        timer.cancel()

@@ -1,7 +1,7 @@
 """scan.launch.py and ct-scan-rig: every executable, parameter file and parameter name they use exists.
 
 `launch` / `launch_ros` are not installable here (no ROS 2 install), so the launch file is checked
-from its source; where `launch` is importable the launch description is also built and run.
+from its source; test_launch_files_run.py runs it where ROS 2 launch is installed.
 """
 from __future__ import annotations
 
@@ -170,35 +170,6 @@ def test_scan_rig_stops_every_node_when_one_dies(tmp_path, processes) -> None:
     assert re.search(r"camera exited with code 1: stopping the rig", out), out
     assert "starting turntable" in out and "starting scanner" in out
     assert not _node_processes(tmp_path), "ct-scan-rig left nodes running"
-
-
-def test_launch_file_runs_where_launch_is_installed(tmp_path) -> None:
-    try:
-        import launch
-        import launch_ros  # noqa: F401
-    except ImportError:
-        launch = None
-    # (The repo's own launch/ folder can import as an empty namespace package: require the real API.)
-    if launch is None or not hasattr(launch, "LaunchService"):
-        pytest.skip("ROS 2 `launch`/`launch_ros` are not installable here (no ROS 2 install; PyPI has no "
-                    "ros2 launch): the launch file is checked from its source instead")
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("scan_launch", LAUNCH_FILE)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    description = module.generate_launch_description()
-    service = launch.LaunchService(argv=["sim:=true", f"output_dir:={tmp_path}"])
-    service.include_launch_description(description)
-    import threading
-
-    timer = threading.Timer(15.0, service.shutdown)
-    timer.start()
-    try:
-        assert service.run() == 0
-    finally:
-        timer.cancel()
-    assert os.path.isdir(tmp_path)
 
 
 def test_scan_rig_sim_scan_writes_a_bag(tmp_path, processes) -> None:
