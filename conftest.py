@@ -7,10 +7,8 @@ tests neither see each other's graphs nor write to ~/.ros. Processes started thr
 from __future__ import annotations
 
 import itertools
-import os
 import random
 import re
-import signal
 import subprocess
 import sys
 import threading
@@ -96,24 +94,10 @@ class ProcessGroup:
         raise AssertionError(f"no output matching {pattern!r} (exit code {proc.poll()}):\n{self.output(proc)}")
 
     def stop(self, proc: subprocess.Popen, timeout: float = 10.0) -> int:
-        """SIGINT like Ctrl-C, then SIGTERM, then SIGKILL; returns the exit code."""
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            if proc.poll() is not None:
-                break
-            try:
-                os.killpg(proc.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                proc.wait(wait)
-            except subprocess.TimeoutExpired:
-                continue
-        # Children of the process that outlived it still hold the group: end them too.
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-        return proc.wait()
+        """SIGINT like Ctrl-C, then SIGTERM, then SIGKILL (also to what it left in its session)."""
+        from ct.run import stop_process
+
+        return stop_process(proc, timeout)
 
     def stop_all(self) -> None:
         """Stop every process of the group."""

@@ -45,7 +45,7 @@ from typing import Callable
 import numpy as np
 
 from ct.paths import config_file
-from ct.run import executable
+from ct.run import executable, stop_process
 
 PREFIX = "[ct-demo]"
 TRIAL_ID = "example"
@@ -103,22 +103,7 @@ class Children:
 
     def stop(self, proc: subprocess.Popen, timeout: float = 15.0) -> int:
         """SIGINT (like Ctrl-C), then SIGTERM, then SIGKILL to the child's session; its exit code."""
-        for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-            if proc.poll() is not None:
-                break
-            try:
-                os.killpg(proc.pid, sig)
-            except ProcessLookupError:
-                break
-            try:
-                proc.wait(wait)
-            except subprocess.TimeoutExpired:
-                continue
-        try:  # whatever the child left in its session goes too
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
-            pass
-        return proc.wait()
+        return stop_process(proc, timeout)
 
     def stop_all(self) -> None:
         """Stop every child still running, the most recent first."""

@@ -38,6 +38,32 @@ def executable(name: str, module: str) -> list[str]:
     return [found] if found else [sys.executable, "-m", module]
 
 
+def stop_process(proc: subprocess.Popen, timeout: float = 15.0, name: str = "",
+                 on_timeout=None) -> int:
+    """Stop a child started in its own session: SIGINT (like Ctrl-C), then SIGTERM, then SIGKILL.
+
+    Whatever the child left running in its session is killed last. Returns its exit code;
+    `on_timeout(name, signal_name)` is told each time a signal did not stop it in time.
+    """
+    for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+        if proc.poll() is not None:
+            break
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(wait)
+        except subprocess.TimeoutExpired:
+            if on_timeout is not None:
+                on_timeout(name, signal.Signals(sig).name)
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        pass
+    return proc.wait()
+
+
 def node_commands(params_file: Path, sim: bool, port: str | None, camera_serial: str | None,
                   output_dir: str | None, extra: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
     """The argv of each node: `--ros-args --params-file <file>` plus the launch file's overrides."""
@@ -74,18 +100,8 @@ class Rig:
     def stop(self, timeout: float = 15.0) -> None:
         """SIGINT each node (scanner, camera, turntable), escalate to SIGTERM/SIGKILL if it hangs."""
         for name in reversed(list(self.procs)):
-            proc = self.procs[name]
-            for sig, wait in ((signal.SIGINT, timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-                if proc.poll() is not None:
-                    break
-                try:
-                    os.killpg(proc.pid, sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    proc.wait(wait)
-                except subprocess.TimeoutExpired:
-                    print(f"[ct-scan-rig] {name} did not stop on {signal.Signals(sig).name}", flush=True)
+            stop_process(self.procs[name], timeout, name,
+                         lambda n, sig: print(f"[ct-scan-rig] {n} did not stop on {sig}", flush=True))
 
 
 def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_view: int, rig: Rig,
@@ -96,12 +112,13 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
+    from ct_capture.topics import COLOR_TOPIC, SCAN_ACTION
     from ct_interfaces.action import Scan
 
     context = rclpy.Context()
     rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C is ours
     node = rclpy.create_node("ct_scan_rig_client", context=context)
-    client = ActionClient(node, Scan, "/scanner/scan")
+    client = ActionClient(node, Scan, SCAN_ACTION)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
     t0 = time.monotonic()
@@ -118,13 +135,13 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
     from rclpy.qos import qos_profile_sensor_data
 
     images = []
-    node.create_subscription(Image, "/camera/color/image_raw", lambda m: images.append(1), qos_profile_sensor_data,
+    node.create_subscription(Image, COLOR_TOPIC, lambda m: images.append(1), qos_profile_sensor_data,
                              raw=True)
     try:
         # The scanner checks for the camera when the goal arrives: wait until frames flow (the sim
         # camera's first frame can take seconds to render).
         if not spin_until(lambda: client.server_is_ready() and images, 120.0):
-            what = "no /scanner/scan action server" if not client.server_is_ready() else "no camera images"
+            what = f"no {SCAN_ACTION} action server" if not client.server_is_ready() else "no camera images"
             print(f"[ct-scan-rig] {what} ({'interrupted' if stop.is_set() else 'gave up'})", file=sys.stderr)
             return 1
         goal = Scan.Goal(trial_id=trial_id, keyframe_name=keyframe_name, view_count=view_count,
