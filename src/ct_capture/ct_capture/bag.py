@@ -31,22 +31,15 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from ct_capture.camera import DEPTH_SCALE_M, Intrinsics
 from ct_capture.images import color_from_image, depth_from_image, intrinsics_from_camera_info
 from ct_capture.scan import ViewTiming
+from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
+                               TURNTABLE_JOINT, VIEWS_TOPIC)
 
 if sys.version_info >= (3, 14):
     from compression import zstd
 else:
     from backports import zstd
 
-# The bag's topics (the ROS graph contract; the recorder keeps these names even if the node's
-# subscriptions are remapped, so every scan bag reads the same way).
-COLOR_TOPIC = "/camera/color/image_raw"
-DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"
-COLOR_INFO_TOPIC = "/camera/color/camera_info"
-DEPTH_INFO_TOPIC = "/camera/aligned_depth_to_color/camera_info"
-POINTS_TOPIC = "/camera/depth/color/points"
-JOINT_STATES_TOPIC = "/turntable/joint_states"
-VIEWS_TOPIC = "/scan/views"
-
+# The bag's message types (its topic names are ct_capture.topics).
 IMAGE_TYPE = "sensor_msgs/msg/Image"
 CAMERA_INFO_TYPE = "sensor_msgs/msg/CameraInfo"
 POINTS_TYPE = "sensor_msgs/msg/PointCloud2"
@@ -503,7 +496,7 @@ class ScanBagReader:
         for conn, _, raw in self._messages(JOINT_STATES_TOPIC):
             m = self._decode(conn, raw)
             names = list(m.name)
-            i = names.index("turntable") if "turntable" in names else 0
+            i = names.index(TURNTABLE_JOINT) if TURNTABLE_JOINT in names else 0
             if len(m.position) <= i:
                 continue
             stamps.append(m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec)

@@ -23,6 +23,8 @@ from pathlib import Path
 
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagReader, ScanBagWriter
+from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
+                               SCAN_ACTION, TURNTABLE_JOINT)
 
 TARGET_RIG_TIME_S = 30.0
 FPS = 30.0
@@ -43,9 +45,9 @@ def _sample_messages(width: int, height: int, count: int) -> tuple[list[tuple[by
     out = []
     for i in range(count):
         frame = rig.render(2 * math.pi * i / max(count, 1), frame_index=i)
-        out.append((serialize_message(images.color_message(frame.color, None, "camera_color_optical_frame")),
-                    serialize_message(images.depth_message(frame.depth, None, "camera_color_optical_frame"))))
-    return out, serialize_message(images.camera_info_message(rig.intrinsics, frame_id="camera_color_optical_frame"))
+        out.append((serialize_message(images.color_message(frame.color, None, CAMERA_FRAME_ID)),
+                    serialize_message(images.depth_message(frame.depth, None, CAMERA_FRAME_ID))))
+    return out, serialize_message(images.camera_info_message(rig.intrinsics, frame_id=CAMERA_FRAME_ID))
 
 
 def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced: bool,
@@ -54,7 +56,7 @@ def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced:
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
 
-    joint = serialize_message(JointState(name=["turntable"], position=[0.0], velocity=[0.0]))
+    joint = serialize_message(JointState(name=[TURNTABLE_JOINT], position=[0.0], velocity=[0.0]))
     n = int(round(seconds * FPS))
     writer = ScanBagWriter(folder, compression_level=level, queue_bytes=queue_bytes, adaptive=adaptive)
     writer.open()
@@ -69,14 +71,14 @@ def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced:
                 late = max(late, -delay)
         stamp = time.time_ns()
         color, depth = samples[i % len(samples)]
-        writer.write(scanbag.COLOR_TOPIC, scanbag.IMAGE_TYPE, stamp, color)
-        writer.write(scanbag.DEPTH_TOPIC, scanbag.IMAGE_TYPE, stamp, depth)
-        writer.write(scanbag.COLOR_INFO_TOPIC, scanbag.CAMERA_INFO_TYPE, stamp, info)
-        writer.write(scanbag.JOINT_STATES_TOPIC, scanbag.JOINT_STATE_TYPE, stamp, joint)
+        writer.write(COLOR_TOPIC, scanbag.IMAGE_TYPE, stamp, color)
+        writer.write(DEPTH_TOPIC, scanbag.IMAGE_TYPE, stamp, depth)
+        writer.write(COLOR_INFO_TOPIC, scanbag.CAMERA_INFO_TYPE, stamp, info)
+        writer.write(JOINT_STATES_TOPIC, scanbag.JOINT_STATE_TYPE, stamp, joint)
     t_fed = time.monotonic()
     stats = writer.close()
     t_closed = time.monotonic()
-    images = [stats.per_topic.get(t, [0, 0, 0]) for t in (scanbag.COLOR_TOPIC, scanbag.DEPTH_TOPIC)]
+    images = [stats.per_topic.get(t, [0, 0, 0]) for t in (COLOR_TOPIC, DEPTH_TOPIC)]
     raw = stats.bytes_written
     size = _folder_size(folder)
     with ScanBagReader(folder) as reader:
@@ -159,13 +161,13 @@ def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> 
     node = rclpy.create_node("ct_bench_capture", context=context)
     executor = SingleThreadedExecutor(context=context)
     executor.add_node(node)
-    client = ActionClient(node, Scan, "/scanner/scan")
+    client = ActionClient(node, Scan, SCAN_ACTION)
     feedback_times: list[float] = []
     try:
         from sensor_msgs.msg import Image
 
         seen = []
-        node.create_subscription(Image, scanbag.COLOR_TOPIC, lambda m: seen.append(1), 1, raw=True)
+        node.create_subscription(Image, COLOR_TOPIC, lambda m: seen.append(1), 1, raw=True)
         deadline = time.monotonic() + 180
         while not (client.server_is_ready() and seen) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)

@@ -22,16 +22,10 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from ct_capture import images
 from ct_capture.camera import (VISUAL_PRESETS, CameraBackend, CameraError, CameraTimeout, EndOfRecording,
                                PlaybackBackend, RealSenseBackend, SimBackend)
+from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC,
+                               JOINT_STATES_TOPIC, POINTS_TOPIC, TURNTABLE_JOINT)
 
 BACKENDS = ("realsense", "playback", "sim")
-TURNTABLE_JOINT = "turntable"
-
-COLOR_TOPIC = "/camera/color/image_raw"
-DEPTH_TOPIC = "/camera/aligned_depth_to_color/image_raw"
-COLOR_INFO_TOPIC = "/camera/color/camera_info"
-DEPTH_INFO_TOPIC = "/camera/aligned_depth_to_color/camera_info"
-POINTS_TOPIC = "/camera/depth/color/points"
-JOINT_STATES_TOPIC = "/turntable/joint_states"
 
 
 def _descriptor(text: str, kind: int) -> ParameterDescriptor:
@@ -58,7 +52,7 @@ class CameraNode(Node):
             "emitter_enabled": (True, B, "IR projector on (better depth on the black paint)"),
             "publish_pointcloud": (False, B, f"also publish {POINTS_TOPIC} (xyz + rgb)"),
             "pointcloud_stride": (1, I, "use every n-th pixel row and column for the point cloud"),
-            "frame_id": ("camera_color_optical_frame", S, "frame of colour, aligned depth and points"),
+            "frame_id": (CAMERA_FRAME_ID, S, "frame of colour, aligned depth and points"),
             "wait_for_device": (False, B, "keep retrying when the camera is missing instead of exiting"),
             "retry_period": (2.0, D, "seconds between attempts to open a missing camera"),
             "rig_file": ("", S, "sim: rig yaml; empty = the packaged launch/config/rig_sim.yaml"),

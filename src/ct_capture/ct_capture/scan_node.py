@@ -29,6 +29,8 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagError, ScanBagWriter, cdr_header_stamp
+from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
+                               POINTS_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT, VIEWS_TOPIC)
 from ct_capture.scan import FramePairer, ScanError, ViewTiming, angle_error, bag_folder, make_plan
 from ct_interfaces.action import Rotate, Scan
 from ct_interfaces.msg import ScanView
@@ -106,14 +108,14 @@ class ScanNode(Node):
             else ReliabilityPolicy.BEST_EFFORT
         sensor = QoSProfile(depth=10, reliability=reliability, history=HistoryPolicy.KEEP_LAST)
         sub = self.create_subscription
-        sub(Image, scanbag.COLOR_TOPIC, lambda m: self._on_image("color", m), sensor, raw=True, callback_group=group)
-        sub(Image, scanbag.DEPTH_TOPIC, lambda m: self._on_image("depth", m), sensor, raw=True, callback_group=group)
-        for topic in (scanbag.COLOR_INFO_TOPIC, scanbag.DEPTH_INFO_TOPIC):
+        sub(Image, COLOR_TOPIC, lambda m: self._on_image("color", m), sensor, raw=True, callback_group=group)
+        sub(Image, DEPTH_TOPIC, lambda m: self._on_image("depth", m), sensor, raw=True, callback_group=group)
+        for topic in (COLOR_INFO_TOPIC, DEPTH_INFO_TOPIC):
             sub(CameraInfo, topic, lambda m, t=topic: self._on_info(t, m), sensor, raw=True, callback_group=group)
-        sub(JointState, scanbag.JOINT_STATES_TOPIC, self._on_joint_state, sensor, raw=True, callback_group=group)
+        sub(JointState, JOINT_STATES_TOPIC, self._on_joint_state, sensor, raw=True, callback_group=group)
         if self.get_parameter("record_pointcloud").value:
-            sub(PointCloud2, scanbag.POINTS_TOPIC, self._on_points, sensor, raw=True, callback_group=group)
-        self._rotate = ActionClient(self, Rotate, "/turntable/rotate", callback_group=group)
+            sub(PointCloud2, POINTS_TOPIC, self._on_points, sensor, raw=True, callback_group=group)
+        self._rotate = ActionClient(self, Rotate, ROTATE_ACTION, callback_group=group)
         self._server = ActionServer(self, Scan, "~/scan", execute_callback=self._execute,
                                     goal_callback=self._on_goal, cancel_callback=self._on_cancel,
                                     callback_group=group)
@@ -137,13 +139,13 @@ class ScanNode(Node):
                 return
             (c_recv, c_raw), (_, d_raw) = pair.color, pair.depth
             if len(pairer.pairs) == 1:  # intrinsics once per view, just before its frames
-                if scanbag.COLOR_INFO_TOPIC not in self._infos:
-                    self.get_logger().warn(f"no {scanbag.COLOR_INFO_TOPIC} received yet: this view's frames are "
+                if COLOR_INFO_TOPIC not in self._infos:
+                    self.get_logger().warn(f"no {COLOR_INFO_TOPIC} received yet: this view's frames are "
                                            "recorded without intrinsics", throttle_duration_sec=5.0)
                 for topic, (_, info) in self._infos.items():
                     writer.write(topic, scanbag.CAMERA_INFO_TYPE, c_recv, info)
-            writer.write(scanbag.COLOR_TOPIC, scanbag.IMAGE_TYPE, c_recv, c_raw)
-            writer.write(scanbag.DEPTH_TOPIC, scanbag.IMAGE_TYPE, c_recv, d_raw)
+            writer.write(COLOR_TOPIC, scanbag.IMAGE_TYPE, c_recv, c_raw)
+            writer.write(DEPTH_TOPIC, scanbag.IMAGE_TYPE, c_recv, d_raw)
             if pairer.done:
                 self._pairer = None
                 self._pair_event.set()
@@ -154,7 +156,7 @@ class ScanNode(Node):
     def _on_joint_state(self, raw: bytes) -> None:
         recv = time.time_ns()
         msg = deserialize_message(raw, JointState)  # small: needed for the measured angle
-        i = msg.name.index("turntable") if "turntable" in msg.name else 0
+        i = msg.name.index(TURNTABLE_JOINT) if TURNTABLE_JOINT in msg.name else 0
         if len(msg.position) > i:
             vel = msg.velocity[i] if len(msg.velocity) > i else 0.0
             self._joint = (recv, float(msg.position[i]), float(vel))
@@ -162,12 +164,12 @@ class ScanNode(Node):
                 self._joint_during_capture.append(float(msg.position[i]))
         writer = self._writer
         if writer is not None:
-            writer.write(scanbag.JOINT_STATES_TOPIC, scanbag.JOINT_STATE_TYPE, recv, raw)
+            writer.write(JOINT_STATES_TOPIC, scanbag.JOINT_STATE_TYPE, recv, raw)
 
     def _on_points(self, raw: bytes) -> None:
         writer = self._writer
         if writer is not None and self._pairer is not None:
-            writer.write(scanbag.POINTS_TOPIC, scanbag.POINTS_TYPE, time.time_ns(), raw)
+            writer.write(POINTS_TOPIC, scanbag.POINTS_TYPE, time.time_ns(), raw)
 
     # -- action server --------------------------------------------------------------------------
     def _on_goal(self, request) -> GoalResponse:
@@ -257,7 +259,7 @@ class ScanNode(Node):
                 timing.settle = t2 - t1
                 view = self._capture(goal_handle, plan, k, float(target), rotated)
                 timing.capture = time.monotonic() - t2
-                writer.write(scanbag.VIEWS_TOPIC, scanbag.SCAN_VIEW_TYPE, time.time_ns(), serialize_message(view))
+                writer.write(VIEWS_TOPIC, scanbag.SCAN_VIEW_TYPE, time.time_ns(), serialize_message(view))
                 views_done += 1
                 result.frame_count = self._frames_written()
                 goal_handle.publish_feedback(Scan.Feedback(view_index=k, turntable_angle=view.angle,
@@ -278,7 +280,7 @@ class ScanNode(Node):
                 [{"view": t.view_index, "rotate": round(t.rotate, 4), "settle": round(t.settle, 4),
                   "capture": round(t.capture, 4)} for t in timings]))
             writer.set_custom_data("ct.rig_time", f"{rig_time:.3f}")
-            pairs = writer.stats.per_topic.get(scanbag.COLOR_TOPIC, [0, 0, 0])[0]
+            pairs = writer.stats.per_topic.get(COLOR_TOPIC, [0, 0, 0])[0]
             summary = f"{views_done}/{plan.view_count} views, {pairs} frame pairs"
             dropped = writer.stats.dropped  # final: nothing is written any more, the queue only drains
             if dropped and status == "complete":
@@ -293,7 +295,7 @@ class ScanNode(Node):
             except ScanBagError as exc:
                 status, text = "aborted", f"{text}; {exc}"
         result.view_count = views_done
-        result.frame_count = writer.stats.per_topic.get(scanbag.COLOR_TOPIC, [0, 0, 0])[1]
+        result.frame_count = writer.stats.per_topic.get(COLOR_TOPIC, [0, 0, 0])[1]
         result.message = text
         result.success = status == "complete"
         (log.info if result.success else log.error)(text)
@@ -312,19 +314,19 @@ class ScanNode(Node):
         writer = self._writer
         if writer is None:
             return 0
-        return writer.stats.per_topic.get(scanbag.COLOR_TOPIC, [0, 0, 0])[0]
+        return writer.stats.per_topic.get(COLOR_TOPIC, [0, 0, 0])[0]
 
     def _preflight(self, goal_handle) -> None:
         """Fail fast when the camera or the turntable is missing, before anything moves."""
         timeout = float(self._param("capture_timeout"))
         seen = dict(self._camera_seen)
         if not self._wait(goal_handle, lambda: all(self._camera_seen[k] > seen[k] for k in seen), timeout):
-            missing = [t for k, t in (("color", scanbag.COLOR_TOPIC), ("depth", scanbag.DEPTH_TOPIC))
+            missing = [t for k, t in (("color", COLOR_TOPIC), ("depth", DEPTH_TOPIC))
                        if self._camera_seen[k] == seen[k]]
             raise ScanStopped("aborted", f"camera missing: no images on {', '.join(missing)} for {timeout:.1f} s "
                                          "(is camera_node running?)")
         if not self._rotate.wait_for_server(timeout_sec=min(timeout, 5.0)):
-            raise ScanStopped("aborted", "turntable missing: no /turntable/rotate action server "
+            raise ScanStopped("aborted", f"turntable missing: no {ROTATE_ACTION} action server "
                                          "(is turntable_node running?)")
 
     def _rotate_to(self, goal_handle, k: int, target: float) -> bool:
@@ -383,7 +385,7 @@ class ScanNode(Node):
                 self._pairer = None
             raise ScanStopped("aborted", f"view {k}: {len(pairer.pairs)}/{plan.frames_per_view} colour+depth pairs, "
                                          f"then none for {timeout:.1f} s (received {pairer.colors_seen} colour on "
-                                         f"{scanbag.COLOR_TOPIC}, {pairer.depths_seen} depth on {scanbag.DEPTH_TOPIC}"
+                                         f"{COLOR_TOPIC}, {pairer.depths_seen} depth on {DEPTH_TOPIC}"
                                          "); camera stopped?")
         samples = self._joint_during_capture or ([self._joint[1]] if self._joint else [])
         if samples:

@@ -23,12 +23,10 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 
 from ct_capture.dynamixel import OPERATING_MODES, DynamixelBus
+from ct_capture.topics import JOINT_STATES_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT
 from ct_capture.turntable import RotationCanceled, Turntable, TurntableError
 from ct_capture.xm430_emulator import Xm430Emulator
 
-JOINT_NAME = "turntable"
-ROTATE_ACTION = "/turntable/rotate"
-JOINT_STATES_TOPIC = "/turntable/joint_states"
 FEEDBACK_PERIOD = 0.05  # seconds between Rotate feedback messages
 HEALTH_PERIOD = 1.0  # seconds between Hardware Error Status polls
 
@@ -174,7 +172,7 @@ class TurntableNode(Node):
             return
         msg = JointState()
         msg.header.stamp = self.get_clock().now().to_msg()
-        msg.name = [JOINT_NAME]
+        msg.name = [TURNTABLE_JOINT]
         msg.position = [angle]
         msg.velocity = [velocity]
         self._joint_pub.publish(msg)

@@ -9,6 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC,
+                               JOINT_STATES_TOPIC, POINTS_TOPIC, ROTATE_ACTION, SCAN_ACTION, TURNTABLE_JOINT)
+
 W, H = 64, 48
 FX, FY, CX, CY = 50.0, 51.0, 31.5, 23.5
 
@@ -29,11 +32,11 @@ class ScanClient:
 
         self.ros = ros
         self.Scan = Scan
-        self.client = ActionClient(ros.node, Scan, "/scanner/scan")
+        self.client = ActionClient(ros.node, Scan, SCAN_ACTION)
         self.feedback: list = []
 
     def wait_ready(self, timeout: float = 30.0) -> None:
-        assert self.client.wait_for_server(timeout_sec=timeout), "no /scanner/scan action server"
+        assert self.client.wait_for_server(timeout_sec=timeout), f"no {SCAN_ACTION} action server"
 
     def send(self, trial_id="t1", keyframe_name="initial", view_count=0, frames_per_view=0, settle_time=-1.0):
         goal = self.Scan.Goal(trial_id=trial_id, keyframe_name=keyframe_name, view_count=view_count,
@@ -77,18 +80,18 @@ class FakeRig:
         self.lock = threading.Lock()
         group = ReentrantCallbackGroup()
         self.Rotate = Rotate
-        self.server = ActionServer(node, Rotate, "/turntable/rotate", self._execute, callback_group=group,
+        self.server = ActionServer(node, Rotate, ROTATE_ACTION, self._execute, callback_group=group,
                                    goal_callback=lambda g: GoalResponse.ACCEPT,
                                    cancel_callback=lambda g: CancelResponse.ACCEPT)
-        self.js_pub = node.create_publisher(JointState, "/turntable/joint_states", 10)
-        self.color_pub = node.create_publisher(Image, "/camera/color/image_raw", 10)
-        self.depth_pub = node.create_publisher(Image, "/camera/aligned_depth_to_color/image_raw", 10)
+        self.js_pub = node.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
+        self.color_pub = node.create_publisher(Image, COLOR_TOPIC, 10)
+        self.depth_pub = node.create_publisher(Image, DEPTH_TOPIC, 10)
         from sensor_msgs.msg import PointCloud2
 
-        self.points_pub = node.create_publisher(PointCloud2, "/camera/depth/color/points", 10)
+        self.points_pub = node.create_publisher(PointCloud2, POINTS_TOPIC, 10)
         self.PointCloud2 = PointCloud2
         self.info_pubs = [node.create_publisher(CameraInfo, t, 10) for t in
-                          ("/camera/color/camera_info", "/camera/aligned_depth_to_color/camera_info")]
+                          (COLOR_INFO_TOPIC, DEPTH_INFO_TOPIC)]
         self.JointState, self.Image, self.CameraInfo = JointState, Image, CameraInfo
         self.frames_published = 0
         node.create_timer(0.02, self._publish_joint_state, callback_group=group)
@@ -130,7 +133,7 @@ class FakeRig:
         msg.header.stamp = now
 
     def _publish_joint_state(self) -> None:
-        msg = self.JointState(name=["turntable"], position=[self.angle], velocity=[0.5 if self.moving else 0.0])
+        msg = self.JointState(name=[TURNTABLE_JOINT], position=[self.angle], velocity=[0.5 if self.moving else 0.0])
         msg.header.stamp = self.node.get_clock().now().to_msg()
         self.js_pub.publish(msg)
 
@@ -144,8 +147,8 @@ class FakeRig:
         color[..., 0] = int(round(math.degrees(self.angle) / 2))  # 0..180: half degrees
         color[..., 1] = self.frames_published % 256
         depth = np.full((H, W), 400 + self.frames_published % 100, np.uint16)
-        self.color_pub.publish(color_message(color, now, "camera_color_optical_frame"))
-        self.depth_pub.publish(depth_message(depth, now, "camera_color_optical_frame"))
+        self.color_pub.publish(color_message(color, now, CAMERA_FRAME_ID))
+        self.depth_pub.publish(depth_message(depth, now, CAMERA_FRAME_ID))
         for pub in self.info_pubs:
             info = self.CameraInfo(width=W, height=H, distortion_model="plumb_bob", d=[0.0] * 5,
                                    k=[FX, 0.0, CX, 0.0, FY, CY, 0.0, 0.0, 1.0])

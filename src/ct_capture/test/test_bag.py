@@ -12,8 +12,9 @@ import pytest
 import yaml
 
 from ct_capture import bag as scanbag
-from ct_capture.bag import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                            VIEWS_TOPIC, ScanBagError, ScanBagReader, ScanBagWriter)
+from ct_capture.bag import ScanBagError, ScanBagReader, ScanBagWriter
+from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
+                               TURNTABLE_JOINT, VIEWS_TOPIC)
 
 W, H = 64, 48
 
@@ -52,7 +53,7 @@ def scan_view(ns: int, index: int, count: int, angle: float, frames: int):
 def joint_state(ns: int, pos: float):
     from sensor_msgs.msg import JointState
 
-    js = JointState(name=["turntable"], position=[pos], velocity=[0.0], effort=[])
+    js = JointState(name=[TURNTABLE_JOINT], position=[pos], velocity=[0.0], effort=[])
     _stamp(js, ns)
     return js
 

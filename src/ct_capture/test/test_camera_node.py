@@ -10,9 +10,9 @@ import pytest
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from ct_capture import images
-from ct_capture.camera_node import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                                    POINTS_TOPIC)
 from ct_capture.sim_rig import SimRig, record_sim_to_realsense_file
+from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
+                               POINTS_TOPIC, TURNTABLE_JOINT)
 
 W, H = 160, 90
 
@@ -98,7 +98,7 @@ def test_sim_camera_publishes_matching_colour_depth_info_and_points(processes, r
     n0 = got.count(DEPTH_TOPIC)
 
     def turned():
-        msg = JointState(name=["turntable"], position=[math.pi / 2], velocity=[0.0])
+        msg = JointState(name=[TURNTABLE_JOINT], position=[math.pi / 2], velocity=[0.0])
         pub.publish(msg)
         msgs = got.get(DEPTH_TOPIC)
         if len(msgs) < n0 + 3:

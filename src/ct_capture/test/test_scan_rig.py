@@ -15,7 +15,8 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from scan_helpers import ScanClient, scan_node_args  # noqa: E402
 
-from ct_capture.bag import COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC, ScanBagReader  # noqa: E402
+from ct_capture.bag import ScanBagReader  # noqa: E402
+from ct_capture.topics import COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC  # noqa: E402
 
 CAM_W, CAM_H = 128, 72
 

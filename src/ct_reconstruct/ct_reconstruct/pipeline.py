@@ -16,8 +16,8 @@ from typing import Callable
 
 import numpy as np
 
-from ct_capture.bag import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC,
-                            ScanBagError, ScanBagReader, ScanViewRecord)
+from ct_capture.bag import ScanBagError, ScanBagReader, ScanViewRecord
+from ct_capture.topics import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC
 from ct_mesh.keyframe import Keyframe, save_keyframe
 from ct_mesh.mesh import MeshError, ObjectMesh, load_mesh, save_mesh
 

@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from ct_capture import bag as scanbag
-from ct_capture.bag import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                            VIEWS_TOPIC, ScanBagWriter)
+from ct_capture.bag import ScanBagWriter
 from ct_capture.images import camera_info_message, color_message, depth_message
+from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC,
+                               JOINT_STATES_TOPIC, TURNTABLE_JOINT, VIEWS_TOPIC)
 
 
 def _stamp(ns: int):
@@ -58,7 +59,7 @@ def write_sim_scan(rig, folder: str | os.PathLike, view_count: int = 12, frames_
     keep = set(topics) if topics is not None else None
     t0 = 1_700_000_000_000_000_000
     info = camera_info_message(rig.intrinsics)
-    frame_id = "camera_color_optical_frame"
+    frame_id = CAMERA_FRAME_ID
     frame_index = 0
 
     with ScanBagWriter(folder) as writer:
@@ -67,7 +68,7 @@ def write_sim_scan(rig, folder: str | os.PathLike, view_count: int = 12, frames_
                 writer.write(topic, msgtype, ns, serialize_message(msg))
 
         def joint(ns: int, pos: float, vel: float) -> None:
-            js = JointState(name=["turntable"], position=[pos], velocity=[vel], effort=[])
+            js = JointState(name=[TURNTABLE_JOINT], position=[pos], velocity=[vel], effort=[])
             js.header.stamp = _stamp(ns)
             put(JOINT_STATES_TOPIC, scanbag.JOINT_STATE_TYPE, ns, js)
 

@@ -11,7 +11,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from recon_helpers import true_camera_from_object  # noqa: E402
 
-from ct_capture.bag import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC  # noqa: E402
+from ct_capture.topics import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC  # noqa: E402
 from ct_capture.sim_rig import SimRig, default_rig_file  # noqa: E402
 from ct_mesh.keyframe import Keyframe, load_keyframe  # noqa: E402
 from ct_mesh.mesh import load_mesh, load_vertex_colors, save_mesh  # noqa: E402
@@ -135,7 +135,7 @@ def _fails(argv, capsys, match: str, out: Path) -> None:
 
 def test_bag_without_the_needed_topics(rig, box, tmp_path, capsys):
     bag = write_sim_scan(rig, tmp_path / "nodepth", 2, 1, topics=(COLOR_TOPIC, COLOR_INFO_TOPIC,
-                                                                 JOINT_STATES_TOPIC, "/scan/views"))
+                                                                 JOINT_STATES_TOPIC, VIEWS_TOPIC))
     mesh = tmp_path / "box.ply"
     save_mesh(box, mesh)
     _fails([str(bag), str(mesh), "--out", str(tmp_path / "o"), "--quiet"], capsys,

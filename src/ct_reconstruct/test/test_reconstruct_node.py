@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ct_capture.bag import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC
+from ct_capture.topics import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC
 from ct_capture.sim_rig import default_rig_file
 from ct_mesh.keyframe import load_keyframe
 from ct_mesh.mesh import load_mesh, load_vertex_colors, save_mesh
