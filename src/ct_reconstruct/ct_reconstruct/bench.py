@@ -19,6 +19,7 @@ import numpy as np
 import yaml
 
 from ct_capture.sim_rig import SimRig, default_rig_file, synthetic_keyframe
+from ct_capture.sim_scan import write_sim_scan
 from ct_mesh.keyframe import Keyframe, load_keyframe
 from ct_mesh.mesh import ObjectMesh, load_mesh
 from ct_mesh.objects import make_object
@@ -26,7 +27,6 @@ from ct_mesh.objects import make_object
 from .pipeline import ReconstructOptions, reconstruct, write_outputs
 from .register import invert, pose_error
 from .rig import load_rig_prior
-from .simscan import write_sim_scan
 
 IOU_TARGET = 0.9
 TIME_TARGET_S = 60.0

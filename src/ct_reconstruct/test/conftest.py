@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from ct_capture.sim_rig import SimRig, default_rig_file
+from ct_capture.sim_scan import write_sim_scan
 from ct_mesh.objects import make_object
 
 from ct_reconstruct.rig import load_rig_prior
-from ct_reconstruct.simscan import write_sim_scan
 
 W, H = 320, 180      # a quarter of 720p in each direction: fast tests, same optics
 EDGE = 0.004         # coarse box (about 2k vertices)

@@ -11,8 +11,9 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from recon_helpers import true_camera_from_object  # noqa: E402
 
-from ct_capture.topics import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC  # noqa: E402
 from ct_capture.sim_rig import SimRig, default_rig_file  # noqa: E402
+from ct_capture.sim_scan import write_sim_scan  # noqa: E402
+from ct_capture.topics import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC  # noqa: E402
 from ct_mesh.keyframe import Keyframe, load_keyframe  # noqa: E402
 from ct_mesh.mesh import load_mesh, load_vertex_colors, save_mesh  # noqa: E402
 from ct_mesh.objects import make_object  # noqa: E402
@@ -22,7 +23,6 @@ from ct_reconstruct.pipeline import (ReconstructOptions, read_scan, reconstruct,
                                      write_outputs)
 from ct_reconstruct.register import RegisterOptions, pose_error  # noqa: E402
 from ct_reconstruct.segment import ReconstructionError  # noqa: E402
-from ct_reconstruct.simscan import write_sim_scan  # noqa: E402
 
 
 def _opts(prior, **kw) -> ReconstructOptions:
@@ -268,7 +268,7 @@ def test_frames_taken_while_turning_are_never_used(rig, tmp_path, prior):
 
 def test_blur_lowers_the_sharpness_measure(rig):
     from ct_reconstruct.pipeline import laplacian_variance
-    from ct_reconstruct.simscan import box_blur
+    from ct_capture.sim_scan import box_blur
 
     fr = rig.render(0.0, 0)
     assert laplacian_variance(box_blur(fr.color)) < 0.5 * laplacian_variance(fr.color)

@@ -12,13 +12,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ct_capture.topics import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC
 from ct_capture.sim_rig import default_rig_file
+from ct_capture.sim_scan import write_sim_scan
+from ct_capture.topics import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC
 from ct_mesh.keyframe import load_keyframe
 from ct_mesh.mesh import load_mesh, load_vertex_colors, save_mesh
 from ct_mesh.objects import make_object
 
-from ct_reconstruct.simscan import write_sim_scan
 
 ACTION = "/reconstructor/reconstruct"
 STAGES = ["reading", "segmenting", "registering", "coloring", "labelling", "writing", "done"]

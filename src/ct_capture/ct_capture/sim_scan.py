@@ -1,8 +1,9 @@
-"""Scan bags of the simulated rig without running the ROS graph (for tests and the benchmark).
+"""Scan bags of the simulated rig without running the ROS graph (for tests and benchmarks).
 
-Renders the rig (ct_capture.sim_rig.SimRig) at equal turntable increments and writes the frames,
-camera info, joint states and ScanView records through ct_capture's ScanBagWriter, in the same
-format the scan node records. Optional faults for the view-selection tests: a frame taken while
+The simulated rig's ROS-free counterpart of a scan_node recording: renders the rig
+(ct_capture.sim_rig.SimRig) at equal turntable increments and writes the frames, camera info,
+joint states and ScanView records through ct_capture.bag.ScanBagWriter under the ct_capture.topics
+names, in the same format the scan node records. Optional faults for the view-selection tests: a frame taken while
 the turntable still moves, and a blurred frame, per view.
 """
 from __future__ import annotations
