@@ -118,9 +118,12 @@ def test_playback_backend_publishes_the_recorded_frames(processes, ros, tmp_path
     proc = _node(processes, "backend:=playback", f"playback_file:={tmp_path / 'scan.db3'}")
     processes.wait_for_output(proc, r"end of recording", timeout=30.0)
     ros.wait_until(lambda: got.count(DEPTH_TOPIC) >= 10, timeout=5.0, what="played-back depth images")
-    # Late subscribers can miss the first frames; every frame that arrived is one of the recording's, unchanged.
-    for cm, dm in zip(got.get(COLOR_TOPIC), got.get(DEPTH_TOPIC)):
-        assert _stamp(cm) == _stamp(dm)
+    # Late subscribers can miss the first frames (a different number per topic), so pair colour and
+    # depth by stamp; every pair that arrived is one of the recording's frames, unchanged.
+    depth_by_stamp = {_stamp(dm): dm for dm in got.get(DEPTH_TOPIC)}
+    pairs = [(cm, depth_by_stamp[_stamp(cm)]) for cm in got.get(COLOR_TOPIC) if _stamp(cm) in depth_by_stamp]
+    assert len(pairs) >= 10, "colour and depth images of one frame must share a stamp"
+    for cm, dm in pairs:
         color, depth = images.color_from_image(cm), images.depth_from_image(dm)
         assert any(np.array_equal(depth, f.depth) and np.array_equal(color, f.color) for f in written)
     info = got.get(COLOR_INFO_TOPIC)[0]
