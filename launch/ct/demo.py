@@ -46,11 +46,11 @@ import numpy as np
 
 from ct.paths import config_file
 from ct.run import executable, stop_process
+from ct_interpolate.series_bag import FRAMES_TOPIC  # the absolute name, as recorded
 
 PREFIX = "[ct-demo]"
 TRIAL_ID = "example"
 SERIES_ID = "example_trial"
-FRAMES_TOPIC = "/contact_frames"
 INTERPOLATE_SERVICE = "/interpolator/interpolate"
 GET_FRAME_SERVICE = "/interpolator/get_contact_frame"
 RECONSTRUCT_ACTION = "/reconstructor/reconstruct"
@@ -714,10 +714,13 @@ def main(argv: list[str] | None = None) -> int:
     # SIGTERM ends the demo like Ctrl-C: the finally below stops every child. SIGINT gets Python's
     # handler even when we were started as a background job with SIGINT ignored: an ignored SIGINT
     # would be inherited by the children, and a node that ignores it cannot be stopped like Ctrl-C.
-    def on_term(signum, frame):
+    interrupted: list[int] = []
+
+    def on_signal(signum, frame):
+        interrupted.append(signum)
         raise KeyboardInterrupt
-    previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, on_term),
-                signal.SIGINT: signal.signal(signal.SIGINT, signal.default_int_handler)}
+    previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, on_signal),
+                signal.SIGINT: signal.signal(signal.SIGINT, on_signal)}
     children = Children(out / "logs")
     ros = None
     code = 0
@@ -810,10 +813,16 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         say("interrupted: stopping every child process")
         code = EXIT_INTERRUPTED
-    except (DemoError, OSError, ValueError) as e:
-        print(f"{PREFIX} FAILED: {e}\n{PREFIX} what was written so far, and every child's log, is in {out}",
-              file=sys.stderr, flush=True)
-        code = EXIT_FAILED
+    except Exception as e:
+        if interrupted:  # the interrupt surfaced as another error (e.g. open3d's import turns it into ImportError)
+            say("interrupted: stopping every child process")
+            code = EXIT_INTERRUPTED
+        elif isinstance(e, (DemoError, OSError, ValueError)):
+            print(f"{PREFIX} FAILED: {e}\n{PREFIX} what was written so far, and every child's log, is in {out}",
+                  file=sys.stderr, flush=True)
+            code = EXIT_FAILED
+        else:
+            raise
     finally:
         # A second Ctrl-C must not cut the clean-up short (each child's stop is bounded: <= 21 s).
         signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -37,10 +37,12 @@ from std_msgs.msg import Header
 from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
 
+from ct_interpolate import convert
 from ct_interpolate.convert import duration_to_ns, time_from_ns, time_to_ns
 
-FRAMES_TOPIC = "/contact_frames"
-SERIES_TOPIC = "/contact_series"
+# Bags record absolute names: the node's relative topics as resolved in the root namespace.
+FRAMES_TOPIC = "/" + convert.FRAMES_TOPIC
+SERIES_TOPIC = "/" + convert.SERIES_TOPIC
 FRAME_TYPE = "ct_interfaces/msg/ContactFrame"
 SERIES_TYPE = "ct_interfaces/msg/ContactTimeSeries"
 INTERFACE_PACKAGE = "ct_interfaces"
@@ -193,9 +195,10 @@ def read_series_bag(path: str | os.PathLike) -> SeriesBag:
     frames: list[tuple[int, ContactFrameMsg]] = []
     try:
         with Reader(path) as reader:
-            wanted = [c for c in reader.connections if c.topic.lstrip("/") in ("contact_series", "contact_frames")]
+            wanted = [c for c in reader.connections
+                      if c.topic.lstrip("/") in (convert.SERIES_TOPIC, convert.FRAMES_TOPIC)]
             for conn, t_ns, raw in reader.messages(connections=wanted):
-                if conn.topic.lstrip("/") == "contact_series":
+                if conn.topic.lstrip("/") == convert.SERIES_TOPIC:
                     series = deserialize_message(bytes(raw), ContactTimeSeriesMsg)
                 else:
                     frames.append((t_ns, deserialize_message(bytes(raw), ContactFrameMsg)))
