@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
-from rclpy.action import ActionClient  # noqa: E402
+from ct_capture.action_client import ActionClient  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from ct_interfaces.action import Rotate  # noqa: E402
@@ -101,3 +101,40 @@ def test_action_server_process_gives_feedback_succeeds_and_honours_cancel(proces
     ros.wait_until(result_future.done, timeout=20, what="cancelled result")
     assert result_future.result().status == 5  # STATUS_CANCELED
     assert result_future.result().result.final_angle < 100.0
+
+
+
+class PausingHandle:
+    """rclpy's action client handle, pausing after each goal request is sent, as a preempted thread would."""
+
+    def __init__(self, handle) -> None:
+        self._handle = handle
+
+    def __getattr__(self, name):
+        return getattr(self._handle, name)
+
+    def __enter__(self):
+        return self._handle.__enter__()
+
+    def __exit__(self, *exc):
+        return self._handle.__exit__(*exc)
+
+    def send_goal_request(self, request):
+        sequence_number = self._handle.send_goal_request(request)
+        time.sleep(0.3)  # the response arrives and an executor thread takes it meanwhile
+        return sequence_number
+
+
+def test_goal_response_taken_while_the_request_is_recorded_still_completes(processes, ros):
+    """rclpy 7.1 drops such a response ("Ignoring unexpected goal response") and the goal hangs."""
+    peer = processes.start([sys.executable, PEERS, "action"], name="action")
+    processes.wait_for_output(peer, "action ready")
+    client = ActionClient(ros.node, Rotate, "rotate")
+    assert client.wait_for_server(timeout_sec=20), "Rotate action server did not appear"
+    client._client_handle = PausingHandle(client._client_handle)
+    for i in range(3):
+        sent = client.send_goal_async(Rotate.Goal(angle=0.0))  # already there: the server answers at once
+        ros.wait_until(sent.done, timeout=10, what=f"goal response {i}")
+        result = sent.result().get_result_async()
+        ros.wait_until(result.done, timeout=10, what=f"result {i}")
+        assert result.result().result.success

@@ -14,7 +14,9 @@ pytestmark = pytest.mark.ros
 
 TOLERANCE = 0.005
 FAST = ["-p", "profile_velocity:=6.0", "-p", "profile_acceleration:=40.0", "-p", f"position_tolerance:={TOLERANCE}",
-        "-p", "settle_time:=0.02", "-p", "joint_state_rate:=50.0"]
+        "-p", "settle_time:=0.02", "-p", "joint_state_rate:=50.0",
+        # The emulator shares this test process (and its GIL) with the ROS harness: allow late replies.
+        "-p", "packet_timeout:=0.25"]
 
 
 @pytest.fixture
@@ -30,7 +32,7 @@ class Client:
 
     def __init__(self, ros) -> None:
         from ct_interfaces.action import Rotate
-        from rclpy.action import ActionClient
+        from ct_capture.action_client import ActionClient
         from sensor_msgs.msg import JointState
 
         self.ros = ros
@@ -128,7 +130,7 @@ def test_node_rotates_tracks_cancels_refuses_and_turns_torque_off(processes, ros
 def test_node_survives_unplug_and_hardware_error(processes, ros, emulator):
     from action_msgs.msg import GoalStatus
 
-    proc = start_node(processes, "-p", f"port:={emulator.port}", "-p", "comm_retries:=1")
+    proc = start_node(processes, "-p", f"port:={emulator.port}", "-p", "comm_retries:=3")
     processes.wait_for_output(proc, r"turntable ready")
     client = Client(ros)
 
