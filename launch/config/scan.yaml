@@ -16,6 +16,7 @@ turntable:
     settle_time: 0.1              # s at rest within tolerance before a rotation is done
     rotate_timeout: 10.0          # s
     comm_retries: 3
+    packet_timeout: 0.05          # s to wait for a status packet (USB adapters add latency)
     zero_offset: 0.0              # rad
     joint_state_rate: 30.0        # Hz
 

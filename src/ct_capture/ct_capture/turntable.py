@@ -244,6 +244,8 @@ class Turntable:
                 m = self.servo.motion_state()
                 if m.alert:
                     self._check_hardware_error()
+                if not self.ready:  # a fault seen by another poll (joint states, health) turned torque off
+                    raise TurntableError(self.last_fault or f"turntable faulted while rotating to {angle:.4f} rad")
                 now = self._clock()
                 current = self.ticks_to_angle(m.position)
                 if feedback_cb is not None:

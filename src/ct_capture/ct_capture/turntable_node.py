@@ -49,6 +49,7 @@ class TurntableNode(Node):
             "settle_time": (0.1, D, "seconds the plate must rest within tolerance before a rotation is done"),
             "rotate_timeout": (10.0, D, "seconds before a rotation is given up (goal timeout 0 uses this)"),
             "comm_retries": (3, I, "retries of a failed bus transaction before it is an error"),
+            "packet_timeout": (0.05, D, "seconds to wait for a status packet (raise for slow USB adapters or emulators)"),
             "zero_offset": (0.0, D, "servo angle, radians, that is the plate's zero"),
             "joint_state_rate": (30.0, D, "joint state publishing rate, Hz"),
             "sim": (False, B, "start an in-process XM430 emulator and connect to its pseudo-terminal"),
@@ -66,7 +67,8 @@ class TurntableNode(Node):
             port = self._emulator.start()
             self.get_logger().info(f"sim: XM430 emulator (id {p['servo_id']}) on {port}")
         self.turntable = Turntable(
-            DynamixelBus(port, baud_rate=p["baud_rate"], retries=p["comm_retries"]),
+            DynamixelBus(port, baud_rate=p["baud_rate"], retries=p["comm_retries"],
+                         packet_timeout=p["packet_timeout"]),
             servo_id=p["servo_id"], mode=p["operating_mode"], profile_velocity=p["profile_velocity"],
             profile_acceleration=p["profile_acceleration"], position_tolerance=p["position_tolerance"],
             settle_time=p["settle_time"], zero_offset=p["zero_offset"], rotate_timeout=p["rotate_timeout"])
