@@ -7,6 +7,7 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 VENV=$ROOT/.venv
 PYTHON=${CT_PYTHON:-python3.11}
+PIP_VERSION=26.3
 say() { printf '[bootstrap] %s\n' "$*"; }
 
 # --- Debian packages: libusb for open3d and pyrealsense2; cmake and g++ to build ct_interfaces.
@@ -47,9 +48,12 @@ if [ ! -x "$VENV/bin/python" ]; then
   say "creating $VENV"
   "$PYTHON" -m venv "$VENV"
 fi
-req_stamp=$(stamp_of requirements.txt)
+req_stamp=$( (cat requirements.txt; echo "pip==$PIP_VERSION") | sha256sum | cut -c1-16)
 if [ "$(cat "$VENV/.ct-requirements" 2>/dev/null)" != "$req_stamp" ]; then
   say "installing requirements.txt (a minute or two the first time)"
+  # pip first, pinned: the bundled pip 23 installs these setup.py packages with the legacy
+  # `setup.py develop`, which honours setup.cfg's ROS script_dir and hides the console scripts.
+  logged build/venv/pip.log "$VENV/bin/python" -m pip install "pip==$PIP_VERSION"
   logged build/venv/requirements.log "$VENV/bin/python" -m pip install -r requirements.txt
   echo "$req_stamp" > "$VENV/.ct-requirements"
 fi
@@ -74,7 +78,7 @@ fi
 
 # --- The Python packages, editable, so the tree is what runs.
 pkgs=(src/ct_mesh src/ct_capture src/ct_reconstruct src/ct_interpolate launch)
-py_stamp=$(stamp_of $(for p in "${pkgs[@]}"; do ls "$p"/setup.py "$p"/setup.cfg "$p"/package.xml; done))
+py_stamp=$( (echo "pip==$PIP_VERSION"; cat $(for p in "${pkgs[@]}"; do ls "$p"/setup.py "$p"/setup.cfg "$p"/package.xml; done)) | sha256sum | cut -c1-16)
 if [ "$(cat "$VENV/.ct-packages" 2>/dev/null)" != "$py_stamp" ]; then
   say "installing the suite's Python packages (editable)"
   args=()
