@@ -10,6 +10,7 @@ is reached the direct way.
 from __future__ import annotations
 
 import math
+import threading
 import time
 from typing import Callable
 
@@ -91,6 +92,8 @@ class Turntable:
         self.ready = False  # configured with torque on; False after any fault until the next connect()
         self.connected = False  # the servo answered the last transaction (False after communication errors)
         self.last_fault = ""
+        self._setup_lock = threading.RLock()  # connect() and fault handling, from any thread
+        self._generation = 0  # successful connects so far
 
     # -- angles -----------------------------------------------------------------------------------------
 
@@ -128,6 +131,11 @@ class Turntable:
 
     def connect(self) -> None:
         """Open the bus, ping and check the model, then torque off -> mode and profile -> torque on."""
+        with self._setup_lock:
+            self._connect()
+            self._generation += 1
+
+    def _connect(self) -> None:
         self.ready = False
         try:
             if not self.connected:
@@ -150,8 +158,7 @@ class Turntable:
             self.servo.set_profile(velocity_units, rad_s2_to_acceleration_units(self.profile_acceleration))
             self.servo.set_torque(True)
         except DynamixelError as exc:
-            self._fault(f"cannot set up the turntable: {exc}", exc)
-            raise TurntableError(self.last_fault) from exc
+            raise TurntableError(self._fault(f"cannot set up the turntable: {exc}", exc)) from exc
         except TurntableError as exc:
             self._fault(str(exc))
             raise
@@ -201,8 +208,7 @@ class Turntable:
             self._fault(str(exc))
             raise
         except DynamixelError as exc:
-            self._fault(f"turntable communication failed: {exc}", exc)
-            raise TurntableError(self.last_fault) from exc
+            raise TurntableError(self._fault(f"turntable communication failed: {exc}", exc)) from exc
         return self.ticks_to_angle(m.position), velocity_units_to_rad_s(m.velocity), m.moving
 
     def hardware_error(self) -> int:
@@ -217,8 +223,7 @@ class Turntable:
             self._fault(str(exc))
             raise
         except DynamixelError as exc:
-            self._fault(f"turntable communication failed: {exc}", exc)
-            raise TurntableError(self.last_fault) from exc
+            raise TurntableError(self._fault(f"turntable communication failed: {exc}", exc)) from exc
 
     # -- motion -----------------------------------------------------------------------------------------
 
@@ -261,16 +266,16 @@ class Turntable:
                     settled_since = None
                 if now - start > timeout:
                     self._stop(m)
-                    self._fault(f"turntable did not reach {angle:.4f} rad within {timeout:.1f} s "
-                                f"(at {current:.4f} rad, moving={m.moving}); torque off")
-                    raise TurntableError(self.last_fault)
+                    raise TurntableError(self._fault(f"turntable did not reach {angle:.4f} rad within "
+                                                     f"{timeout:.1f} s (at {current:.4f} rad, moving={m.moving}); "
+                                                     "torque off"))
                 self._sleep(self.poll_period)
         except HardwareFault as exc:
             self._fault(str(exc))
             raise
         except DynamixelError as exc:
-            self._fault(f"turntable communication failed while rotating to {angle:.4f} rad: {exc}", exc)
-            raise TurntableError(self.last_fault) from exc
+            raise TurntableError(self._fault(f"turntable communication failed while rotating to {angle:.4f} rad: "
+                                             f"{exc}", exc)) from exc
 
     def _stop(self, m: MotionState) -> float:
         """Stop smoothly: goal = where the profile deceleration brings the plate to rest; returns the angle."""
@@ -298,13 +303,23 @@ class Turntable:
                                 f"{describe_hardware_error(bits)}; torque off (power-cycle or reboot the servo)",
                                 bits)
 
-    def _fault(self, message: str, error: DynamixelError | None = None) -> None:
-        """Record a fault and try to turn torque off (the bus may be gone: then the servo is unreachable)."""
-        self.last_fault = message
-        self.ready = False
-        if error is not None and error.communication:
-            self.connected = False
-        self.torque_off()
+    def _fault(self, message: str, error: DynamixelError | None = None) -> str:
+        """Record a fault and try to turn torque off (the bus may be gone: then the servo is unreachable).
+
+        Polls on other threads see a fault too, and their torque-off retries can outlast an unplug: one
+        that would land after a reconnect belongs to the old connection and is dropped, or it would turn
+        off the torque the reconnect just turned on. Returns `message`.
+        """
+        generation = self._generation
+        with self._setup_lock:
+            if generation != self._generation:
+                return message
+            self.last_fault = message
+            self.ready = False
+            if error is not None and error.communication:
+                self.connected = False
+            self.torque_off()
+        return message
 
 
 def benchmark_views(view_count: int = 12, mode: str = "position", profile_velocity: float = 3.0,
