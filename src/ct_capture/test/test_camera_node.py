@@ -112,8 +112,10 @@ def test_sim_camera_publishes_matching_colour_depth_info_and_points(processes, r
 
 def test_playback_backend_publishes_the_recorded_frames(processes, ros, tmp_path):
     rig = SimRig.from_yaml(None, width=W, height=H)
-    # 96 frames at 30 fps: 3.2 s of recording, played in real time, so discovery has time to finish.
-    written = record_sim_to_realsense_file(rig, tmp_path / "scan.db3", [0.0, 1.0, 2.0, 3.0], frames_per_view=24)
+    # 192 frames at 30 fps: 6.4 s of recording, played in real time, so a late discovery still leaves
+    # plenty of frames to check (3.2 s once left fewer than 10 on a busy machine).
+    written = record_sim_to_realsense_file(rig, tmp_path / "scan.db3", [0.0, 0.8, 1.6, 2.4, 3.2, 4.0, 4.8, 5.6],
+                                           frames_per_view=24)
     got = _Collector(ros.node)
     proc = _node(processes, "backend:=playback", f"playback_file:={tmp_path / 'scan.db3'}")
     processes.wait_for_output(proc, r"end of recording", timeout=30.0)
