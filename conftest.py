@@ -124,7 +124,9 @@ class RosHarness:
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         self.node = rclpy.create_node("test_harness", context=self.context)
-        self.executor = MultiThreadedExecutor(context=self.context)
+        # Tests host fake servers whose callbacks block (a Rotate goal sleeps while "turning"): the default
+        # of one thread per core (2 here) let those starve the fake camera's timers.
+        self.executor = MultiThreadedExecutor(num_threads=8, context=self.context)
         self.executor.add_node(self.node)
         self._thread = threading.Thread(target=self.executor.spin, daemon=True)
         self._thread.start()

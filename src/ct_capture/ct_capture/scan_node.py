@@ -358,6 +358,10 @@ class ScanNode(Node):
 
     def _capture(self, goal_handle, plan, k: int, target: float, rotated: bool) -> ScanView:
         """Collect the view's frame pairs (stamped after now) and build its ScanView."""
+        # Judge "settled" on a joint state received after the rotation ended: the one in hand may
+        # still be from the motion (the Rotate result can overtake the next joint state).
+        since = time.time_ns()
+        self._wait(goal_handle, lambda: self._joint is not None and self._joint[0] >= since, 0.5)
         joint = self._joint
         tol = float(self._param("angle_tolerance"))
         settled = rotated and joint is not None and abs(angle_error(joint[1], target)) <= tol \

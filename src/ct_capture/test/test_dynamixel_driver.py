@@ -85,11 +85,11 @@ def test_unplug_retries_then_clear_error(servo, emulator):
 
 
 def test_latency_longer_than_timeout_is_retried(servo, emulator):
-    emulator.latency = 0.2  # far beyond the 50 ms packet timeout
+    emulator.latency = 1.0  # far beyond the 50 ms packet timeout, and the whole retry window on a slow machine
     before = emulator.state
     with pytest.raises(DynamixelError, match="failed after 3 attempts"):
         servo.present_position()
-    deadline = time.monotonic() + 3
+    deadline = time.monotonic() + 6
     while emulator.state.packets_answered - before.packets_answered < 3 and time.monotonic() < deadline:
         time.sleep(0.02)  # the late answers trickle in; the next transaction flushes them
     assert emulator.state.packets_received - before.packets_received == 3
