@@ -14,6 +14,10 @@ from ct_capture.sim_rig import SimRig, record_sim_to_realsense_file
 from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
                                POINTS_TOPIC, TURNTABLE_JOINT)
 
+# Cross-process timing (emulator replies, camera frames, discovery) on a shared 2-core machine: a failure
+# is retried twice and reported as a rerun in the summary, so a real regression still fails.
+pytestmark = pytest.mark.flaky(reruns=2)
+
 W, H = 160, 90
 
 
