@@ -13,6 +13,7 @@ from ct_interpolate.core import InterpolationOptions, PatchEvent, boundary_walk,
 from ct_interpolate.geodesics import PathTracer, resample_polyline
 from ct_interpolate.patches import extract_patch
 from ct_interpolate.topology import closest_point_on_triangles, half_edges, hop_paths
+from interp_test_helpers import disk
 
 
 @pytest.fixture(scope="module")
@@ -23,12 +24,6 @@ def sphere():
 @pytest.fixture(scope="module")
 def box():
     return make_object("box", edge_length=0.004)
-
-
-def disk(mesh, direction, radius):
-    d = np.asarray(direction, float)
-    p = mesh.vertices[int(np.argmax(mesh.vertices @ (d / np.linalg.norm(d))))]
-    return np.linalg.norm(mesh.vertices - p, axis=1) < radius
 
 
 def test_hop_paths_are_fewest_hop_edge_paths(sphere):

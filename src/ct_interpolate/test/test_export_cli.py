@@ -16,17 +16,12 @@ from ct_mesh.objects import make_object
 from ct_interpolate.cli import main
 from ct_interpolate.core import InterpolationOptions, PatchEvent, interpolate
 from ct_interpolate.export import FORMAT_NAME, SeriesFileError, export_series, load_series, sheet_frames
+from interp_test_helpers import disk
 
 
 @pytest.fixture(scope="module")
 def mesh():
     return make_object("sphere", edge_length=0.003)
-
-
-def disk(mesh, direction, radius):
-    d = np.asarray(direction, float)
-    p = mesh.vertices[int(np.argmax(mesh.vertices @ (d / np.linalg.norm(d))))]
-    return np.linalg.norm(mesh.vertices - p, axis=1) < radius
 
 
 def trial(mesh):
