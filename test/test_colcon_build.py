@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ["ct_interfaces", "ct_mesh", "ct_capture", "ct_reconstruct", "ct_interpolate", "ct"]
+PACKAGES = ["ct_interfaces", "ct_ros", "ct_mesh", "ct_capture", "ct_reconstruct", "ct_interpolate", "ct"]
 
 pytestmark = pytest.mark.slow
 

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
-from ct_capture.action_client import ActionClient  # noqa: E402
+from ct_ros.action_client import ActionClient  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from ct_interfaces.action import Rotate  # noqa: E402

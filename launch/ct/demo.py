@@ -766,7 +766,7 @@ def main(argv: list[str] | None = None) -> int:
                                   (w, h)) for n, kp in zip(names, keyframe_paths)]
             interp_keyframes = []
             if reconstructor is not None:
-                from ct_capture.action_client import ActionClient
+                from ct_ros.action_client import ActionClient
 
                 from ct_interfaces.action import Reconstruct
 

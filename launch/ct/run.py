@@ -108,7 +108,7 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
               stop: threading.Event, timeout: float = 600.0) -> int:
     """Send one Scan goal (waiting for the scanner), print feedback and the result; 0 on success."""
     import rclpy
-    from ct_capture.action_client import ActionClient
+    from ct_ros.action_client import ActionClient
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 

@@ -8,6 +8,7 @@
   <license>Apache-2.0</license>
 
   <exec_depend>rclpy</exec_depend>
+  <exec_depend>ct_ros</exec_depend>
   <exec_depend>ct_interfaces</exec_depend>
   <exec_depend>ct_mesh</exec_depend>
   <exec_depend>sensor_msgs</exec_depend>

@@ -30,7 +30,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ct_capture.camera import DEPTH_SCALE_M, Intrinsics
 from ct_capture.images import color_from_image, depth_from_image, intrinsics_from_camera_info
-from ct_capture.scan import ViewTiming
+from ct_capture.bag_metadata import ViewTiming
 from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
                                TURNTABLE_JOINT, VIEWS_TOPIC)
 

@@ -135,7 +135,7 @@ def _table(header, rows) -> None:
 def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> dict | None:
     """Run one Scan on the simulated rig (three node processes) and print the per-view timing."""
     import rclpy
-    from ct_capture.action_client import ActionClient
+    from ct_ros.action_client import ActionClient
     from rclpy.executors import SingleThreadedExecutor
 
     from ct_interfaces.action import Scan

@@ -13,8 +13,6 @@ import time
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
@@ -22,6 +20,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from ct_capture import images
 from ct_capture.camera import (VISUAL_PRESETS, CameraBackend, CameraError, CameraTimeout, EndOfRecording,
                                PlaybackBackend, RealSenseBackend, SimBackend)
+from ct_ros.runtime import CtNode, run_node
 from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC,
                                JOINT_STATES_TOPIC, POINTS_TOPIC, TURNTABLE_JOINT)
 
@@ -33,7 +32,7 @@ def _descriptor(text: str, kind: int) -> ParameterDescriptor:
     return ParameterDescriptor(description=text, type=kind, read_only=True)
 
 
-class CameraNode(Node):
+class CameraNode(CtNode):
     """Streams one camera backend to the realsense-ros style topics."""
 
     def __init__(self) -> None:
@@ -197,30 +196,9 @@ class CameraNode(Node):
         super().destroy_node()
 
 
-def main(args=None) -> int:
-    """Run the camera node; exits 1 with the reason when the camera cannot be opened."""
-    rclpy.init(args=args)
-    node = None
-    executor = SingleThreadedExecutor()
-    code = 0
-    try:
-        node = CameraNode()
-        executor.add_node(node)
-        # Bounded waits, not rclpy.spin: a background job inherits SIGINT ignored, so `kill -INT`
-        # shuts the context down without a KeyboardInterrupt, and rclpy.spin was seen never to return.
-        while rclpy.ok(context=node.context):
-            executor.spin_once(timeout_sec=0.25)
-    except CameraError as exc:
-        rclpy.logging.get_logger("camera").error(str(exc))
-        code = 1
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return code
+def main(args: list[str] | None = None) -> int:
+    """Run the camera node; exits 1 with the reason when the camera cannot be opened (ct_ros.runtime)."""
+    return run_node(CameraNode, "camera", args, threads=1)
 
 
 if __name__ == "__main__":

@@ -1,14 +1,26 @@
-"""The Scan action's ROS-free core: the view plan, bag folder naming and colour/depth pairing."""
+"""The Scan action's ROS-free core: the view plan, bag folder naming, colour/depth pairing and the scan itself.
+
+`run_scan()` is the whole scan sequence (preflight, then per view: rotate, settle, capture, record;
+then the bag's metadata and close) with every status decision and timing. The ROS side
+(`ct_capture.scan_node`) only supplies a `ScanRig`: the turntable goal, the camera's frames and
+the waits that honour cancel and shutdown. Tests drive it in one process with plain fakes.
+"""
 from __future__ import annotations
 
 import math
 import re
+import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Protocol
 
 import numpy as np
+
+from ct_capture import bag_metadata
+from ct_capture.bag import ScanBagError
+from ct_capture.bag_metadata import ScanEndRecord, ScanPlanRecord, ViewTiming
+from ct_capture.topics import COLOR_TOPIC
 
 TWO_PI = 2.0 * math.pi
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
@@ -139,16 +151,179 @@ class FramePairer:
         return pair
 
 
+# A view counts as settled if the turntable, measured after the rotation, is this slow (rad/s).
+SETTLED_MAX_VELOCITY = 0.05
+
+
+class ScanStopped(Exception):
+    """The scan ends early; `status` is cancelled, aborted or interrupted (bag_metadata.STATUSES)."""
+
+    def __init__(self, status: str, message: str) -> None:
+        super().__init__(message)
+        self.status = status
+
+
 @dataclass
-class ViewTiming:
-    """Seconds one view spent rotating, settling and capturing."""
+class ViewCapture:
+    """What the rig measured while capturing one view."""
+
+    frames: int  # colour+depth pairs recorded for the view
+    first_stamp_ns: int  # header stamp of the view's first pair
+    joint_after_rotation: tuple[float, float] | None  # (angle rad, velocity rad/s) first seen after the rotation
+    angles_during_capture: list[float] = field(default_factory=list)  # radians
+
+
+@dataclass
+class ViewRecord:
+    """One completed view as the bag's ScanView message records it."""
 
     view_index: int
-    rotate: float = 0.0
-    settle: float = 0.0
-    capture: float = 0.0
+    target_angle: float  # radians
+    angle: float  # radians, measured (NaN if the turntable reported nothing)
+    settled: bool
+    frames: int
+    stamp_ns: int
+
+
+class ScanRig(Protocol):
+    """What a scan needs from the rig; every wait raises ScanStopped on cancel or shutdown."""
+
+    def preflight(self) -> None:
+        """Raise ScanStopped('aborted', ...) when the camera or the turntable is missing."""
+
+    def start_recording(self, writer: Any) -> None:
+        """Record joint states (and the camera's frames during captures) into `writer` from now on."""
+
+    def stop_recording(self) -> None:
+        """Stop writing into the bag (before it is closed)."""
+
+    def rotate(self, view_index: int, target: float) -> None:
+        """Turn to `target` radians; raise ScanStopped('aborted', ...) if the turntable fails."""
+
+    def sleep(self, seconds: float) -> None:
+        """Wait, raising ScanStopped on cancel or shutdown."""
+
+    def capture(self, view_index: int, target: float, frames: int) -> ViewCapture:
+        """Record `frames` colour+depth pairs; raise ScanStopped('aborted', ...) if the camera stalls."""
+
+    def frames_written(self) -> int:
+        """Colour+depth pairs written to the bag so far."""
+
+
+@dataclass
+class ScanReport:
+    """How a scan ended: what the Scan result and the log say."""
+
+    status: str  # bag_metadata.STATUSES
+    message: str
+    bag_path: Path | None  # None: the scan never started, no folder was created
+    views_done: int = 0
+    frame_count: int = 0
+    timings: list[ViewTiming] = field(default_factory=list)
+    views: list[ViewRecord] = field(default_factory=list)
 
     @property
-    def total(self) -> float:
-        """Rig time of the view."""
-        return self.rotate + self.settle + self.capture
+    def success(self) -> bool:
+        """The scan completed every view."""
+        return self.status == "complete"
+
+
+def is_settled(joint: tuple[float, float] | None, target: float, tolerance: float) -> bool:
+    """The turntable rests within `tolerance` radians of `target` (and turns slower than SETTLED_MAX_VELOCITY)."""
+    if joint is None:
+        return False
+    angle, velocity = joint
+    return abs(angle_error(angle, target)) <= tolerance and abs(velocity) <= SETTLED_MAX_VELOCITY
+
+
+def measured_angle(capture: ViewCapture, target: float) -> float:
+    """Mean turntable angle during the capture, unwrapped about the target, in [0, 2 pi); NaN if unknown."""
+    samples = capture.angles_during_capture or ([capture.joint_after_rotation[0]]
+                                                if capture.joint_after_rotation else [])
+    if not samples:
+        return float("nan")
+    return (target + sum(angle_error(a, target) for a in samples) / len(samples)) % TWO_PI
+
+
+def run_scan(plan: ScanPlan, rig: ScanRig, open_writer: Callable[[], Any], angle_tolerance: float,
+             write_view: Callable[[Any, ScanPlan, ViewRecord], None],
+             feedback: Callable[[ViewRecord, int], None] | None = None,
+             log: Callable[[str], None] | None = None, clock: Callable[[], float] | None = None) -> ScanReport:
+    """Run one scan: preflight, open the bag, every view, close the bag with its status. Never raises.
+
+    `open_writer()` returns an opened ScanBagWriter (or raises ScanBagError); `write_view` records a
+    completed view in it. A scan whose preflight fails or whose bag cannot be created creates no folder.
+    """
+    now = clock or time.monotonic
+    say = log or (lambda text: None)
+    try:
+        rig.preflight()
+    except ScanStopped as exc:
+        return ScanReport(exc.status, f"scan not started: {exc}", None)
+    try:
+        writer = open_writer()
+    except (ScanBagError, OSError) as exc:
+        return ScanReport("aborted", f"scan not started: {exc}", None)
+    folder = Path(writer.folder)
+    for key, value in ScanPlanRecord(plan.trial_id, plan.keyframe_name, plan.view_count,
+                                     plan.frames_per_view).encode().items():
+        writer.set_custom_data(key, value)
+    say(f"scan {plan.trial_id}/{plan.keyframe_name}: {plan.view_count} views x {plan.frames_per_view} frames "
+        f"-> {folder}")
+    report = ScanReport("complete", "", folder)
+    message = ""
+    t_scan = now()
+    rig.start_recording(writer)
+    try:
+        for k, target in enumerate(float(t) for t in plan.targets):
+            timing = ViewTiming(k)
+            report.timings.append(timing)
+            t0 = now()
+            rig.rotate(k, target)
+            t1 = now()
+            timing.rotate = t1 - t0
+            if plan.settle_time > 0:
+                rig.sleep(plan.settle_time)
+            t2 = now()
+            timing.settle = t2 - t1
+            capture = rig.capture(k, target, plan.frames_per_view)
+            timing.capture = now() - t2
+            view = ViewRecord(k, target, measured_angle(capture, target),
+                              is_settled(capture.joint_after_rotation, target, angle_tolerance),
+                              capture.frames, capture.first_stamp_ns)
+            write_view(writer, plan, view)
+            report.views.append(view)
+            report.views_done += 1
+            if feedback is not None:
+                feedback(view, rig.frames_written())
+            say(f"view {k + 1}/{plan.view_count} at {math.degrees(view.angle):.2f} deg"
+                f"{'' if view.settled else ' (NOT settled)'}: rotate {timing.rotate:.2f} s, "
+                f"settle {timing.settle:.2f} s, capture {timing.capture:.2f} s")
+    except ScanStopped as exc:
+        report.status, message = exc.status, str(exc)
+    except Exception as exc:  # noqa: BLE001 - a bug or a ROS failure must still close the bag
+        report.status, message = "aborted", f"{type(exc).__name__}: {exc}"
+    finally:
+        rig.stop_recording()
+    rig_time = now() - t_scan
+    pairs = writer.stats.per_topic.get(COLOR_TOPIC, [0, 0, 0])[0]
+    dropped = writer.stats.dropped  # final: nothing is written any more, the queue only drains
+    if dropped and report.status == "complete":
+        report.status, message = "aborted", f"the recorder dropped {dropped} messages (queue full: disk too slow?)"
+    text = f"scan {report.status}: {report.views_done}/{plan.view_count} views, {pairs} frame pairs in " \
+           f"{rig_time:.1f} s" + (f"; {message}" if message else "")
+    if report.status != "complete":
+        text += f"; the bag {folder} is closed and readable with every complete frame"
+    for key, value in ScanEndRecord(report.status, text, rig_time, report.timings).encode().items():
+        if key not in (bag_metadata.STATUS, bag_metadata.MESSAGE):
+            writer.set_custom_data(key, value)
+    writer.set_status(report.status, text)
+    try:
+        stats = writer.close()
+        text += f" (recorder: {stats.written}/{stats.delivered} messages written, {stats.dropped} dropped)"
+    except ScanBagError as exc:
+        report.status, text = "aborted", f"{text}; {exc}"
+    report.frame_count = writer.stats.per_topic.get(COLOR_TOPIC, [0, 0, 0])[1]
+    report.message = text
+    return report
+

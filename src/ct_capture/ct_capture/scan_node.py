@@ -11,89 +11,67 @@ fault, missing camera and Ctrl-C all close the bag, readable, with every complet
 """
 from __future__ import annotations
 
-import json
 import math
+import sys
 import threading
 import time
-from pathlib import Path
 
-import rclpy
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message, serialize_message
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
-from ct_capture.action_client import ActionClient
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagError, ScanBagWriter, cdr_header_stamp
+from ct_capture.scan import (FramePairer, ScanError, ScanPlan, ScanStopped, ViewCapture, ViewRecord, bag_folder,
+                             make_plan, run_scan)
 from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
                                POINTS_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT, VIEWS_TOPIC)
-from ct_capture.scan import FramePairer, ScanError, ViewTiming, angle_error, bag_folder, make_plan
 from ct_interfaces.action import Rotate, Scan
 from ct_interfaces.msg import ScanView
+from ct_ros.action_client import ActionClient
+from ct_ros.goals import Finished, GoalContext, GoalStopped, Outcome
+from ct_ros.params import Param, ParameterTable, at_least, in_range, non_negative, positive
+from ct_ros.runtime import CtNode, run_node
+from rclpy.serialization import serialize_message
+
+# How a scan's status maps onto the action's terminal state.
+_OUTCOMES = {"complete": Outcome.SUCCEEDED, "cancelled": Outcome.CANCELED}
+
+PARAMETERS = [
+    Param("output_dir", "~/ct_scans", "folder the scan bags go in (a new <trial>_<keyframe>_<UTC time> folder per scan)"),
+    Param("view_count", 12, "views per scan when the goal asks for 0", in_range(1, 3600)),
+    Param("frames_per_view", 3, "colour+depth pairs per view when the goal asks for 0", in_range(1, 1000)),
+    Param("settle_time", 0.1, "seconds to wait after the turntable reports the motion done (goal value < 0)",
+          non_negative),
+    Param("rotate_timeout", 10.0, "seconds one rotation may take before the scan aborts", positive),
+    Param("start_angle", 0.0, "turntable angle of view 0, radians", in_range(-2 * math.pi, 2 * math.pi)),
+    Param("record_pointcloud", False, f"also record {POINTS_TOPIC} during captures", read_only=True),
+    Param("capture_timeout", 5.0, "seconds without a new frame pair (or, at the start, without any image) before "
+          "the scan aborts", positive),
+    Param("angle_tolerance", 0.01, "radians: a view counts as settled if the measured angle is this close to the "
+          "target", positive),
+    Param("discard_pairs", 0, "colour+depth pairs thrown away after settling, for cameras that stamp frames when "
+          "published, not when exposed (camera_node and realsense-ros stamp exposure time: 0)", in_range(0, 100)),
+    Param("sync_tolerance", 0.005, "seconds: colour and depth stamps this close form a pair", positive),
+    Param("compression_level", scanbag.DEFAULT_COMPRESSION_LEVEL,
+          "zstd level of the bag's MCAP chunks (1 keeps up with 1280x720 at 30 fps)", in_range(1, 22)),
+    Param("reliable", True, "subscribe to camera and joint states RELIABLE (no frame lost in transport; needs "
+          "reliable publishers, as camera_node and realsense-ros are); false: best effort", read_only=True),
+    Param("adaptive_compression", True, "store chunks uncompressed while the recorder queue is deep instead of "
+          "dropping frames"),
+    Param("queue_size_mb", scanbag.DEFAULT_QUEUE_BYTES // 2**20,
+          "recorder queue bound, MiB; beyond it messages are dropped and counted", at_least(16)),
+]
 
 
-class ScanStopped(Exception):
-    """The scan ends early; `status` is cancelled, aborted or interrupted."""
-
-    def __init__(self, status: str, message: str) -> None:
-        super().__init__(message)
-        self.status = status
-
-
-def _desc(text: str, kind: int) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, type=kind)
-
-
-class ScanNode(Node):
-    """Serves `/scanner/scan`: rotate, settle, capture, record (one goal at a time)."""
+class ScanNode(CtNode):
+    """Serves `/scanner/scan`: the ROS side of ct_capture.scan.run_scan (one goal at a time)."""
 
     def __init__(self) -> None:
         super().__init__("scanner")
-        P = ParameterType
-        self.declare_parameter("output_dir", "~/ct_scans", _desc(
-            "folder the scan bags go in (a new <trial>_<keyframe>_<UTC time> folder per scan)", P.PARAMETER_STRING))
-        self.declare_parameter("view_count", 12, _desc("views per scan when the goal asks for 0", P.PARAMETER_INTEGER))
-        self.declare_parameter("frames_per_view", 3, _desc(
-            "colour+depth pairs per view when the goal asks for 0", P.PARAMETER_INTEGER))
-        self.declare_parameter("settle_time", 0.1, _desc(
-            "seconds to wait after the turntable reports the motion done (goal value < 0)", P.PARAMETER_DOUBLE))
-        self.declare_parameter("rotate_timeout", 10.0, _desc(
-            "seconds one rotation may take before the scan aborts", P.PARAMETER_DOUBLE))
-        self.declare_parameter("start_angle", 0.0, _desc("turntable angle of view 0, radians", P.PARAMETER_DOUBLE))
-        self.declare_parameter("record_pointcloud", False, _desc(
-            "also record /camera/depth/color/points during captures", P.PARAMETER_BOOL))
-        self.declare_parameter("capture_timeout", 5.0, _desc(
-            "seconds without a new frame pair (or, at the start, without any image) before the scan aborts",
-            P.PARAMETER_DOUBLE))
-        self.declare_parameter("angle_tolerance", 0.01, _desc(
-            "radians: a view counts as settled if the measured angle is this close to the target",
-            P.PARAMETER_DOUBLE))
-        self.declare_parameter("discard_pairs", 0, _desc(
-            "colour+depth pairs thrown away after settling, for cameras that stamp frames when published, not "
-            "when exposed (camera_node and realsense-ros stamp exposure time: 0)", P.PARAMETER_INTEGER))
-        self.declare_parameter("sync_tolerance", 0.005, _desc(
-            "seconds: colour and depth stamps this close form a pair", P.PARAMETER_DOUBLE))
-        self.declare_parameter("compression_level", scanbag.DEFAULT_COMPRESSION_LEVEL, _desc(
-            "zstd level of the bag's MCAP chunks (1 keeps up with 1280x720 at 30 fps)", P.PARAMETER_INTEGER))
-        self.declare_parameter("reliable", True, _desc(
-            "subscribe to camera and joint states RELIABLE (no frame lost in transport; needs reliable "
-            "publishers, as camera_node and realsense-ros are); false: best effort", P.PARAMETER_BOOL))
-        self.declare_parameter("adaptive_compression", True, _desc(
-            "store chunks uncompressed while the recorder queue is deep instead of dropping frames",
-            P.PARAMETER_BOOL))
-        self.declare_parameter("queue_size_mb", scanbag.DEFAULT_QUEUE_BYTES // 2**20, _desc(
-            "recorder queue bound, MiB; beyond it messages are dropped and counted", P.PARAMETER_INTEGER))
-
+        self._params = ParameterTable(self, PARAMETERS)
         self._lock = threading.Lock()
-        self._busy = False
-        self._stop_reason: str | None = None  # set on shutdown: the running scan ends as 'interrupted'
-        self._idle = threading.Event()
-        self._idle.set()
         self._writer: ScanBagWriter | None = None
         self._pairer: FramePairer | None = None
         self._pair_event = threading.Event()
@@ -105,8 +83,7 @@ class ScanNode(Node):
         group = ReentrantCallbackGroup()
         # Reliable by default: best effort loses large (fragmented) images under load, which is what
         # makes recorders drop frames; best effort remains for best-effort-only publishers.
-        reliability = ReliabilityPolicy.RELIABLE if self.get_parameter("reliable").value \
-            else ReliabilityPolicy.BEST_EFFORT
+        reliability = ReliabilityPolicy.RELIABLE if self._params["reliable"] else ReliabilityPolicy.BEST_EFFORT
         sensor = QoSProfile(depth=10, reliability=reliability, history=HistoryPolicy.KEEP_LAST)
         sub = self.create_subscription
         sub(Image, COLOR_TOPIC, lambda m: self._on_image("color", m), sensor, raw=True, callback_group=group)
@@ -114,12 +91,10 @@ class ScanNode(Node):
         for topic in (COLOR_INFO_TOPIC, DEPTH_INFO_TOPIC):
             sub(CameraInfo, topic, lambda m, t=topic: self._on_info(t, m), sensor, raw=True, callback_group=group)
         sub(JointState, JOINT_STATES_TOPIC, self._on_joint_state, sensor, raw=True, callback_group=group)
-        if self.get_parameter("record_pointcloud").value:
+        if self._params["record_pointcloud"]:
             sub(PointCloud2, POINTS_TOPIC, self._on_points, sensor, raw=True, callback_group=group)
         self._rotate = ActionClient(self, Rotate, ROTATE_ACTION, callback_group=group)
-        self._server = ActionServer(self, Scan, "~/scan", execute_callback=self._execute,
-                                    goal_callback=self._on_goal, cancel_callback=self._on_cancel,
-                                    callback_group=group)
+        self._server = self.single_goal_server(Scan, "~/scan", self._scan, "scan", callback_group=group)
         self.get_logger().info(f"scan action ready on {self.get_fully_qualified_name()}/scan")
 
     # -- subscriptions (hot path: no deserialisation of images) ----------------------------------
@@ -172,144 +147,38 @@ class ScanNode(Node):
         if writer is not None and self._pairer is not None:
             writer.write(POINTS_TOPIC, scanbag.POINTS_TYPE, time.time_ns(), raw)
 
-    # -- action server --------------------------------------------------------------------------
-    def _on_goal(self, request) -> GoalResponse:
-        with self._lock:
-            if self._busy or self._stop_reason:
-                self.get_logger().warn("scan goal rejected: a scan is already running")
-                return GoalResponse.REJECT
-            self._busy = True
-            self._idle.clear()
-        return GoalResponse.ACCEPT
-
-    def _on_cancel(self, goal_handle) -> CancelResponse:
-        return CancelResponse.ACCEPT
-
-    def _param(self, name: str):
-        return self.get_parameter(name).value
-
-    def _check(self, goal_handle) -> None:
-        """Raise ScanStopped if the goal was cancelled or the node is shutting down."""
-        if self._stop_reason:
-            raise ScanStopped("interrupted", self._stop_reason)
-        if goal_handle.is_cancel_requested:
-            raise ScanStopped("cancelled", "scan cancelled")
-
-    def _wait(self, goal_handle, done, timeout: float) -> bool:
-        """Wait for `done()` up to `timeout` s, checking cancel/shutdown every 20 ms."""
-        deadline = time.monotonic() + timeout
-        while not done():
-            self._check(goal_handle)
-            if time.monotonic() >= deadline:
-                return False
-            time.sleep(0.02)
-        return True
-
-    def _execute(self, goal_handle) -> Scan.Result:
-        try:
-            return self._run_scan(goal_handle)
-        finally:
-            with self._lock:
-                self._busy = False
-            self._idle.set()
-
-    def _run_scan(self, goal_handle) -> Scan.Result:
-        req = goal_handle.request
-        result = Scan.Result(success=False)
+    # -- the action: run_scan with this node as its rig ---------------------------------------
+    def _scan(self, ctx: GoalContext) -> Finished:
+        """One Scan goal: plan from the goal and the node's defaults, run the core, answer."""
+        req = ctx.request
+        p = self._params.values()
         log = self.get_logger()
+        settle = float(req.settle_time)
         try:
-            plan = make_plan(req.trial_id, req.keyframe_name,
-                             int(req.view_count) or int(self._param("view_count")),
-                             int(req.frames_per_view) or int(self._param("frames_per_view")),
-                             float(req.settle_time) if req.settle_time >= 0 else float(self._param("settle_time")),
-                             float(self._param("start_angle")))
-            folder = bag_folder(self._param("output_dir"), plan.trial_id, plan.keyframe_name)
-            writer = ScanBagWriter(folder, compression_level=int(self._param("compression_level")),
-                                   queue_bytes=int(self._param("queue_size_mb")) * 2**20,
-                                   adaptive=bool(self._param("adaptive_compression")))
+            plan = make_plan(req.trial_id, req.keyframe_name, int(req.view_count) or int(p["view_count"]),
+                             int(req.frames_per_view) or int(p["frames_per_view"]),
+                             float(p["settle_time"]) if settle < 0 else settle, float(p["start_angle"]))
+            folder = bag_folder(p["output_dir"], plan.trial_id, plan.keyframe_name)
+        except ScanError as exc:
+            return Finished(Outcome.ABORTED, Scan.Result(success=False, message=f"scan not started: {exc}"))
+
+        def open_writer() -> ScanBagWriter:
+            writer = ScanBagWriter(folder, compression_level=int(p["compression_level"]),
+                                   queue_bytes=int(p["queue_size_mb"]) * 2**20,
+                                   adaptive=bool(p["adaptive_compression"]))
             writer.open()
-        except (ScanError, ScanBagError) as exc:
-            result.message = f"scan not started: {exc}"
-            log.error(result.message)
-            goal_handle.abort()
-            return result
-        result.bag_path = str(folder)
-        for key, value in (("ct.trial_id", plan.trial_id), ("ct.keyframe_name", plan.keyframe_name),
-                           ("ct.view_count", plan.view_count), ("ct.frames_per_view", plan.frames_per_view)):
-            writer.set_custom_data(key, str(value))
-        log.info(f"scan {plan.trial_id}/{plan.keyframe_name}: {plan.view_count} views x {plan.frames_per_view} "
-                 f"frames -> {folder}")
-        self._writer = writer
-        views_done = 0
-        timings: list[ViewTiming] = []
-        status, message = "complete", ""
-        t_scan = time.monotonic()
-        try:
-            self._preflight(goal_handle)
-            targets = plan.targets
-            for k, target in enumerate(targets):
-                timing = ViewTiming(k)
-                timings.append(timing)
-                t0 = time.monotonic()
-                rotated = self._rotate_to(goal_handle, k, float(target))
-                t1 = time.monotonic()
-                timing.rotate = t1 - t0
-                if plan.settle_time > 0:
-                    self._wait(goal_handle, lambda: False, plan.settle_time)
-                t2 = time.monotonic()
-                timing.settle = t2 - t1
-                view = self._capture(goal_handle, plan, k, float(target), rotated)
-                timing.capture = time.monotonic() - t2
-                writer.write(VIEWS_TOPIC, scanbag.SCAN_VIEW_TYPE, time.time_ns(), serialize_message(view))
-                views_done += 1
-                result.frame_count = self._frames_written()
-                goal_handle.publish_feedback(Scan.Feedback(view_index=k, turntable_angle=view.angle,
-                                                           frames_recorded=result.frame_count))
-                log.info(f"view {k + 1}/{plan.view_count} at {math.degrees(view.angle):.2f} deg"
-                         f"{'' if view.settled else ' (NOT settled)'}: rotate {timing.rotate:.2f} s, "
-                         f"settle {timing.settle:.2f} s, capture {timing.capture:.2f} s")
-        except ScanStopped as exc:
-            status, message = exc.status, str(exc)
-        except Exception as exc:  # a bug or a ROS failure must still close the bag
-            status, message = "aborted", f"{type(exc).__name__}: {exc}"
-        finally:
-            with self._lock:
-                self._pairer = None
-                self._writer = None
-            rig_time = time.monotonic() - t_scan
-            writer.set_custom_data("ct.view_timings", json.dumps(
-                [{"view": t.view_index, "rotate": round(t.rotate, 4), "settle": round(t.settle, 4),
-                  "capture": round(t.capture, 4)} for t in timings]))
-            writer.set_custom_data("ct.rig_time", f"{rig_time:.3f}")
-            pairs = writer.stats.per_topic.get(COLOR_TOPIC, [0, 0, 0])[0]
-            summary = f"{views_done}/{plan.view_count} views, {pairs} frame pairs"
-            dropped = writer.stats.dropped  # final: nothing is written any more, the queue only drains
-            if dropped and status == "complete":
-                status, message = "aborted", f"the recorder dropped {dropped} messages (queue full: disk too slow?)"
-            text = f"scan {status}: {summary} in {rig_time:.1f} s" + (f"; {message}" if message else "")
-            if status != "complete":
-                text += f"; the bag {folder} is closed and readable with every complete frame"
-            writer.set_status(status, text)
-            try:
-                stats = writer.close()
-                text += f" (recorder: {stats.written}/{stats.delivered} messages written, {stats.dropped} dropped)"
-            except ScanBagError as exc:
-                status, text = "aborted", f"{text}; {exc}"
-        result.view_count = views_done
-        result.frame_count = writer.stats.per_topic.get(COLOR_TOPIC, [0, 0, 0])[1]
-        result.message = text
-        result.success = status == "complete"
-        (log.info if result.success else log.error)(text)
-        try:
-            if status == "complete":
-                goal_handle.succeed()
-            elif status == "cancelled":
-                goal_handle.canceled()
-            else:
-                goal_handle.abort()
-        except Exception as exc:  # the context may be gone when the node was interrupted
-            log.warn(f"could not report the scan result: {exc}")
-        return result
+            return writer
+
+        def feedback(view: ViewRecord, frames: int) -> None:
+            ctx.publish_feedback(Scan.Feedback(view_index=view.view_index, turntable_angle=view.angle,
+                                               frames_recorded=frames))
+
+        report = run_scan(plan, _NodeRig(self, ctx, p), open_writer, float(p["angle_tolerance"]), _write_view,
+                          feedback, log.info)
+        result = Scan.Result(success=report.success, message=report.message,
+                             bag_path=str(report.bag_path or ""), frame_count=report.frame_count,
+                             view_count=report.views_done)
+        return Finished(_OUTCOMES.get(report.status, Outcome.ABORTED), result)
 
     def _frames_written(self) -> int:
         writer = self._writer
@@ -317,24 +186,67 @@ class ScanNode(Node):
             return 0
         return writer.stats.per_topic.get(COLOR_TOPIC, [0, 0, 0])[0]
 
-    def _preflight(self, goal_handle) -> None:
-        """Fail fast when the camera or the turntable is missing, before anything moves."""
-        timeout = float(self._param("capture_timeout"))
-        seen = dict(self._camera_seen)
-        if not self._wait(goal_handle, lambda: all(self._camera_seen[k] > seen[k] for k in seen), timeout):
+
+def _write_view(writer: ScanBagWriter, plan: ScanPlan, view: ViewRecord) -> None:
+    """Record one completed view as a ct_interfaces/ScanView message."""
+    msg = ScanView(trial_id=plan.trial_id, keyframe_name=plan.keyframe_name, view_index=view.view_index,
+                   view_count=plan.view_count, target_angle=view.target_angle, angle=view.angle,
+                   settled=view.settled, frames_recorded=view.frames)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(view.stamp_ns, 1_000_000_000)
+    writer.write(VIEWS_TOPIC, scanbag.SCAN_VIEW_TYPE, time.time_ns(), serialize_message(msg))
+
+
+class _NodeRig:
+    """The scan core's rig: the Rotate action, the camera subscriptions and goal-aware waits."""
+
+    def __init__(self, node: ScanNode, ctx: GoalContext, params: dict) -> None:
+        self._node = node
+        self._ctx = ctx
+        self._p = params
+
+    def _wait(self, done, timeout: float) -> bool:
+        try:
+            return self._ctx.wait(done, timeout)
+        except GoalStopped as exc:
+            raise ScanStopped("interrupted" if exc.interrupted else "cancelled",
+                              str(exc) if exc.interrupted else "scan cancelled") from None
+
+    def sleep(self, seconds: float) -> None:
+        """Wait, honouring cancel and shutdown."""
+        self._wait(lambda: False, seconds)
+
+    def start_recording(self, writer: ScanBagWriter) -> None:
+        """Joint states (and frames during captures) go into `writer` from now on."""
+        self._node._writer = writer
+
+    def stop_recording(self) -> None:
+        """Nothing more is written into the bag."""
+        with self._node._lock:
+            self._node._pairer = None
+            self._node._writer = None
+
+    def frames_written(self) -> int:
+        """Colour+depth pairs written so far."""
+        return self._node._frames_written()
+
+    def preflight(self) -> None:
+        """Fail fast when the camera or the turntable is missing, before anything moves or is created."""
+        node, timeout = self._node, float(self._p["capture_timeout"])
+        seen = dict(node._camera_seen)
+        if not self._wait(lambda: all(node._camera_seen[k] > seen[k] for k in seen), timeout):
             missing = [t for k, t in (("color", COLOR_TOPIC), ("depth", DEPTH_TOPIC))
-                       if self._camera_seen[k] == seen[k]]
+                       if node._camera_seen[k] == seen[k]]
             raise ScanStopped("aborted", f"camera missing: no images on {', '.join(missing)} for {timeout:.1f} s "
                                          "(is camera_node running?)")
-        if not self._rotate.wait_for_server(timeout_sec=min(timeout, 5.0)):
+        if not node._rotate.wait_for_server(timeout_sec=min(timeout, 5.0)):
             raise ScanStopped("aborted", f"turntable missing: no {ROTATE_ACTION} action server "
                                          "(is turntable_node running?)")
 
-    def _rotate_to(self, goal_handle, k: int, target: float) -> bool:
-        """Rotate to `target` (radians); True if the turntable reported success. Raises on failure."""
-        timeout = float(self._param("rotate_timeout"))
-        future = self._rotate.send_goal_async(Rotate.Goal(angle=target, timeout=timeout))
-        if not self._wait(goal_handle, future.done, 5.0):
+    def rotate(self, k: int, target: float) -> None:
+        """Rotate to `target` (radians) through the Rotate action; raises ScanStopped on failure."""
+        timeout = float(self._p["rotate_timeout"])
+        future = self._node._rotate.send_goal_async(Rotate.Goal(angle=target, timeout=timeout))
+        if not self._wait(future.done, 5.0):
             raise ScanStopped("aborted", f"view {k}: the turntable did not answer the rotate goal within 5 s")
         handle = future.result()
         if handle is None or not handle.accepted:
@@ -342,7 +254,7 @@ class ScanNode(Node):
                                          f"{math.degrees(target):.1f} deg")
         result_future = handle.get_result_async()
         try:
-            finished = self._wait(goal_handle, result_future.done, timeout + 5.0)
+            finished = self._wait(result_future.done, timeout + 5.0)
         except ScanStopped:
             handle.cancel_goal_async()  # do not leave the turntable turning
             raise
@@ -354,83 +266,49 @@ class ScanNode(Node):
         if not res.success:
             raise ScanStopped("aborted", f"view {k}: turntable fault while rotating to "
                                          f"{math.degrees(target):.1f} deg: {res.message}")
-        return True
 
-    def _capture(self, goal_handle, plan, k: int, target: float, rotated: bool) -> ScanView:
-        """Collect the view's frame pairs (stamped after now) and build its ScanView."""
+    def capture(self, k: int, target: float, frames: int) -> ViewCapture:
+        """Collect the view's frame pairs (stamped after now) and the turntable's angles meanwhile."""
+        node = self._node
         # Judge "settled" on a joint state received after the rotation ended: the one in hand may
         # still be from the motion (the Rotate result can overtake the next joint state).
         since = time.time_ns()
-        self._wait(goal_handle, lambda: self._joint is not None and self._joint[0] >= since, 0.5)
-        joint = self._joint
-        tol = float(self._param("angle_tolerance"))
-        settled = rotated and joint is not None and abs(angle_error(joint[1], target)) <= tol \
-            and abs(joint[2]) <= 0.05
-        pairer = FramePairer(plan.frames_per_view, time.time_ns(), int(float(self._param("sync_tolerance")) * 1e9),
-                             discard=max(0, int(self._param("discard_pairs"))))
-        self._pair_event.clear()
-        self._joint_during_capture = []
-        with self._lock:
-            self._pairer = pairer
-        timeout = float(self._param("capture_timeout"))
+        self._wait(lambda: node._joint is not None and node._joint[0] >= since, 0.5)
+        joint = node._joint
+        pairer = FramePairer(frames, time.time_ns(), int(float(self._p["sync_tolerance"]) * 1e9),
+                             discard=max(0, int(self._p["discard_pairs"])))
+        node._pair_event.clear()
+        node._joint_during_capture = []
+        with node._lock:
+            node._pairer = pairer
+        timeout = float(self._p["capture_timeout"])
         # The timeout restarts with every pair: a slow camera (the sim renders ~1 fps at 1280x720 on a
         # small machine) is fine, a stopped one is not.
         progress = [0, time.monotonic()]
 
         def done_or_stalled() -> bool:
-            if self._pair_event.is_set():
+            if node._pair_event.is_set():
                 return True
             if len(pairer.pairs) != progress[0]:
                 progress[:] = [len(pairer.pairs), time.monotonic()]
             return time.monotonic() - progress[1] > timeout
 
-        self._wait(goal_handle, done_or_stalled, float("inf"))
-        if not self._pair_event.is_set():
-            with self._lock:
-                self._pairer = None
-            raise ScanStopped("aborted", f"view {k}: {len(pairer.pairs)}/{plan.frames_per_view} colour+depth pairs, "
+        self._wait(done_or_stalled, float("inf"))
+        if not node._pair_event.is_set():
+            with node._lock:
+                node._pairer = None
+            raise ScanStopped("aborted", f"view {k}: {len(pairer.pairs)}/{frames} colour+depth pairs, "
                                          f"then none for {timeout:.1f} s (received {pairer.colors_seen} colour on "
                                          f"{COLOR_TOPIC}, {pairer.depths_seen} depth on {DEPTH_TOPIC}"
                                          "); camera stopped?")
-        samples = self._joint_during_capture or ([self._joint[1]] if self._joint else [])
-        if samples:
-            # Mean of the angles seen during capture, unwrapped about the target.
-            angle = target + sum(angle_error(a, target) for a in samples) / len(samples)
-            angle %= 2 * math.pi
-        else:
-            angle = float("nan")
-        view = ScanView(trial_id=plan.trial_id, keyframe_name=plan.keyframe_name, view_index=k,
-                        view_count=plan.view_count, target_angle=target, angle=angle, settled=bool(settled),
-                        frames_recorded=len(pairer.pairs))
-        first = pairer.pairs[0].stamp_ns
-        view.header.stamp.sec, view.header.stamp.nanosec = divmod(first, 1_000_000_000)
-        return view
-
-    # -- shutdown -------------------------------------------------------------------------------
-    def interrupt(self, reason: str, timeout: float = 10.0) -> bool:
-        """End a running scan as 'interrupted' and wait until its bag is closed; True if idle."""
-        with self._lock:
-            self._stop_reason = reason
-        return self._idle.wait(timeout)
+        return ViewCapture(len(pairer.pairs), pairer.pairs[0].stamp_ns,
+                           (joint[1], joint[2]) if joint is not None else None, list(node._joint_during_capture))
 
 
-def main(args: list[str] | None = None) -> None:
-    """Run the scan node until Ctrl-C; a running scan's bag is closed readable first."""
-    rclpy.init(args=args)
-    node = ScanNode()
-    executor = MultiThreadedExecutor(num_threads=4)  # one thread is taken by a running scan
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if not node.interrupt("interrupted: the scan node was shut down (Ctrl-C)"):
-            node.get_logger().error("the running scan did not stop within 10 s")
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+def main(args: list[str] | None = None) -> int:
+    """Run the scan node until Ctrl-C; a running scan's bag is closed readable first (ct_ros.runtime)."""
+    return run_node(ScanNode, "scanner", args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

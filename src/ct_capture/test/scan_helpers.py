@@ -26,7 +26,7 @@ class ScanClient:
     """Send Scan goals from the `ros` fixture's node and wait for results."""
 
     def __init__(self, ros) -> None:
-        from ct_capture.action_client import ActionClient
+        from ct_ros.action_client import ActionClient
 
         from ct_interfaces.action import Scan
 

@@ -167,8 +167,8 @@ def test_cancel_and_missing_camera(tmp_path, processes, ros) -> None:
     rig.camera_on = False
     r = client.run(trial_id="t1", keyframe_name="final", view_count=2, frames_per_view=1).result
     assert not r.success and "camera missing" in r.message and "/camera/color/image_raw" in r.message
-    with ScanBagReader(r.bag_path) as reader:
-        assert reader.views() == [] and reader.status == "aborted"
+    # A scan that never started leaves no (empty) bag folder behind (issue 8).
+    assert r.bag_path == "" and not list((tmp_path / "scans").glob("t1_final_*")), r.message
 
 
 def test_ctrl_c_mid_scan_leaves_a_readable_bag(tmp_path, processes, ros) -> None:

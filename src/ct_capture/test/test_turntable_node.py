@@ -34,7 +34,7 @@ class Client:
 
     def __init__(self, ros) -> None:
         from ct_interfaces.action import Rotate
-        from ct_capture.action_client import ActionClient
+        from ct_ros.action_client import ActionClient
         from sensor_msgs.msg import JointState
 
         self.ros = ros
@@ -177,7 +177,7 @@ def test_sim_parameter_runs_an_in_process_emulator(processes, ros):
 
 def test_bad_parameter_exits_with_a_clear_error(processes):
     proc = start_node(processes, "-p", "sim:=true", "-p", "operating_mode:=velocity")
-    assert proc.wait(20) == 1
+    assert proc.wait(20) == 2  # ct_ros exit-code policy: 2 = bad parameters
     assert "operating mode 'velocity' is not one of" in processes.output(proc)
 
 

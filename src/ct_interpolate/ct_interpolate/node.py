@@ -24,8 +24,6 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.exceptions import ParameterException, ParameterUninitializedException
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-from rclpy.node import Node
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
@@ -41,6 +39,8 @@ from ct_interpolate.patches import PatchError
 from ct_interpolate.series_bag import SeriesBagError, write_series_bag
 from ct_mesh.keyframe import KeyframeError, load_keyframe
 from ct_mesh.mesh import MeshError, load_mesh
+from ct_ros.params import ParameterError
+from ct_ros.runtime import CtNode, run_node
 
 NODE_NAME = "interpolator"
 DEFAULT_SERIES_ID = "default"
@@ -70,7 +70,7 @@ def _descriptor(description: str, **kwargs) -> ParameterDescriptor:
     return ParameterDescriptor(description=description, **kwargs)
 
 
-class InterpolatorNode(Node):
+class InterpolatorNode(CtNode):
     """Serves interpolated contact series and streams their frames."""
 
     def __init__(self, **kwargs) -> None:
@@ -142,7 +142,7 @@ class InterpolatorNode(Node):
         self.declare_parameter("series_id", DEFAULT_SERIES_ID, _descriptor("startup series: its id"))
         problem = self._check_parameters([self.get_parameter("path_method")])
         if problem:
-            raise ValueError(problem)
+            raise ParameterError(problem)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
     @staticmethod
@@ -459,26 +459,9 @@ class InterpolatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    """Run the interpolator node until Ctrl-C or shutdown; 2 if a parameter is invalid at start."""
-    rclpy.init(args=args)
-    try:
-        node = InterpolatorNode()
-    except (ValueError, ParameterException) as e:  # e.g. path_method:=bogus, publish_rate_scale:=0
-        print(f"interpolation_node: {e}", file=sys.stderr)
-        rclpy.try_shutdown()
-        return 2
-    # Two cores here; four threads keep GetContactFrame and the stream served during a long Interpolate.
-    executor = MultiThreadedExecutor(num_threads=max(4, os.cpu_count() or 1))
-    try:
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the interpolator node until Ctrl-C or shutdown (exit codes: ct_ros.runtime; 2: bad parameters)."""
+    # Four threads keep GetContactFrame and the stream served during a long Interpolate.
+    return run_node(InterpolatorNode, NODE_NAME, args, threads=max(4, os.cpu_count() or 1))
 
 
 if __name__ == "__main__":

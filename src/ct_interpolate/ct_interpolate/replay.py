@@ -12,9 +12,6 @@ import threading
 import time
 from pathlib import Path
 
-import rclpy
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.task import Future
 from rclpy.utilities import remove_ros_args
 from visualization_msgs.msg import MarkerArray
@@ -24,6 +21,7 @@ from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
 
 from ct_interpolate import convert
 from ct_interpolate.series_bag import SeriesBag, SeriesBagError, read_series_bag
+from ct_ros.runtime import CtNode, run_node
 
 NODE_NAME = "contact_replay"
 
@@ -46,7 +44,7 @@ def load_marker_mesh(bag: SeriesBag, mesh_path: str | None = None):
     return mesh, ""
 
 
-class ReplayNode(Node):
+class ReplayNode(CtNode):
     """Republishes one series bag's frames at their recorded timing."""
 
     def __init__(self, bag: SeriesBag, *, loop: bool = False, rate: float = 1.0, start_delay: float = 1.0,
@@ -104,6 +102,7 @@ class ReplayNode(Node):
                 return
         self.get_logger().info(f"replayed {len(frames)} frames ({passes} pass{'es' if passes != 1 else ''})")
         self.done.set_result(passes)
+        self.finish()
 
     def _publish(self, frame: ContactFrameMsg) -> None:
         stamp = self.get_clock().now().to_msg()
@@ -120,6 +119,11 @@ class ReplayNode(Node):
         self._stop.set()
         self._thread.join(timeout=5.0)
         self._markers.stop()
+
+    def destroy_node(self) -> None:
+        """Stop the playback, then destroy the node."""
+        self.stop()
+        super().destroy_node()
 
 
 def parse_args(argv: list[str]) -> argparse.Namespace:
@@ -150,24 +154,9 @@ def main(args: list[str] | None = None) -> int:
     except SeriesBagError as e:
         print(f"ct-replay: {e}", file=sys.stderr)
         return 2
-    rclpy.init(args=argv)
-    node = None
-    executor = SingleThreadedExecutor()
-    try:
-        node = ReplayNode(bag, loop=opts.loop, rate=opts.rate, start_delay=opts.start_delay,
-                          wait_subscribers=opts.wait_subscribers, mesh_path=opts.mesh)
-        executor.add_node(node)
-        executor.spin_until_future_complete(node.done)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.stop()
-        executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return run_node(lambda: ReplayNode(bag, loop=opts.loop, rate=opts.rate, start_delay=opts.start_delay,
+                                       wait_subscribers=opts.wait_subscribers, mesh_path=opts.mesh),
+                    NODE_NAME, argv, threads=1)
 
 
 if __name__ == "__main__":

@@ -15,19 +15,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import threading
+import sys
 import time
 from pathlib import Path
 
-import rclpy
-from rclpy.action import ActionServer, CancelResponse, GoalResponse
-from rclpy.callback_groups import ReentrantCallbackGroup
-from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
-from rclpy.node import Node
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
-
 from ct_interfaces.action import Reconstruct
 from ct_interfaces.msg import ReconstructionQuality
+from ct_ros.goals import Finished, GoalContext, GoalStopped, Outcome
+from ct_ros.params import Param, ParameterTable
+from ct_ros.runtime import CtNode, run_node
 
 from .colormap import ColorOptions
 from .patches import PatchOptions
@@ -89,28 +85,6 @@ CORE_PARAMETERS: list[tuple[str, str, str, str]] = [
 _UNIT_INTERVAL = {"min_sharpness_ratio", "min_colored_fraction", "register.min_fitness", "color.min_facing_cos"}
 
 
-class GoalStopped(Exception):
-    """The running goal ends early: cancelled by its client or interrupted by shutdown."""
-
-    def __init__(self, status: str, message: str) -> None:
-        super().__init__(message)
-        self.status = status
-
-
-def _kind(value) -> int:
-    if isinstance(value, bool):
-        return ParameterType.PARAMETER_BOOL
-    if isinstance(value, int):
-        return ParameterType.PARAMETER_INTEGER
-    if isinstance(value, float):
-        return ParameterType.PARAMETER_DOUBLE
-    return ParameterType.PARAMETER_STRING
-
-
-def _desc(text: str, kind: int) -> ParameterDescriptor:
-    return ParameterDescriptor(description=text, type=kind)
-
-
 def core_default(section: str, field_name: str):
     """The core's default for one option (ReconstructOptions or one of its sections)."""
     return getattr(_SECTIONS[section](), field_name)
@@ -159,95 +133,41 @@ def quality_message(quality: dict) -> ReconstructionQuality:
         patch_count=int(quality["patch_count"]))
 
 
-class ReconstructNode(Node):
+class ReconstructNode(CtNode):
     """Serves `~/reconstruct`: scan bag + CAD mesh -> coloured mesh, keyframe, report (one goal at a time)."""
 
     def __init__(self) -> None:
         super().__init__("reconstructor")
-        P = ParameterType
-        self.declare_parameter("output_dir", "", _desc(
-            "folder for the outputs when the goal leaves output_dir empty; empty: beside the scan bag",
-            P.PARAMETER_STRING))
-        self.declare_parameter("view_count", ReconstructOptions.view_count, _desc(
-            "views used when the goal asks for 0 (equal turntable increments); 0 here: every usable view",
-            P.PARAMETER_INTEGER))
-        self.declare_parameter("rig_file", "", _desc(
-            "rig parameter file (e.g. the ct package's config/rig_sim.yaml) used as the registration prior: camera "
-            "pose, object placement, turntable height; empty: none (azimuth searched, disk fitted), as ct-reconstruct",
-            P.PARAMETER_STRING))
-        self.declare_parameter("write_report", True, _desc(
-            "also draw the report image (views, registration overlay, coloured mesh, patches)", P.PARAMETER_BOOL))
-        for name, section, field_name, text in CORE_PARAMETERS:
-            default = core_default(section, field_name)
-            self.declare_parameter(name, default, _desc(text, _kind(default)))
-        problems = check_parameters(self._values())
-        if problems:
-            raise ValueError("reconstructor parameters: " + "; ".join(problems))
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-
-        self._lock = threading.Lock()
-        self._busy = False
-        self._stop_reason: str | None = None
-        self._idle = threading.Event()
-        self._idle.set()
-        self._server = ActionServer(self, Reconstruct, "~/reconstruct", execute_callback=self._execute,
-                                    goal_callback=self._on_goal, cancel_callback=self._on_cancel,
-                                    callback_group=ReentrantCallbackGroup())
+        rows = [
+            Param("output_dir", "", "folder for the outputs when the goal leaves output_dir empty; empty: beside "
+                  "the scan bag"),
+            Param("view_count", ReconstructOptions.view_count, "views used when the goal asks for 0 (equal "
+                  "turntable increments); 0 here: every usable view"),
+            Param("rig_file", "", "rig parameter file (e.g. the ct package's config/rig_sim.yaml) used as the "
+                  "registration prior: camera pose, object placement, turntable height; empty: none (azimuth "
+                  "searched, disk fitted), as ct-reconstruct"),
+            Param("write_report", True, "also draw the report image (views, registration overlay, coloured mesh, "
+                  "patches)"),
+        ] + [Param(name, core_default(section, field_name), text)
+             for name, section, field_name, text in CORE_PARAMETERS]
+        self._params = ParameterTable(self, rows, check_parameters)
+        self._server = self.single_goal_server(Reconstruct, "~/reconstruct", self._run, "reconstruction")
         self.get_logger().info(f"reconstruct action ready on {self.get_fully_qualified_name()}/reconstruct")
 
-    # -- parameters ---------------------------------------------------------------------------
-    def _values(self) -> dict:
-        names = ["output_dir", "view_count", "rig_file", "write_report"] + [p[0] for p in CORE_PARAMETERS]
-        return {n: self.get_parameter(n).value for n in names}
-
-    def _on_set_parameters(self, params) -> SetParametersResult:
-        values = self._values()
-        values.update({p.name: p.value for p in params})
-        problems = check_parameters(values)
-        return SetParametersResult(successful=not problems, reason="; ".join(problems))
-
-    # -- action server ------------------------------------------------------------------------
-    def _on_goal(self, request) -> GoalResponse:
-        with self._lock:
-            if self._busy or self._stop_reason:
-                self.get_logger().warn(f"reconstruct goal for {request.scan_bag_path} rejected: "
-                                       "a reconstruction is already running")
-                return GoalResponse.REJECT
-            self._busy = True
-            self._idle.clear()
-        return GoalResponse.ACCEPT
-
-    def _on_cancel(self, goal_handle) -> CancelResponse:
-        return CancelResponse.ACCEPT
-
-    def _check(self, goal_handle) -> None:
-        """Raise GoalStopped if the goal was cancelled or the node is shutting down."""
-        if self._stop_reason:
-            raise GoalStopped("interrupted", self._stop_reason)
-        if goal_handle.is_cancel_requested:
-            raise GoalStopped("canceled", "reconstruction cancelled; no output was written")
-
-    def _execute(self, goal_handle) -> Reconstruct.Result:
-        try:
-            return self._run(goal_handle)
-        finally:
-            with self._lock:
-                self._busy = False
-            self._idle.set()
-
-    def _run(self, goal_handle) -> Reconstruct.Result:
-        req = goal_handle.request
+    def _run(self, ctx: GoalContext) -> Finished:
+        """One reconstruction: run the core with feedback, write the outputs, answer with their paths."""
+        req = ctx.request
         log = self.get_logger()
         result = Reconstruct.Result(success=False)
-        values = self._values()
+        values = self._params.values()
         t0 = time.monotonic()
-        status = "aborted"
+        outcome = Outcome.ABORTED
 
         def feedback(stage: str, fraction: float, detail: str) -> None:
-            goal_handle.publish_feedback(Reconstruct.Feedback(stage=stage, fraction=float(fraction), detail=detail))
+            ctx.publish_feedback(Reconstruct.Feedback(stage=stage, fraction=float(fraction), detail=detail))
 
         def progress(stage: str, fraction: float, detail: str) -> None:
-            self._check(goal_handle)  # the core has no cancel hook: stopping it means raising here
+            ctx.check()  # the core has no cancel hook: stopping it means raising here
             if stage == "done":  # the core is done; the files are not written yet
                 feedback("writing", CORE_SHARE, f"{detail}; writing the outputs")
             else:
@@ -265,7 +185,7 @@ class ReconstructNode(Node):
             log.info(f"reconstructing {bag} with {req.cad_mesh_path} ({opts.view_count or 'all'} views) -> {out_dir}")
             res = reconstruct(bag, Path(req.cad_mesh_path).expanduser(),
                               Path(req.labels_path).expanduser() if req.labels_path else None, opts, progress)
-            self._check(goal_handle)  # last chance to stop: from here the goal finishes
+            ctx.check()  # last chance to stop: from here the goal finishes
             paths = write_outputs(res, out_dir, report=bool(values["write_report"]))
             quality = res.quality()
             images = ("report", "patches_image")  # drawn only with write_report
@@ -276,7 +196,7 @@ class ReconstructNode(Node):
             result.report_path = str(paths.report) if values["write_report"] else ""
             result.quality = quality_message(quality)
             result.success = True
-            status = "succeeded"
+            outcome = Outcome.SUCCEEDED
             result.message = (
                 f"{quality['patch_count']} patches ({', '.join(quality['patch_names'])}) from "
                 f"{len(quality['view_indices'])} views in {time.monotonic() - t0:.1f} s; coloured "
@@ -285,58 +205,17 @@ class ReconstructNode(Node):
                 + "".join(f"; note: {n}" for n in res.notes))
             feedback("done", 1.0, f"wrote {paths.keyframe.name} and the other outputs in {out_dir}")
         except GoalStopped as exc:
-            status, result.message = exc.status, str(exc)
+            outcome = exc.outcome
+            result.message = f"{exc}; no output was written"
         except ReconstructionError as exc:
             result.message = str(exc)
-        except Exception as exc:  # a bug or a library failure: report it, keep serving
-            result.message = f"reconstruction failed: {type(exc).__name__}: {exc}"
-            log.error(result.message)
-        # two call sites: an rclpy logger call site may not change severity between calls
-        if result.success:
-            log.info(f"reconstruct goal succeeded: {result.message}")
-        else:
-            log.warn(f"reconstruct goal {status}: {result.message}")
-        try:
-            if status == "succeeded":
-                goal_handle.succeed()
-            elif status == "canceled":
-                goal_handle.canceled()
-            else:
-                goal_handle.abort()
-        except Exception as exc:  # the context may already be gone when the node was interrupted
-            log.warn(f"could not report the reconstruct result: {exc}")
-        return result
-
-    # -- shutdown -----------------------------------------------------------------------------
-    def interrupt(self, reason: str, timeout: float = 10.0) -> bool:
-        """Stop a running goal at its next progress report and wait until it ended; True if idle."""
-        with self._lock:
-            self._stop_reason = reason
-        return self._idle.wait(timeout)
+        return Finished(outcome, result)
 
 
-def main(args: list[str] | None = None) -> None:
-    """Run the reconstruct node until Ctrl-C."""
-    rclpy.init(args=args)
-    try:
-        node = ReconstructNode()
-    except ValueError as exc:  # bad parameter values: say which, do not start
-        rclpy.logging.get_logger("reconstructor").fatal(str(exc))
-        rclpy.try_shutdown()
-        raise SystemExit(2) from None
-    executor = MultiThreadedExecutor(num_threads=4)  # one thread runs the goal, the others serve
-    executor.add_node(node)
-    try:
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if not node.interrupt("interrupted: the reconstruct node was shut down"):
-            node.get_logger().error("the running reconstruction did not stop within 10 s")
-        executor.shutdown()
-        node.destroy_node()
-        rclpy.try_shutdown()
+def main(args: list[str] | None = None) -> int:
+    """Run the reconstruct node until Ctrl-C (exit codes: ct_ros.runtime)."""
+    return run_node(ReconstructNode, "reconstructor", args)
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -29,7 +29,7 @@ class ReconstructClient:
     """Send Reconstruct goals from the `ros` fixture's node; collect feedback per goal."""
 
     def __init__(self, ros) -> None:
-        from ct_capture.action_client import ActionClient
+        from ct_ros.action_client import ActionClient
 
         from ct_interfaces.action import Reconstruct
 

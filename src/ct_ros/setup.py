@@ -1,0 +1,20 @@
+from setuptools import find_packages, setup
+
+package_name = "ct_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="Contact Tracing maintainers",
+    maintainer_email="maintainers@contact-tracing.invalid",
+    description="The ROS layer every Contact Tracing node shares: runtime, single-goal action servers, "
+                "action client, parameter tables, package resources, bag typestore.",
+    license="Apache-2.0",
+)
