@@ -169,6 +169,10 @@ def run_node(factory: Callable[[], CtNode], name: str, args: list[str] | None = 
             log.error(f"while destroying the node: {type(exc).__name__}: {exc}")
             code = code or EXIT_FAULT
     rclpy.try_shutdown()
+    # Stopped: a late signal (launch's forward of the terminal's Ctrl-C) must not kill the exit itself.
+    # SIG_IGN, because Python resets its own handlers to the default (die) while it finalises.
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
     _exit_if_stuck(code)
     return code
 
