@@ -22,6 +22,17 @@ import pytest
 _domain_ids = itertools.count(random.SystemRandom().randrange(231))
 
 
+# Fixtures that start ROS 2: a test using one is a `ros` test (`pytest -m "not ros"` is the fast core lane).
+_ROS_FIXTURES = {"ros", "processes"}
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark every test that starts ROS 2 processes or an in-test ROS node with `ros`."""
+    for item in items:
+        if _ROS_FIXTURES & set(getattr(item, "fixturenames", ())) and not item.get_closest_marker("ros"):
+            item.add_marker(pytest.mark.ros)
+
+
 @pytest.fixture(scope="session", autouse=True)
 def no_process_left_behind() -> Iterator[None]:
     """At the end of the run, kill (and name) any child process a test failed to clean up."""

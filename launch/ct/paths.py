@@ -1,37 +1,19 @@
-"""Where the bringup's launch and parameter files are, on every install route."""
+"""Where the bringup's launch and parameter files are, on every install route (ct_ros.resources)."""
 from __future__ import annotations
 
-import os
-import sys
 from pathlib import Path
+
+from ct_ros.resources import ResourceError, share_dir as _share_dir, share_file
 
 
 def share_dir() -> Path:
-    """The `ct` share directory: launch/ and config/ live under it.
-
-    colcon installs and ROS 2 setups find it through the ament index; a pip wheel install puts it
-    under sys.prefix/share/ct; an editable (development) install uses the source tree, which has
-    the same layout.
-    """
-    if os.environ.get("AMENT_PREFIX_PATH"):
-        try:
-            from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-
-            return Path(get_package_share_directory("ct"))
-        except (ImportError, PackageNotFoundError, OSError):
-            pass
-    installed = Path(sys.prefix) / "share" / "ct"
-    if (installed / "package.xml").exists():
-        return installed
-    source = Path(__file__).resolve().parent.parent
-    if (source / "package.xml").exists():
-        return source
-    raise FileNotFoundError("cannot find the ct share directory (launch/ and config/): is the ct package installed?")
+    """The `ct` share directory: launch/ and config/ live under it."""
+    return _share_dir("ct")
 
 
 def config_file(name: str) -> Path:
     """A parameter file of the bringup, by file name (e.g. 'scan.yaml')."""
-    path = share_dir() / "config" / name
-    if not path.exists():
-        raise FileNotFoundError(f"no parameter file {name!r} in {path.parent}")
-    return path
+    try:
+        return share_file("ct", Path("config") / name)
+    except ResourceError as exc:
+        raise FileNotFoundError(f"no parameter file {name!r} of the ct package: {exc}") from None

@@ -31,6 +31,7 @@ from ct_mesh import objects
 from ct_mesh.render import PinholeCamera, camera_rays, look_at, raycast, shade
 
 from ct_capture.camera import DEPTH_SCALE_M, Frame, Intrinsics, write_realsense_recording
+from ct_ros.resources import ResourceError, share_file
 
 RIG_FILE_NAME = "rig_sim.yaml"
 # Coarse triangles suffice for the flat/round props; the object keeps its own resolution.
@@ -44,22 +45,11 @@ class RigError(ValueError):
 
 
 def default_rig_file() -> Path:
-    """The packaged rig_sim.yaml: the ct share directory when installed, else this source tree's launch/config."""
-    candidates = []
-    if os.environ.get("AMENT_PREFIX_PATH"):
-        try:
-            from ament_index_python.packages import get_package_share_directory
-
-            candidates.append(Path(get_package_share_directory("ct")) / "config" / RIG_FILE_NAME)
-        except Exception:  # not installed through ament: fall through to the other routes
-            pass
-    candidates.append(Path(sys.prefix) / "share" / "ct" / "config" / RIG_FILE_NAME)
-    # Source tree / editable install: src/ct_capture/ct_capture/sim_rig.py -> <repo>/launch/config.
-    candidates.append(Path(__file__).resolve().parents[3] / "launch" / "config" / RIG_FILE_NAME)
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise RigError(f"cannot find {RIG_FILE_NAME}; looked in {[str(c) for c in candidates]}")
+    """The packaged rig_sim.yaml (a file of the bringup package `ct`, on every install route)."""
+    try:
+        return share_file("ct", Path("config") / RIG_FILE_NAME)
+    except ResourceError as exc:
+        raise RigError(str(exc)) from None
 
 
 def _rotation_z(angle: float) -> np.ndarray:
