@@ -39,7 +39,7 @@ from ct_interpolate.patches import PatchError
 from ct_interpolate.series_bag import SeriesBagError, write_series_bag
 from ct_mesh.keyframe import KeyframeError, load_keyframe
 from ct_mesh.mesh import MeshError, load_mesh
-from ct_ros.params import ParameterError
+from ct_ros.params import Param, ParameterTable, in_range, not_empty, one_of
 from ct_ros.runtime import CtNode, run_node
 
 NODE_NAME = "interpolator"
@@ -66,8 +66,26 @@ class PreparedSeries:
         return len(self.msg.frames)
 
 
-def _descriptor(description: str, **kwargs) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, **kwargs)
+PARAMETERS = [
+    Param("frame_id", "object", "TF frame of the object: header.frame_id of frames, series and markers", not_empty),
+    Param("publish_rate_scale", 1.0, "playback speed of contact_frames: 1.0 = real time, 2.0 = twice as fast "
+          "(read at play start)", in_range(0.01, 100.0)),
+    Param("loop", False, "true: play the series on contact_frames over and over; false: play it once"),
+    Param("autostart", True, "start playing a series on contact_frames as soon as Interpolate prepared it"),
+    Param("series_bag_dir", "", "folder where each prepared series is recorded as an MCAP bag; empty: do not record"),
+    Param("default_frame_rate", 10.0, "frames per second when a request's frame_rate is 0", in_range(0.01, 1000.0)),
+    Param("path_method", "flip", "geodesic path method of the core: flip (edge-flip geodesics), dijkstra or "
+          "euclidean", one_of(PATH_METHODS)),
+    Param("publish_markers", True, "publish a visualization_msgs/MarkerArray of each streamed frame on "
+          "contact_markers"),
+    Param("max_series", 16, "prepared series kept for GetContactFrame; the oldest is dropped beyond this",
+          in_range(1, 1000)),
+    Param("mesh_path", "", "startup series: object mesh; empty: prepare nothing at start"),
+    Param("keyframe_paths", Parameter.Type.STRING_ARRAY, "startup series: annotated keyframe files (two or more)"),
+    Param("keyframe_times", Parameter.Type.DOUBLE_ARRAY, "startup series: keyframe times in seconds; unset: the "
+          "times in the files"),
+    Param("series_id", DEFAULT_SERIES_ID, "startup series: its id", not_empty),
+]
 
 
 class InterpolatorNode(CtNode):
@@ -75,7 +93,7 @@ class InterpolatorNode(CtNode):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self._declare_parameters()
+        self._params = ParameterTable(self, PARAMETERS)
         self._lock = threading.RLock()  # guards _series, _latest_id, _playback
         self._core_lock = threading.Lock()  # one core run at a time: two would only share 2 cores
         self._mesh_lock = threading.Lock()
@@ -111,58 +129,10 @@ class InterpolatorNode(CtNode):
 
     # -- parameters --------------------------------------------------------------------------
 
-    def _declare_parameters(self) -> None:
-        self.declare_parameter("frame_id", "object", _descriptor(
-            "TF frame of the object: header.frame_id of frames, series and markers"))
-        self.declare_parameter("publish_rate_scale", 1.0, _descriptor(
-            "playback speed of contact_frames: 1.0 = real time, 2.0 = twice as fast (read at play start)",
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=100.0, step=0.0)]))
-        self.declare_parameter("loop", False, _descriptor(
-            "true: play the series on contact_frames over and over; false: play it once"))
-        self.declare_parameter("autostart", True, _descriptor(
-            "start playing a series on contact_frames as soon as Interpolate prepared it"))
-        self.declare_parameter("series_bag_dir", "", _descriptor(
-            "folder where each prepared series is recorded as an MCAP bag; empty: do not record"))
-        self.declare_parameter("default_frame_rate", 10.0, _descriptor(
-            "frames per second when a request's frame_rate is 0",
-            floating_point_range=[FloatingPointRange(from_value=0.01, to_value=1000.0, step=0.0)]))
-        self.declare_parameter("path_method", "flip", _descriptor(
-            "geodesic path method of the core: flip (edge-flip geodesics), dijkstra or euclidean"))
-        self.declare_parameter("publish_markers", True, _descriptor(
-            "publish a visualization_msgs/MarkerArray of each streamed frame on contact_markers"))
-        self.declare_parameter("max_series", 16, _descriptor(
-            "prepared series kept for GetContactFrame; the oldest is dropped beyond this",
-            integer_range=[IntegerRange(from_value=1, to_value=1000, step=1)]))
-        self.declare_parameter("mesh_path", "", _descriptor(
-            "startup series: object mesh; empty: prepare nothing at start"))
-        self.declare_parameter("keyframe_paths", Parameter.Type.STRING_ARRAY, _descriptor(
-            "startup series: annotated keyframe files (two or more)"))
-        self.declare_parameter("keyframe_times", Parameter.Type.DOUBLE_ARRAY, _descriptor(
-            "startup series: keyframe times in seconds; unset: the times in the files"))
-        self.declare_parameter("series_id", DEFAULT_SERIES_ID, _descriptor("startup series: its id"))
-        problem = self._check_parameters([self.get_parameter("path_method")])
-        if problem:
-            raise ParameterError(problem)
-        self.add_on_set_parameters_callback(self._on_set_parameters)
-
-    @staticmethod
-    def _check_parameters(params: list[Parameter]) -> str:
-        """A message naming the first invalid parameter value, or ''."""
-        for p in params:
-            if p.name == "path_method" and p.value not in PATH_METHODS:
-                return f"parameter path_method {p.value!r}: expected one of {', '.join(PATH_METHODS)}"
-        return ""
-
-    def _on_set_parameters(self, params: list[Parameter]) -> SetParametersResult:
-        problem = self._check_parameters(params)
-        return SetParametersResult(successful=not problem, reason=problem)
-
     def _param(self, name: str, default=None):
         """A parameter's value; `default` for an array parameter left unset."""
-        try:
-            return self.get_parameter(name).value
-        except ParameterUninitializedException:
-            return default
+        value = self._params[name]
+        return default if value is None else value
 
     # -- Interpolate -------------------------------------------------------------------------
 

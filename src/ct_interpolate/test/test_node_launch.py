@@ -19,10 +19,8 @@ SETUP = ROOT / "src" / "ct_interpolate" / "setup.py"
 
 
 def declared_parameters() -> set[str]:
-    """Names passed to declare_parameter in node.py."""
-    tree = ast.parse(Path(node_module.__file__).read_text())
-    return {call.args[0].value for call in ast.walk(tree)
-            if isinstance(call, ast.Call) and getattr(call.func, "attr", None) == "declare_parameter"}
+    """Names of the node's parameter table (node.py's PARAMETERS, declared by ct_ros.params)."""
+    return {row.name for row in node_module.PARAMETERS}
 
 
 def launch_tree() -> ast.AST:

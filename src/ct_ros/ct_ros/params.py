@@ -12,8 +12,11 @@ import math
 from dataclasses import dataclass
 from typing import Any, Callable, Iterable, Sequence
 
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType,
+                                SetParametersResult)
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 # A check gets the value and returns a problem ("must be > 0") or None.
 Check = Callable[[Any], "str | None"]
@@ -30,14 +33,16 @@ class Param:
     """One row of a parameter table."""
 
     name: str
-    default: Any
+    default: Any  # its type is the parameter's; a Parameter.Type (e.g. STRING_ARRAY): no default, unset
     description: str
     check: Check | None = None
     read_only: bool = False
 
 
 def parameter_type(value: Any) -> int:
-    """The rcl parameter type of a default value."""
+    """The rcl parameter type of a default value (or of a Parameter.Type for a parameter without one)."""
+    if isinstance(value, Parameter.Type):
+        return int(value.value)
     if isinstance(value, bool):
         return ParameterType.PARAMETER_BOOL
     if isinstance(value, int):
@@ -60,31 +65,32 @@ def _number(value: Any) -> bool:
 
 def positive(value: Any) -> str | None:
     """A finite number > 0."""
-    return None if _number(value) and math.isfinite(value) and value > 0 else "must be a finite number > 0"
+    return None if _number(value) and math.isfinite(value) and value > 0 else "expected a finite number > 0"
 
 
 def non_negative(value: Any) -> str | None:
     """A finite number >= 0."""
-    return None if _number(value) and math.isfinite(value) and value >= 0 else "must be a finite number >= 0"
+    return None if _number(value) and math.isfinite(value) and value >= 0 else "expected a finite number >= 0"
 
 
 def finite(value: Any) -> str | None:
     """A finite number."""
-    return None if _number(value) and math.isfinite(value) else "must be a finite number"
+    return None if _number(value) and math.isfinite(value) else "expected a finite number"
 
 
 def at_least(low: float) -> Check:
     """A finite number >= low."""
     def check(value: Any) -> str | None:
-        return None if _number(value) and math.isfinite(value) and value >= low else f"must be a number >= {low}"
+        return None if _number(value) and math.isfinite(value) and value >= low else f"expected a number >= {low}"
     return check
 
 
 def in_range(low: float, high: float) -> Check:
-    """A finite number within [low, high]."""
+    """A finite number within [low, high]; the table also declares it as the parameter's range."""
     def check(value: Any) -> str | None:
         ok = _number(value) and math.isfinite(value) and low <= value <= high
-        return None if ok else f"must be within {low}..{high}"
+        return None if ok else f"expected a number within {low}..{high}"
+    check.range = (low, high)  # type: ignore[attr-defined]
     return check
 
 
@@ -93,13 +99,13 @@ def one_of(choices: Iterable[str]) -> Check:
     options = tuple(choices)
 
     def check(value: Any) -> str | None:
-        return None if value in options else f"must be one of {', '.join(options)}"
+        return None if value in options else f"expected one of {', '.join(options)}"
     return check
 
 
 def not_empty(value: Any) -> str | None:
     """A non-empty string."""
-    return None if isinstance(value, str) and value.strip() else "must not be empty"
+    return None if isinstance(value, str) and value.strip() else "expected a non-empty string"
 
 
 class ParameterTable:
@@ -110,8 +116,7 @@ class ParameterTable:
         self._rows = {row.name: row for row in rows}
         self._check_all = check
         for row in rows:
-            node.declare_parameter(row.name, row.default, ParameterDescriptor(
-                description=row.description, type=parameter_type(row.default), read_only=row.read_only))
+            node.declare_parameter(row.name, row.default, _descriptor(row))
         problems = self.problems(self.values())
         if problems:
             raise ParameterError(f"{node.get_name()} parameters: " + "; ".join(problems))
@@ -121,11 +126,14 @@ class ParameterTable:
         """The current value of one parameter of the table."""
         if name not in self._rows:
             raise KeyError(f"{name!r} is not a parameter of {self._node.get_name()}")
-        return self._node.get_parameter(name).value
+        try:
+            return self._node.get_parameter(name).value
+        except ParameterUninitializedException:  # declared by type only and never set
+            return None
 
     def values(self) -> dict[str, Any]:
-        """Every parameter of the table, name -> current value."""
-        return {name: self._node.get_parameter(name).value for name in self._rows}
+        """Every parameter of the table, name -> current value (None for an unset one)."""
+        return {name: self[name] for name in self._rows}
 
     def problems(self, values: dict[str, Any]) -> list[str]:
         """What is wrong with a set of values, each problem naming its parameter and value."""
@@ -135,7 +143,7 @@ class ParameterTable:
             if row is not None and row.check is not None:
                 problem = row.check(value)
                 if problem:
-                    out.append(f"{name} {problem} (got {value!r})")
+                    out.append(f"parameter {name} {value!r}: {problem}")
         if self._check_all is not None and not out:
             out.extend(self._check_all(values))
         return out
@@ -145,3 +153,15 @@ class ParameterTable:
         values.update({p.name: p.value for p in params if p.name in self._rows})
         problems = self.problems(values)
         return SetParametersResult(successful=not problems, reason="; ".join(problems))
+
+
+def _descriptor(row: Param) -> ParameterDescriptor:
+    kind = parameter_type(row.default)
+    descriptor = ParameterDescriptor(description=row.description, type=kind, read_only=row.read_only)
+    bounds = getattr(row.check, "range", None)
+    if bounds is not None and kind == ParameterType.PARAMETER_DOUBLE:
+        descriptor.floating_point_range = [FloatingPointRange(from_value=float(bounds[0]),
+                                                              to_value=float(bounds[1]), step=0.0)]
+    elif bounds is not None and kind == ParameterType.PARAMETER_INTEGER:
+        descriptor.integer_range = [IntegerRange(from_value=int(bounds[0]), to_value=int(bounds[1]), step=1)]
+    return descriptor
