@@ -18,8 +18,10 @@ from typing import Iterator
 
 import pytest
 
-# A random start, so that concurrent pytest runs on one machine rarely share a domain.
-_domain_ids = itertools.count(random.SystemRandom().randrange(231))
+# ROS 2 documents domain ids 0..101 for Linux hosts (higher ones collide with ephemeral ports); ros2's own
+# domain_coordinator reserves one of 1..100 per test with a local port, so concurrent runs never share one.
+# A random start makes the first free id quick to find.
+_domain_seed = itertools.count(random.SystemRandom().randrange(100))
 
 
 # Fixtures that start ROS 2: a test using one is a `ros` test (`pytest -m "not ros"` is the fast core lane).
@@ -50,7 +52,13 @@ def no_process_left_behind() -> Iterator[None]:
 @pytest.fixture(autouse=True)
 def ros_isolation(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     """Give the test a private ROS 2 domain, localhost discovery and a temp log dir."""
-    domain = 1 + next(_domain_ids) % 231
+    from domain_coordinator import domain_id
+
+    with domain_id(selector=lambda: 1 + next(_domain_seed) % 100) as domain:
+        yield from _isolated(domain, tmp_path, monkeypatch)
+
+
+def _isolated(domain: int, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     monkeypatch.delenv("ROS_LOCALHOST_ONLY", raising=False)

@@ -307,7 +307,7 @@ class _NodeRig:
 
 def main(args: list[str] | None = None) -> int:
     """Run the scan node until Ctrl-C; a running scan's bag is closed readable first (ct_ros.runtime)."""
-    return run_node(ScanNode, "scanner", args)
+    return run_node(ScanNode, "scan", args)
 
 
 if __name__ == "__main__":

@@ -214,7 +214,7 @@ class ReconstructNode(CtNode):
 
 def main(args: list[str] | None = None) -> int:
     """Run the reconstruct node until Ctrl-C (exit codes: ct_ros.runtime)."""
-    return run_node(ReconstructNode, "reconstructor", args)
+    return run_node(ReconstructNode, "reconstruct", args)
 
 
 if __name__ == "__main__":
