@@ -9,6 +9,7 @@ bounded queue. Reading decodes with the rosbags typestore, so it needs no ROS in
 from __future__ import annotations
 
 import functools
+import heapq
 import json
 import os
 import struct
@@ -18,11 +19,12 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import yaml
-from rosbags.rosbag2 import Reader, Writer
+from rosbags.interfaces import Qos
+from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2.errors import WriterError
 from rosbags.serde import SerdeError
@@ -30,6 +32,7 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ct_capture.camera import DEPTH_SCALE_M, Intrinsics
 from ct_capture.images import color_from_image, depth_from_image, intrinsics_from_camera_info
+from ct_capture.rosbag2_format import Rosbag2Writer
 from ct_capture.scan import ViewTiming
 from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
                                TURNTABLE_JOINT, VIEWS_TOPIC)
@@ -58,6 +61,11 @@ LEVEL1_TUNING = {zstd.CompressionParameter.hash_log: 10, zstd.CompressionParamet
 BACKLOG_HIGH, BACKLOG_LOW = 0.25, 0.05
 # About two seconds of 1280x720 colour + depth at 30 fps: absorbs disk hiccups without unbounded memory.
 DEFAULT_QUEUE_BYTES = 320 * 2**20
+# Messages reach write() out of log-time order across topics: a colour frame is written (at its
+# receive time) only once its depth partner has arrived, after newer joint states. The writer thread
+# holds messages this long (in log time, behind the newest one queued) and writes them sorted, so the
+# MCAP is in log-time order across channels (`mcap doctor --strict-message-order`).
+DEFAULT_REORDER_WINDOW_NS = 500_000_000
 # Status written into metadata.yaml custom_data so a reader can tell a complete scan from an interrupted one.
 STATUS_KEY = "ct.status"
 MESSAGE_KEY = "ct.message"
@@ -154,6 +162,7 @@ class RecorderStats:
     wall_seconds: float = 0.0  # from open to close
     peak_queue_bytes: int = 0
     written_uncompressed: int = 0  # messages stored in uncompressed chunks while the queue was deep
+    retimed: int = 0  # messages later than the reorder window: logged at the last written log time instead
     per_topic: dict[str, list[int]] = field(default_factory=dict)  # topic -> [delivered, written, dropped]
 
     @property
@@ -166,20 +175,36 @@ class ScanBagWriter:
     """A new rosbag2 folder (MCAP, zstd chunks) written from raw CDR bytes by a background thread.
 
     `write()` never blocks: it queues the message or, when the bounded queue is full, drops it and
-    counts the drop. `close()` (also on leaving the `with` block, whatever the reason) writes every
-    queued message, the MCAP summary and metadata.yaml, so what was delivered is readable.
+    counts the drop. The writer thread writes in log-time order across topics (a message later than
+    `reorder_window_ns` is logged at the last written time, counted in `stats.retimed`). A topic's
+    `offered_qos_profiles` come from `offered_qos(topic)` (the publishers' QoS), called when its
+    first message is written. `close()` (also on leaving the `with` block, whatever the reason)
+    writes every queued message, the MCAP summary and metadata.yaml, so what was delivered is
+    readable; the chunk holding a ScanView goes to disk at once, so a killed scanner leaves every
+    completed view recoverable (`ct-bag-recover`).
     """
 
     def __init__(self, folder: str | os.PathLike, *, compression_level: int = DEFAULT_COMPRESSION_LEVEL,
-                 queue_bytes: int = DEFAULT_QUEUE_BYTES, adaptive: bool = True) -> None:
+                 queue_bytes: int = DEFAULT_QUEUE_BYTES, adaptive: bool = True,
+                 reorder_window_ns: int = DEFAULT_REORDER_WINDOW_NS,
+                 offered_qos: Callable[[str], Sequence[Qos]] | None = None) -> None:
         self.folder = Path(folder)
         self.compression_level = int(compression_level)
         self.queue_bytes = int(queue_bytes)
         self.adaptive = adaptive
+        if reorder_window_ns < 0:
+            raise ScanBagError(f"reorder_window_ns {reorder_window_ns}: must not be negative")
+        self.reorder_window_ns = int(reorder_window_ns)
+        self._offered_qos = offered_qos
+        self._held: list = []  # heap of (log time, sequence, topic, msgtype, data) the writer thread holds
+        self._held_bytes = 0
+        self._sequence = 0
+        self._newest_ns = 0
+        self._last_written_ns = 0
         self._zstd = None  # (compression name, compressor) of the storage while compressing
         self._raw = False
         self.stats = RecorderStats()
-        self._bag: Writer | None = None
+        self._bag: Rosbag2Writer | None = None
         self._typestore = scan_typestore()
         self._connections: dict[tuple[str, str], object] = {}
         self._queue: deque = deque()
@@ -204,7 +229,7 @@ class ScanBagWriter:
                 raise ScanBagError(f"cannot create output folder {parent}: {exc.strerror or exc}") from exc
         if not os.access(parent, os.W_OK | os.X_OK):
             raise ScanBagError(f"output folder {parent} is not writable: cannot create the bag {self.folder.name}")
-        bag = Writer(self.folder, version=9, storage_plugin=StoragePlugin.MCAP)
+        bag = Rosbag2Writer(self.folder, version=9, storage_plugin=StoragePlugin.MCAP)
         # STORAGE mode = MCAP's own chunk compression (readable by Foxglove and the mcap tools), not
         # rosbag2 file/message compression.
         bag.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
@@ -277,7 +302,11 @@ class ScanBagWriter:
         key = (topic, msgtype)
         conn = self._connections.get(key)
         if conn is None:
-            conn = self._bag.add_connection(topic, msgtype, typestore=self._typestore)
+            try:
+                qos = list(self._offered_qos(topic)) if self._offered_qos is not None else []
+            except Exception:  # a failed graph query must not cost the recording: record no profile
+                qos = []
+            conn = self._bag.add_connection(topic, msgtype, typestore=self._typestore, offered_qos_profiles=qos)
             self._connections[key] = conn
         return conn
 
@@ -286,34 +315,58 @@ class ScanBagWriter:
             with self._cond:
                 while not self._queue and not self._closing:
                     self._cond.wait()
-                if not self._queue:
+                if self._queue:
+                    topic, msgtype, stamp, data = self._queue.popleft()
+                    # waiting behind this one, not counting what the reorder window holds
+                    backlog = (self._queued_bytes - self._held_bytes - len(data)) / self.queue_bytes
+                    self._held_bytes += len(data)
+                elif not self._held:
                     return  # closing and drained
-                topic, msgtype, stamp, data = self._queue.popleft()
-                backlog = (self._queued_bytes - len(data)) / self.queue_bytes  # waiting behind this one
-            if self.adaptive and self._zstd is not None:
-                if not self._raw and backlog > BACKLOG_HIGH:
-                    self._set_raw(True)
-                elif self._raw and backlog < BACKLOG_LOW:
-                    self._set_raw(False)
-            t0 = time.perf_counter()
-            try:
-                if self._error is None:
-                    self._bag.write(self._connection(topic, msgtype), stamp, data)
-            except BaseException as exc:  # disk full, unknown type...: stop writing, report at close
-                self._error = exc
-            busy = time.perf_counter() - t0
-            with self._cond:
-                self._queued_bytes -= len(data)
-                counts = self.stats.per_topic[topic]
-                if self._error is None:
-                    self.stats.written += 1
-                    self.stats.written_uncompressed += self._raw
-                    self.stats.bytes_written += len(data)
-                    self.stats.write_seconds += busy
-                    counts[1] += 1
                 else:
-                    self.stats.dropped += 1
-                    counts[2] += 1
+                    data = None
+            if data is not None:
+                heapq.heappush(self._held, (stamp, self._sequence, topic, msgtype, data))
+                self._sequence += 1
+                self._newest_ns = max(self._newest_ns, stamp)
+            # closing: everything held goes out; else what the window no longer needs to hold
+            horizon = None if data is None else self._newest_ns - self.reorder_window_ns
+            while self._held and (horizon is None or self._held[0][0] <= horizon):
+                stamp, _, topic, msgtype, held = heapq.heappop(self._held)
+                self._write_one(topic, msgtype, stamp, held, backlog if data is not None else 0.0)
+
+    def _write_one(self, topic: str, msgtype: str, stamp: int, data, backlog: float) -> None:
+        """Write one message in log-time order (writer thread only), then account for it."""
+        retimed = stamp < self._last_written_ns
+        stamp = max(stamp, self._last_written_ns)
+        if self.adaptive and self._zstd is not None:
+            if not self._raw and backlog > BACKLOG_HIGH:
+                self._set_raw(True)
+            elif self._raw and backlog < BACKLOG_LOW:
+                self._set_raw(False)
+        t0 = time.perf_counter()
+        try:
+            if self._error is None:
+                self._bag.write(self._connection(topic, msgtype), stamp, data)
+                self._last_written_ns = stamp
+                if topic == VIEWS_TOPIC:  # a completed view: on disk now, not when the chunk fills
+                    self._bag.storage.flush_chunk()
+        except BaseException as exc:  # disk full, unknown type...: stop writing, report at close
+            self._error = exc
+        busy = time.perf_counter() - t0
+        with self._cond:
+            self._queued_bytes -= len(data)
+            self._held_bytes -= len(data)
+            counts = self.stats.per_topic[topic]
+            if self._error is None:
+                self.stats.retimed += retimed
+                self.stats.written += 1
+                self.stats.written_uncompressed += self._raw
+                self.stats.bytes_written += len(data)
+                self.stats.write_seconds += busy
+                counts[1] += 1
+            else:
+                self.stats.dropped += 1
+                counts[2] += 1
 
     def _set_raw(self, raw: bool) -> None:
         """Store the following chunks uncompressed (raw) or zstd-compressed again (writer thread only)."""
@@ -412,7 +465,8 @@ class ScanBagReader:
             raise ScanBagError(f"no scan bag folder {self.folder}")
         meta = self.folder / "metadata.yaml"
         if not meta.is_file():
-            raise ScanBagError(f"{self.folder} has no metadata.yaml: not a closed rosbag2 bag")
+            raise ScanBagError(f"{self.folder} has no metadata.yaml: not a closed rosbag2 bag (if its scanner "
+                               f"was killed, `ct-bag-recover {self.folder}` rebuilds it beside it)")
         with meta.open() as fh:
             self.metadata = (yaml.safe_load(fh) or {}).get("rosbag2_bagfile_information", {})
         self.typestore = scan_typestore()

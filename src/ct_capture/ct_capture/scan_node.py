@@ -30,6 +30,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from ct_capture.action_client import ActionClient
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagError, ScanBagWriter, cdr_header_stamp
+from ct_capture.rosbag2_format import qos_profile
 from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
                                POINTS_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT, VIEWS_TOPIC)
 from ct_capture.scan import FramePairer, ScanError, ViewTiming, angle_error, bag_folder, make_plan
@@ -151,6 +152,10 @@ class ScanNode(Node):
                 self._pairer = None
                 self._pair_event.set()
 
+    def _offered_qos(self, topic: str) -> list:
+        """The QoS the publishers of `topic` offer, as the bag records it (like `ros2 bag record`)."""
+        return [qos_profile(info.qos_profile) for info in self.get_publishers_info_by_topic(topic)]
+
     def _on_info(self, topic: str, raw: bytes) -> None:
         self._infos[topic] = (time.time_ns(), raw)
 
@@ -226,7 +231,8 @@ class ScanNode(Node):
             folder = bag_folder(self._param("output_dir"), plan.trial_id, plan.keyframe_name)
             writer = ScanBagWriter(folder, compression_level=int(self._param("compression_level")),
                                    queue_bytes=int(self._param("queue_size_mb")) * 2**20,
-                                   adaptive=bool(self._param("adaptive_compression")))
+                                   adaptive=bool(self._param("adaptive_compression")),
+                                   offered_qos=self._offered_qos)
             writer.open()
         except (ScanError, ScanBagError) as exc:
             result.message = f"scan not started: {exc}"

@@ -273,7 +273,7 @@ def test_deep_backlog_stores_chunks_uncompressed_and_every_reader_still_reads_th
         return serialize_message(msg)
 
     folder = tmp_path / "bag"
-    writer = ScanBagWriter(folder, queue_bytes=8 * 2**20).open()
+    writer = ScanBagWriter(folder, queue_bytes=8 * 2**20, reorder_window_ns=0).open()  # written as they come
     gate = threading.Event()
     real = writer._bag.write
     writer._bag.write = lambda *a: (gate.wait(), real(*a))

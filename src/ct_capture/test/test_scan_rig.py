@@ -25,14 +25,15 @@ from ct_capture.topics import COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC  # noqa: E40
 CAM_W, CAM_H = 128, 72
 
 
-def start_rig(processes, out: Path, turntable_args: list[str], camera: bool = True):
+def start_rig(processes, out: Path, turntable_args: list[str], camera: bool = True,
+              size: tuple[int, int] = (CAM_W, CAM_H), scan_args: tuple[str, ...] = ()):
     py = [sys.executable, "-m"]
     tt = processes.start(py + ["ct_capture.turntable_node", "--ros-args", *turntable_args], name="turntable")
     cam = None
     if camera:
         cam = processes.start(py + ["ct_capture.camera_node", "--ros-args", "-p", "backend:=sim",
-                                    "-p", f"width:={CAM_W}", "-p", f"height:={CAM_H}"], name="camera")
-    scan = processes.start(scan_node_args(out), name="scan_node")
+                                    "-p", f"width:={size[0]}", "-p", f"height:={size[1]}"], name="camera")
+    scan = processes.start(scan_node_args(out, *scan_args), name="scan_node")
     processes.wait_for_output(tt, r"turntable ready", timeout=30)
     if cam is not None:
         processes.wait_for_output(cam, r"camera sim started", timeout=60)
