@@ -107,8 +107,10 @@ class ReplayNode(Node):
 
     def _publish(self, frame: ContactFrameMsg) -> None:
         stamp = self.get_clock().now().to_msg()
-        out = ContactFrameMsg(frame_index=frame.frame_index, time_from_start=frame.time_from_start,
-                              mesh_hash=frame.mesh_hash, patches=frame.patches)
+        # Bags written before frames carried series_id hold '': the bag's series_id is theirs.
+        out = ContactFrameMsg(series_id=frame.series_id or self.bag.series_id, frame_index=frame.frame_index,
+                              time_from_start=frame.time_from_start, mesh_hash=frame.mesh_hash,
+                              patches=frame.patches)
         out.header.frame_id = frame.header.frame_id
         out.header.stamp = stamp
         self._frames_pub.publish(out)

@@ -5,13 +5,16 @@ if that exists; nothing is ever overwritten):
   metadata.yaml, <folder>.mcap
   /contact_series  ct_interfaces/msg/ContactTimeSeries  once, at the series stamp (transient_local)
   /contact_frames  ct_interfaces/msg/ContactFrame       every frame, logged at series stamp +
-                                                        time_from_start (header.stamp the same)
+                                                        time_from_start (header.stamp the same),
+                                                        series_id set; in log-time order
   custom_data: series_id, frame_count, frame_rate, mesh_uri, mesh_hash
 
 Written with rosbags (no rosbag2 needed) from rclpy-serialized bytes; the ct_interfaces types are
 registered in the rosbags typestore from their .msg files so the bag carries full message
 definitions and RIHS01 hashes, which makes it readable by rosbags, `ros2 bag`, Foxglove and the
-independent `mcap` + `mcap_ros2` readers.
+independent `mcap` + `mcap_ros2` readers. Channel metadata (offered QoS = the interpolator's
+publishers' QoS, topic_type_hash) and ros_distro are as rosbag2 Jazzy writes them
+(ct_capture.rosbag2_format).
 """
 from __future__ import annotations
 
@@ -27,13 +30,12 @@ from pathlib import Path
 import yaml
 
 from rclpy.serialization import deserialize_message, serialize_message
-from rosbags.interfaces import (Qos, QosDurability, QosHistory, QosLiveliness, QosReliability,
-                                QosTime)
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from std_msgs.msg import Header
 
+from ct_capture.rosbag2_format import Rosbag2Writer, qos_profile
 from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
 
@@ -84,26 +86,18 @@ def series_typestore():
     return store
 
 
-def _qos(durability: QosDurability, depth: int) -> Qos:
-    zero = QosTime(sec=0, nsec=0)  # 0 = "not set" (default) for deadline, lifespan and lease
-    return Qos(history=QosHistory.KEEP_LAST, depth=depth, reliability=QosReliability.RELIABLE,
-               durability=durability, deadline=zero, lifespan=zero,
-               liveliness=QosLiveliness.AUTOMATIC, liveliness_lease_duration=zero,
-               avoid_ros_namespace_conventions=False)
-
-
 def safe_name(text: str) -> str:
     """`text` made safe as part of a folder name (anything but letters, digits, . _ - becomes _)."""
     return re.sub(r"[^A-Za-z0-9._-]", "_", text).strip("._") or "series"
 
 
-def _new_writer(bag_dir: Path, series_id: str, when: datetime) -> Writer:
+def _new_writer(bag_dir: Path, series_id: str, when: datetime) -> Rosbag2Writer:
     base = f"{safe_name(series_id)}_{when.strftime('%Y%m%dT%H%M%S')}"
     for n in range(1, 1000):
         path = bag_dir / (base if n == 1 else f"{base}_{n}")
         if path.exists():
             continue
-        writer = Writer(path, version=Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
+        writer = Rosbag2Writer(path, version=Rosbag2Writer.VERSION_LATEST, storage_plugin=StoragePlugin.MCAP)
         writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)  # MCAP zstd chunks
         try:
             writer.open()
@@ -119,7 +113,8 @@ def write_series_bag(series: ContactTimeSeriesMsg, bag_dir: str | os.PathLike, s
                      when: datetime | None = None) -> Path:
     """Record a ContactTimeSeries as a new MCAP bag folder under `bag_dir`; returns its path.
 
-    The frames are logged at the series stamp (now if zero) plus their time from start.
+    The frames are logged at the series stamp (now if zero) plus their time from start, in log-time
+    order, each carrying `series_id`.
     """
     bag_dir = Path(bag_dir).expanduser()
     try:
@@ -140,17 +135,23 @@ def write_series_bag(series: ContactTimeSeriesMsg, bag_dir: str | os.PathLike, s
                            ("frame_rate", repr(series.frame_rate)), ("mesh_uri", series.mesh.uri),
                            ("mesh_hash", series.mesh.content_hash)):
             writer.set_custom_data(key, value)
+        # The QoS the interpolator (and ct-replay) offer on these topics.
         series_conn = writer.add_connection(SERIES_TOPIC, SERIES_TYPE, typestore=store,
-                                            offered_qos_profiles=[_qos(QosDurability.TRANSIENT_LOCAL, 1)])
+                                            offered_qos_profiles=[qos_profile(convert.LATCHED_QOS)])
         frames_conn = writer.add_connection(FRAMES_TOPIC, FRAME_TYPE, typestore=store,
-                                            offered_qos_profiles=[_qos(QosDurability.VOLATILE, 10)])
-        writer.write(series_conn, start_ns, serialize_message(series))
-        for frame in series.frames:
+                                            offered_qos_profiles=[qos_profile(convert.FRAMES_QOS)])
+        records = [(start_ns, 0, series_conn, serialize_message(series))]
+        for n, frame in enumerate(series.frames, start=1):
             t_ns = start_ns + duration_to_ns(frame.time_from_start)
             stamped = ContactFrameMsg(header=Header(frame_id=frame.header.frame_id, stamp=time_from_ns(t_ns)),
-                                      frame_index=frame.frame_index, time_from_start=frame.time_from_start,
-                                      mesh_hash=frame.mesh_hash, patches=frame.patches)
-            writer.write(frames_conn, t_ns, serialize_message(stamped))
+                                      series_id=series_id, frame_index=frame.frame_index,
+                                      time_from_start=frame.time_from_start, mesh_hash=frame.mesh_hash,
+                                      patches=frame.patches)
+            records.append((t_ns, n, frames_conn, serialize_message(stamped)))
+        # MCAP readers expect log-time order across channels; a frame stamped before the series
+        # message (negative time_from_start) must not come after it in the file.
+        for t_ns, _, conn, data in sorted(records, key=lambda r: r[:2]):
+            writer.write(conn, t_ns, data)
         writer.close()
     except Exception as e:
         writer.abort()

@@ -70,6 +70,7 @@ def test_replay_once_at_double_rate(processes, ros, recorded):
     ros.wait_until(lambda: len(got["frames"]) >= 11 and got["markers"] and got["series"],
                    timeout=5.0, what="all replayed messages")
     assert [m.frame_index for _, m in got["frames"]] == list(range(11))
+    assert {m.series_id for _, m in got["frames"]} == {"replayed"}
     # Recorded timing (0.1 s between frames) divided by --rate 2.
     gaps = np.diff([t for t, _ in got["frames"]])
     assert 0.025 < float(np.median(gaps)) < 0.1, gaps

@@ -1,11 +1,13 @@
 """Series bags: written with rosbags (MCAP, zstd chunks), read back by us, by rosbags and by mcap."""
 from __future__ import annotations
 
+import sys
 from datetime import datetime, timezone
 from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from builtin_interfaces.msg import Time
 
 from ct_interfaces.msg import ContactTimeSeries
@@ -14,6 +16,9 @@ from ct_interpolate.core import ContactFrame, ContactPatch
 from ct_interpolate.series_bag import (FRAME_TYPE, SERIES_TYPE, SeriesBagError, read_series_bag,
                                        series_typestore, write_series_bag)
 from ct_mesh.mesh import ObjectMesh
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "test"))
+from bag_judges import check_in_log_time_order, check_rosbag2_metadata, file_order  # noqa: E402
 
 STAMP_NS = 1_765_000_000_123_456_789  # series stamp: the frames' time origin in the bag
 
@@ -125,6 +130,32 @@ def test_readable_by_the_independent_mcap_reader(tmp_path: Path):
     assert [m.frame_index for m in frames] == list(range(11))
     assert list(frames[10].patches[1].vertex_indices) == list(range(120, 420))
     assert [p.label for p in frames[10].patches] == ["thumb", "index"]
+
+
+def test_every_recorded_frame_names_its_series(tmp_path: Path):
+    series = make_series()
+    back = read_series_bag(write_series_bag(series, tmp_path, "example_trial"))
+    assert back.series_id == "example_trial"
+    assert [f.series_id for _, f in back.frames] == ["example_trial"] * 11
+
+
+def test_judged_by_mcap_and_rosbag2_rules(tmp_path: Path, monkeypatch):
+    """Log-time order across channels in the file, topic_type_hash, the publishers' QoS, ros_distro."""
+    monkeypatch.delenv("ROS_DISTRO", raising=False)
+    series = make_series()
+    # A frame stamped before the series (negative time from start) must still be stored in log-time order.
+    series.frames[0].time_from_start.sec, series.frames[0].time_from_start.nanosec = -1, 900_000_000
+    bag = write_series_bag(series, tmp_path, "s")
+    check_in_log_time_order(mcap_file(bag))
+    assert [topic for topic, _ in file_order(mcap_file(bag))][:2] == ["/contact_frames", "/contact_series"]
+    meta = check_rosbag2_metadata(bag, expected_distro="jazzy")
+    store = series_typestore()
+    assert meta["/contact_frames"]["topic_type_hash"] == store.hash_rihs01(FRAME_TYPE)
+    (frames_qos,) = yaml.safe_load(meta["/contact_frames"]["offered_qos_profiles"])
+    (series_qos,) = yaml.safe_load(meta["/contact_series"]["offered_qos_profiles"])
+    assert (frames_qos["reliability"], frames_qos["durability"], frames_qos["depth"]) == ("reliable", "volatile", 10)
+    assert (series_qos["reliability"], series_qos["durability"], series_qos["depth"]) == \
+        ("reliable", "transient_local", 1)
 
 
 def test_bad_bag_dir_and_bad_bags_raise_naming_the_path(tmp_path: Path):
