@@ -22,6 +22,7 @@ setup(
             "camera_node = ct_capture.camera_node:main",
             "scan_node = ct_capture.scan_node:main",
             "ct-bench-capture = ct_capture.bench:main",
+            "ct-bag-recover = ct_capture.bag_recover:main",
         ],
     },
 )
