@@ -23,6 +23,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagError, ScanBagWriter, cdr_header_stamp
+from ct_ros.rosbag2_format import qos_profile
 from ct_capture.scan import (FramePairer, ScanError, ScanPlan, ScanStopped, ViewCapture, ViewRecord, bag_folder,
                              make_plan, run_scan)
 from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
@@ -126,6 +127,14 @@ class ScanNode(CtNode):
                 self._pairer = None
                 self._pair_event.set()
 
+    def _offered_qos(self, topic: str) -> list:
+        """The QoS the publishers of `topic` offer, as the bag records it (like `ros2 bag record`)."""
+        return [qos_profile(info.qos_profile) for info in self.get_publishers_info_by_topic(topic)]
+
+    def _offered_qos(self, topic: str) -> list:
+        """The QoS the publishers of `topic` offer, as the bag records it (like `ros2 bag record`)."""
+        return [qos_profile(info.qos_profile) for info in self.get_publishers_info_by_topic(topic)]
+
     def _on_info(self, topic: str, raw: bytes) -> None:
         self._infos[topic] = (time.time_ns(), raw)
 
@@ -165,7 +174,7 @@ class ScanNode(CtNode):
         def open_writer() -> ScanBagWriter:
             writer = ScanBagWriter(folder, compression_level=int(p["compression_level"]),
                                    queue_bytes=int(p["queue_size_mb"]) * 2**20,
-                                   adaptive=bool(p["adaptive_compression"]))
+                                   adaptive=bool(p["adaptive_compression"]), offered_qos=self._offered_qos)
             writer.open()
             return writer
 

@@ -6,6 +6,7 @@
 - `ct_ros.params`: parameter tables validated at start and at set time.
 - `ct_ros.resources`: package files on every install route, the rosbags typestore (ROS-free).
 - `ct_ros.logs`: logging whose severity depends on an outcome.
+- `ct_ros.rosbag2_format`: bags written as rosbag2 Jazzy writes them (channel QoS, type hashes, distro; ROS-free).
 
 Import the submodules; this package imports nothing itself, so ROS-free cores can use
 `ct_ros.resources` without loading rclpy.

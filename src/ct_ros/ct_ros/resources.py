@@ -17,8 +17,6 @@ from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 INTERFACE_PACKAGE = "ct_interfaces"
-# The distribution the project pins; a typestore of another distribution would give other type hashes.
-ROS_DISTRO = "jazzy"
 _SOURCE_ROOTS = (Path(__file__).resolve().parents[2], Path(__file__).resolve().parents[3])  # src/, repo root
 
 
@@ -79,11 +77,6 @@ def interface_file(kind: str, name: str, package: str = INTERFACE_PACKAGE) -> Pa
 def interface_files(kind: str = "msg", package: str = INTERFACE_PACKAGE) -> list[Path]:
     """Every definition of one kind ('msg', 'srv', 'action') of a package, sorted by name."""
     return sorted((share_dir(package) / kind).glob(f"*.{kind}"))
-
-
-def ros_distro() -> str:
-    """The running ROS 2 distribution: $ROS_DISTRO of a sourced install, else the pinned wheels' (jazzy)."""
-    return os.environ.get("ROS_DISTRO") or ROS_DISTRO
 
 
 @functools.lru_cache(maxsize=1)

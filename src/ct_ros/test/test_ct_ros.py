@@ -32,7 +32,7 @@ def test_one_typestore_knows_every_ct_interfaces_message() -> None:
     assert store is resources.typestore()  # built once
     for path in resources.interface_files("msg"):
         assert f"ct_interfaces/msg/{path.stem}" in store.types
-    assert "sensor_msgs/msg/Image" in store.types and resources.ros_distro()
+    assert "sensor_msgs/msg/Image" in store.types
 
 
 # -- parameter tables -----------------------------------------------------------------------------
