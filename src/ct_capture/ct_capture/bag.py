@@ -28,12 +28,12 @@ from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2.errors import WriterError
 from rosbags.serde import SerdeError
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from ct_capture.camera import DEPTH_SCALE_M, Intrinsics
 from ct_capture.images import color_from_image, depth_from_image, intrinsics_from_camera_info
 from ct_capture.bag_metadata import ViewTiming
 from ct_ros.rosbag2_format import Rosbag2Writer
+from ct_ros.resources import typestore
 from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
                                TURNTABLE_JOINT, VIEWS_TOPIC)
 
@@ -78,42 +78,6 @@ class ScanBagError(RuntimeError):
 # ---------------------------------------------------------------------------------------------
 # Types
 # ---------------------------------------------------------------------------------------------
-
-def _store_name() -> Stores:
-    """The newest ROS 2 distribution store of this rosbags (Jazzy is the project's distribution)."""
-    for name in ("ROS2_JAZZY", "ROS2_KILTED", "ROS2_HUMBLE"):
-        if hasattr(Stores, name):
-            return getattr(Stores, name)
-    raise ScanBagError("rosbags has no ROS 2 Jazzy, Kilted or Humble type store")
-
-
-def find_interface_file(package: str, kind: str, name: str) -> Path:
-    """The .msg/.srv/.action text of an interface, from the installed package or the source tree."""
-    relative = Path(package) / kind / f"{name}.{kind}"
-    candidates: list[Path] = []
-    for prefix in filter(None, os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep)):
-        candidates.append(Path(prefix) / "share" / relative)
-    candidates.append(Path(sys.prefix) / "share" / relative)
-    try:  # the generated Python package lives in <prefix>/lib/pythonX.Y/site-packages/<package>
-        module = __import__(package)
-        candidates.append(Path(module.__file__).resolve().parents[4] / "share" / relative)
-    except (ImportError, IndexError, TypeError):
-        pass
-    candidates.append(Path(__file__).resolve().parents[2] / relative)  # source tree: src/<package>/msg
-    for path in candidates:
-        if path.is_file():
-            return path
-    raise ScanBagError(f"cannot find {relative}: looked in " + ", ".join(str(p) for p in candidates))
-
-
-@functools.lru_cache(maxsize=1)
-def scan_typestore():
-    """A rosbags typestore with the ROS 2 standard types and ct_interfaces/msg/ScanView registered."""
-    store = get_typestore(_store_name())
-    text = find_interface_file("ct_interfaces", "msg", "ScanView").read_text()
-    store.register(get_types_from_msg(text, SCAN_VIEW_TYPE))
-    return store
-
 
 def cdr_header_stamp(data: bytes | memoryview) -> int:
     """The header stamp (ns) of a CDR-serialised message that starts with std_msgs/Header."""
@@ -205,7 +169,7 @@ class ScanBagWriter:
         self._raw = False
         self.stats = RecorderStats()
         self._bag: Rosbag2Writer | None = None
-        self._typestore = scan_typestore()
+        self._typestore = typestore()
         self._connections: dict[tuple[str, str], object] = {}
         self._queue: deque = deque()
         self._queued_bytes = 0
@@ -469,7 +433,7 @@ class ScanBagReader:
                                f"was killed, `ct-bag-recover {self.folder}` rebuilds it beside it)")
         with meta.open() as fh:
             self.metadata = (yaml.safe_load(fh) or {}).get("rosbag2_bagfile_information", {})
-        self.typestore = scan_typestore()
+        self.typestore = typestore()
         try:
             self._reader = Reader(self.folder)
             self._reader.open()

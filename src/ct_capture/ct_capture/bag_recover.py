@@ -22,8 +22,8 @@ from pathlib import Path
 from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import parse_qos
 
-from ct_capture.bag import (DEFAULT_QUEUE_BYTES, SCAN_VIEW_TYPE, ScanBagError, ScanBagWriter, decode_cdr,
-                            scan_typestore)
+from ct_capture.bag import DEFAULT_QUEUE_BYTES, SCAN_VIEW_TYPE, ScanBagError, ScanBagWriter, decode_cdr
+from ct_ros.resources import typestore
 from ct_ros.rosbag2_format import QOS_KEY
 from ct_capture.topics import COLOR_TOPIC, VIEWS_TOPIC
 
@@ -184,7 +184,7 @@ def recover(bag: str | Path, output: str | Path | None = None) -> tuple[Path, st
     if out.exists():
         raise ScanBagError(f"{out} exists already: a recovered bag is never overwritten")
     salvage = salvage_mcap(source)
-    store = scan_typestore()
+    store = typestore()
     topics: dict[int, tuple[str, str, list[Qos]]] = {}
     for cid, (topic, sid, meta) in salvage.channels.items():
         msgtype = salvage.schemas.get(sid, "")

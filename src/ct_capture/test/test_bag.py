@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from ct_ros.resources import interface_file, typestore
 import yaml
 
 from ct_capture import bag as scanbag
@@ -147,7 +149,7 @@ def test_bytes_match_rclpy_both_ways(tmp_path: Path) -> None:
     from ct_interfaces.msg import ScanView
     from rclpy.serialization import deserialize_message, serialize_message
 
-    store = scanbag.scan_typestore()
+    store = typestore()
     raw = serialize_message(scan_view(123_000_000_456, 4, 12, 1.5, 3))
     decoded = store.deserialize_cdr(raw, scanbag.SCAN_VIEW_TYPE)
     assert decoded.view_index == 4 and decoded.header.stamp.nanosec == 456 and decoded.frames_recorded == 3
@@ -233,11 +235,11 @@ def test_scan_view_type_hash_matches_rosidl() -> None:
     """The RIHS01 hash in the bag equals the one rosidl generated for the installed interface."""
     import json
 
-    found = scanbag.find_interface_file("ct_interfaces", "msg", "ScanView").with_suffix(".json")
+    found = interface_file("msg", "ScanView").with_suffix(".json")
     if not found.is_file():
         pytest.skip(f"no rosidl type description beside {found} (source tree, not an install)")
     rosidl = json.loads(found.read_text())["type_hashes"][0]["hash_string"]
-    assert scanbag.scan_typestore().hash_rihs01(scanbag.SCAN_VIEW_TYPE) == rosidl
+    assert typestore().hash_rihs01(scanbag.SCAN_VIEW_TYPE) == rosidl
 
 
 def test_writer_failure_is_reported_and_earlier_messages_stay_readable(tmp_path: Path) -> None:

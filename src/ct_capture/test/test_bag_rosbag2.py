@@ -7,6 +7,8 @@ import sys
 from pathlib import Path
 
 import pytest
+
+from ct_ros.resources import typestore
 import yaml
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -67,7 +69,7 @@ def test_channel_metadata_and_ros_distro_as_rosbag2_jazzy_writes_them(tmp_path: 
         w.write(COLOR_TOPIC, scanbag.IMAGE_TYPE, 1_000, serialize_message(c))
         w.write(DEPTH_TOPIC, scanbag.IMAGE_TYPE, 1_000, serialize_message(d))
     meta = check_rosbag2_metadata(folder, expected_distro="jazzy")  # the installed ros-jazzy-rclpy wheel
-    assert meta[COLOR_TOPIC]["topic_type_hash"] == scanbag.scan_typestore().hash_rihs01(scanbag.IMAGE_TYPE)
+    assert meta[COLOR_TOPIC]["topic_type_hash"] == typestore().hash_rihs01(scanbag.IMAGE_TYPE)
     (color_qos,) = yaml.safe_load(meta[COLOR_TOPIC]["offered_qos_profiles"])
     assert color_qos == {"history": "keep_last", "depth": 5, "reliability": "best_effort",
                          "durability": "transient_local", "deadline": {"sec": 0, "nsec": 0},

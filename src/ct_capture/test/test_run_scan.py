@@ -7,11 +7,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ct_capture.bag import IMAGE_TYPE, JOINT_STATE_TYPE, SCAN_VIEW_TYPE, ScanBagReader, ScanBagWriter, scan_typestore
+from ct_capture.bag import IMAGE_TYPE, JOINT_STATE_TYPE, SCAN_VIEW_TYPE, ScanBagReader, ScanBagWriter
+from ct_ros.resources import typestore
 from ct_capture.scan import ScanStopped, ViewCapture, ViewRecord, is_settled, make_plan, measured_angle, run_scan
 from ct_capture.topics import COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC
 
-STORE = scan_typestore()
+STORE = typestore()
 Time = STORE.types["builtin_interfaces/msg/Time"]
 Header = STORE.types["std_msgs/msg/Header"]
 

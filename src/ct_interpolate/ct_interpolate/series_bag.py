@@ -32,9 +32,9 @@ import yaml
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
-from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from std_msgs.msg import Header
 
+from ct_ros.resources import typestore
 from ct_ros.rosbag2_format import Rosbag2Writer, qos_profile
 from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
@@ -52,38 +52,6 @@ INTERFACE_PACKAGE = "ct_interfaces"
 
 class SeriesBagError(ValueError):
     """A series bag could not be read or written; the message names the bag."""
-
-
-def interface_msg_dir() -> Path:
-    """Directory holding the ct_interfaces .msg files (ament index, venv prefix, or source tree)."""
-    candidates: list[Path] = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        candidates.append(Path(get_package_share_directory(INTERFACE_PACKAGE)) / "msg")
-    except Exception:  # not on the ament index (plain venv): try the other routes
-        pass
-    candidates.append(Path(sys.prefix) / "share" / INTERFACE_PACKAGE / "msg")
-    for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):
-        if prefix:
-            candidates.append(Path(prefix) / "share" / INTERFACE_PACKAGE / "msg")
-    candidates.append(Path(__file__).resolve().parents[2] / INTERFACE_PACKAGE / "msg")
-    for c in candidates:
-        if (c / "ContactFrame.msg").is_file():
-            return c
-    raise FileNotFoundError(f"cannot find the {INTERFACE_PACKAGE} .msg files; looked in "
-                            + ", ".join(str(c) for c in candidates))
-
-
-@functools.lru_cache(maxsize=1)
-def series_typestore():
-    """A rosbags Jazzy typestore with every ct_interfaces message registered from its .msg file."""
-    store = get_typestore(Stores.ROS2_JAZZY)
-    types = {}
-    for msg_file in sorted(interface_msg_dir().glob("*.msg")):
-        types.update(get_types_from_msg(msg_file.read_text(), f"{INTERFACE_PACKAGE}/msg/{msg_file.stem}"))
-    store.register(types)
-    return store
 
 
 def safe_name(text: str) -> str:
@@ -123,7 +91,7 @@ def write_series_bag(series: ContactTimeSeriesMsg, bag_dir: str | os.PathLike, s
         raise SeriesBagError(f"series_bag_dir {str(bag_dir)!r}: cannot create it ({e})") from e
     when = when or datetime.now(timezone.utc)
     start_ns = time_to_ns(series.header.stamp) or time.time_ns()
-    store = series_typestore()
+    store = typestore()
     try:
         writer = _new_writer(bag_dir, series_id, when)
     except SeriesBagError:

@@ -177,10 +177,10 @@ def test_interpolate_stream_get_frame_markers_and_bag(processes, ros, case, tmp_
     from mcap_ros2.decoder import DecoderFactory
     from rosbags.rosbag2 import Reader
 
-    from ct_interpolate.series_bag import series_typestore
+    from ct_ros.resources import typestore
 
     with Reader(recorded[0]) as reader:
-        decoded = [series_typestore().deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages()]
+        decoded = [typestore().deserialize_cdr(raw, c.msgtype) for c, _, raw in reader.messages()]
     assert [m.frame_index for m in decoded[1:]] == list(range(21)) and len(decoded[0].frames) == 21
     with open(next(recorded[0].glob("*.mcap")), "rb") as f:
         topics = [ch.topic for _, ch, _, _ in make_reader(f, decoder_factories=[DecoderFactory()])

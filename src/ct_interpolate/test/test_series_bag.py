@@ -14,7 +14,8 @@ from ct_interfaces.msg import ContactTimeSeries
 from ct_interpolate import convert
 from ct_interpolate.core import ContactFrame, ContactPatch
 from ct_interpolate.series_bag import (FRAME_TYPE, SERIES_TYPE, SeriesBagError, read_series_bag,
-                                       series_typestore, write_series_bag)
+                                       write_series_bag)
+from ct_ros.resources import typestore
 from ct_mesh.mesh import ObjectMesh
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "test"))
@@ -96,7 +97,7 @@ def test_readable_by_rosbags_with_registered_types(tmp_path: Path):
 
     series = make_series()
     bag = write_series_bag(series, tmp_path, "s")
-    store = series_typestore()
+    store = typestore()
     with Reader(bag) as reader:
         topics = {c.topic: (c.msgtype, c.msgcount) for c in reader.connections}
         assert topics == {"/contact_series": (SERIES_TYPE, 1), "/contact_frames": (FRAME_TYPE, 11)}
@@ -149,7 +150,7 @@ def test_judged_by_mcap_and_rosbag2_rules(tmp_path: Path, monkeypatch):
     check_in_log_time_order(mcap_file(bag))
     assert [topic for topic, _ in file_order(mcap_file(bag))][:2] == ["/contact_frames", "/contact_series"]
     meta = check_rosbag2_metadata(bag, expected_distro="jazzy")
-    store = series_typestore()
+    store = typestore()
     assert meta["/contact_frames"]["topic_type_hash"] == store.hash_rihs01(FRAME_TYPE)
     (frames_qos,) = yaml.safe_load(meta["/contact_frames"]["offered_qos_profiles"])
     (series_qos,) = yaml.safe_load(meta["/contact_series"]["offered_qos_profiles"])
