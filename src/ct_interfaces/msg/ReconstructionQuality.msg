@@ -6,3 +6,4 @@ float64[] icp_rmse               # per used view: RMS point-to-plane distance of
 float64 colored_vertex_fraction  # fraction of mesh vertices that received colour from some view
 float64 activated_fraction       # fraction of vertices classified as activated (touched, pink)
 uint32 patch_count               # contact patches found
+string[] patch_names             # the patches' labels, in label order (patch_count of them)

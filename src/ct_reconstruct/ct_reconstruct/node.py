@@ -156,7 +156,8 @@ def quality_message(quality: dict) -> ReconstructionQuality:
         icp_rmse=[float(x) for x in quality["icp_rmse"]],
         colored_vertex_fraction=float(quality["colored_vertex_fraction"]),
         activated_fraction=float(quality["activated_fraction"]),
-        patch_count=int(quality["patch_count"]))
+        patch_count=int(quality["patch_count"]),
+        patch_names=[str(n) for n in quality["patch_names"]])
 
 
 class ReconstructNode(Node):
@@ -274,6 +275,9 @@ class ReconstructNode(Node):
             result.colored_mesh_path = str(paths.colored_mesh)
             result.keyframe_path = str(paths.keyframe)
             result.report_path = str(paths.report) if values["write_report"] else ""
+            result.keyframe_ply_path = str(paths.keyframe_ply)
+            result.patches_image_path = str(paths.patches_image) if values["write_report"] else ""
+            result.quality_path = str(paths.quality)
             result.quality = quality_message(quality)
             result.success = True
             status = "succeeded"

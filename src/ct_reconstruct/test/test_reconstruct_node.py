@@ -130,6 +130,13 @@ def test_goal_feedback_outputs_bad_goals_and_busy(tmp_path, processes, ros, scan
     assert 0.0 < q.activated_fraction < 0.5
     assert q.patch_count == 3
     assert saved["view_indices"] == list(q.view_indices) and saved["patch_count"] == 3
+    # Every file written has its result field: a client needs no message text to find one.
+    assert Path(r.keyframe_ply_path) == out / "sim_initial_keyframe.ply"
+    assert Path(r.patches_image_path) == out / "sim_initial_patches.png"
+    assert Path(r.quality_path) == out / "sim_initial_quality.json"
+    assert sorted(saved["files"].values()) == sorted([r.colored_mesh_path, r.keyframe_path, r.keyframe_ply_path,
+                                                      r.report_path, r.patches_image_path, r.quality_path])
+    assert list(q.patch_names) == saved["patch_names"] and len(q.patch_names) == 3
     assert "3 patches" in r.message
 
     # Bad goals abort with the core's message and leave the outputs as they were.
