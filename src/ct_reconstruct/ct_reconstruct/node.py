@@ -130,7 +130,8 @@ def quality_message(quality: dict) -> ReconstructionQuality:
         icp_rmse=[float(x) for x in quality["icp_rmse"]],
         colored_vertex_fraction=float(quality["colored_vertex_fraction"]),
         activated_fraction=float(quality["activated_fraction"]),
-        patch_count=int(quality["patch_count"]))
+        patch_count=int(quality["patch_count"]),
+        patch_names=[str(n) for n in quality["patch_names"]])
 
 
 class ReconstructNode(CtNode):
@@ -194,6 +195,9 @@ class ReconstructNode(CtNode):
             result.colored_mesh_path = str(paths.colored_mesh)
             result.keyframe_path = str(paths.keyframe)
             result.report_path = str(paths.report) if values["write_report"] else ""
+            result.keyframe_ply_path = str(paths.keyframe_ply)
+            result.patches_image_path = str(paths.patches_image) if values["write_report"] else ""
+            result.quality_path = str(paths.quality)
             result.quality = quality_message(quality)
             result.success = True
             outcome = Outcome.SUCCEEDED
