@@ -6,17 +6,17 @@ The real servo and the simulated rig use the same code: in simulation the XM430 
 """
 from __future__ import annotations
 
+import termios
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Protocol
 
-# -- XM430 facts (ROBOTIS e-manual, XM430-W210) ---------------------------------------------------------
+# -- XM430 facts (ROBOTIS e-Manual control tables of the XM430-W210 and XM430-W350; sources: docs/turntable.md)
 
-XM430_W210_MODEL_NUMBER = 1020
-TICKS_PER_TURN = 4096  # 0.088 deg per tick
-VELOCITY_UNIT_RPM = 0.229  # Profile Velocity / Present Velocity / Velocity Limit unit
-ACCELERATION_UNIT_RPM2 = 214.577  # Profile Acceleration unit, rev/min^2
+TICKS_PER_TURN = 4096  # 0.088 deg per tick (both models)
+VELOCITY_UNIT_RPM = 0.229  # Profile Velocity / Present Velocity / Velocity Limit unit (both models)
+ACCELERATION_UNIT_RPM2 = 214.577  # Profile Acceleration unit, rev/min^2 (both models)
 EXTENDED_POSITION_LIMIT = 1_048_575  # Goal Position range in extended position mode: +-256 turns
 OPERATING_MODES = {"position": 3, "extended_position": 4}
 BAUD_RATES = {9600: 0, 57600: 1, 115200: 2, 1_000_000: 3, 2_000_000: 4, 3_000_000: 5, 4_000_000: 6}
@@ -31,8 +31,46 @@ ALERT_BIT = 0x80  # set in every status packet's error byte while Hardware Error
 
 
 @dataclass(frozen=True)
+class Xm430Model:
+    """One XM430 variant as its e-Manual page gives it: model number, factory Velocity Limit, gearing."""
+
+    name: str
+    model_number: int
+    velocity_limit: int  # Velocity Limit (44) factory value, 0.229 rev/min units
+    gear_ratio: float
+    no_load_speed_rpm: float  # at 12.0 V
+    velocity_unit_rpm: float = VELOCITY_UNIT_RPM
+    acceleration_unit_rpm2: float = ACCELERATION_UNIT_RPM2
+    ticks_per_turn: int = TICKS_PER_TURN
+
+
+XM430_MODELS: dict[int, Xm430Model] = {
+    m.model_number: m for m in (
+        Xm430Model("XM430-W210", 1030, velocity_limit=330, gear_ratio=212.6, no_load_speed_rpm=77.0),
+        Xm430Model("XM430-W350", 1020, velocity_limit=200, gear_ratio=353.5, no_load_speed_rpm=46.0),
+    )
+}
+XM430_W210 = XM430_MODELS[1030]
+XM430_W350 = XM430_MODELS[1020]
+
+
+def xm430_model(model: int | str) -> Xm430Model:
+    """The supported XM430 for a model number or name ('XM430-W350', 'W350', 1020); ValueError otherwise."""
+    for m in XM430_MODELS.values():
+        if model == m.model_number or str(model).upper() in (m.name, m.name.split("-", 1)[1], str(m.model_number)):
+            return m
+    raise ValueError(f"servo model {model!r} is not supported; supported: {supported_models()}")
+
+
+def supported_models() -> str:
+    """The supported models as text, e.g. 'XM430-W210 (1030), XM430-W350 (1020)'."""
+    return ", ".join(f"{m.name} ({m.model_number})" for m in XM430_MODELS.values())
+
+
+@dataclass(frozen=True)
 class Field:
-    """One control-table entry: address, byte size, EEPROM (locked while torque is on), writable, signed."""
+    """One control-table entry: address, byte size, EEPROM (locked while torque is on), writable, signed,
+    factory value and the published Range (None: no range given, or it depends on other items)."""
 
     name: str
     address: int
@@ -41,51 +79,59 @@ class Field:
     writable: bool
     signed: bool = False
     default: int = 0
+    range: tuple[int, int] | None = None
 
 
-def _f(name: str, address: int, size: int, access: str, default: int = 0, signed: bool = False) -> Field:
-    return Field(name, address, size, eeprom=address < 64, writable="W" in access, signed=signed, default=default)
+def _f(name: str, address: int, size: int, access: str, default: int = 0, signed: bool = False,
+       lo: int | None = None, hi: int | None = None) -> Field:
+    return Field(name, address, size, eeprom=address < 64, writable="W" in access, signed=signed, default=default,
+                 range=None if lo is None else (lo, hi))
 
 
-# The fields the turntable uses plus their neighbours, as in the XM430-W210 e-manual (firmware 4x).
+# The whole published XM430 control table, EEPROM 0-63 and RAM 64-147 (firmware 45+: Startup
+# Configuration 60, Backup Ready 147), with factory values and Ranges; Model Number and Velocity Limit
+# differ per model (`control_table(model)`). Indirect Address / Data (168-661) are not modelled.
 XM430_CONTROL_TABLE: tuple[Field, ...] = (
-    _f("model_number", 0, 2, "R", XM430_W210_MODEL_NUMBER),
+    _f("model_number", 0, 2, "R", XM430_W210.model_number),
     _f("model_information", 2, 4, "R"),
     _f("firmware_version", 6, 1, "R", 48),
-    _f("id", 7, 1, "RW", 1),
-    _f("baud_rate", 8, 1, "RW", 1),
-    _f("return_delay_time", 9, 1, "RW", 250),
-    _f("drive_mode", 10, 1, "RW", 0),
-    _f("operating_mode", 11, 1, "RW", 3),
+    _f("id", 7, 1, "RW", 1, lo=0, hi=252),
+    _f("baud_rate", 8, 1, "RW", 1, lo=0, hi=7),
+    _f("return_delay_time", 9, 1, "RW", 250, lo=0, hi=254),
+    _f("drive_mode", 10, 1, "RW", 0, lo=0, hi=5),
+    _f("operating_mode", 11, 1, "RW", 3, lo=0, hi=16),
     _f("secondary_id", 12, 1, "RW", 255),
-    _f("protocol_type", 13, 1, "RW", 2),
-    _f("homing_offset", 20, 4, "RW", 0, signed=True),
-    _f("moving_threshold", 24, 4, "RW", 10),
-    _f("temperature_limit", 31, 1, "RW", 80),
-    _f("max_voltage_limit", 32, 2, "RW", 160),
-    _f("min_voltage_limit", 34, 2, "RW", 95),
-    _f("pwm_limit", 36, 2, "RW", 885),
-    _f("current_limit", 38, 2, "RW", 1193),
-    _f("velocity_limit", 44, 4, "RW", 330),
-    _f("max_position_limit", 48, 4, "RW", 4095),
-    _f("min_position_limit", 52, 4, "RW", 0),
+    _f("protocol_type", 13, 1, "RW", 2, lo=1, hi=2),
+    _f("homing_offset", 20, 4, "RW", 0, signed=True, lo=-1_044_479, hi=1_044_479),
+    _f("moving_threshold", 24, 4, "RW", 10, lo=0, hi=1023),
+    _f("temperature_limit", 31, 1, "RW", 80, lo=0, hi=100),
+    _f("max_voltage_limit", 32, 2, "RW", 160, lo=95, hi=160),
+    _f("min_voltage_limit", 34, 2, "RW", 95, lo=95, hi=160),
+    _f("pwm_limit", 36, 2, "RW", 885, lo=0, hi=885),
+    _f("current_limit", 38, 2, "RW", 1193, lo=0, hi=1193),
+    _f("velocity_limit", 44, 4, "RW", XM430_W210.velocity_limit, lo=0, hi=1023),
+    _f("max_position_limit", 48, 4, "RW", 4095, lo=0, hi=4095),
+    _f("min_position_limit", 52, 4, "RW", 0, lo=0, hi=4095),
+    _f("startup_configuration", 60, 1, "RW", 0, lo=0, hi=3),
     _f("shutdown", 63, 1, "RW", 0b110100),  # overheating, electrical shock, overload turn torque off
-    _f("torque_enable", 64, 1, "RW"),
-    _f("led", 65, 1, "RW"),
-    _f("status_return_level", 68, 1, "RW", 2),
+    _f("torque_enable", 64, 1, "RW", lo=0, hi=1),
+    _f("led", 65, 1, "RW", lo=0, hi=1),
+    _f("status_return_level", 68, 1, "RW", 2, lo=0, hi=2),
     _f("registered_instruction", 69, 1, "R"),
     _f("hardware_error_status", 70, 1, "R"),
-    _f("velocity_i_gain", 76, 2, "RW", 1920),
-    _f("velocity_p_gain", 78, 2, "RW", 100),
-    _f("position_d_gain", 80, 2, "RW", 0),
-    _f("position_i_gain", 82, 2, "RW", 0),
-    _f("position_p_gain", 84, 2, "RW", 800),
-    _f("bus_watchdog", 98, 1, "RW"),
+    _f("velocity_i_gain", 76, 2, "RW", 1920, lo=0, hi=16383),
+    _f("velocity_p_gain", 78, 2, "RW", 100, lo=0, hi=16383),
+    _f("position_d_gain", 80, 2, "RW", 0, lo=0, hi=16383),
+    _f("position_i_gain", 82, 2, "RW", 0, lo=0, hi=16383),
+    _f("position_p_gain", 84, 2, "RW", 800, lo=0, hi=16383),
+    _f("feedforward_2nd_gain", 88, 2, "RW", 0, lo=0, hi=16383),
+    _f("feedforward_1st_gain", 90, 2, "RW", 0, lo=0, hi=16383),
+    _f("bus_watchdog", 98, 1, "RW", lo=0, hi=127),
     _f("goal_pwm", 100, 2, "RW", 885),
     _f("goal_current", 102, 2, "RW", 1193),
     _f("goal_velocity", 104, 4, "RW", 0, signed=True),
-    _f("profile_acceleration", 108, 4, "RW"),
-    _f("profile_velocity", 112, 4, "RW"),
+    _f("profile_acceleration", 108, 4, "RW", lo=0, hi=32767),
+    _f("profile_velocity", 112, 4, "RW", lo=0, hi=32767),
     _f("goal_position", 116, 4, "RW", 0, signed=True),
     _f("realtime_tick", 120, 2, "R"),
     _f("moving", 122, 1, "R"),
@@ -98,9 +144,16 @@ XM430_CONTROL_TABLE: tuple[Field, ...] = (
     _f("position_trajectory", 140, 4, "R", 0, signed=True),
     _f("present_input_voltage", 144, 2, "R", 120),
     _f("present_temperature", 146, 1, "R", 30),
+    _f("backup_ready", 147, 1, "R", 0),
 )
 FIELDS: dict[str, Field] = {f.name: f for f in XM430_CONTROL_TABLE}
-CONTROL_TABLE_SIZE = 147
+
+
+def control_table(model: Xm430Model) -> tuple[Field, ...]:
+    """The control table of one model: its Model Number and factory Velocity Limit."""
+    own = {"model_number": model.model_number, "velocity_limit": model.velocity_limit}
+    return tuple(replace(f, default=own[f.name]) if f.name in own else f for f in XM430_CONTROL_TABLE)
+CONTROL_TABLE_SIZE = 148  # addresses 0..147
 
 
 def field_at(address: int) -> Field | None:
@@ -168,6 +221,14 @@ def acceleration_units_to_rad_s2(units: int) -> float:
 
 
 # -- errors and the bus interface ----------------------------------------------------------------------
+
+# What a vanishing USB adapter raises under the SDK: EIO from tcflush/tcgetattr is termios.error (not an
+# OSError); pyserial's SerialException ("device reports readiness to read but returned no data") is one.
+try:
+    from serial import SerialException
+except ImportError:  # pragma: no cover - pyserial comes with dynamixel-sdk
+    SerialException = OSError  # type: ignore[misc,assignment]
+PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, termios.error, SerialException)
 
 
 class DynamixelError(RuntimeError):
@@ -237,6 +298,7 @@ class DynamixelBus:
         self._port_handler = None
         self._packet_handler = None
         self._alert = False
+        self._stale = False  # a status packet may still be on its way (the last attempt got none)
 
     @property
     def alert(self) -> bool:
@@ -245,7 +307,7 @@ class DynamixelBus:
 
     def open(self) -> None:
         """Open the serial port at the baud rate; DynamixelError naming the port if that fails."""
-        from dynamixel_sdk import PacketHandler, PortHandler
+        from dynamixel_sdk import PortHandler
 
         with self._lock:
             if self._port_handler is not None and self._port_handler.is_open:
@@ -254,14 +316,15 @@ class DynamixelBus:
             handler.min_packet_timeout_ms = self.packet_timeout * 1000.0
             try:
                 ok = handler.openPort() and handler.setBaudRate(self.baud_rate)
-            except Exception as exc:  # pyserial raises SerialException / OSError for a missing device
+            except Exception as exc:  # noqa: BLE001 - pyserial raises SerialException / OSError / termios.error
                 raise DynamixelError(f"cannot open Dynamixel port {self.port!r} at {self.baud_rate} baud: {exc}",
                                      port=self.port, detail=str(exc)) from exc
             if not ok:
                 raise DynamixelError(f"cannot open Dynamixel port {self.port!r} at {self.baud_rate} baud",
                                      port=self.port)
             self._port_handler = handler
-            self._packet_handler = PacketHandler(2.0)
+            self._packet_handler = packet_handler()
+            self._stale = False
 
     def close(self) -> None:
         """Close the serial port (idempotent)."""
@@ -269,8 +332,8 @@ class DynamixelBus:
             if self._port_handler is not None and self._port_handler.is_open:
                 try:
                     self._port_handler.closePort()
-                except OSError:
-                    pass
+                except PORT_ERRORS:
+                    pass  # the adapter is already gone
             self._port_handler = None
 
     def ping(self, servo_id: int) -> int:
@@ -312,10 +375,13 @@ class DynamixelBus:
                                          f"id {servo_id})", port=self.port, servo_id=servo_id, register=register)
                 ph, port = self._packet_handler, self._port_handler
                 try:
+                    if self._stale:
+                        _drain(port, self.packet_timeout)
+                        self._stale = False
                     value, result, error = call(ph, port)
-                except OSError as exc:  # the adapter went away under us (USB unplugged)
+                except PORT_ERRORS as exc:  # the adapter went away under us (USB unplugged)
                     port.is_using = False  # the SDK leaves its busy flag set when a read/write raises
-                    value, result, error, last = None, None, 0, f"port error: {exc}"
+                    value, result, error, last = None, None, 0, f"port error: {_error_text(exc)}"
                 else:
                     if result == COMM_SUCCESS:
                         self._alert = bool(error & ALERT_BIT)
@@ -328,6 +394,7 @@ class DynamixelBus:
                                 register=register, detail=text, communication=False)
                         return value
                     last = ph.getTxRxResult(result)
+                    self._stale = True
             if attempt + 1 < attempts:
                 time.sleep(self.retry_delay)
         raise DynamixelError(
@@ -347,6 +414,133 @@ def _port_handler_class(base: type) -> type:
             self.packet_timeout = max(self.packet_timeout, self.min_packet_timeout_ms)
 
     return _PortHandler
+
+
+def _error_text(exc: BaseException) -> str:
+    """termios.error carries (errno, text) in args; show it like an OSError."""
+    if isinstance(exc, termios.error) and len(exc.args) == 2:
+        return f"[Errno {exc.args[0]}] {exc.args[1]}"
+    return str(exc)
+
+
+def _drain(port, quiet: float) -> None:
+    """Read and drop input until the line has been quiet for `quiet` seconds (at most 4 x `quiet`).
+
+    After an attempt that got no status packet, its answer may still arrive: the SDK flushes the input
+    only just before it sends, so an answer landing after that flush would be taken for the next one.
+    """
+    ser = port.ser
+    deadline = time.monotonic() + 4 * quiet
+    last = time.monotonic()
+    while time.monotonic() < deadline and time.monotonic() - last < quiet:
+        if ser.in_waiting:
+            ser.read(ser.in_waiting)
+            last = time.monotonic()
+        else:
+            time.sleep(0.002)
+
+
+def _status_params(txpacket: list[int]) -> int | None:
+    """How many parameters the status packet to this instruction carries (None: any)."""
+    from dynamixel_sdk import INST_PING, INST_READ
+
+    instruction = txpacket[7]
+    if instruction == INST_PING:
+        return 3  # model number (2) + firmware version
+    if instruction == INST_READ:
+        return txpacket[10] | (txpacket[11] << 8)
+    if instruction in (0x03, 0x04, 0x05, 0x06, 0x08, 0x10):  # write, reg write, action, reset, reboot, clear
+        return 0
+    return None
+
+
+def _sdk_sends_stuffed(handler_class: type) -> bool:
+    """Whether the SDK's own txPacket byte-stuffs (4.1.0 computes the stuffed packet and drops it)."""
+    class _Capture:
+        is_using = False
+        written: list[int] = []
+
+        def clearPort(self) -> None:  # noqa: N802 - the SDK's name
+            pass
+
+        def writePort(self, packet) -> int:  # noqa: N802
+            self.written = list(packet)
+            return len(packet)
+
+    capture = _Capture()
+    packet = [0] * 20
+    packet[4], packet[5], packet[6], packet[7] = 1, 9, 0, 0x03  # write to id 1: address 2 bytes + 4 data
+    packet[8:14] = [0x74, 0x00, 0xFF, 0xFF, 0xFD, 0x00]
+    handler_class().txPacket(capture, packet)
+    return capture.written[10:15] == [0xFF, 0xFF, 0xFD, 0xFD, 0x00]
+
+
+_PACKET_HANDLER_CLASS: type | None = None
+
+
+def packet_handler():
+    """A Protocol 2.0 packet handler that byte-stuffs what it sends and skips stale status packets."""
+    global _PACKET_HANDLER_CLASS
+    if _PACKET_HANDLER_CLASS is None:
+        _PACKET_HANDLER_CLASS = _packet_handler_class()
+    return _PACKET_HANDLER_CLASS()
+
+
+def _packet_handler_class(base: type | None = None) -> type:
+    """The SDK's Protocol 2.0 handler (or `base`) with the stuffing fix where it needs one."""
+    from dynamixel_sdk import COMM_SUCCESS, COMM_TX_ERROR, COMM_TX_FAIL, COMM_PORT_BUSY, TXPACKET_MAX_LEN
+    from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
+
+    base = Protocol2PacketHandler if base is None else base
+    sdk_stuffs = _sdk_sends_stuffed(base)
+
+    class _PacketHandler(base):
+        stuffing_workaround = not sdk_stuffs
+
+        def txPacket(self, port, txpacket):  # noqa: N802 - the SDK's name
+            if sdk_stuffs:
+                return super().txPacket(port, txpacket)
+            # The SDK 4.1.0 body with the one fix: send what addStuffing returns.
+            if port.is_using:
+                return COMM_PORT_BUSY
+            port.is_using = True
+            stuffed = self.addStuffing(txpacket)
+            total = (stuffed[5] | (stuffed[6] << 8)) + 7
+            if total > TXPACKET_MAX_LEN:
+                port.is_using = False
+                return COMM_TX_ERROR
+            stuffed[0:4] = [0xFF, 0xFF, 0xFD, 0x00]
+            crc = self.updateCRC(0, stuffed, total - 2)
+            stuffed[total - 2], stuffed[total - 1] = crc & 0xFF, crc >> 8
+            # the caller's list too: txRxPacket reads id, instruction and read length from it
+            txpacket[:total] = stuffed[:total]
+            port.clearPort()
+            if port.writePort(stuffed[:total]) != total:
+                port.is_using = False
+                return COMM_TX_FAIL
+            return COMM_SUCCESS
+
+        def txRxPacket(self, port, txpacket):  # noqa: N802
+            # The SDK takes any status packet of the right id; also require the parameter count of this
+            # instruction, so a late answer to an earlier one is skipped, not taken for this one.
+            expected = _status_params(txpacket)
+            instruction, servo_id = txpacket[7], txpacket[4]
+            if expected is None or servo_id == 0xFE or instruction == 0x05:
+                return super().txRxPacket(port, txpacket)
+            result = self.txPacket(port, txpacket)
+            if result != COMM_SUCCESS:
+                return None, result, 0
+            port.setPacketTimeout(expected + 11)  # the status packet's length (11 with no parameters)
+            while True:
+                rxpacket, result = self.rxPacket(port, False)
+                if result != COMM_SUCCESS:
+                    return rxpacket, result, 0
+                params = (rxpacket[5] | (rxpacket[6] << 8)) - 4
+                refused = params == 0 and rxpacket[8] & 0x7F  # an error status carries no data
+                if rxpacket[4] == servo_id and (params == expected or refused):
+                    return rxpacket, result, rxpacket[8]
+
+    return _PacketHandler
 
 
 # -- one XM430 on a bus --------------------------------------------------------------------------------

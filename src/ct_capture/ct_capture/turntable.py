@@ -18,15 +18,17 @@ from ct_capture.dynamixel import (
     EXTENDED_POSITION_LIMIT,
     OPERATING_MODES,
     TICKS_PER_TURN,
-    XM430_W210_MODEL_NUMBER,
+    XM430_MODELS,
     DynamixelError,
     MotionState,
     ServoBus,
     Xm430,
+    Xm430Model,
     acceleration_units_to_rad_s2,
     describe_hardware_error,
     rad_s2_to_acceleration_units,
     rad_s_to_velocity_units,
+    supported_models,
     velocity_units_to_rad_s,
 )
 
@@ -92,6 +94,7 @@ class Turntable:
         self.ready = False  # configured with torque on; False after any fault until the next connect()
         self.connected = False  # the servo answered the last transaction (False after communication errors)
         self.last_fault = ""
+        self.model: Xm430Model | None = None  # what the servo said it is at the last connect
         self._setup_lock = threading.RLock()  # connect() and fault handling, from any thread
         self._generation = 0  # successful connects so far
 
@@ -141,11 +144,12 @@ class Turntable:
             if not self.connected:
                 self.bus.close()  # after a communication fault: a fresh handle (a replugged USB adapter)
             self.bus.open()
-            model = self.servo.ping()
+            model_number = self.servo.ping()
             self.connected = True
-            if model != XM430_W210_MODEL_NUMBER:
-                raise TurntableError(f"servo id {self.servo.servo_id} on {self.bus.port} is model {model}, "
-                                     f"expected an XM430-W210 (model {XM430_W210_MODEL_NUMBER})")
+            self.model = XM430_MODELS.get(model_number)
+            if self.model is None:
+                raise TurntableError(f"servo id {self.servo.servo_id} on {self.bus.port} is model {model_number}, "
+                                     f"not a supported XM430; supported: {supported_models()}")
             self._check_hardware_error()
             self.servo.set_torque(False)  # EEPROM (Operating Mode) is writable only with torque off
             self.servo.set_operating_mode(OPERATING_MODES[self.mode])
@@ -164,6 +168,33 @@ class Turntable:
             raise
         self.ready = True
         self.last_fault = ""
+
+    def reboot(self, timeout: float = 3.0) -> None:
+        """Reboot the servo (clears Hardware Error Status, RAM to defaults), then connect() again.
+
+        TurntableError if the servo does not answer; HardwareFault if the error is still there after the
+        reboot (a real overload or overheating that has not gone away).
+        """
+        with self._setup_lock:
+            try:
+                if not self.connected:
+                    self.bus.close()
+                self.bus.open()
+                self.servo.reboot()
+            except DynamixelError as exc:
+                raise TurntableError(self._fault(f"cannot reboot the turntable servo: {exc}", exc)) from exc
+            self.ready = False
+            deadline = self._clock() + timeout
+            while True:  # the servo answers the reboot, then boots: wait until it answers a ping again
+                try:
+                    self.servo.ping()
+                    break
+                except DynamixelError as exc:
+                    if self._clock() > deadline:
+                        raise TurntableError(self._fault(f"the turntable servo did not come back within "
+                                                         f"{timeout:.1f} s of its reboot: {exc}", exc)) from exc
+                    self._sleep(self.poll_period)
+            self.connect()
 
     def close(self) -> None:
         """Torque off (best effort) and close the port."""

@@ -8,20 +8,24 @@ position mode (Goal Position within the position limits, 0..4095) and extended p
 turns), the Moving flag, and faults: hardware errors (torque goes off for the bits in Shutdown, the alert
 bit is set in every status packet), unplugging (no answers; by default also a power loss) and latency.
 
-    python -m ct_capture.xm430_emulator [--id 1] [--baud-rate 57600] [--port-file F] [--link /tmp/ttyDXL]
+    python -m ct_capture.xm430_emulator [--model XM430-W210] [--id 1] [--baud-rate 57600] [--latency S]
+        [--port-file F] [--link /tmp/ttyDXL] [--control SOCKET]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import select
 import signal
+import socket
+import sys
 import termios
 import threading
 import time
 import tty
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 from ct_capture.dynamixel import (
@@ -34,12 +38,18 @@ from ct_capture.dynamixel import (
     TICKS_PER_TURN,
     VELOCITY_UNIT_RPM,
     XM430_CONTROL_TABLE,
+    XM430_W210,
+    Field,
+    Xm430Model,
+    control_table,
+    xm430_model,
 )
 
 HEADER = b"\xff\xff\xfd\x00"
 BROADCAST_ID = 0xFE
-INST_PING, INST_READ, INST_WRITE, INST_REBOOT = 0x01, 0x02, 0x03, 0x08
-INST_STATUS, INST_SYNC_READ, INST_SYNC_WRITE = 0x55, 0x82, 0x83
+INST_PING, INST_READ, INST_WRITE, INST_REG_WRITE, INST_ACTION = 0x01, 0x02, 0x03, 0x04, 0x05
+INST_FACTORY_RESET, INST_REBOOT, INST_STATUS, INST_SYNC_READ, INST_SYNC_WRITE = 0x06, 0x08, 0x55, 0x82, 0x83
+INST_BULK_READ, INST_BULK_WRITE = 0x92, 0x93
 ERR_RESULT_FAIL, ERR_INSTRUCTION, ERR_CRC, ERR_DATA_RANGE = 0x01, 0x02, 0x03, 0x04
 ERR_DATA_LENGTH, ERR_DATA_LIMIT, ERR_ACCESS = 0x05, 0x06, 0x07
 SUPPORTED_MODES = (3, 4)  # position, extended position
@@ -124,10 +134,29 @@ def parse_packets(buffer: bytearray) -> list[ParsedPacket]:
         if len(buffer) < 7 + length:
             return packets
         raw = bytes(buffer[:7 + length])
+        resync = _unstuffed_header(raw, 7, 7 + length - 2)
+        if resync is not None:
+            # FF FF FD not followed by the stuffing FD is a header to a receiver (e-Manual, "Processing
+            # Order of Reception"): the packet so far is abandoned and reception starts over there.
+            del buffer[:resync]
+            continue
         del buffer[:7 + length]
         crc_ok = crc16(raw[:-2]) == int.from_bytes(raw[-2:], "little")
         body = unstuff(raw[7:-2])
         packets.append(ParsedPacket(raw[4], body[0], body[1:], crc_ok))
+
+
+def _unstuffed_header(raw: bytes, start: int, end: int) -> int | None:
+    """Offset of the first FF FF FD in raw[start:end] that is not followed by a stuffing FD, if any."""
+    i = start
+    while i + 3 <= end:
+        if raw[i] == 0xFF and raw[i + 1] == 0xFF and raw[i + 2] == 0xFD:
+            if i + 3 < len(raw) and raw[i + 3] == 0xFD:
+                i += 4  # stuffed: FF FF FD FD
+                continue
+            return i
+        i += 1
+    return None
 
 
 def _plan(x0: float, v0: float, target: float, vmax: float, amax: float) -> list[tuple[float, float]]:
@@ -195,12 +224,16 @@ class EmulatorState:
 
 
 class Xm430Emulator:
-    """An XM430-W210 on the master side of a pty; the driver opens `port` (the slave side)."""
+    """An XM430 (W210 by default, or W350) on the master side of a pty; the driver opens `port` (the slave)."""
 
     def __init__(self, servo_id: int = 1, baud_rate: int = 57600, initial_position: int = 0,
-                 latency: float = 0.0, check_baud: bool = True, clock=time.monotonic) -> None:
+                 latency: float = 0.0, check_baud: bool = True, clock=time.monotonic,
+                 model: Xm430Model | int | str = XM430_W210) -> None:
         if baud_rate not in BAUD_RATES:
             raise ValueError(f"baud_rate {baud_rate} is not one the XM430 supports: {sorted(BAUD_RATES)}")
+        self.model = model if isinstance(model, Xm430Model) else xm430_model(model)
+        self._table: tuple[Field, ...] = control_table(self.model)
+        self._registered: tuple[int, bytes] | None = None  # Reg Write waiting for Action
         self._clock = clock
         self._lock = threading.RLock()
         self._initial = dict(servo_id=servo_id, baud=BAUD_RATES[baud_rate])
@@ -208,12 +241,14 @@ class Xm430Emulator:
         self.check_baud = check_baud
         self._master: int | None = None
         self._slave: int | None = None
+        self._pty_generation = 0
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._plugged = True
         self._packets_received = 0
         self._packets_answered = 0
         self.port = ""
+        self.link: Path | None = None  # a symlink kept pointing at the current pty (see `vanish`)
         self._mem = bytearray(CONTROL_TABLE_SIZE)
         self._power_on(initial_position=initial_position, keep_eeprom=False)
 
@@ -223,13 +258,34 @@ class Xm430Emulator:
         """Open the pty, start answering in a thread; returns the port path for the driver."""
         if self._thread is not None:
             return self.port
-        self._master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo / line discipline until the driver configures the port
-        self.port = os.ttyname(self._slave)
+        self._open_pty()
         self._stop.clear()
         self._thread = threading.Thread(target=self._serve, name="xm430-emulator", daemon=True)
         self._thread.start()
         return self.port
+
+    def _open_pty(self) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)  # no echo / line discipline until the driver configures the port
+        self.port = os.ttyname(slave)
+        self._master, self._slave = master, slave
+        self._pty_generation += 1
+        if self.link is not None:
+            tmp = self.link.with_name(self.link.name + ".new")
+            if tmp.is_symlink():
+                tmp.unlink()
+            tmp.symlink_to(self.port)
+            tmp.replace(self.link)  # atomic: a reader sees the old or the new pty, never no link
+
+    def _close_pty(self) -> None:
+        master, slave = self._master, self._slave
+        self._master = self._slave = None
+        for fd in (master, slave):
+            if fd is not None:
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
 
     def stop(self) -> None:
         """Stop answering and close the pty."""
@@ -237,13 +293,30 @@ class Xm430Emulator:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
-        for fd in (self._master, self._slave):
-            if fd is not None:
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
-        self._master = self._slave = None
+        self._close_pty()
+        if self.link is not None and self.link.is_symlink() and os.readlink(self.link) == self.port:
+            self.link.unlink()
+
+    def vanish(self) -> None:
+        """The USB adapter disappears: close the pty's master side, as the kernel hangs up a removed tty.
+
+        The driver's next flush or read fails with EIO (termios.error / SerialException), as with a real
+        adapter. The servo loses power with it. `reappear()` plugs a new adapter in.
+        """
+        with self._lock:
+            self._update()
+            self._plugged = False
+            self._power_lost = True
+            self._torque_off()
+            self._close_pty()
+            self._pty_generation += 1
+
+    def reappear(self) -> str:
+        """A new adapter (a new pty; `link` is re-pointed at it, like udev's /dev/serial/by-id) and power."""
+        with self._lock:
+            self._open_pty()
+        self.replug()
+        return self.port
 
     def __enter__(self) -> "Xm430Emulator":
         self.start()
@@ -331,7 +404,7 @@ class Xm430Emulator:
         """Boot: RAM to defaults (EEPROM kept unless first boot), position within one turn, no motion."""
         eeprom = bytes(self._mem[:64])
         self._mem = bytearray(CONTROL_TABLE_SIZE)
-        for f in XM430_CONTROL_TABLE:
+        for f in self._table:
             self._set(f.name, f.default)
         if keep_eeprom:
             self._mem[:64] = eeprom
@@ -343,6 +416,7 @@ class Xm430Emulator:
         self._v = 0.0
         self._profile: _Profile | None = None
         self._power_lost = False
+        self._registered = None
         self._boot_time = self._clock()
         self._set("goal_position", int(round(self._x)))
         self._update()
@@ -360,7 +434,8 @@ class Xm430Emulator:
         self._set("position_trajectory", self._get("present_position"))
         moving = self._profile is not None
         self._set("moving", 1 if moving else 0)
-        in_position = abs(self._get("goal_position") - self._x) <= 1.0
+        # bit 0 "in position" only once a goal is held (with torque off it reads 0, as its factory value)
+        in_position = bool(self._get("torque_enable")) and abs(self._get("goal_position") - self._x) <= 1.0
         self._set("moving_status", (1 if in_position else 0) | (2 if moving else 0))
         self._set("realtime_tick", int((now - self._boot_time) * 1000) % 32768)
 
@@ -394,6 +469,8 @@ class Xm430Emulator:
         covered = sum(min(end, f.address + f.size) - max(address, f.address) for f in touched)
         if covered != len(data):
             return ERR_ACCESS  # reserved addresses
+        if any(f.address < address or f.address + f.size > end for f in touched):
+            return ERR_DATA_LENGTH  # part of an item (e.g. 2 bytes of a 4-byte item)
         torque_on = bool(self._get("torque_enable"))
         for f in touched:
             if not f.writable or (f.eeprom and torque_on):
@@ -406,6 +483,9 @@ class Xm430Emulator:
             return int.from_bytes(new[f.address:f.address + f.size], "little", signed=f.signed)
 
         names = {f.name for f in touched}
+        for f in touched:
+            if f.range is not None and not f.range[0] <= value(f.name) <= f.range[1]:
+                return ERR_DATA_RANGE  # outside the published Range
         mode = value("operating_mode")
         if "operating_mode" in names and mode not in SUPPORTED_MODES:
             return ERR_DATA_RANGE
@@ -462,48 +542,102 @@ class Xm430Emulator:
         with self._lock:
             self._update()
             my_id = self._get("id")
-            if packet.servo_id not in (my_id, BROADCAST_ID):
+            broadcast = packet.servo_id == BROADCAST_ID
+            if packet.servo_id != my_id and not broadcast:
                 return b""
             if not packet.crc_ok:
-                return status_packet(my_id, self._error_byte(ERR_CRC)) if packet.servo_id == my_id else b""
+                return status_packet(my_id, self._error_byte(ERR_CRC)) if not broadcast else b""
             inst, p = packet.instruction, packet.params
-            if inst == INST_PING:
+            level = self._get("status_return_level")  # 0: ping only, 1: ping and read, 2: all
+
+            def reply(error: int, params: bytes = b"", servo_id: int | None = None) -> bytes:
+                if broadcast or level == 0 or (level == 1 and inst != INST_READ):
+                    return b""
+                return status_packet(my_id if servo_id is None else servo_id, self._error_byte(error), params)
+
+            if inst == INST_PING:  # always answered, broadcast included (one servo: no slot delay)
                 model = self._get("model_number").to_bytes(2, "little")
                 return status_packet(my_id, self._error_byte(0), model + bytes([self._get("firmware_version")]))
             if inst == INST_SYNC_READ:
-                if len(p) < 5:
+                if len(p) < 5 or not broadcast:
                     return b""
                 address, length = int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little")
                 if my_id not in p[4:] or address + length > CONTROL_TABLE_SIZE:
                     return b""
                 return status_packet(my_id, self._error_byte(0), bytes(self._mem[address:address + length]))
             if inst == INST_SYNC_WRITE:
-                if len(p) < 4:
+                if len(p) < 4 or not broadcast:
                     return b""
                 address, length = int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little")
                 for i in range(4, len(p) - length, length + 1):
                     if p[i] == my_id:
                         self._write(address, p[i + 1:i + 1 + length])
                 return b""  # sync write has no status packet
-            if packet.servo_id == BROADCAST_ID:
-                return b""  # other instructions do not answer broadcasts
+            if inst == INST_BULK_READ:
+                if not broadcast:
+                    return b""
+                for i in range(0, len(p) - 4, 5):
+                    if p[i] == my_id:
+                        address, length = int.from_bytes(p[i + 1:i + 3], "little"), int.from_bytes(p[i + 3:i + 5], "little")
+                        if length == 0 or address + length > CONTROL_TABLE_SIZE:
+                            return status_packet(my_id, self._error_byte(ERR_ACCESS))
+                        return status_packet(my_id, self._error_byte(0), bytes(self._mem[address:address + length]))
+                return b""
+            if inst == INST_BULK_WRITE:
+                if not broadcast:
+                    return b""
+                i = 0
+                while i + 5 <= len(p):
+                    length = int.from_bytes(p[i + 3:i + 5], "little")
+                    if p[i] == my_id:
+                        self._write(int.from_bytes(p[i + 1:i + 3], "little"), p[i + 5:i + 5 + length])
+                    i += 5 + length
+                return b""  # bulk write has no status packet
             if inst == INST_READ:
+                if broadcast:
+                    return b""
                 if len(p) != 4:
-                    return status_packet(my_id, self._error_byte(ERR_DATA_LENGTH))
+                    return reply(ERR_DATA_LENGTH)
                 address, length = int.from_bytes(p[0:2], "little"), int.from_bytes(p[2:4], "little")
                 if length == 0 or address + length > CONTROL_TABLE_SIZE:
-                    return status_packet(my_id, self._error_byte(ERR_ACCESS))
-                return status_packet(my_id, self._error_byte(0), bytes(self._mem[address:address + length]))
+                    return reply(ERR_ACCESS)
+                return reply(0, bytes(self._mem[address:address + length]))
             if inst == INST_WRITE:
                 if len(p) < 3:
-                    return status_packet(my_id, self._error_byte(ERR_DATA_LENGTH))
+                    return reply(ERR_DATA_LENGTH)
                 err = self._write(int.from_bytes(p[0:2], "little"), p[2:])
-                return status_packet(self._get("id") if err == 0 else my_id, self._error_byte(err))
+                return reply(err, servo_id=self._get("id") if err == 0 else my_id)
+            if inst == INST_REG_WRITE:
+                if len(p) < 3:
+                    return reply(ERR_DATA_LENGTH)
+                self._registered = (int.from_bytes(p[0:2], "little"), bytes(p[2:]))
+                self._set("registered_instruction", 1)
+                return reply(0)
+            if inst == INST_ACTION:
+                if self._registered is None:
+                    return reply(ERR_INSTRUCTION)  # "Action has been used without Reg Write"
+                address, data = self._registered
+                self._registered = None
+                self._set("registered_instruction", 0)
+                return reply(self._write(address, data))
+            if inst == INST_FACTORY_RESET:
+                option = p[0] if len(p) == 1 else None
+                if option not in (0xFF, 0x01, 0x02):
+                    return reply(ERR_DATA_RANGE if len(p) == 1 else ERR_DATA_LENGTH)
+                if broadcast and option == 0xFF:
+                    return b""  # not executed (X series firmware 42+)
+                answer = reply(0)
+                keep = {0x01: ("id",), 0x02: ("id", "baud_rate")}.get(option, ())
+                kept = {name: self._get(name) for name in keep}
+                self._power_on(initial_position=int(round(self._x)), keep_eeprom=False)
+                self._set("id", kept.get("id", 1))
+                self._set("baud_rate", kept.get("baud_rate", 1))
+                return answer
             if inst == INST_REBOOT:
-                reply = status_packet(my_id, self._error_byte(0))
+                answer = reply(0)
                 self._power_on(initial_position=int(round(self._x)), keep_eeprom=True)
-                return reply
-            return status_packet(my_id, self._error_byte(ERR_INSTRUCTION))
+                return answer
+            return reply(ERR_INSTRUCTION)
 
     def _baud_matches(self) -> bool:
         if not self.check_baud or self._slave is None:
@@ -517,17 +651,21 @@ class Xm430Emulator:
 
     def _serve(self) -> None:
         buffer = bytearray()
+        master, generation = None, -1
         while not self._stop.is_set():
-            try:
-                ready, _, _ = select.select([self._master], [], [], 0.05)
-            except (OSError, ValueError):
-                return
-            if not ready:
+            if self._pty_generation != generation:  # a new pty after vanish/reappear: drop the old bytes
+                generation, master = self._pty_generation, self._master
+                buffer.clear()
+            if master is None:
+                time.sleep(0.01)
                 continue
             try:
-                chunk = os.read(self._master, 4096)
-            except OSError:
-                # EIO: no process has the slave open right now; wait for the next one
+                ready, _, _ = select.select([master], [], [], 0.05)
+                if not ready:
+                    continue
+                chunk = os.read(master, 4096)
+            except (OSError, ValueError):
+                # EIO: no process has the slave open right now; EBADF: the pty was just closed (vanish)
                 time.sleep(0.01)
                 continue
             if not self._plugged or not self._baud_matches():
@@ -541,10 +679,113 @@ class Xm430Emulator:
                     if self.latency > 0:
                         time.sleep(self.latency)
                     try:
-                        os.write(self._master, reply)
+                        os.write(master, reply)
                         self._packets_answered += 1
                     except OSError:
                         pass
+
+
+class EmulatorControl:
+    """Client of a standalone emulator's control socket (`--control PATH`): the `Xm430Emulator` fault and
+    state methods, across processes (tests keep the emulator out of their own process and GIL)."""
+
+    def __init__(self, path: str | Path, port: str = "", timeout: float = 5.0) -> None:
+        self.path = str(path)
+        self.port = port
+        self.timeout = timeout
+
+    def command(self, *words: object) -> dict:
+        """Send one command line; returns the JSON answer, RuntimeError if the emulator refused it."""
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as sock:
+            sock.settimeout(self.timeout)
+            sock.connect(self.path)
+            sock.sendall((" ".join(str(w) for w in words) + "\n").encode())
+            data = b""
+            while not data.endswith(b"\n"):
+                chunk = sock.recv(65536)
+                if not chunk:
+                    break
+                data += chunk
+        answer = json.loads(data)
+        if not answer.get("ok"):
+            raise RuntimeError(f"emulator refused {' '.join(map(str, words))!r}: {answer.get('error')}")
+        return answer
+
+    @property
+    def state(self) -> EmulatorState:
+        """The emulated servo's `EmulatorState`."""
+        return EmulatorState(**self.command("state")["state"])
+
+    def unplug(self, power_loss: bool = True) -> None:
+        """See `Xm430Emulator.unplug`."""
+        self.command("unplug", int(power_loss))
+
+    def replug(self) -> None:
+        """See `Xm430Emulator.replug`."""
+        self.command("replug")
+
+    def vanish(self) -> None:
+        """See `Xm430Emulator.vanish` (the pty's master side is closed)."""
+        self.command("vanish")
+
+    def reappear(self) -> str:
+        """See `Xm430Emulator.reappear`; returns the new pty."""
+        return self.command("reappear")["port"]
+
+    def inject_hardware_error(self, bits: int) -> None:
+        """See `Xm430Emulator.inject_hardware_error`."""
+        self.command("hardware_error", bits)
+
+    def set_latency(self, seconds: float) -> None:
+        """Extra delay before each answer, seconds."""
+        self.command("latency", seconds)
+
+    def set_field(self, name: str, value: int) -> None:
+        """See `Xm430Emulator.set_field`."""
+        self.command("set", name, value)
+
+
+def _serve_control(emulator: Xm430Emulator, server: socket.socket, stop: threading.Event) -> None:
+    """Answer control commands, one line in, one JSON line out, until `stop`."""
+    commands = {
+        "state": lambda: {"state": asdict(emulator.state)},
+        "unplug": lambda power_loss="1": emulator.unplug(power_loss=bool(int(power_loss))),
+        "replug": emulator.replug,
+        "vanish": emulator.vanish,
+        "reappear": lambda: {"port": emulator.reappear()},
+        "hardware_error": lambda bits: emulator.inject_hardware_error(int(bits, 0)),
+        "latency": lambda seconds: setattr(emulator, "latency", float(seconds)),
+        "set": lambda name, value: emulator.set_field(name, int(value, 0)),
+        "turn_by_hand": lambda ticks: emulator.turn_by_hand(float(ticks)),
+    }
+    server.settimeout(0.2)
+    while not stop.is_set():
+        try:
+            conn, _ = server.accept()
+        except socket.timeout:
+            continue
+        except OSError:
+            return
+        with conn:
+            try:
+                conn.settimeout(5.0)
+                line = b""
+                while not line.endswith(b"\n"):
+                    chunk = conn.recv(4096)
+                    if not chunk:
+                        break
+                    line += chunk
+                words = line.decode().split()
+                if not words or words[0] not in commands:
+                    raise ValueError(f"unknown command {line.decode().strip()!r}; one of {sorted(commands)}")
+                answer = commands[words[0]](*words[1:]) or {}
+                answer = {"ok": True, **answer}
+            except Exception as exc:  # noqa: BLE001 - the client gets the error, the emulator keeps serving
+                answer = {"ok": False, "error": f"{type(exc).__name__}: {exc}"}
+            try:
+                conn.sendall((json.dumps(answer) + "\n").encode())
+            except OSError:
+                pass
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -552,34 +793,59 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--id", type=int, default=1, help="servo id (default 1)")
     parser.add_argument("--baud-rate", type=int, default=57600, help="servo baud rate (default 57600)")
+    parser.add_argument("--model", default=XM430_W210.name,
+                        help="XM430-W210 (1030, default) or XM430-W350 (1020); 'W350' or the number work too")
     parser.add_argument("--initial-position", type=int, default=0, help="position at power on, ticks")
     parser.add_argument("--latency", type=float, default=0.0, help="extra delay before each answer, seconds")
     parser.add_argument("--port-file", type=Path, help="also write the port path to this file")
-    parser.add_argument("--link", type=Path, help="also make this symlink to the port (e.g. /tmp/ttyDXL)")
+    parser.add_argument("--link", type=Path, help="also make this symlink to the port (e.g. /tmp/ttyDXL); "
+                                                 "kept pointing at the new pty after a vanish/reappear")
+    parser.add_argument("--control", type=Path, help="serve control commands on this Unix socket "
+                                                     "(state, unplug, replug, vanish, reappear, hardware_error, "
+                                                     "latency, set, turn_by_hand)")
     args = parser.parse_args(argv)
-    emulator = Xm430Emulator(servo_id=args.id, baud_rate=args.baud_rate, initial_position=args.initial_position,
-                             latency=args.latency)
+    try:
+        emulator = Xm430Emulator(servo_id=args.id, baud_rate=args.baud_rate, initial_position=args.initial_position,
+                                 latency=args.latency, model=args.model)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.link:
+        if args.link.exists() and not args.link.is_symlink():
+            print(f"error: --link {args.link} exists and is not a symlink; not replacing it", file=sys.stderr)
+            return 2
+        if args.link.is_symlink():
+            args.link.unlink()  # a stale link from an earlier run; never replace a real file
+        emulator.link = args.link
     port = emulator.start()
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
+    server = None
     try:
-        if args.link:
-            if args.link.is_symlink():
-                args.link.unlink()  # a stale link from an earlier run; never replace a real file
-            args.link.symlink_to(port)
+        if args.control:
+            if args.control.is_socket():
+                args.control.unlink()
+            server = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            server.bind(str(args.control))
+            server.listen(4)
+            threading.Thread(target=_serve_control, args=(emulator, server, stop), daemon=True,
+                             name="xm430-control").start()
         if args.port_file:
             tmp = args.port_file.with_suffix(args.port_file.suffix + ".tmp")
             tmp.write_text(port + "\n")
             tmp.replace(args.port_file)
-        print(f"XM430 emulator (id {args.id}, {args.baud_rate} baud) on {port}"
-              + (f" -> {args.link}" if args.link else ""), flush=True)
+        print(f"XM430 emulator ({emulator.model.name}, id {args.id}, {args.baud_rate} baud) on {port}"
+              + (f" -> {args.link}" if args.link else "")
+              + (f", control {args.control}" if args.control else ""), flush=True)
         while not stop.wait(0.2):
             pass
     finally:
         emulator.stop()
-        if args.link and args.link.is_symlink() and os.readlink(args.link) == port:
-            args.link.unlink()
+        if server is not None:
+            server.close()
+            if args.control.is_socket():
+                args.control.unlink()
     return 0
 
 

@@ -41,7 +41,7 @@ def servo(emulator):
 
 
 def test_registers_round_trip(servo, emulator):
-    assert servo.ping() == 1020
+    assert servo.ping() == 1030  # XM430-W210 (ROBOTIS e-Manual)
     assert servo.present_position() == 2048
     servo.set_operating_mode(4)
     servo.set_profile(100, 30)
@@ -86,7 +86,7 @@ def test_unplug_retries_then_clear_error(servo, emulator):
     assert elapsed < 1.0  # bounded: 3 x (50 ms packet timeout + 20 ms retry delay)
     assert emulator.state.packets_received == before  # unplugged: nothing arrived
     emulator.replug()
-    assert servo.ping() == 1020  # the same bus works again
+    assert servo.ping() == 1030  # the same bus works again
 
 
 def test_latency_longer_than_timeout_is_retried(servo, emulator):
@@ -160,3 +160,127 @@ def test_packet_timeout_waits_longer_than_the_sdk_default(emulator):
     bus.open()
     assert Xm430(bus, 1).present_position() == 2048
     bus.close()
+
+
+def test_vanishing_adapter_master_closed_is_a_port_error_then_the_new_adapter_works(tmp_path):
+    """What the kernel does when the USB adapter goes: the tty hangs up (here: the pty's master closes).
+
+    The SDK's tcflush then raises termios.error (EIO), which is not an OSError: it must still come out
+    as a DynamixelError, and the bus must open the adapter's new device behind the same link.
+    """
+    emu = Xm430Emulator(initial_position=2048)
+    emu.link = tmp_path / "ttyDXL"
+    emu.start()
+    try:
+        bus = DynamixelBus(str(emu.link), retries=1)
+        bus.open()
+        servo = Xm430(bus, 1)
+        assert servo.present_position() == 2048
+        emu.vanish()
+        with pytest.raises(DynamixelError, match=r"Present Position \(132\).*failed after 2 attempts: port error: "
+                                                 r"\[Errno 5\] Input/output error") as err:
+            servo.present_position()
+        assert err.value.communication
+        bus.close()  # closing a vanished port is fine too
+        emu.reappear()
+        bus.open()
+        assert servo.ping() == 1030 and servo.present_position() == 2048
+        bus.close()
+    finally:
+        emu.stop()
+
+
+def test_parameters_are_byte_stuffed_on_the_wire():
+    """A parameter run FF FF FD must go out as FF FF FD FD (dynamixel-sdk 4.1.0 sends it raw)."""
+    import os
+    import select
+    import tty
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    try:
+        bus = DynamixelBus(os.ttyname(slave), retries=0, packet_timeout=0.02)
+        bus.open()
+        goal = -131073  # Goal Position in extended position mode: little-endian FF FF FD FF
+        assert goal.to_bytes(4, "little", signed=True) == b"\xff\xff\xfd\xff"
+        with pytest.raises(DynamixelError, match="no status packet"):
+            Xm430(bus, 1).set_goal_position(goal)  # nobody answers on this pty
+        wire = b""
+        while select.select([master], [], [], 0.1)[0]:
+            wire += os.read(master, 4096)
+        bus.close()
+    finally:
+        os.close(master)
+        os.close(slave)
+    # header, id 1, length 10 (9 + the stuffed byte), write, address 116, FF FF FD FD FF, CRC over it all
+    assert wire[:8] == bytes([0xFF, 0xFF, 0xFD, 0x00, 0x01, 0x0A, 0x00, 0x03])
+    assert wire[8:15] == bytes([0x74, 0x00, 0xFF, 0xFF, 0xFD, 0xFD, 0xFF])
+    from ct_capture.xm430_emulator import crc16
+
+    assert len(wire) == 17 and crc16(wire[:-2]) == int.from_bytes(wire[-2:], "little")
+
+
+def test_goal_that_needs_stuffing_reaches_the_servo(servo, emulator):
+    """The emulator re-synchronises on an unstuffed FF FF FD like firmware: only a stuffed packet lands."""
+    servo.set_operating_mode(4)
+    servo.set_profile(0, 0)
+    servo.set_torque(True)
+    servo.set_goal_position(-131073)
+    assert emulator.state.goal_position == -131073
+
+
+def test_stuffing_workaround_is_off_when_the_sdk_is_fixed():
+    """With an SDK whose txPacket already stuffs, the driver must not stuff twice."""
+    from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
+
+    from ct_capture.dynamixel import _packet_handler_class, _sdk_sends_stuffed
+
+    class FixedSdk(Protocol2PacketHandler):
+        def addStuffing(self, packet):  # noqa: N802 - a fix of the SDK: stuff the caller's packet in place
+            stuffed = super().addStuffing(list(packet))
+            packet[:len(stuffed)] = stuffed
+            return packet
+
+    assert not _sdk_sends_stuffed(Protocol2PacketHandler)  # 4.1.0: the defect is there
+    assert _sdk_sends_stuffed(FixedSdk)
+
+    class Capture:
+        is_using = False
+        written: list[int] = []
+
+        def clearPort(self):  # noqa: N802
+            pass
+
+        def writePort(self, packet):  # noqa: N802
+            self.written = list(packet)
+            return len(packet)
+
+    for base, workaround in ((Protocol2PacketHandler, True), (FixedSdk, False)):
+        handler = _packet_handler_class(base)()
+        assert handler.stuffing_workaround is workaround
+        port = Capture()
+        packet = [0] * 16  # as the SDK makes it: 7 header bytes + length 9
+        packet[4:14] = [1, 9, 0, 0x03, 0x74, 0x00, 0xFF, 0xFF, 0xFD, 0xFF]
+        handler.txPacket(port, packet)
+        assert port.written[10:15] == [0xFF, 0xFF, 0xFD, 0xFD, 0xFF] and len(port.written) == 17, base
+
+
+def test_late_status_packet_is_not_taken_for_the_next_instruction():
+    """An answer that arrives after its instruction timed out must not become the next one's answer."""
+    emu = Xm430Emulator(initial_position=2053)  # Present Position 0x0805: its first byte is 5
+    emu.start()
+    try:
+        bus = DynamixelBus(emu.port, retries=0, packet_timeout=0.05)
+        bus.open()
+        servo = Xm430(bus, 1)
+        servo.write_field("profile_velocity", 77)
+        for name, expected in (("hardware_error_status", 0), ("profile_velocity", 77)):
+            emu.latency = 0.08  # later than the packet timeout: the read fails, its answer comes anyway
+            with pytest.raises(DynamixelError, match="no status packet"):
+                servo.present_position()
+            emu.latency = 0.0
+            # a 1-byte read would get the first byte of the late 4-byte answer (5); a 4-byte read all of it
+            assert servo.read_field(name) == expected, name
+        bus.close()
+    finally:
+        emu.stop()

@@ -96,7 +96,7 @@ def test_byte_stuffing_round_trip_and_length():
 def test_ping_read_write_and_errors():
     emu = Xm430Emulator(initial_position=1000)
     err, data = ask(emu, INST_PING)
-    assert err == 0 and int.from_bytes(data[:2], "little") == 1020
+    assert err == 0 and int.from_bytes(data[:2], "little") == 1030  # XM430-W210 by default
     assert read(emu, 132, 4) == 1000
     assert read(emu, 11, 1) == 3 and read(emu, 7, 1) == 1 and read(emu, 8, 1) == 1  # position, id 1, 57600
     assert write(emu, 108, u32(20)) == 0 and read(emu, 108, 4) == 20
@@ -226,11 +226,11 @@ def test_answers_on_the_pty_and_unplug_stops_answers():
         try:
             tty.setraw(fd)
             termios.tcflush(fd, termios.TCIOFLUSH)
-            assert _transact(fd, PING)[7:11] == bytes([0x55, 0x00, 0xFC, 0x03])  # model 1020
+            assert _transact(fd, PING)[7:11] == bytes([0x55, 0x00, 0x06, 0x04])  # model 1030
             emu.unplug()
             assert _transact(fd, PING, timeout=0.2) == b""
             emu.replug()
-            assert _transact(fd, PING)[7:11] == bytes([0x55, 0x00, 0xFC, 0x03])
+            assert _transact(fd, PING)[7:11] == bytes([0x55, 0x00, 0x06, 0x04])
             emu.latency = 0.1
             start = time.monotonic()
             assert _transact(fd, PING)[7:8] == b"\x55"

@@ -172,12 +172,40 @@ def test_cancel_stops_between_start_and_goal(emulator):
 
 def test_wrong_model_and_too_fast_profile_are_refused(emulator):
     emulator.set_field("model_number", 1060)  # an XL430 answers instead
-    with pytest.raises(TurntableError, match="model 1060, expected an XM430-W210"):
+    with pytest.raises(TurntableError, match=r"model 1060, not a supported XM430; supported: "
+                                             r"XM430-W210 \(1030\), XM430-W350 \(1020\)"):
         make(emulator).connect()
-    emulator.set_field("model_number", 1020)
+    emulator.set_field("model_number", 1030)
     with pytest.raises(TurntableError, match="exceeds the servo's Velocity Limit"):
         make(emulator, profile_velocity=9.0).connect()
     assert not emulator.state.torque_enabled
+
+
+@pytest.mark.parametrize("model, number, limit_rad_s", [("XM430-W210", 1030, 7.914), ("XM430-W350", 1020, 4.796)])
+def test_each_xm430_model_is_served_with_its_own_velocity_limit(model, number, limit_rad_s):
+    with Xm430Emulator(model=model) as emu:
+        tt = make(emu, profile_velocity=3.0)
+        tt.connect()  # a real W210 answers 1030 and a W350 1020 (e-Manual): both are served
+        assert tt.model.name == model and tt.model.model_number == number and emu.state.torque_enabled
+        assert tt.rotate_to(1.0) == pytest.approx(1.0, abs=tt.position_tolerance)
+        tt.close()
+        # the factory Velocity Limit differs: 330 x 0.229 rpm (W210), 200 x 0.229 rpm (W350)
+        with pytest.raises(TurntableError, match=rf"Velocity Limit \({limit_rad_s:.3f} rad/s\)"):
+            make(emu, profile_velocity=limit_rad_s + 0.05).connect()
+        assert make(emu, profile_velocity=limit_rad_s - 0.01).connect() is None
+
+
+def test_reboot_clears_a_hardware_error_and_sets_the_turntable_up_again(emulator):
+    tt = make(emulator)
+    tt.connect()
+    emulator.inject_hardware_error(0x20)
+    with pytest.raises(HardwareFault):
+        tt.check_health()
+    assert not tt.ready and not emulator.state.torque_enabled
+    tt.reboot()
+    s = emulator.state
+    assert tt.ready and s.torque_enabled and s.hardware_error_status == 0 and s.operating_mode == 3
+    assert tt.rotate_to(2.0) == pytest.approx(2.0, abs=tt.position_tolerance)
 
 
 def test_bad_configuration_is_a_value_error():
