@@ -21,6 +21,7 @@ from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
+from std_srvs.srv import Trigger
 
 from ct_capture.dynamixel import OPERATING_MODES, DynamixelBus
 from ct_capture.topics import JOINT_STATES_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT
@@ -83,11 +84,12 @@ class TurntableNode(Node):
         polling = MutuallyExclusiveCallbackGroup()
         self.create_timer(1.0 / p["joint_state_rate"], self._publish_joint_state, callback_group=polling)
         self.create_timer(HEALTH_PERIOD, self._poll_health, callback_group=polling)
+        self.create_service(Trigger, "~/reboot", self._reboot)
 
         try:
             self.turntable.connect()
             self.get_logger().info(
-                f"turntable ready on {port} (id {p['servo_id']}, {p['operating_mode']} mode, "
+                f"turntable ready on {port} ({self.turntable.model.name}, id {p['servo_id']}, {p['operating_mode']} mode, "
                 f"{p['profile_velocity']} rad/s, {p['profile_acceleration']} rad/s^2): torque on")
         except TurntableError as exc:
             # keep serving: the next goal tries to connect again (servo powered later, cable replugged)
@@ -163,6 +165,27 @@ class TurntableNode(Node):
             return self.turntable.angle()
         except Exception:  # noqa: BLE001 - best effort after a fault
             return float("nan")
+
+    def _reboot(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        """`~/reboot`: the reboot instruction clears a hardware error; the turntable is set up again."""
+        if self._stopping.is_set() or not self._busy.acquire(blocking=False):
+            response.success = False
+            response.message = "not rebooted: a rotation is running" if not self._stopping.is_set() \
+                else "not rebooted: the node is shutting down"
+            return response
+        try:
+            self.turntable.reboot()
+            response.success = True
+            response.message = f"servo rebooted ({self.turntable.model.name}): no hardware error, torque on"
+            self._last_fault = ""
+        except TurntableError as exc:
+            response.success = False
+            response.message = f"reboot did not clear the fault: {exc}"
+            self._report_fault(str(exc))
+        finally:
+            self._busy.release()
+        self.get_logger().info(f"reboot: {response.message}")
+        return response
 
     def _publish_joint_state(self) -> None:
         if not self.turntable.connected or self._stopping.is_set():

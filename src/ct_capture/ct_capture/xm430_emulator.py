@@ -310,6 +310,8 @@ class Xm430Emulator:
             self._torque_off()
             self._close_pty()
             self._pty_generation += 1
+            if self.link is not None and self.link.is_symlink() and os.readlink(self.link) == self.port:
+                self.link.unlink()  # as udev removes /dev/serial/by-id/...: no link to a tty that is gone
 
     def reappear(self) -> str:
         """A new adapter (a new pty; `link` is re-pointed at it, like udev's /dev/serial/by-id) and power."""

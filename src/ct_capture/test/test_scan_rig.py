@@ -1,7 +1,8 @@
 """End to end on the simulated rig: turntable_node + camera_node (sim) + scan_node as processes.
 
 The camera renders small images (fast); the turntable is either `sim:=true` or a turntable_node on
-the pty of an XM430 emulator run in this test process, so the test can unplug the servo mid-scan.
+the pty of an XM430 emulator run in its own process (`python -m ct_capture.xm430_emulator`, driven over
+its control socket), so the test can unplug the servo mid-scan.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ import pytest
 pytestmark = pytest.mark.flaky(reruns=2)
 
 sys.path.insert(0, str(Path(__file__).parent))
+from emulator_process import start_emulator  # noqa: E402
 from scan_helpers import ScanClient, scan_node_args  # noqa: E402
 
 from ct_capture.bag import ScanBagReader  # noqa: E402
@@ -90,43 +92,39 @@ def test_sim_scan_end_to_end(tmp_path, processes, ros) -> None:
 
 
 def test_servo_unplugged_mid_scan_aborts_with_a_readable_bag(tmp_path, processes, ros) -> None:
-    from ct_capture.xm430_emulator import Xm430Emulator
-
-    with Xm430Emulator() as servo:
-        tt, _, _ = start_rig(processes, tmp_path, ["-p", f"port:={servo.port}", "-p", "comm_retries:=1"])
-        client = ScanClient(ros)
-        client.wait_ready()
-        handle = client.send(trial_id="t1", keyframe_name="initial", view_count=8, frames_per_view=2)
-        ros.wait_until(lambda: len(client.feedback) >= 2, 60.0, "two views")
-        servo.unplug()
-        res = client.result(handle, timeout=60)
-        r = res.result
-        assert not r.success
-        assert "turntable" in r.message and "readable" in r.message, r.message
-        assert 2 <= r.view_count < 8
-        with ScanBagReader(r.bag_path) as reader:
-            assert reader.status == "aborted"
-            assert len(reader.views()) == r.view_count
-            frames = list(reader.frames())
-            assert len(frames) == r.frame_count
-            assert sum(f.view_index is not None for f in frames) == 2 * r.view_count
-        assert not servo.state.torque_enabled  # power loss with the unplug
+    servo = start_emulator(processes, tmp_path)  # its own process: not sharing this one's GIL
+    tt, _, _ = start_rig(processes, tmp_path, ["-p", f"port:={servo.port}", "-p", "comm_retries:=1"])
+    client = ScanClient(ros)
+    client.wait_ready()
+    handle = client.send(trial_id="t1", keyframe_name="initial", view_count=8, frames_per_view=2)
+    ros.wait_until(lambda: len(client.feedback) >= 2, 60.0, "two views")
+    servo.unplug()
+    res = client.result(handle, timeout=60)
+    r = res.result
+    assert not r.success
+    assert "turntable" in r.message and "readable" in r.message, r.message
+    assert 2 <= r.view_count < 8
+    with ScanBagReader(r.bag_path) as reader:
+        assert reader.status == "aborted"
+        assert len(reader.views()) == r.view_count
+        frames = list(reader.frames())
+        assert len(frames) == r.frame_count
+        assert sum(f.view_index is not None for f in frames) == 2 * r.view_count
+    assert not servo.state.torque_enabled  # power loss with the unplug
 
 
 def test_servo_hardware_error_mid_scan_aborts_naming_it(tmp_path, processes, ros) -> None:
-    from ct_capture.xm430_emulator import Xm430Emulator
-
-    with Xm430Emulator() as servo:
-        start_rig(processes, tmp_path, ["-p", f"port:={servo.port}"])
-        client = ScanClient(ros)
-        client.wait_ready()
-        handle = client.send(trial_id="t1", keyframe_name="initial", view_count=8, frames_per_view=1)
-        ros.wait_until(lambda: len(client.feedback) >= 2, 60.0, "two views")
-        servo.inject_hardware_error(0x20)  # overload
-        r = client.result(handle, timeout=60).result
-        assert not r.success and "hardware error" in r.message, r.message
-        with ScanBagReader(r.bag_path) as reader:
-            assert reader.status == "aborted" and len(reader.views()) == r.view_count >= 2
+    servo = start_emulator(processes, tmp_path)  # its own process: not sharing this one's GIL
+    start_rig(processes, tmp_path, ["-p", f"port:={servo.port}"])
+    client = ScanClient(ros)
+    client.wait_ready()
+    handle = client.send(trial_id="t1", keyframe_name="initial", view_count=8, frames_per_view=1)
+    ros.wait_until(lambda: len(client.feedback) >= 2, 60.0, "two views")
+    servo.inject_hardware_error(0x20)  # overload
+    r = client.result(handle, timeout=60).result
+    assert not r.success and "hardware error" in r.message, r.message
+    with ScanBagReader(r.bag_path) as reader:
+        assert reader.status == "aborted" and len(reader.views()) == r.view_count >= 2
 
 
 def test_camera_missing_is_a_clear_abort(tmp_path, processes, ros) -> None:

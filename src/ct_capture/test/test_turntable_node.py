@@ -1,4 +1,5 @@
-"""The turntable node across processes: the node (child process) drives the emulator (this process)."""
+"""The turntable node across processes: the node (child process) drives the emulator (another child,
+controlled over its socket: it does not share this process's GIL with the ROS harness)."""
 from __future__ import annotations
 
 import math
@@ -8,7 +9,7 @@ import time
 
 import pytest
 
-from ct_capture.xm430_emulator import Xm430Emulator
+from emulator_process import start_emulator
 
 # Cross-process timing (emulator replies, camera frames, discovery) on a shared 2-core machine: a failure
 # is retried twice and reported as a rerun in the summary, so a real regression still fails.
@@ -17,16 +18,13 @@ pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
 TOLERANCE = 0.005
 FAST = ["-p", "profile_velocity:=6.0", "-p", "profile_acceleration:=40.0", "-p", f"position_tolerance:={TOLERANCE}",
         "-p", "settle_time:=0.02", "-p", "joint_state_rate:=50.0",
-        # The emulator shares this test process (and its GIL) with the ROS harness: allow late replies.
+        # 2 shared cores: a status packet can be late even from an emulator in its own process
         "-p", "packet_timeout:=0.25"]
 
 
 @pytest.fixture
-def emulator():
-    emu = Xm430Emulator()
-    emu.start()
-    yield emu
-    emu.stop()
+def emulator(processes, tmp_path):
+    return start_emulator(processes, tmp_path)
 
 
 class Client:
@@ -59,6 +57,16 @@ class Client:
     def result(self, handle, timeout: float = 15.0):
         future = handle.get_result_async()
         self.ros.wait_until(future.done, timeout=timeout, what="rotate result")
+        return future.result()
+
+    def reboot(self, timeout: float = 15.0):
+        """Call /turntable/reboot; returns the Trigger response."""
+        from std_srvs.srv import Trigger
+
+        client = self.ros.node.create_client(Trigger, "/turntable/reboot")
+        self.ros.wait_until(client.service_is_ready, what="/turntable/reboot service")
+        future = client.call_async(Trigger.Request())
+        self.ros.wait_until(future.done, timeout=timeout, what="reboot response")
         return future.result()
 
 
@@ -136,16 +144,20 @@ def test_node_survives_unplug_and_hardware_error(processes, ros, emulator):
     processes.wait_for_output(proc, r"turntable ready")
     client = Client(ros)
 
-    # unplugged mid-goal: aborted with the driver's clear error; the node is still there
+    # the USB adapter vanishes mid-goal (the kernel hangs its tty up: the pty's master side closes):
+    # the goal is aborted with the driver's clear error; the node is still there and still serving
     handle = client.send(5.0)
     ros.wait_until(lambda: emulator.state.moving, what="motion start")
-    emulator.unplug()
+    emulator.vanish()
     res = client.result(handle)
     assert res.status == GoalStatus.STATUS_ABORTED and not res.result.success
-    assert "There is no status packet" in res.result.message and emulator.port in res.result.message
-    assert math.isnan(res.result.final_angle)
+    assert "port error: [Errno 5] Input/output error" in res.result.message, res.result.message
+    assert emulator.port in res.result.message and math.isnan(res.result.final_angle)
     processes.wait_for_output(proc, r"\[ERROR\].*communication failed")
-    emulator.replug()  # power back: the next goal sets the servo up again
+    assert proc.poll() is None
+    res = client.result(client.send(1.0))  # no adapter yet: aborted, not crashed
+    assert res.status == GoalStatus.STATUS_ABORTED and "cannot" in res.result.message, res.result.message
+    emulator.reappear()  # plugged in again (a new tty behind the same link): the next goal reconnects
     res = client.result(client.send(1.0))
     assert res.result.success, res.result.message
     assert emulator.state.torque_enabled
@@ -159,7 +171,16 @@ def test_node_survives_unplug_and_hardware_error(processes, ros, emulator):
     n = len(client.joint_states)
     ros.wait_until(lambda: len(client.joint_states) > n + 5, what="joint states during the hardware error")
     assert proc.poll() is None
+
+    # /turntable/reboot (std_srvs/Trigger) clears it: the reboot instruction, then the servo is set up again
+    response = client.reboot()
+    assert response.success, response.message
+    assert "torque on" in response.message and emulator.state.hardware_error_status == 0
+    assert emulator.state.torque_enabled
+    res = client.result(client.send(2.0))
+    assert res.result.success and abs(res.result.final_angle - 2.0) <= TOLERANCE, res.result.message
     assert processes.stop(proc) == 0
+    assert "Traceback" not in processes.output(proc)
 
 
 def test_sim_parameter_runs_an_in_process_emulator(processes, ros):
