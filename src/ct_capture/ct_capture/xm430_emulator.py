@@ -1,12 +1,16 @@
-"""A Dynamixel XM430-W210 emulator speaking Protocol 2.0 on a pseudo-terminal.
+"""A Dynamixel XM430 emulator (XM430-W210 by default, or XM430-W350) speaking Protocol 2.0 on a pseudo-terminal.
 
 It is the simulated rig's servo: `DynamixelBus` (dynamixel-sdk) opens the pty's slave side exactly as it
-opens a USB2Dynamixel adapter, so simulation and hardware run the same driver code. It models the control
-table (EEPROM locked while torque is on), ping / read / write / sync read / sync write / reboot, a
-velocity-based trapezoidal profile in real time (Profile Velocity, Profile Acceleration, monotonic clock),
-position mode (Goal Position within the position limits, 0..4095) and extended position mode (+-256
-turns), the Moving flag, and faults: hardware errors (torque goes off for the bits in Shutdown, the alert
-bit is set in every status packet), unplugging (no answers; by default also a power loss) and latency.
+opens a USB2Dynamixel adapter, so simulation and hardware run the same driver code. It models the firmware
+where tests can see it: the receiver (re-synchronises on an unstuffed FF FF FD like a servo), the whole
+published control table 0-147 with access rules (read-only items, EEPROM locked while torque is on,
+published ranges, whole items only), ping (broadcast too) / read / write / reg write + action / factory
+reset / reboot / sync read / sync write / bulk read / bulk write, broadcast writes, the status return
+level, a velocity-based trapezoidal profile in real time (Profile Velocity, Profile Acceleration,
+monotonic clock), position mode (Goal Position within the position limits, 0..4095) and extended position
+mode (+-256 turns), the Moving flag, and faults: hardware errors (torque goes off for the bits in Shutdown,
+the alert bit is set in every status packet), unplugging (no answers; by default also a power loss), a
+vanishing adapter (the pty's master side closes) and latency. Indirect Address / Data are not modelled.
 
     python -m ct_capture.xm430_emulator [--model XM430-W210] [--id 1] [--baud-rate 57600] [--latency S]
         [--port-file F] [--link /tmp/ttyDXL] [--control SOCKET]
@@ -680,6 +684,8 @@ class Xm430Emulator:
                 if reply and self._plugged:
                     if self.latency > 0:
                         time.sleep(self.latency)
+                    if generation != self._pty_generation:
+                        break  # the adapter went while we waited: its fd number may be a new pty's now
                     try:
                         os.write(master, reply)
                         self._packets_answered += 1

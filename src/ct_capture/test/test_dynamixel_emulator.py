@@ -253,6 +253,55 @@ def test_standalone_prints_port_and_writes_port_file(processes, tmp_path):
     assert not link.exists()
 
 
+def test_standalone_control_socket_model_faults_and_vanish(processes, tmp_path):
+    """The CLI a test process drives without sharing its GIL: model, state, faults, latency, vanish."""
+    import sys
+
+    from ct_capture.dynamixel import DynamixelBus, DynamixelError, Xm430
+    from ct_capture.xm430_emulator import EmulatorControl
+
+    sock, link = tmp_path / "ctl.sock", tmp_path / "ttyDXL"
+    proc = processes.start([sys.executable, "-m", "ct_capture.xm430_emulator", "--model", "W350", "--control",
+                            str(sock), "--link", str(link), "--initial-position", "1234"], name="emulator")
+    processes.wait_for_output(proc, r"XM430 emulator \(XM430-W350, id 1, 57600 baud\) on /dev/\S+ -> .*, control ")
+    ctl = EmulatorControl(sock, port=str(link))
+    bus = DynamixelBus(str(link), retries=0)
+    bus.open()
+    servo = Xm430(bus, 1)
+    assert servo.ping() == 1020 and servo.read_field("velocity_limit") == 200  # the W350's own table
+    assert ctl.state.position == 1234 and ctl.state.packets_received == 2
+    ctl.inject_hardware_error(0x20)
+    assert servo.hardware_error_status() == 0x20 and ctl.state.hardware_error_status == 0x20
+    ctl.set_latency(0.3)
+    with pytest.raises(DynamixelError, match="no status packet"):
+        servo.present_position()
+    ctl.set_latency(0)
+    time.sleep(0.4)  # the late answer goes out before the next instruction
+    with pytest.raises(RuntimeError, match="unknown command 'explode'"):
+        ctl.command("explode")
+    ctl.vanish()
+    assert not link.exists() and not ctl.state.plugged
+    with pytest.raises(DynamixelError, match="port error"):
+        servo.present_position()
+    bus.close()
+    port = ctl.reappear()
+    assert os.path.realpath(link) == port
+    bus.open()
+    assert servo.ping() == 1020 and not servo.torque_enabled()  # power came back with the new adapter
+    bus.close()
+    assert processes.stop(proc) == 0 and not sock.exists() and not link.exists()
+
+
+def test_standalone_refuses_an_unsupported_model(processes):
+    import sys
+
+    proc = processes.start([sys.executable, "-m", "ct_capture.xm430_emulator", "--model", "XL430-W250"],
+                           name="emulator")
+    assert proc.wait(20) == 2
+    assert "servo model 'XL430-W250' is not supported; supported: XM430-W210 (1030), XM430-W350 (1020)" \
+        in processes.output(proc)
+
+
 def test_homing_offset_and_turning_by_hand():
     emu = Xm430Emulator(initial_position=500)
     assert write(emu, 20, u32(100)) == 0  # Homing Offset shifts Present Position
