@@ -57,7 +57,6 @@ INST_BULK_READ, INST_BULK_WRITE = 0x92, 0x93
 ERR_RESULT_FAIL, ERR_INSTRUCTION, ERR_CRC, ERR_DATA_RANGE = 0x01, 0x02, 0x03, 0x04
 ERR_DATA_LENGTH, ERR_DATA_LIMIT, ERR_ACCESS = 0x05, 0x06, 0x07
 SUPPORTED_MODES = (3, 4)  # position, extended position
-HOMING_OFFSET_LIMIT = 1_044_479
 INFINITE_ACCELERATION = 1e7  # ticks/s^2 stand-in for Profile Acceleration 0
 _TERMIOS_BAUD = {b: getattr(termios, f"B{b}") for b in BAUD_RATES if hasattr(termios, f"B{b}")}
 
@@ -495,20 +494,8 @@ class Xm430Emulator:
         mode = value("operating_mode")
         if "operating_mode" in names and mode not in SUPPORTED_MODES:
             return ERR_DATA_RANGE
-        if "torque_enable" in names:
-            if value("torque_enable") not in (0, 1):
-                return ERR_DATA_RANGE
-            if value("torque_enable") == 1 and self._get("hardware_error_status"):
-                return ERR_RESULT_FAIL  # torque stays off until a reboot clears the error
-        if "id" in names and value("id") > 252:
-            return ERR_DATA_RANGE
-        if "baud_rate" in names and value("baud_rate") not in BAUD_RATES.values():
-            return ERR_DATA_RANGE
-        if "homing_offset" in names and abs(value("homing_offset")) > HOMING_OFFSET_LIMIT:
-            return ERR_DATA_LIMIT
-        for name in ("profile_velocity", "profile_acceleration"):
-            if name in names and value(name) > 32767:
-                return ERR_DATA_LIMIT
+        if "torque_enable" in names and value("torque_enable") == 1 and self._get("hardware_error_status"):
+            return ERR_RESULT_FAIL  # torque stays off until a reboot clears the error
         if "goal_position" in names:
             goal = value("goal_position")
             lo, hi = ((value("min_position_limit"), value("max_position_limit")) if mode == 3

@@ -284,3 +284,11 @@ def test_late_status_packet_is_not_taken_for_the_next_instruction():
         bus.close()
     finally:
         emu.stop()
+
+
+def test_a_refused_read_is_still_a_refusal(servo, emulator):
+    """An error status carries no data: the parameter-count check must not mistake it for a stale packet."""
+    received = emulator.state.packets_received
+    with pytest.raises(DynamixelError, match=r"refused by the servo: .*not available.*\(error 0x07\)") as err:
+        servo.bus.read(1, 147, 2)  # past Backup Ready (147): access error
+    assert not err.value.communication and emulator.state.packets_received == received + 1
