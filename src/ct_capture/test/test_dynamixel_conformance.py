@@ -82,6 +82,19 @@ def link(request):
         ln.close()
 
 
+@pytest.mark.parametrize("name", list(MODELS))
+def test_the_drivers_model_constants_are_the_published_ones(name):
+    """The driver's own numbers for each model (used to check and convert) against the e-Manual pages."""
+    from ct_capture.dynamixel import xm430_model
+
+    m = xm430_model(name)
+    assert (m.model_number, m.velocity_limit) == (MODELS[name]["model"], MODELS[name]["velocity_limit"])
+    # Velocity Limit / Profile Velocity unit 0.229 rev/min, Profile Acceleration 214.577 rev/min^2,
+    # Resolution 4096 pulse/rev, gear ratio and no-load speed (12 V) from the Specifications
+    assert (m.velocity_unit_rpm, m.acceleration_unit_rpm2, m.ticks_per_turn) == (0.229, 214.577, 4096)
+    assert (m.gear_ratio, m.no_load_speed_rpm) == {"XM430-W210": (212.6, 77.0), "XM430-W350": (353.5, 46.0)}[name]
+
+
 def test_ping_and_broadcast_ping_answer_the_model_number(link):
     model, result, error = link.ph.ping(link.port, 1)
     assert (model, result, error) == (MODELS[link.model]["model"], sdk.COMM_SUCCESS, 0)
