@@ -96,7 +96,7 @@ def test_byte_stuffing_round_trip_and_length():
 def test_ping_read_write_and_errors():
     emu = Xm430Emulator(initial_position=1000)
     err, data = ask(emu, INST_PING)
-    assert err == 0 and int.from_bytes(data[:2], "little") == 1020
+    assert err == 0 and int.from_bytes(data[:2], "little") == 1030  # XM430-W210 by default
     assert read(emu, 132, 4) == 1000
     assert read(emu, 11, 1) == 3 and read(emu, 7, 1) == 1 and read(emu, 8, 1) == 1  # position, id 1, 57600
     assert write(emu, 108, u32(20)) == 0 and read(emu, 108, 4) == 20
@@ -226,11 +226,11 @@ def test_answers_on_the_pty_and_unplug_stops_answers():
         try:
             tty.setraw(fd)
             termios.tcflush(fd, termios.TCIOFLUSH)
-            assert _transact(fd, PING)[7:11] == bytes([0x55, 0x00, 0xFC, 0x03])  # model 1020
+            assert _transact(fd, PING)[7:11] == bytes([0x55, 0x00, 0x06, 0x04])  # model 1030
             emu.unplug()
             assert _transact(fd, PING, timeout=0.2) == b""
             emu.replug()
-            assert _transact(fd, PING)[7:11] == bytes([0x55, 0x00, 0xFC, 0x03])
+            assert _transact(fd, PING)[7:11] == bytes([0x55, 0x00, 0x06, 0x04])
             emu.latency = 0.1
             start = time.monotonic()
             assert _transact(fd, PING)[7:8] == b"\x55"
@@ -251,6 +251,55 @@ def test_standalone_prints_port_and_writes_port_file(processes, tmp_path):
     assert os.path.realpath(link) == m.group(1)
     assert processes.stop(proc) == 0
     assert not link.exists()
+
+
+def test_standalone_control_socket_model_faults_and_vanish(processes, tmp_path):
+    """The CLI a test process drives without sharing its GIL: model, state, faults, latency, vanish."""
+    import sys
+
+    from ct_capture.dynamixel import DynamixelBus, DynamixelError, Xm430
+    from ct_capture.xm430_emulator import EmulatorControl
+
+    sock, link = tmp_path / "ctl.sock", tmp_path / "ttyDXL"
+    proc = processes.start([sys.executable, "-m", "ct_capture.xm430_emulator", "--model", "W350", "--control",
+                            str(sock), "--link", str(link), "--initial-position", "1234"], name="emulator")
+    processes.wait_for_output(proc, r"XM430 emulator \(XM430-W350, id 1, 57600 baud\) on /dev/\S+ -> .*, control ")
+    ctl = EmulatorControl(sock, port=str(link))
+    bus = DynamixelBus(str(link), retries=0)
+    bus.open()
+    servo = Xm430(bus, 1)
+    assert servo.ping() == 1020 and servo.read_field("velocity_limit") == 200  # the W350's own table
+    assert ctl.state.position == 1234 and ctl.state.packets_received == 2
+    ctl.inject_hardware_error(0x20)
+    assert servo.hardware_error_status() == 0x20 and ctl.state.hardware_error_status == 0x20
+    ctl.set_latency(0.3)
+    with pytest.raises(DynamixelError, match="no status packet"):
+        servo.present_position()
+    ctl.set_latency(0)
+    time.sleep(0.4)  # the late answer goes out before the next instruction
+    with pytest.raises(RuntimeError, match="unknown command 'explode'"):
+        ctl.command("explode")
+    ctl.vanish()
+    assert not link.exists() and not ctl.state.plugged
+    with pytest.raises(DynamixelError, match="port error"):
+        servo.present_position()
+    bus.close()
+    port = ctl.reappear()
+    assert os.path.realpath(link) == port
+    bus.open()
+    assert servo.ping() == 1020 and not servo.torque_enabled()  # power came back with the new adapter
+    bus.close()
+    assert processes.stop(proc) == 0 and not sock.exists() and not link.exists()
+
+
+def test_standalone_refuses_an_unsupported_model(processes):
+    import sys
+
+    proc = processes.start([sys.executable, "-m", "ct_capture.xm430_emulator", "--model", "XL430-W250"],
+                           name="emulator")
+    assert proc.wait(20) == 2
+    assert "servo model 'XL430-W250' is not supported; supported: XM430-W210 (1030), XM430-W350 (1020)" \
+        in processes.output(proc)
 
 
 def test_homing_offset_and_turning_by_hand():
