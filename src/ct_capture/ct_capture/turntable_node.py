@@ -149,22 +149,21 @@ class TurntableNode(CtNode):
 
     def _reboot(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         """`~/reboot`: the reboot instruction clears a hardware error; the turntable is set up again."""
-        if self._stopping.is_set() or not self._busy.acquire(blocking=False):
-            response.success = False
-            response.message = "not rebooted: a rotation is running" if not self._stopping.is_set() \
-                else "not rebooted: the node is shutting down"
-            return response
-        try:
-            self.turntable.reboot()
-            response.success = True
-            response.message = f"servo rebooted ({self.turntable.model.name}): no hardware error, torque on"
-            self._last_fault = ""
-        except TurntableError as exc:
-            response.success = False
-            response.message = f"reboot did not clear the fault: {exc}"
-            self._report_fault(str(exc))
-        finally:
-            self._busy.release()
+        with self._action.reserved() as free:
+            if not free:
+                response.success = False
+                response.message = "not rebooted: the node is shutting down" if self.stopping \
+                    else "not rebooted: a rotation is running"
+                return response
+            try:
+                self.turntable.reboot()
+                response.success = True
+                response.message = f"servo rebooted ({self.turntable.model.name}): no hardware error, torque on"
+                self._last_fault = ""
+            except TurntableError as exc:
+                response.success = False
+                response.message = f"reboot did not clear the fault: {exc}"
+                self._report_fault(str(exc))
         self.get_logger().info(f"reboot: {response.message}")
         return response
 

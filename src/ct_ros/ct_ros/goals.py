@@ -7,11 +7,12 @@ result with a message, and the terminal state is one of succeeded, cancelled or 
 """
 from __future__ import annotations
 
+import contextlib
 import enum
 import threading
 import time
 from dataclasses import dataclass
-from typing import Any, Callable, Generic, TypeVar
+from typing import Any, Callable, Generic, Iterator, TypeVar
 
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
@@ -182,6 +183,22 @@ class SingleGoalServer:
             with self._lock:
                 self._busy = False
             self._idle.set()
+
+    @contextlib.contextmanager
+    def reserved(self) -> Iterator[bool]:
+        """Hold the server as a running goal would (True), for work that must not overlap a goal; False if busy."""
+        with self._lock:
+            free = not self._busy and self._stop_reason is None
+            if free:
+                self._busy = True
+                self._idle.clear()
+        try:
+            yield free
+        finally:
+            if free:
+                with self._lock:
+                    self._busy = False
+                self._idle.set()
 
     def begin_shutdown(self, reason: str) -> None:
         """Reject new goals; the running goal ends as aborted with `reason` at its next check."""
