@@ -7,7 +7,7 @@ package_name = "ct_reconstruct"
 
 setup(
     name=package_name,
-    version=ET.parse(Path(__file__).with_name("package.xml")).findtext("version"),  # VERSION, via scripts/set_version.py
+    version=ET.parse(Path(__file__).with_name("package.xml")).findtext("version"),  # from VERSION
     packages=find_packages(exclude=["test"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),

@@ -22,7 +22,7 @@ import sys
 import threading
 import time
 from types import FrameType
-from typing import Callable
+from typing import Any, Callable
 
 import rclpy
 from rclpy.callback_groups import CallbackGroup
@@ -43,7 +43,7 @@ THREAD_GRACE = 2.0  # seconds for worker threads to finish after the executor st
 class CtNode(Node):
     """Base of every node: owns its single-goal action servers so that shutdown can stop them."""
 
-    def __init__(self, node_name: str, **kwargs) -> None:
+    def __init__(self, node_name: str, **kwargs: Any) -> None:
         super().__init__(node_name, **kwargs)
         self._goal_servers: list[SingleGoalServer] = []
         self._stop_reason: str | None = None
@@ -124,10 +124,9 @@ def _stop_workers(executor: Executor, timeout: float) -> None:
     # pool first, so that no callback touches the node once it is destroyed.
     pool = getattr(executor, "_executor", None)
     if pool is not None:
-        done = threading.Event()
-        waiter = threading.Thread(target=lambda: (pool.shutdown(wait=True), done.set()), daemon=True)
+        waiter = threading.Thread(target=pool.shutdown, kwargs={"wait": True}, daemon=True)
         waiter.start()
-        done.wait(timeout)
+        waiter.join(timeout)
     try:
         executor.shutdown(timeout_sec=timeout)
     except Exception:  # noqa: BLE001 - already shut down with the context
