@@ -12,6 +12,7 @@
   <exec_depend>ct_capture</exec_depend>
   <exec_depend>ct_reconstruct</exec_depend>
   <exec_depend>ct_interpolate</exec_depend>
+  <exec_depend>ct_eval</exec_depend>
   <test_depend>python3-pytest</test_depend>
 
   <export>

@@ -24,7 +24,6 @@ setup(
         "console_scripts": [
             "ct-demo = ct.demo:main",
             "ct-scan-rig = ct.run:scan_rig",
-            "ct-bench = ct.bench:main",
         ],
     },
 )

@@ -214,7 +214,7 @@ def interpolation_accuracy(series, truth_npz: Path, method: str = "served"):
 
     Frames at keyframe times are left out (every method reproduces its keyframes there).
     """
-    from ct_interpolate.metrics import evaluate
+    from ct_eval.metrics import evaluate
 
     with np.load(truth_npz, allow_pickle=False) as z:
         t_times, t_names, t_labels = z["times"], [str(x) for x in z["names"]], z["labels"]
@@ -237,7 +237,7 @@ def describe_score(score) -> str:
 
 def keyframe_iou(mesh, reconstructed, true) -> dict[str, float]:
     """Area-weighted IoU per true patch of a reconstructed keyframe (0 where a patch is missing)."""
-    from ct_interpolate.metrics import area_iou
+    from ct_eval.metrics import area_iou
 
     out = {}
     labels = np.asarray(reconstructed.labels)
@@ -734,7 +734,7 @@ def main(argv: list[str] | None = None) -> int:
             say(f"started reconstruct_node (pid {reconstructor.pid}, --params-file reconstruct.yaml, "
                 "rig_sim.yaml prior)")
 
-        from ct_interpolate.synthetic import write_example_trial
+        from ct_mesh.example_trial import write_example_trial
         from ct_mesh.keyframe import load_keyframe
         from ct_mesh.mesh import load_mesh
 

@@ -21,7 +21,6 @@ setup(
             "turntable_node = ct_capture.turntable_node:main",
             "camera_node = ct_capture.camera_node:main",
             "scan_node = ct_capture.scan_node:main",
-            "ct-bench-capture = ct_capture.bench:main",
         ],
     },
 )

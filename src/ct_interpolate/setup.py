@@ -21,8 +21,6 @@ setup(
             "interpolation_node = ct_interpolate.node:main",
             "ct-interpolate = ct_interpolate.cli:main",
             "ct-replay = ct_interpolate.replay:main",
-            "ct-bench-interpolate = ct_interpolate.bench:main",
-            "ct-bench-interpolation-node = ct_interpolate.bench_node:main",
         ],
     },
 )

@@ -20,7 +20,6 @@ setup(
         "console_scripts": [
             "ct-make-objects = ct_mesh.objects:main",
             "ct-repair-mesh = ct_mesh.mesh:main",
-            "ct-bench-mesh = ct_mesh.bench:main",
         ],
     },
 )

@@ -20,7 +20,6 @@ setup(
         "console_scripts": [
             "reconstruct_node = ct_reconstruct.node:main",
             "ct-reconstruct = ct_reconstruct.cli:main",
-            "ct-bench-reconstruct = ct_reconstruct.bench:main",
         ],
     },
 )

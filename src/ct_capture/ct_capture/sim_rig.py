@@ -504,55 +504,19 @@ def record_sim_to_realsense_file(rig: SimRig, path: str | Path, angles: Sequence
     return frames
 
 
-def benchmark(width: int = 1280, height: int = 720, angles: int = 3, frames: int = 20) -> list[tuple[str, float]]:
-    """Time the sim camera: rig load, first and further new-angle geometry, settled frames; (name, ms) rows."""
-    import time
-
-    rows = []
-    t = time.perf_counter()
-    rig = SimRig.from_yaml(None, width=width, height=height)
-    rows.append(("load rig + object mesh", 1e3 * (time.perf_counter() - t)))
-    times = []
-    for k in range(angles):
-        t = time.perf_counter()
-        rig.geometry(0.1 + k * 2 * math.pi / max(angles, 1))
-        times.append(1e3 * (time.perf_counter() - t))
-    rows.append(("geometry, first angle (scene build)", times[0]))
-    if len(times) > 1:
-        rows.append(("geometry, new angle (median)", float(np.median(times[1:]))))
-    rig.render(rig._cache.angle, 0)  # noise bank
-    times = []
-    for i in range(frames):
-        t = time.perf_counter()
-        rig.render(rig._cache.angle, i + 1)
-        times.append(1e3 * (time.perf_counter() - t))
-    rows.append(("frame at a settled angle (median)", float(np.median(times))))
-    return rows
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    """`python -m ct_capture.sim_rig bench|record`: render timings, or a RealSense recording of a sim scan."""
+    """`python -m ct_capture.sim_rig record PATH`: a RealSense recording of a sim scan (timings: ct_eval.bench_sim_rig)."""
     import argparse
 
     parser = argparse.ArgumentParser(prog="python -m ct_capture.sim_rig", description=main.__doc__)
     sub = parser.add_subparsers(dest="command", required=True)
-    bench = sub.add_parser("bench", help="print render timings")
     rec = sub.add_parser("record", help="write a RealSense recording (.db3) of views at equal turntable increments")
     rec.add_argument("path", type=Path)
     rec.add_argument("--views", type=int, default=12)
     rec.add_argument("--frames-per-view", type=int, default=1)
-    for p in (bench, rec):
-        p.add_argument("--width", type=int, default=1280)
-        p.add_argument("--height", type=int, default=720)
-    bench.add_argument("--frames", type=int, default=20)
+    rec.add_argument("--width", type=int, default=1280)
+    rec.add_argument("--height", type=int, default=720)
     args = parser.parse_args(argv)
-    if args.command == "bench":
-        rows = benchmark(args.width, args.height, frames=args.frames)
-        print(f"sim camera at {args.width}x{args.height} (load average {os.getloadavg()[0]:.1f})")
-        print(f"{'step':40s} {'ms':>9s}")
-        for name, ms in rows:
-            print(f"{name:40s} {ms:9.1f}")
-        return 0
     rig = SimRig.from_yaml(None, width=args.width, height=args.height)
     angles = [2 * math.pi * k / args.views for k in range(args.views)]
     try:

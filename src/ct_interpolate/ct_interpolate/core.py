@@ -20,13 +20,13 @@ from typing import Callable, Iterator
 import numpy as np
 
 from ct_mesh.graph import flood_fill
-from ct_mesh.keyframe import Keyframe, KeyframeError
+from ct_mesh.keyframe import Keyframe, KeyframeError, PatchEvent
 from ct_mesh.mesh import ObjectMesh
+from ct_mesh.topology import closest_point_on_triangles, half_edges, hop_paths, vertex_faces
 
 from .boundary import boundary_point_count, correspond, orient_cycle, sample_cycle
 from .geodesics import PATH_METHODS, PathTracer
 from .patches import Patch, PatchError, extract_patches
-from .topology import closest_point_on_triangles, half_edges, hop_paths, vertex_faces
 
 EVENT_KINDS = ("create", "delete")
 _FRAME_CACHE_SIZE = 512
@@ -34,15 +34,6 @@ _FRAME_CACHE_SIZE = 512
 
 class InterpolationError(ValueError):
     """Bad interpolation input (the message names the input and what is wrong)."""
-
-
-@dataclass
-class PatchEvent:
-    """A patch created (grown from its root) or deleted (collapsed into its root) at `time` seconds."""
-
-    label: str
-    kind: str  # "create" | "delete"
-    time: float  # seconds, within the keyframe interval where the label appears / disappears
 
 
 @dataclass

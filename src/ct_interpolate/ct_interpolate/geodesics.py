@@ -19,25 +19,13 @@ import numpy as np
 
 from ct_mesh.graph import dijkstra_path
 from ct_mesh.mesh import ObjectMesh
-
-from .topology import mesh_cache
+from ct_mesh.topology import flip_solver
 
 PATH_METHODS = ("flip", "dijkstra", "euclidean")
 # Warm starts only pay off for paths longer than this many mean edge lengths.
 WARM_MIN_EDGES = 12.0
 # Waypoints every this many mean edge lengths along the neighbour's geodesic.
 WARM_SPACING_EDGES = 5.0
-
-
-def flip_solver(mesh: ObjectMesh):
-    """The mesh's cached potpourri3d EdgeFlipGeodesicSolver (built on first use)."""
-    store = mesh_cache(mesh)
-    if "flip_solver" not in store:
-        import potpourri3d as pp3d
-
-        store["flip_solver"] = pp3d.EdgeFlipGeodesicSolver(
-            np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
-    return store["flip_solver"]
 
 
 class PathTracer:

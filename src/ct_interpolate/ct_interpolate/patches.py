@@ -18,8 +18,7 @@ from scipy.sparse.csgraph import dijkstra
 from ct_mesh.graph import connected_components, flood_fill, vertex_adjacency
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.mesh import ObjectMesh
-
-from .topology import half_edges
+from ct_mesh.topology import half_edges
 
 
 class PatchError(ValueError):

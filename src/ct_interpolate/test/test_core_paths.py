@@ -1,18 +1,17 @@
-"""Building blocks of the interpolation: batched hop paths, half-edges, closest points, path tracks;
+"""Building blocks of the interpolation: PB(t) from IB(t), path tracks;
 and series-level cases: large patches, delete-then-create over three keyframes, off-grid keyframes."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from ct_mesh.graph import connected_components, shortest_vertex_path, vertex_adjacency
+from ct_mesh.graph import connected_components, vertex_adjacency
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.objects import make_object
 
 from ct_interpolate.core import InterpolationOptions, PatchEvent, boundary_walk, interpolate
 from ct_interpolate.geodesics import PathTracer, resample_polyline
 from ct_interpolate.patches import extract_patch
-from ct_interpolate.topology import closest_point_on_triangles, half_edges, hop_paths
 from interp_test_helpers import disk
 
 
@@ -24,25 +23,6 @@ def sphere():
 @pytest.fixture(scope="module")
 def box():
     return make_object("box", edge_length=0.004)
-
-
-def test_hop_paths_are_fewest_hop_edge_paths(sphere):
-    rng = np.random.default_rng(3)
-    a = rng.integers(0, len(sphere.vertices), 40)
-    # Partners 1-6 hops away, plus identical pairs and one pair too far for the batched search.
-    b = a.copy()
-    adj = vertex_adjacency(sphere)
-    for j in range(len(a)):
-        for _ in range(int(rng.integers(0, 6))):
-            nb = adj.indices[adj.indptr[b[j]]:adj.indptr[b[j] + 1]]
-            b[j] = nb[int(rng.integers(0, len(nb)))]
-    a = np.append(a, 0)
-    b = np.append(b, int(np.argmin(sphere.vertices @ sphere.vertices[0])))  # antipode
-    paths = hop_paths(sphere, a, b, max_levels=8)
-    for j, p in enumerate(paths):
-        assert p[0] == a[j] and p[-1] == b[j]
-        assert all(adj[int(u), int(v)] > 0 for u, v in zip(p[:-1], p[1:]))
-        assert len(p) == len(shortest_vertex_path(sphere, int(a[j]), int(b[j])))
 
 
 def test_boundary_walk_closes_the_cycle_and_drops_spurs(sphere):
@@ -59,28 +39,6 @@ def test_boundary_walk_closes_the_cycle_and_drops_spurs(sphere):
     spiked = np.concatenate([[v0, out], p.boundary])
     assert np.array_equal(boundary_walk(sphere, spiked), p.boundary)
     assert np.array_equal(boundary_walk(sphere, np.array([7, 7, 7])), np.array([7]))
-
-
-def test_half_edges_and_closest_point(sphere):
-    he = half_edges(sphere)
-    f = sphere.faces[10]
-    face, third = he.lookup(f[[0, 1, 2]], f[[1, 2, 0]])
-    assert list(face) == [10, 10, 10] and list(third) == [f[2], f[0], f[1]]
-    assert he.face(int(f[1]), int(f[0])) != 10 and he.face(0, 0) == -1
-    rng = np.random.default_rng(1)
-    tri = rng.normal(size=(6, 3, 3))
-    for _ in range(20):
-        p = rng.normal(size=3) * 2
-        q, k = closest_point_on_triangles(p, tri)
-        # Brute force over a dense barycentric grid of every triangle.
-        u, v = np.meshgrid(np.linspace(0, 1, 81), np.linspace(0, 1, 81))
-        ok = u + v <= 1
-        u, v = u[ok], v[ok]
-        pts = (tri[:, None, 0] * (1 - u - v)[None, :, None] + tri[:, None, 1] * u[None, :, None]
-               + tri[:, None, 2] * v[None, :, None]).reshape(-1, 3)
-        best = np.min(np.linalg.norm(pts - p, axis=1))
-        assert np.linalg.norm(q - p) <= best + 1e-9
-        assert np.linalg.norm(q - p) > best - 0.05
 
 
 def test_flip_tracks_follow_geodesics_and_hit_their_ends(sphere):
@@ -174,3 +132,18 @@ def test_a_non_manifold_mesh_is_refused_by_name_not_by_a_crash():
     with pytest.raises(InterpolationError, match="not manifold.*path_method='dijkstra'"):
         interpolate(bad, kfs)
     assert interpolate(bad, kfs, InterpolationOptions(path_method="dijkstra")).frame_count == 11
+
+
+def test_the_example_trial_interpolates_and_the_palm_appears_after_its_event(tmp_path):
+    from ct_mesh.example_trial import write_example_trial
+    from ct_mesh.keyframe import load_keyframe
+    from ct_mesh.mesh import load_mesh
+
+    mesh_path, kf_paths, events = write_example_trial(tmp_path, edge_length=0.004)
+    mesh = load_mesh(mesh_path)
+    keyframes = [load_keyframe(p) for p in kf_paths]
+    # The trial runs through the core, and the palm first appears after its event.
+    result = interpolate(mesh, keyframes, InterpolationOptions(events=events))
+    assert result.frame_count == 31
+    assert "palm" not in result.membership(19)
+    assert result.membership(25)["palm"].any()

@@ -295,7 +295,7 @@ def test_startup_series_loops_from_the_parameter_file(processes, ros, case):
 
 @pytest.fixture(scope="module")
 def example_trial(tmp_path_factory):
-    from ct_interpolate.synthetic import write_example_trial
+    from ct_mesh.example_trial import write_example_trial
 
     return write_example_trial(tmp_path_factory.mktemp("example_trial"))
 

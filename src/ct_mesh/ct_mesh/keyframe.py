@@ -32,6 +32,19 @@ class KeyframeError(ValueError):
     """A keyframe that is malformed or does not fit its mesh (the message names the file)."""
 
 
+@dataclass
+class PatchEvent:
+    """A patch created (grown from its root) or deleted (collapsed into its root) at `time` seconds.
+
+    Events annotate a keyframe series (the keyframes say only that a label appears or disappears
+    between two of them); ct_interpolate takes them in InterpolationOptions.events.
+    """
+
+    label: str
+    kind: str  # "create" | "delete"
+    time: float  # seconds, within the keyframe interval where the label appears / disappears
+
+
 @dataclass(eq=False)
 class Keyframe:
     """Per-vertex labels (-1 = no contact, else an index into names) at `time` seconds."""

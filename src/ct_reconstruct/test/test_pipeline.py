@@ -116,7 +116,8 @@ def test_cli_end_to_end(scan_bag, box, tmp_path, capsys):
 
 def test_cli_entry_point_is_installed():
     # the console scripts setup.py declares exist in the venv and call our main functions
-    for exe, target in (("ct-reconstruct", "ct_reconstruct.cli"), ("ct-bench-reconstruct", "ct_reconstruct.bench")):
+    # (ct-bench-reconstruct moved to ct_eval: src/ct_eval/test/test_layering.py checks it)
+    for exe, target in (("ct-reconstruct", "ct_reconstruct.cli"),):
         path = Path(sys.executable).parent / exe
         assert path.exists(), f"{exe} not installed: pip install --no-deps -e src/ct_reconstruct"
         assert target in path.read_text()

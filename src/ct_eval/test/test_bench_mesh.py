@@ -1,6 +1,6 @@
 """The benchmark command runs end to end on coarse meshes and prints its tables."""
 
-from ct_mesh import bench
+from ct_eval import bench_mesh as bench
 
 
 def test_bench_prints_tables(capsys, monkeypatch):

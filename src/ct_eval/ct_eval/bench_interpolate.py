@@ -1,8 +1,8 @@
 """`ct-bench-interpolate`: accuracy against known truth and speed of the interpolation, as tables.
 
-Accuracy: every synthetic scenario (ct_interpolate.synthetic) is interpolated from its keyframes by
+Accuracy: every synthetic scenario (ct_eval.synthetic) is interpolated from its keyframes by
 our method (edge-flip geodesic paths) and by the baselines, and every in-between frame is scored
-against the truth (ct_interpolate.metrics): area-weighted IoU and symmetric boundary error.
+against the truth (ct_eval.metrics): area-weighted IoU and symmetric boundary error.
 Baselines: `nearest` (each frame is the temporally nearest keyframe), `euclidean` (straight
 boundary point paths snapped to the surface) and `dijkstra` (edge-graph shortest paths); the last
 two are the same algorithm with InterpolationOptions(path_method=...).
@@ -30,10 +30,10 @@ from typing import Sequence
 
 import numpy as np
 
+from ct_interpolate.core import InterpolationOptions, interpolate
 from ct_mesh.mesh import ObjectMesh
 
 from . import metrics, synthetic
-from .core import InterpolationOptions, interpolate
 
 #: Method name -> path_method of the core (None: the metrics-side nearest-keyframe baseline).
 METHODS: dict[str, str | None] = {
@@ -300,7 +300,7 @@ def measure_scenario(scenario: synthetic.Scenario, boundary_points: int | None) 
                 save_keyframe(kf, folder / sub / f"keyframe_{i}.npz")
             (folder / sub / "events.json").write_text(json.dumps(sc.events()))
         proc = subprocess.run(
-            [sys.executable, "-m", "ct_interpolate.bench", "--speed-worker", str(folder),
+            [sys.executable, "-m", "ct_eval.bench_interpolate", "--speed-worker", str(folder),
              "--worker-boundary-points", str(boundary_points or 0),
              "--frame-rate", str(scenario.frame_rate)],
             capture_output=True, text=True)
@@ -347,7 +347,7 @@ def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict
     from ct_mesh.keyframe import load_keyframe
     from ct_mesh.mesh import load_mesh
 
-    from .core import PatchEvent
+    from ct_interpolate.core import PatchEvent
 
     def load(sub: str):
         events = [PatchEvent(label, kind, t)

@@ -8,10 +8,10 @@ import time
 
 import numpy as np
 
-from .graph import dijkstra_path, flood_fill, shortest_vertex_path, vertex_adjacency
-from .mesh import ObjectMesh, validate_mesh
-from .objects import DEFAULT_EDGE_LENGTH, OBJECT_NAMES, cylinder, make_object
-from .render import PinholeCamera, look_at, raycast, shade
+from ct_mesh.graph import dijkstra_path, flood_fill, shortest_vertex_path, vertex_adjacency
+from ct_mesh.mesh import ObjectMesh, validate_mesh
+from ct_mesh.objects import DEFAULT_EDGE_LENGTH, OBJECT_NAMES, cylinder, make_object
+from ct_mesh.render import PinholeCamera, look_at, raycast, shade
 
 
 def _timed(fn, repeat: int) -> tuple[float, float]:

@@ -6,7 +6,7 @@ import json
 import numpy as np
 import pytest
 
-from ct_interpolate import synthetic as S
+from ct_eval import synthetic as S
 from ct_interpolate.core import InterpolationOptions, PatchEvent, interpolate
 from ct_mesh.graph import connected_components
 from ct_mesh.keyframe import load_keyframe, save_keyframe
@@ -138,33 +138,6 @@ def test_bad_trajectories_and_names_are_rejected(sphere):
         S.Scenario("dup", sphere, [pad, pad], 1.0, [0.0, 1.0])
 
 
-def test_example_trial_files_are_written_and_interpolate(tmp_path):
-    mesh_path, kf_paths, events = S.write_example_trial(tmp_path, edge_length=EDGE)
-    mesh = load_mesh(mesh_path)  # validates: closed, manifold, oriented
-    keyframes = [load_keyframe(p) for p in kf_paths]
-    assert [k.time for k in keyframes] == [0.0, 1.5, 3.0]
-    for k in keyframes:
-        k.check_mesh(mesh)
-    fingers = ["thumb", "index", "middle", "ring"]
-    assert [k.present_names() for k in keyframes] == [fingers, fingers, fingers + ["palm"]]
-    assert events == [PatchEvent("palm", "create", 2.0)]
-    assert json.loads((tmp_path / "events.json").read_text()) == [
-        {"label": "palm", "kind": "create", "time": 2.0}]
-    truth = np.load(tmp_path / "truth.npz")
-    assert truth["labels"].shape == (31, len(mesh.vertices))
-    assert np.array_equal(truth["labels"][15], keyframes[1].labels)  # names are in the same order
-    # Never replaces files silently; deterministic when asked to.
-    with pytest.raises(FileExistsError, match="box.ply"):
-        S.write_example_trial(tmp_path, edge_length=EDGE)
-    _, again, _ = S.write_example_trial(tmp_path, edge_length=EDGE, overwrite=True)
-    assert all(np.array_equal(load_keyframe(a).labels, b.labels) for a, b in zip(again, keyframes))
-    # The trial runs through the core, and the palm first appears after its event.
-    result = interpolate(mesh, keyframes, InterpolationOptions(events=events))
-    assert result.frame_count == 31
-    assert "palm" not in result.membership(19)
-    assert result.membership(25)["palm"].any()
-
-
 def test_annotation_errors_keep_patches_connected_and_are_repaired():
     from ct_interpolate.patches import extract_patches
 
@@ -225,18 +198,6 @@ def test_truth_disk_folds_over_the_box_edge_like_the_unfolded_plane():
     assert (v[truth][:, 0] > hi[0] - 1e-7).any() and (v[truth][:, 2] > hi[2] - 1e-7).any()
     clear = np.abs(planar - state.radius) > 1e-4
     assert np.array_equal(truth[clear], (planar <= state.radius)[clear])
-
-
-def test_module_command_writes_the_example_trial(tmp_path):
-    import subprocess
-    import sys
-
-    proc = subprocess.run([sys.executable, "-m", "ct_interpolate.synthetic", str(tmp_path / "trial"),
-                           "--edge-length", str(EDGE), "--format", "npz"],
-                          capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.count("keyframe:") == 3 and "event:     create palm at 2 s" in proc.stdout
-    assert len(list((tmp_path / "trial").glob("keyframe_*.npz"))) == 3
 
 
 @pytest.mark.parametrize("t", [0.0, 1.0, 2.0])

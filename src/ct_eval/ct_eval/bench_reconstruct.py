@@ -23,10 +23,9 @@ from ct_capture.sim_scan import write_sim_scan
 from ct_mesh.keyframe import Keyframe, load_keyframe
 from ct_mesh.mesh import ObjectMesh, load_mesh
 from ct_mesh.objects import make_object
-
-from .pipeline import ReconstructOptions, reconstruct, write_outputs
-from .register import invert, pose_error
-from .rig import load_rig_prior
+from ct_reconstruct.pipeline import ReconstructOptions, reconstruct, write_outputs
+from ct_reconstruct.register import invert, pose_error
+from ct_reconstruct.rig import load_rig_prior
 
 IOU_TARGET = 0.9
 TIME_TARGET_S = 60.0

@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 
-from ct_interpolate import metrics
+from ct_eval import metrics
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.mesh import ObjectMesh
 

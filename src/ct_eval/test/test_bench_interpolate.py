@@ -8,13 +8,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ct_interpolate import bench, metrics, synthetic
+from ct_eval import bench_interpolate as bench
+from ct_eval import metrics, synthetic
 
 
 def bench_command() -> list[str]:
     """The installed console script if present, else the module (same main())."""
     script = Path(sys.executable).parent / "ct-bench-interpolate"
-    return [str(script)] if script.exists() else [sys.executable, "-m", "ct_interpolate.bench"]
+    return [str(script)] if script.exists() else [sys.executable, "-m", "ct_eval.bench_interpolate"]
 
 
 def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):

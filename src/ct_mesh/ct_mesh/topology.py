@@ -1,9 +1,10 @@
-"""Oriented half-edge lookups on an ObjectMesh, cached per mesh.
+"""Oriented half-edge lookups, vertex-face incidence and fewest-hop paths on an ObjectMesh, cached per mesh.
 
 Patch boundaries are walked along half-edges: because faces are counter-clockwise seen from
 outside, the face owning half-edge a->b lies on the left of a->b, and a boundary traversed with
-the patch on its left is counter-clockwise about the outward normal. The generic graph helpers
-(adjacency, BFS, flood fill) live in ct_mesh.graph; this module only adds the face orientation.
+the patch on its left is counter-clockwise about the outward normal. The graph helpers (adjacency,
+BFS, flood fill) live in ct_mesh.graph; this module adds the face orientation, a per-mesh cache of
+derived data (solvers, lookups) and the cached edge-flip geodesic solver.
 """
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from ct_mesh.mesh import ObjectMesh
+from .mesh import ObjectMesh
 
 _CACHE: dict[int, tuple[weakref.ref, dict[str, Any]]] = {}
 
@@ -26,6 +27,17 @@ def mesh_cache(mesh: ObjectMesh) -> dict[str, Any]:
     store: dict[str, Any] = {}
     _CACHE[key] = (weakref.ref(mesh, lambda _ref, key=key: _CACHE.pop(key, None)), store)
     return store
+
+
+def flip_solver(mesh: ObjectMesh):
+    """The mesh's cached potpourri3d EdgeFlipGeodesicSolver (built on first use)."""
+    store = mesh_cache(mesh)
+    if "flip_solver" not in store:
+        import potpourri3d as pp3d
+
+        store["flip_solver"] = pp3d.EdgeFlipGeodesicSolver(
+            np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
+    return store["flip_solver"]
 
 
 class HalfEdges:
@@ -129,7 +141,7 @@ def hop_paths(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 
     apart; one ct_mesh.graph.shortest_vertex_path call each costs O(V) set-up, this costs O(path
     neighbourhood). Pairs not joined within `max_levels` hops fall back to shortest_vertex_path.
     """
-    from ct_mesh.graph import vertex_adjacency
+    from .graph import vertex_adjacency
 
     a = np.asarray(a, dtype=np.int64)
     b = np.asarray(b, dtype=np.int64)
@@ -177,7 +189,7 @@ def hop_paths(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 
 
 def _hop_search(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int) -> list[np.ndarray]:
     """Level-synchronous BFS for all pairs at once (see hop_paths)."""
-    from ct_mesh.graph import shortest_vertex_path, vertex_adjacency
+    from .graph import shortest_vertex_path, vertex_adjacency
 
     n = len(mesh.vertices)
     adj = vertex_adjacency(mesh)

@@ -1,6 +1,6 @@
 """Measure the interpolator node across processes: service latency, round trips, sizes, stream rate.
 
-    python -m ct_interpolate.bench_node [--cases sphere,example,reference] [--calls 3] [--get-calls 200]
+    python -m ct_eval.bench_interpolation_node [--cases sphere,example,reference] [--calls 3] [--get-calls 200]
 
 Starts `interpolation_node` as a child process on a private ROS domain, calls it from this process
 and prints one table per measure. Figures depend on machine load; this is a benchmark command, not
@@ -45,13 +45,13 @@ def _write_case(name: str, folder: Path) -> tuple[Path, list[Path], list, str]:
             save_keyframe(Keyframe.from_masks({"thumb": disk(d)}, t, mesh_hash=mesh.content_hash), paths[-1], mesh=mesh)
         return folder / "sphere.ply", paths, [], "coarse sphere, 1 patch, 2 s"
     if name == "example":
-        from ct_interpolate.synthetic import write_example_trial
+        from ct_mesh.example_trial import write_example_trial
 
         mesh_path, paths, events = write_example_trial(folder)
         return mesh_path, list(paths), list(events), "example trial (box), 5 patches, palm created, 3 s"
     if name == "reference":
-        from ct_interpolate import synthetic
-        from ct_interpolate.bench import SPEED_OBJECT, mesh_with_vertices
+        from ct_eval import synthetic
+        from ct_eval.bench_interpolate import SPEED_OBJECT, mesh_with_vertices
 
         mesh = mesh_with_vertices(SPEED_OBJECT, 40_000)
         scenario = synthetic.reference_trial(mesh)
@@ -230,7 +230,7 @@ def run(cases: list[str], calls: int, get_calls: int) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Command line: which cases, how many calls."""
-    p = argparse.ArgumentParser(prog="python -m ct_interpolate.bench_node", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="python -m ct_eval.bench_interpolation_node", description=__doc__.splitlines()[0])
     p.add_argument("--cases", default="sphere,example", help=f"comma-separated, of {', '.join(CASES)}")
     p.add_argument("--calls", type=int, default=3, help="Interpolate calls per case")
     p.add_argument("--get-calls", type=int, default=200, help="GetContactFrame calls per case and mode")
