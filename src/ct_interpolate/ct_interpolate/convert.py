@@ -7,7 +7,6 @@ rclpy checks every element of a list or numpy array it is given (see docs/ros-gr
 from __future__ import annotations
 
 import array
-import colorsys
 import math
 import struct
 import threading
@@ -29,6 +28,8 @@ from ct_interfaces.msg import MeshIdentity as MeshIdentityMsg
 from ct_interfaces.msg import PatchEvent as PatchEventMsg
 
 from ct_interpolate.core import ContactFrame, ContactPatch, PatchEvent
+# Markers use the one label palette of every output (PLY, contact sheets, reports).
+from ct_mesh.keyframe import label_color
 
 _NS_PER_S = 1_000_000_000
 
@@ -46,16 +47,6 @@ LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, histor
 NS_PATCH = "contact_patch"
 NS_TARGET = "contact_target"
 NS_BOUNDARY = "patch_boundary"
-
-# Fixed colours for the paper's hand parts (RGB in 0..1); other labels get a hue from their name.
-HAND_PART_COLORS: dict[str, tuple[float, float, float]] = {
-    "palm": (0.90, 0.60, 0.10),
-    "thumb": (0.85, 0.15, 0.15),
-    "index": (0.15, 0.45, 0.90),
-    "middle": (0.20, 0.75, 0.25),
-    "ring": (0.65, 0.25, 0.80),
-    "pinky": (0.10, 0.75, 0.80),
-}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -250,14 +241,6 @@ def frames_from_series_msg(msg: ContactTimeSeriesMsg) -> list[ContactFrame]:
 # ---------------------------------------------------------------------------------------------
 # RViz markers
 # ---------------------------------------------------------------------------------------------
-
-def label_color(label: str) -> tuple[float, float, float]:
-    """A stable RGB colour (0..1) for a patch label: fixed for hand parts, from the name otherwise."""
-    if label in HAND_PART_COLORS:
-        return HAND_PART_COLORS[label]
-    hue = (zlib.crc32(label.encode("utf-8")) % 360) / 360.0
-    return colorsys.hsv_to_rgb(hue, 0.75, 0.9)
-
 
 def label_marker_id(label: str) -> int:
     """A stable, non-negative int32 marker id for a label (the same in every frame and process)."""

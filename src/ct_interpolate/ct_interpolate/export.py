@@ -16,7 +16,7 @@ from typing import Callable
 
 import numpy as np
 
-from ct_mesh.keyframe import LABEL_PALETTE, NO_CONTACT_COLOR
+from ct_mesh.keyframe import NO_CONTACT_COLOR, label_color, label_rgb8
 from ct_mesh.mesh import ObjectMesh, save_mesh
 
 from .core import ContactFrame, Interpolation
@@ -32,16 +32,11 @@ class SeriesFileError(ValueError):
     """A series directory that cannot be read (the message names the file)."""
 
 
-def label_color(labels: list[str], label: str) -> np.ndarray:
-    """(3,) uint8 display colour of `label`: the keyframe palette entry of its index in `labels`."""
-    return LABEL_PALETTE[labels.index(label) % len(LABEL_PALETTE)]
-
-
 def frame_colors(mesh: ObjectMesh, frame: ContactFrame, labels: list[str]) -> np.ndarray:
     """(V,3) uint8 vertex colours: grey off-contact, the label colour on each patch, dark on PB."""
     colors = np.tile(NO_CONTACT_COLOR, (len(mesh.vertices), 1))
     for p in frame.patches:
-        c = label_color(labels, p.label)
+        c = label_rgb8(p.label)
         if p.root_only:
             colors[p.root_vertex] = c
             continue
@@ -286,7 +281,7 @@ def plot_areas(interp: Interpolation, path: str | Path) -> Path:
             p = interp.frame(i).patch(label)
             if p is not None:
                 area[i] = p.area * 1e4
-        ax.plot(interp.times, area, label=label, color=label_color(interp.labels, label) / 255.0, lw=1.8)
+        ax.plot(interp.times, area, label=label, color=label_color(label), lw=1.8)
     for t in interp.keyframe_times:
         ax.axvline(t, color="0.5", ls="--", lw=0.8)
     for e in interp.events:

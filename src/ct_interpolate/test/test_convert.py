@@ -243,14 +243,9 @@ def test_spliced_marker_bytes_decode_to_the_same_markers():
     assert points > 1000  # the splice was exercised on real triangle lists
 
 
-def test_label_colours_and_ids_are_stable():
-    assert convert.label_color("thumb") == convert.HAND_PART_COLORS["thumb"]
-    assert convert.label_color("left_knuckle") == convert.label_color("left_knuckle")
+def test_label_ids_are_stable():
     assert convert.label_marker_id("left_knuckle") == convert.label_marker_id("left_knuckle")
     assert 0 <= convert.label_marker_id("x") < 2**31
-    colours = {convert.label_color(n) for n in convert.HAND_PART_COLORS}
-    assert len(colours) == len(convert.HAND_PART_COLORS)
-    assert all(0.0 <= c <= 1.0 for c in convert.label_color("user label"))
 
 
 class _FakePublisher:

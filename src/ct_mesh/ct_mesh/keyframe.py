@@ -5,10 +5,13 @@ File formats are specified in docs/meshes-and-keyframes.md.
 
 from __future__ import annotations
 
+import colorsys
 import json
 import math
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
@@ -20,11 +23,18 @@ FORMAT_NAME = "ct-keyframe"
 FORMAT_VERSION = 1
 # The paper's hand parts; any other names are allowed too.
 HAND_PARTS = ("palm", "thumb", "index", "middle", "ring", "pinky")
-# Distinct colours for label indices 0, 1, 2, ... (cycled); NO_CONTACT is light grey.
-LABEL_PALETTE = np.array([
-    [228, 26, 28], [55, 126, 184], [77, 175, 74], [152, 78, 163], [255, 127, 0], [255, 217, 47],
-    [166, 86, 40], [247, 129, 191], [0, 190, 190], [120, 120, 255], [140, 200, 60], [90, 90, 90],
-], dtype=np.uint8)
+# The one label palette of every output (keyframe PLY, series frame PLY, contact sheets, RViz
+# markers, reports): a colour per label *name*, so a patch looks the same everywhere, whatever
+# its index in a keyframe or series. Hand parts have fixed colours (RGB, 0..1); any other name
+# gets a stable hue from its CRC-32. NO_CONTACT is light grey.
+HAND_PART_COLORS: dict[str, tuple[float, float, float]] = {
+    "palm": (0.90, 0.60, 0.10),
+    "thumb": (0.85, 0.15, 0.15),
+    "index": (0.15, 0.45, 0.90),
+    "middle": (0.20, 0.75, 0.25),
+    "ring": (0.65, 0.25, 0.80),
+    "pinky": (0.10, 0.75, 0.80),
+}
 NO_CONTACT_COLOR = np.array([200, 200, 200], dtype=np.uint8)
 
 
@@ -147,7 +157,7 @@ class Keyframe:
 
     def colors(self) -> np.ndarray:
         """(V,3) uint8 display colours of the labels (see label_colors)."""
-        return label_colors(self.labels)
+        return label_colors(self.labels, self.names)
 
     def check_mesh(self, mesh: ObjectMesh, source: str = "keyframe") -> None:
         """Raise KeyframeError if this keyframe does not belong to `mesh` (vertex count or hash)."""
@@ -179,12 +189,26 @@ class Keyframe:
         return Keyframe(labels, list(masks), time, mesh_hash)
 
 
-def label_colors(labels: np.ndarray) -> np.ndarray:
-    """(V,3) uint8 colours: LABEL_PALETTE[label % 12], NO_CONTACT_COLOR for -1."""
+def label_color(label: str) -> tuple[float, float, float]:
+    """Display colour (RGB, 0..1) of a patch label: fixed for hand parts, from the name otherwise."""
+    if label in HAND_PART_COLORS:
+        return HAND_PART_COLORS[label]
+    hue = (zlib.crc32(label.encode("utf-8")) % 360) / 360.0
+    return colorsys.hsv_to_rgb(hue, 0.75, 0.9)
+
+
+def label_rgb8(label: str) -> np.ndarray:
+    """(3,) uint8 display colour of a patch label (label_color in 0..255)."""
+    return np.round(np.asarray(label_color(label)) * 255.0).astype(np.uint8)
+
+
+def label_colors(labels: np.ndarray, names: Sequence[str]) -> np.ndarray:
+    """(V,3) uint8 colours: label_rgb8(names[label]), NO_CONTACT_COLOR for -1."""
     labels = np.asarray(labels)
-    out = LABEL_PALETTE[np.mod(labels, len(LABEL_PALETTE))]
-    out[labels < 0] = NO_CONTACT_COLOR
-    return out
+    palette = np.array([label_rgb8(str(n)) for n in names] + [NO_CONTACT_COLOR], dtype=np.uint8).reshape(-1, 3)
+    if labels.size and int(labels.max(initial=-1)) >= len(names):
+        raise KeyframeError(f"label_colors: label {int(labels.max())} but only {len(names)} names")
+    return palette[np.where(labels < 0, len(names), labels)]
 
 
 # ---------------------------------------------------------------- files
@@ -227,7 +251,7 @@ def save_keyframe(keyframe: Keyframe, path: str | Path, mesh: ObjectMesh | None 
         f"ct_roots {roots}",
         f"ct_starts {starts}",
     ]
-    fileio.write_ply(path, mesh.vertices, mesh.faces, label_colors(keyframe.labels),
+    fileio.write_ply(path, mesh.vertices, mesh.faces, label_colors(keyframe.labels, keyframe.names),
                      {"label": keyframe.labels}, comments)
 
 

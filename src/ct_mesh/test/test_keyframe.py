@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from ct_mesh.keyframe import (Keyframe, KeyframeError, load_keyframe, load_keyframe_with_mesh,
-                              save_keyframe)
+from ct_mesh.keyframe import (HAND_PART_COLORS, NO_CONTACT_COLOR, Keyframe, KeyframeError, label_color,
+                              label_colors, label_rgb8, load_keyframe, load_keyframe_with_mesh, save_keyframe)
 from ct_mesh.mesh import ObjectMesh
 from ct_mesh.objects import box
 
@@ -111,3 +111,26 @@ def test_hash_mismatch_and_format_checks(tmp_path, mesh):
         load_keyframe(p)
     with pytest.raises(KeyframeError, match="unsupported keyframe format"):
         save_keyframe(kf, tmp_path / "k.json")
+
+
+def test_label_colours_are_stable():
+    # (moved from ct_interpolate's test_convert: the palette is ct_mesh's now)
+    assert label_color("thumb") == HAND_PART_COLORS["thumb"]
+    assert label_color("left_knuckle") == label_color("left_knuckle")
+    colours = {label_color(n) for n in HAND_PART_COLORS}
+    assert len(colours) == len(HAND_PART_COLORS)
+    assert all(0.0 <= c <= 1.0 for c in label_color("user label"))
+
+
+def test_a_label_has_one_colour_whatever_its_index(mesh):
+    labels = np.array([0, 1, -1, 1])
+    a = label_colors(labels, ["thumb", "index"])
+    b = label_colors(1 - np.maximum(labels, 0), ["index", "thumb"])  # same patches, names swapped
+    assert np.array_equal(a[[0, 1, 3]], b[[0, 1, 3]])
+    assert np.array_equal(a[0], label_rgb8("thumb")) and np.array_equal(a[2], NO_CONTACT_COLOR)
+    assert np.array_equal(label_rgb8("thumb"), np.round(np.array(HAND_PART_COLORS["thumb"]) * 255))
+    with pytest.raises(KeyframeError, match="label 2 but only 2 names"):
+        label_colors(np.array([2]), ["thumb", "index"])
+    kf = make_kf(mesh)
+    assert np.array_equal(kf.colors()[0], label_rgb8(kf.names[0]))
+

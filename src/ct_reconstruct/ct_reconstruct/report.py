@@ -61,7 +61,7 @@ def draw_patch_image(mesh: ObjectMesh, components: list[np.ndarray], names: list
     cams = orbit_cameras(mesh, 4, size)
     fig, axes = plt.subplots(1, 4, figsize=(16, 4.4))
     for ax, cam in zip(axes, cams):
-        ax.imshow(render_colored(mesh, label_colors(labels), cam, flat=True))
+        ax.imshow(render_colored(mesh, label_colors(labels, names), cam, flat=True))
         for i, u, v in patch_labels_2d(mesh, components, cam):
             ax.text(u, v, f"{i}:{names[i]}" if names[i] != f"patch_{i}" else str(i), color="white",
                     fontsize=9, ha="center", va="center", weight="bold",
@@ -116,7 +116,7 @@ def draw_report(result, path: str | os.PathLike, max_views: int = 12) -> None:
     labels = result.patches.labels
     for k, cam in enumerate(cams):
         ax = fig.add_subplot(gs[rows - 2:, 3 + k])
-        ax.imshow(render_colored(mesh, label_colors(labels), cam, flat=True))
+        ax.imshow(render_colored(mesh, label_colors(labels, result.patches.names), cam, flat=True))
         for i, u, v in patch_labels_2d(mesh, [np.flatnonzero(labels == j) for j in range(len(result.patches.names))],
                                        cam):
             ax.text(u, v, result.patches.names[i], color="white", fontsize=7, ha="center", va="center",
