@@ -14,17 +14,18 @@ import math
 import threading
 import time as _time
 from collections import OrderedDict
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Callable, Iterator
 
 import numpy as np
 
-from ct_mesh.graph import flood_fill
+from ct_mesh import graph
 from ct_mesh.keyframe import Keyframe, KeyframeError, PatchEvent
 from ct_mesh.mesh import ObjectMesh
 from ct_mesh.topology import closest_point_on_triangles, half_edges, hop_paths, vertex_faces
 
-from .boundary import boundary_point_count, correspond, orient_cycle, sample_cycle
+from .interpolation_boundary import boundary_point_count, correspondence, interpolation_boundary
 from .geodesics import PATH_METHODS, PathTracer
 from .patches import Patch, PatchError, extract_patches
 
@@ -85,7 +86,7 @@ class PatchTrack:
 
     label: str
     kind: str  # "move" | "create" | "delete"
-    segment: int  # keyframe interval index k (keyframes k and k+1)
+    interval: int  # keyframe interval index k (keyframes k and k+1) of the keyframe subdivision
     first_frame: int  # global frame index of column 0
     ib: np.ndarray  # (B, T) int64 vertex matrix M
     root: np.ndarray  # (T,) int64 root vertex per column
@@ -108,12 +109,7 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
     keyframes = list(keyframes)
     _check_keyframes(mesh, keyframes)
     t0 = keyframes[0].time
-    kf_frames = [int(round((k.time - t0) * fps)) for k in keyframes]
-    for k in range(len(keyframes) - 1):
-        if kf_frames[k + 1] <= kf_frames[k]:
-            raise InterpolationError(
-                f"keyframes {k} and {k + 1} (t={keyframes[k].time:g} s and t={keyframes[k + 1].time:g} s) "
-                f"are less than one frame apart at {fps:g} frames per second: zero frames between them")
+    kf_frames = subdivide_keyframes(keyframes, fps)
 
     t = _time.perf_counter()
     patches: list[dict[str, Patch]] = []
@@ -159,51 +155,23 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
     for n, (k, label, kind, ev_time) in enumerate(plans):
         i0, i1 = kf_frames[k], kf_frames[k + 1]
         ka, kb = keyframes[k], keyframes[k + 1]
-        tc = _time.perf_counter()
         if kind == "move":
-            pa, pb = patches[k][label], patches[k + 1][label]
-            ib_a, ib_b = correspond(mesh, pa.boundary, pb.boundary, counts[label],
-                                    ka.starts.get(label), kb.starts.get(label))
-            timings["correspondence"] += _time.perf_counter() - tc
-            tp = _time.perf_counter()
-            frames = i1 - i0 + 1
-            ib = tracer.tracks(ib_a, ib_b, frames)
-            root = tracer.tracks(np.array([pa.root]), np.array([pb.root]), frames)[0]
-            timings["paths"] += _time.perf_counter() - tp
-            tracks.append(PatchTrack(label, kind, k, i0, ib, root, _area(mesh, pa.vertices),
-                                     _area(mesh, pb.vertices)))
-            if progress is not None:
-                progress(n + 1, len(plans))
-            continue
-        if ev_time is None:
-            ev_time = 0.5 * (ka.time + kb.time)
-        ev_frame = int(round((ev_time - t0) * fps))
-        if kind == "create":
-            # Never root-only on a keyframe's own frame: that frame shows the keyframe exactly.
-            ev_frame = min(max(ev_frame, i0 + 1), i1)
-            pb = patches[k + 1][label]
-            ib_b = sample_cycle(mesh, orient_cycle(mesh, pb.boundary, *kb.starts.get(label, (None, None))),
-                                counts[label])
-            timings["correspondence"] += _time.perf_counter() - tc
-            tp = _time.perf_counter()
-            frames = i1 - ev_frame + 1
-            ib = tracer.tracks(np.full(len(ib_b), pb.root), ib_b, frames)
-            timings["paths"] += _time.perf_counter() - tp
-            tracks.append(PatchTrack(label, kind, k, ev_frame, ib, np.full(frames, pb.root),
-                                     0.0, _area(mesh, pb.vertices)))
+            tracks.append(move_patch(mesh, tracer, patches[k][label], patches[k + 1][label], counts[label],
+                                     ka.starts.get(label), kb.starts.get(label), k, i0, i1, timings))
         else:
-            ev_frame = min(max(ev_frame, i0), i1 - 1)
-            pa = patches[k][label]
-            ib_a = sample_cycle(mesh, orient_cycle(mesh, pa.boundary, *ka.starts.get(label, (None, None))),
-                                counts[label])
-            timings["correspondence"] += _time.perf_counter() - tc
-            tp = _time.perf_counter()
-            frames = ev_frame - i0 + 1
-            ib = tracer.tracks(ib_a, np.full(len(ib_a), pa.root), frames)
-            timings["paths"] += _time.perf_counter() - tp
-            tracks.append(PatchTrack(label, kind, k, i0, ib, np.full(frames, pa.root),
-                                     _area(mesh, pa.vertices), 0.0))
-        resolved_events.append(PatchEvent(label, kind, float(t0 + ev_frame / fps)))
+            if ev_time is None:
+                ev_time = 0.5 * (ka.time + kb.time)
+            ev_frame = int(round((ev_time - t0) * fps))
+            if kind == "create":
+                # Never root-only on a keyframe's own frame: that frame shows the keyframe exactly.
+                ev_frame = min(max(ev_frame, i0 + 1), i1)
+                tracks.append(create_patch(mesh, tracer, patches[k + 1][label], counts[label],
+                                           kb.starts.get(label), k, ev_frame, i1, timings))
+            else:
+                ev_frame = min(max(ev_frame, i0), i1 - 1)
+                tracks.append(delete_patch(mesh, tracer, patches[k][label], counts[label],
+                                           ka.starts.get(label), k, i0, ev_frame, timings))
+            resolved_events.append(PatchEvent(label, kind, float(t0 + ev_frame / fps)))
         if progress is not None:
             progress(n + 1, len(plans))
     t = _time.perf_counter()
@@ -217,6 +185,76 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
                          events=resolved_events, stage_timings=timings, path_fallbacks=tracer.fallbacks,
                          path_stats={"paths": tracer.paths, "warm_started": tracer.warm_paths,
                                      "warm_rejected": tracer.warm_rejected, "dijkstra_fallbacks": tracer.fallbacks})
+
+
+def subdivide_keyframes(keyframes: list[Keyframe], frame_rate: float) -> list[int]:
+    """Keyframe subdivision (paper III.C): the frame index of each keyframe at `frame_rate` Hz.
+
+    Keyframe k and k+1 bound interval k, interpolated on its own; two keyframes less than one frame
+    apart leave no frame between them and raise InterpolationError.
+    """
+    t0 = keyframes[0].time
+    frames = [int(round((k.time - t0) * frame_rate)) for k in keyframes]
+    for k in range(len(keyframes) - 1):
+        if frames[k + 1] <= frames[k]:
+            raise InterpolationError(
+                f"keyframes {k} and {k + 1} (t={keyframes[k].time:g} s and t={keyframes[k + 1].time:g} s) "
+                f"are less than one frame apart at {frame_rate:g} frames per second: zero frames between them")
+    return frames
+
+
+@contextmanager
+def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
+    """Add the seconds the block takes to timings[stage]."""
+    t = _time.perf_counter()
+    try:
+        yield
+    finally:
+        timings[stage] = timings.get(stage, 0.0) + _time.perf_counter() - t
+
+
+def move_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, count: int,
+               start_a: tuple[int, int] | None, start_b: tuple[int, int] | None, interval: int,
+               first_frame: int, last_frame: int, timings: dict[str, float]) -> PatchTrack:
+    """A patch in both keyframes of an interval: correspondence IB_i -> IB_f, geodesic matrix M, PR's track."""
+    with _timed(timings, "correspondence"):
+        ib_a, ib_b = correspondence(mesh, pa.boundary, pb.boundary, count, start_a, start_b)
+    with _timed(timings, "paths"):
+        frames = last_frame - first_frame + 1
+        ib = tracer.geodesic_matrix(ib_a, ib_b, frames)
+        root = tracer.geodesic_matrix(np.array([pa.root]), np.array([pb.root]), frames)[0]
+    return PatchTrack(pa.label, "move", interval, first_frame, ib, root, _area(mesh, pa.vertices),
+                      _area(mesh, pb.vertices))
+
+
+def create_patch(mesh: ObjectMesh, tracer: PathTracer, pb: Patch, count: int, start_b: tuple[int, int] | None,
+                 interval: int, event_frame: int, last_frame: int, timings: dict[str, float]) -> PatchTrack:
+    """Creation (paper III.C): the patch grows from its root PR, a source with no area, from `event_frame`.
+
+    Every IB point starts at PR and follows the geodesic to its IB_f point; the root stays put.
+    """
+    with _timed(timings, "correspondence"):
+        ib_b = interpolation_boundary(mesh, pb.boundary, count, start_b)
+    with _timed(timings, "paths"):
+        frames = last_frame - event_frame + 1
+        ib = tracer.geodesic_matrix(np.full(len(ib_b), pb.root), ib_b, frames)
+    return PatchTrack(pb.label, "create", interval, event_frame, ib, np.full(frames, pb.root), 0.0,
+                      _area(mesh, pb.vertices))
+
+
+def delete_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, count: int, start_a: tuple[int, int] | None,
+                 interval: int, first_frame: int, event_frame: int, timings: dict[str, float]) -> PatchTrack:
+    """Deletion (paper III.C): the patch collapses into its root PR, a sink with no area, by `event_frame`.
+
+    Every IB_i point follows the geodesic to PR; the root stays put.
+    """
+    with _timed(timings, "correspondence"):
+        ib_a = interpolation_boundary(mesh, pa.boundary, count, start_a)
+    with _timed(timings, "paths"):
+        frames = event_frame - first_frame + 1
+        ib = tracer.geodesic_matrix(ib_a, np.full(len(ib_a), pa.root), frames)
+    return PatchTrack(pa.label, "delete", interval, first_frame, ib, np.full(frames, pa.root),
+                      _area(mesh, pa.vertices), 0.0)
 
 
 class Interpolation:
@@ -243,9 +281,9 @@ class Interpolation:
         self.times = self.keyframe_times[0] + np.arange(self.frame_count) / self.frame_rate
         self._cache: OrderedDict[int, ContactFrame] = OrderedDict()
         self._lock = threading.Lock()  # frames may be asked for from several executor threads
-        self._by_segment: dict[int, list[PatchTrack]] = {}
+        self._by_interval: dict[int, list[PatchTrack]] = {}
         for tr in tracks:
-            self._by_segment.setdefault(tr.segment, []).append(tr)
+            self._by_interval.setdefault(tr.interval, []).append(tr)
 
     def __repr__(self) -> str:
         return (f"Interpolation(frames={self.frame_count}, fps={self.frame_rate:g}, "
@@ -292,7 +330,7 @@ class Interpolation:
             out[p.label] = m
         return out
 
-    def segment_of(self, i: int) -> int:
+    def interval_of(self, i: int) -> int:
         """Keyframe interval k holding frame i (keyframe frames belong to the interval they start)."""
         k = int(np.searchsorted(self.keyframe_frames, i, side="right")) - 1
         return min(max(k, 0), len(self.keyframe_frames) - 2)
@@ -301,9 +339,9 @@ class Interpolation:
         if i in self.keyframe_frames:
             k = self.keyframe_frames.index(i)
             return [self._from_keyframe(p) for p in self.patches[k].values()]
-        k = self.segment_of(i)
+        k = self.interval_of(i)
         out = []
-        for tr in self._by_segment.get(k, []):
+        for tr in self._by_interval.get(k, []):
             if not tr.first_frame <= i <= tr.last_frame:
                 continue  # created later / already deleted
             c = i - tr.first_frame
@@ -379,15 +417,15 @@ def reconstruct_patch(mesh: ObjectMesh, ib: np.ndarray, root: int,
     """P(t) and PB(t) from IB(t) and PR(t): (sorted patch vertices, boundary walk).
 
     PB(t) joins cyclic IB(t) neighbours by fewest-hop vertex paths; the interior is flood filled
-    from the root (see fill_inside). A fill larger than half the object while the keyframes say the
+    from the root (see flood_fill). A fill larger than half the object while the keyframes say the
     patch is smaller came from the wrong side of PB(t), so the other side is taken: the result never
     leaks over the whole object.
     """
-    walk = boundary_walk(mesh, ib)
+    walk = boundary_bfs(mesh, ib)
     if len(walk) <= 1:
         v = np.asarray(walk[:1] if len(walk) else np.asarray(ib[:1]), dtype=np.int64)
         return v, v
-    inside = fill_inside(mesh, walk, root)
+    inside = flood_fill(mesh, walk, root)
     member = inside.copy()
     member[walk] = True
     area = float(mesh.vertex_areas[member].sum())
@@ -397,8 +435,8 @@ def reconstruct_patch(mesh: ObjectMesh, ib: np.ndarray, root: int,
     return np.flatnonzero(member).astype(np.int64), walk
 
 
-def boundary_walk(mesh: ObjectMesh, ib: np.ndarray) -> np.ndarray:
-    """PB(t): closed vertex walk through IB(t) by fewest-hop paths between cyclic neighbours."""
+def boundary_bfs(mesh: ObjectMesh, ib: np.ndarray) -> np.ndarray:
+    """PB(t) from IB(t) (paper IV.G): closed vertex walk by fewest-hop (BFS) paths between cyclic neighbours."""
     ib = np.asarray(ib, dtype=np.int64)
     keep = np.concatenate([[True], ib[1:] != ib[:-1]])
     ib = ib[keep]
@@ -425,8 +463,8 @@ def boundary_walk(mesh: ObjectMesh, ib: np.ndarray) -> np.ndarray:
     return np.asarray(out, dtype=np.int64)
 
 
-def fill_inside(mesh: ObjectMesh, walk: np.ndarray, root: int) -> np.ndarray:
-    """(V,) bool vertices enclosed by the CCW walk (PB(t) excluded), filled from the root.
+def flood_fill(mesh: ObjectMesh, walk: np.ndarray, root: int) -> np.ndarray:
+    """P(t) from PB(t) and PR(t) (paper IV.G): (V,) bool vertices enclosed by the CCW walk, PB(t) excluded.
 
     Each region reached from the root or from a vertex just left of the walk is kept if it touches
     the walk more on its left (inside, for a counter-clockwise PB) than on its right.
@@ -448,7 +486,7 @@ def fill_inside(mesh: ObjectMesh, walk: np.ndarray, root: int) -> np.ndarray:
     for s in seeds:
         if inside[s] or outside[s]:
             continue
-        region = flood_fill(mesh, s, blocked, as_mask=True)
+        region = graph.flood_fill(mesh, s, blocked, as_mask=True)
         votes_in = int(region[left].sum())
         votes_out = int(region[right].sum())
         if votes_in >= votes_out:

@@ -115,8 +115,8 @@ class PathTracer:
         out[:, -1] = targets
         return out
 
-    def tracks(self, sources: np.ndarray, targets: np.ndarray, frames: int) -> np.ndarray:
-        """(B, frames) vertex matrix M: row j walks from sources[j] to targets[j] at equal arc steps."""
+    def geodesic_matrix(self, sources: np.ndarray, targets: np.ndarray, frames: int) -> np.ndarray:
+        """The paper's B x T vertex matrix M (IV.F): row j walks sources[j] -> targets[j] at equal arc steps."""
         return self.snap(self.samples(sources, targets, frames), sources, targets)
 
 

@@ -84,14 +84,14 @@ def extract_patch(mesh: ObjectMesh, label: str, mask: np.ndarray, root: int | No
     filled = fill_holes(mesh, mask)
     if filled.all():
         raise PatchError(f"patch {label!r} covers the whole mesh, so it has no boundary")
-    boundary = boundary_cycle(mesh, filled)
+    boundary = patch_boundary(mesh, filled)
     if len(boundary) == 0:
         raise PatchError(
             f"patch {label!r} ({count} vertices) is too thin: no triangle has all three vertices "
             "in it, so it has no boundary cycle")
     vertices = np.flatnonzero(filled).astype(np.int64)
     if root is None:
-        root = farthest_from_boundary(mesh, boundary)
+        root = patch_root(mesh, boundary)
     else:
         root = int(root)
         if not (0 <= root < len(mesh.vertices)) or not filled[root]:
@@ -114,8 +114,8 @@ def fill_holes(mesh: ObjectMesh, mask: np.ndarray) -> np.ndarray:
     return filled
 
 
-def boundary_cycle(mesh: ObjectMesh, region: np.ndarray) -> np.ndarray:
-    """Outer boundary of the triangles fully inside `region`, CCW about the outward normal.
+def patch_boundary(mesh: ObjectMesh, region: np.ndarray) -> np.ndarray:
+    """PB: the outer boundary of the triangles fully inside `region`, CCW about the outward normal.
 
     Among several loops (parts joined only through spurs or single vertices) the longest one is
     returned; empty when no triangle lies fully inside the region.
@@ -179,8 +179,8 @@ def enclosed_vertices(mesh: ObjectMesh, cycle: np.ndarray) -> np.ndarray:
     return np.flatnonzero(inside).astype(np.int64)
 
 
-def farthest_from_boundary(mesh: ObjectMesh, cycle: np.ndarray) -> int:
-    """The enclosed vertex farthest (edge-length Dijkstra) from the cycle; a cycle vertex if none."""
+def patch_root(mesh: ObjectMesh, cycle: np.ndarray) -> int:
+    """PR: the enclosed vertex farthest (edge-length Dijkstra) from PB; a PB vertex if none is enclosed."""
     interior = enclosed_vertices(mesh, cycle)
     if len(interior) == 0:
         # No interior vertex: the patch is one ring wide, take the boundary vertex nearest its centre.

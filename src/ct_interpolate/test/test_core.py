@@ -11,7 +11,7 @@ from ct_mesh.keyframe import Keyframe
 from ct_mesh.objects import make_object
 
 from ct_interpolate.core import (ContactFrame, InterpolationError, InterpolationOptions, PatchEvent,
-                                 fill_inside, interpolate, reconstruct_patch)
+                                 flood_fill, interpolate, reconstruct_patch)
 from ct_interpolate.patches import extract_patch
 
 
@@ -200,7 +200,7 @@ def test_fill_from_a_root_outside_the_boundary_and_reversed_boundary_do_not_leak
     mask = disk(sphere, [0, 1, 0], 0.01)
     p = extract_patch(sphere, "index", mask)
     far = int(np.argmin(sphere.vertices[:, 1]))  # the opposite pole: outside PB
-    inside = fill_inside(sphere, p.boundary, far)
+    inside = flood_fill(sphere, p.boundary, far)
     member = inside.copy()
     member[p.boundary] = True
     assert np.array_equal(np.flatnonzero(member), p.vertices)

@@ -9,7 +9,7 @@ from ct_mesh.graph import connected_components, vertex_adjacency
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.objects import make_object
 
-from ct_interpolate.core import InterpolationOptions, PatchEvent, boundary_walk, interpolate
+from ct_interpolate.core import InterpolationOptions, PatchEvent, boundary_bfs, interpolate
 from ct_interpolate.geodesics import PathTracer, resample_polyline
 from ct_interpolate.patches import extract_patch
 from interp_test_helpers import disk
@@ -25,11 +25,11 @@ def box():
     return make_object("box", edge_length=0.004)
 
 
-def test_boundary_walk_closes_the_cycle_and_drops_spurs(sphere):
+def test_boundary_bfs_closes_the_cycle_and_drops_spurs(sphere):
     p = extract_patch(sphere, "x", disk(sphere, [0, 1, 0], 0.01))
-    assert np.array_equal(boundary_walk(sphere, p.boundary), p.boundary)
+    assert np.array_equal(boundary_bfs(sphere, p.boundary), p.boundary)
     ib = p.boundary[::3]
-    walk = boundary_walk(sphere, ib)
+    walk = boundary_bfs(sphere, ib)
     adj = vertex_adjacency(sphere)
     assert all(adj[int(u), int(v)] > 0 for u, v in zip(walk, np.roll(walk, -1)))
     assert set(ib.tolist()) <= set(walk.tolist())
@@ -37,8 +37,8 @@ def test_boundary_walk_closes_the_cycle_and_drops_spurs(sphere):
     v0 = int(p.boundary[0])
     out = int([v for v in adj.indices[adj.indptr[v0]:adj.indptr[v0 + 1]] if v not in p.vertices][0])
     spiked = np.concatenate([[v0, out], p.boundary])
-    assert np.array_equal(boundary_walk(sphere, spiked), p.boundary)
-    assert np.array_equal(boundary_walk(sphere, np.array([7, 7, 7])), np.array([7]))
+    assert np.array_equal(boundary_bfs(sphere, spiked), p.boundary)
+    assert np.array_equal(boundary_bfs(sphere, np.array([7, 7, 7])), np.array([7]))
 
 
 def test_flip_tracks_follow_geodesics_and_hit_their_ends(sphere):
@@ -48,7 +48,7 @@ def test_flip_tracks_follow_geodesics_and_hit_their_ends(sphere):
     length = np.linalg.norm(np.diff(line, axis=0), axis=1).sum()
     r = np.linalg.norm(sphere.vertices, axis=1).mean()
     assert length == pytest.approx(r * np.pi / 2, rel=0.02)  # a quarter great circle
-    m = tracer.tracks(np.array([a, a]), np.array([b, a]), 11)
+    m = tracer.geodesic_matrix(np.array([a, a]), np.array([b, a]), 11)
     assert m.shape == (2, 11) and m[0, 0] == a and m[0, -1] == b and (m[1] == a).all()
     assert tracer.fallbacks == 0
     pts = resample_polyline(line, 11)
@@ -95,9 +95,9 @@ def test_delete_then_create_over_three_keyframes_and_off_grid_times(box):
 def test_warm_started_paths_equal_paths_traced_from_scratch(sphere):
     a = extract_patch(sphere, "x", disk(sphere, [1, 0, 0.1], 0.008))
     b = extract_patch(sphere, "x", disk(sphere, [0, 1, -0.1], 0.008))
-    from ct_interpolate.boundary import correspond
+    from ct_interpolate.interpolation_boundary import correspondence
 
-    ia, ib = correspond(sphere, a.boundary, b.boundary, 24)
+    ia, ib = correspondence(sphere, a.boundary, b.boundary, 24)
     warm = PathTracer(sphere, "flip")
     got = warm.samples(ia, ib, 9)
     assert warm.warm_paths >= 20 and warm.paths == 24

@@ -8,8 +8,8 @@ from ct_mesh.graph import connected_components, neighbours, vertex_adjacency
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.objects import make_object
 
-from ct_interpolate.boundary import best_offset, correspond, orient_cycle, sample_cycle
-from ct_interpolate.patches import PatchError, boundary_cycle, cycle_length, extract_patch, extract_patches
+from ct_interpolate.interpolation_boundary import best_offset, correspondence, orient_cycle, sample_cycle
+from ct_interpolate.patches import PatchError, cycle_length, extract_patch, extract_patches, patch_boundary
 
 
 @pytest.fixture(scope="module")
@@ -135,10 +135,10 @@ def test_bad_patches_name_the_label_and_the_problem(sphere):
         extract_patches(sphere, short)
 
 
-def test_boundary_cycle_picks_the_largest_loop(sphere):
+def test_patch_boundary_picks_the_largest_loop(sphere):
     a = surface_disk(sphere, [1, 0, 0], 0.006)
     b = surface_disk(sphere, [0, 1, 0], 0.012)
-    loop = boundary_cycle(sphere, a | b)
+    loop = patch_boundary(sphere, a | b)
     assert set(loop.tolist()) <= set(np.flatnonzero(b).tolist())
 
 
@@ -152,7 +152,7 @@ def test_ib_sampling_is_equal_arc_length_and_correspondence_is_rotation_free(sph
     assert steps.max() < 1.6 * perimeter / 16 and steps.min() > 0.4 * perimeter / 16
     # The same cycle started elsewhere: the best correspondence maps each IB point (nearly) onto itself.
     shifted = np.roll(p.boundary, len(p.boundary) // 3)
-    ib_i, ib_f = correspond(sphere, p.boundary, shifted, 16)
+    ib_i, ib_f = correspondence(sphere, p.boundary, shifted, 16)
     d = np.linalg.norm(sphere.vertices[ib_i] - sphere.vertices[ib_f], axis=1)
     assert d.max() < 1.5 * sphere.mean_edge_length
     assert best_offset(sphere, ib_i, p.boundary) < perimeter / 16
@@ -164,7 +164,7 @@ def test_manual_start_and_direction(sphere):
     s, d = int(p.boundary[5]), int(p.boundary[3])  # start at 5, go backwards (towards 3)
     cyc = orient_cycle(sphere, p.boundary, s, d)
     assert cyc[0] == s and cyc[1] == p.boundary[4]
-    ib_i, ib_f = correspond(sphere, p.boundary, p.boundary, 16, start_i=(s, d))
+    ib_i, ib_f = correspondence(sphere, p.boundary, p.boundary, 16, start_i=(s, d))
     assert ib_i[0] == s
     # Aligned to the reversed manual cycle, IB_f still pairs each point with itself.
     assert np.linalg.norm(sphere.vertices[ib_i] - sphere.vertices[ib_f], axis=1).max() < 1.5 * sphere.mean_edge_length

@@ -96,10 +96,20 @@ def best_offset(mesh: ObjectMesh, fixed: np.ndarray, cycle: np.ndarray) -> float
     return float(offsets[int(np.argmin(cost))])
 
 
-def correspond(mesh: ObjectMesh, cycle_i: np.ndarray, cycle_f: np.ndarray, count: int,
-               start_i: tuple[int, int] | None = None,
-               start_f: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """IB_i and IB_f (count vertices each, index j of one matching index j of the other).
+def interpolation_boundary(mesh: ObjectMesh, pb: np.ndarray, count: int,
+                           start: tuple[int, int] | None = None) -> np.ndarray:
+    """IB of one PB on its own (a patch created or deleted in an interval): `count` PB vertices.
+
+    Sampled at equal arc length from the annotated (start, direction) if given, else from PB's own
+    first vertex counter-clockwise.
+    """
+    return sample_cycle(mesh, orient_cycle(mesh, pb, *(start or (None, None))), count)
+
+
+def correspondence(mesh: ObjectMesh, cycle_i: np.ndarray, cycle_f: np.ndarray, count: int,
+                   start_i: tuple[int, int] | None = None,
+                   start_f: tuple[int, int] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The mapping IB_i -> IB_f: count vertices each, index j of one matching index j of the other.
 
     A manual (start, direction) on one side only fixes that side; the other side is then traversed
     in the same sense (reversed too if the manual direction runs clockwise) and aligned to it.
