@@ -5,8 +5,15 @@ import argparse
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 BENCHMARKS = ["ct-bench-mesh", "ct-bench-interpolate", "ct-bench-capture", "ct-bench-reconstruct"]
+
+
+def _command(name: str) -> str:
+    """The console script `name` beside this interpreter (a venv's bin/ need not be on PATH), else PATH's."""
+    sibling = Path(sys.executable).parent / name
+    return str(sibling) if sibling.exists() else (shutil.which(name) or name)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -20,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     for bench in BENCHMARKS:
         if args.only and bench.removeprefix("ct-bench-") not in args.only:
             continue
-        exe = shutil.which(bench) or bench
+        exe = _command(bench)
         print(f"\n=== {bench} ===", flush=True)
         if subprocess.call([exe] + (["--quick"] if args.quick else [])) != 0:
             failed.append(bench)
