@@ -1,16 +1,12 @@
 """The synthetic manipulation generator: its truth is consistent and its files load."""
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
 from ct_eval import synthetic as S
-from ct_interpolate.core import InterpolationOptions, PatchEvent, interpolate
 from ct_mesh.graph import connected_components
 from ct_mesh.keyframe import load_keyframe, save_keyframe
-from ct_mesh.mesh import load_mesh
 
 EDGE = S.QUICK_EDGE_LENGTH  # coarse meshes keep these tests fast
 
