@@ -37,7 +37,7 @@ from ct.run import executable, node_commands, stop_process
 
 if TYPE_CHECKING:  # the heavy imports stay lazy: a user's script pays only for the steps it calls
     from ct_interpolate.core import ContactFrame, Interpolation, PatchEvent
-    from ct_interpolate.metrics import MethodScore
+    from ct_eval.metrics import MethodScore
     from ct_mesh.keyframe import Keyframe
     from ct_mesh.mesh import ObjectMesh
 
@@ -275,7 +275,7 @@ class Trial:
 
 def write_trial(folder: Path) -> Trial:
     """Write the example trial (box, 3 keyframes, the palm created mid-way, truth at every frame) into folder."""
-    from ct_interpolate.synthetic import write_example_trial  # the one call site of the example trial
+    from ct_mesh.example_trial import write_example_trial  # the one call site of the example trial
     from ct_mesh.keyframe import load_keyframe
     from ct_mesh.mesh import load_mesh
 
@@ -738,7 +738,7 @@ def interpolation_accuracy(series: ServedSeries | Interpolation, truth_npz: Path
 
     Frames at keyframe times are left out (every method reproduces its keyframes there).
     """
-    from ct_interpolate.metrics import evaluate
+    from ct_eval.metrics import evaluate
 
     with np.load(truth_npz, allow_pickle=False) as z:
         t_times, t_names, t_labels = z["times"], [str(x) for x in z["names"]], z["labels"]
@@ -754,7 +754,7 @@ def interpolation_accuracy(series: ServedSeries | Interpolation, truth_npz: Path
 
 def keyframe_iou(mesh: ObjectMesh, reconstructed: Keyframe, true: Keyframe) -> dict[str, float]:
     """Area-weighted IoU per true patch of a reconstructed keyframe (0 where a patch is missing)."""
-    from ct_interpolate.metrics import area_iou
+    from ct_eval.metrics import area_iou
 
     out = {}
     labels = np.asarray(reconstructed.labels)

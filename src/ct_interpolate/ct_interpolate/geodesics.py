@@ -19,25 +19,13 @@ import numpy as np
 
 from ct_mesh.graph import dijkstra_path
 from ct_mesh.mesh import ObjectMesh
-
-from .topology import mesh_cache
+from ct_mesh.topology import flip_solver
 
 PATH_METHODS = ("flip", "dijkstra", "euclidean")
 # Warm starts only pay off for paths longer than this many mean edge lengths.
 WARM_MIN_EDGES = 12.0
 # Waypoints every this many mean edge lengths along the neighbour's geodesic.
 WARM_SPACING_EDGES = 5.0
-
-
-def flip_solver(mesh: ObjectMesh):
-    """The mesh's cached potpourri3d EdgeFlipGeodesicSolver (built on first use)."""
-    store = mesh_cache(mesh)
-    if "flip_solver" not in store:
-        import potpourri3d as pp3d
-
-        store["flip_solver"] = pp3d.EdgeFlipGeodesicSolver(
-            np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
-    return store["flip_solver"]
 
 
 class PathTracer:
@@ -127,8 +115,8 @@ class PathTracer:
         out[:, -1] = targets
         return out
 
-    def tracks(self, sources: np.ndarray, targets: np.ndarray, frames: int) -> np.ndarray:
-        """(B, frames) vertex matrix M: row j walks from sources[j] to targets[j] at equal arc steps."""
+    def geodesic_matrix(self, sources: np.ndarray, targets: np.ndarray, frames: int) -> np.ndarray:
+        """The paper's B x T vertex matrix M (IV.F): row j walks sources[j] -> targets[j] at equal arc steps."""
         return self.snap(self.samples(sources, targets, frames), sources, targets)
 
 
