@@ -1,10 +1,13 @@
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
 from setuptools import find_packages, setup
 
 package_name = "ct_eval"
 
 setup(
     name=package_name,
-    version="0.1.0",
+    version=ET.parse(Path(__file__).with_name("package.xml")).findtext("version"),  # from VERSION
     packages=find_packages(exclude=["test"]),
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
