@@ -6,7 +6,9 @@ converts these to messages.
 """
 from __future__ import annotations
 
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Protocol, Sequence
@@ -178,6 +180,31 @@ def _same_pixel_grid(depth_profile: Any, color_profile: Any) -> bool:
     return np.allclose(np.reshape(ext.rotation, (3, 3)), np.eye(3)) and np.allclose(ext.translation, 0.0)
 
 
+#: librealsense colour formats the backends deliver as RGB, with bytes per pixel (yuyv: after librealsense decodes it).
+COLOR_FORMATS = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "yuyv": 2}
+
+
+def _frame_bytes(frame: Any) -> np.ndarray:
+    """The (H, stride) uint8 view of an rs video frame's buffer (no copy)."""
+    raw = np.frombuffer(memoryview(frame.get_data()).cast("B"), dtype=np.uint8)
+    return raw.reshape(frame.get_height(), frame.get_stride_in_bytes())
+
+
+def color_to_rgb(rows: np.ndarray, fmt: str, width: int, height: int, source: str = "colour") -> np.ndarray:
+    """(H, W, 3) uint8 RGB (a copy) from a colour image's (H, >= W * bpp) uint8 rows in rgb8/bgr8/rgba8/bgra8."""
+    if fmt not in COLOR_FORMATS or fmt == "yuyv":
+        raise CameraError(f"{source}: colour stream format {fmt} is not supported here; one of "
+                          f"{[f for f in COLOR_FORMATS if f != 'yuyv']} (yuyv is decoded by librealsense first)")
+    bpp = COLOR_FORMATS[fmt]
+    if rows.shape[0] != height or rows.shape[1] < width * bpp:
+        raise CameraError(f"{source}: {fmt} image {width}x{height} needs {height} rows of {width * bpp} bytes, "
+                          f"got {rows.shape}")
+    pixels = rows[:, : width * bpp].reshape(height, width, bpp)
+    if fmt in ("bgr8", "bgra8"):
+        return np.ascontiguousarray(pixels[:, :, 2::-1])
+    return np.ascontiguousarray(pixels[:, :, :3])
+
+
 class _PipelineBackend:
     """Shared librealsense pipeline code: start, align depth to colour, convert framesets to Frames."""
 
@@ -187,6 +214,8 @@ class _PipelineBackend:
         self._intrinsics: Intrinsics | None = None
         self._depth_to_mm = 1.0
         self._playback = None
+        self._yuyv_decoder: Any = None  # rs.yuy_decoder, made on the first yuyv frame
+        self._resumer: threading.Thread | None = None  # playback: resumes the paused file reader
         self.device_info: dict[str, str] = {}
         self.warnings: list[str] = []  # settings the device could not take (the node logs them)
 
@@ -210,8 +239,11 @@ class _PipelineBackend:
             raise CameraError(f"{self._describe()}: cannot configure streams: {exc}") from exc
         device = resolved.get_device()
         if device.is_playback():
-            # Before start, or real-time playback races ahead and drops the first frames.
+            # Before start, or real-time playback races ahead and drops the first frames. Paused too:
+            # the file reader starts with the first sensor the pipeline starts and drops what belongs
+            # to a sensor not started yet (measured: depth 1-3 of 4 lost in 4 of 25 plays; 0 of 90 paused).
             device.as_playback().set_real_time(False)
+            device.as_playback().pause()
         self._configure_device(rs, device)
         try:
             profile = pipeline.start(config)
@@ -219,6 +251,12 @@ class _PipelineBackend:
             raise CameraError(f"{self._describe()}: cannot start streaming: {exc}") from exc
         device = profile.get_device()
         self._playback = device.as_playback() if device.is_playback() else None
+        if self._playback is not None:
+            # resume() returns only once librealsense's reader thread is idle, and that thread waits for
+            # us to take frames (non-real-time playback never drops one): seen blocking 10 s (its flush
+            # timeout) in 3 of 10 starts. So resume on a helper thread while this one consumes.
+            self._resumer = threading.Thread(target=self._playback.resume, name="playback-resume", daemon=True)
+            self._resumer.start()
         for key in ("name", "serial_number", "firmware_version", "product_line"):
             try:
                 self.device_info[key] = device.get_info(getattr(rs.camera_info, key))
@@ -249,6 +287,11 @@ class _PipelineBackend:
         if self._pipeline is None:
             raise CameraError(f"{self._describe()}: not started")
         rs = _rs()
+        color_frame, depth_frame = self._next_pair(rs, timeout)
+        return self._to_frame(color_frame, depth_frame)
+
+    def _next_pair(self, rs: Any, timeout: float) -> tuple[Any, Any]:
+        """The next (colour, depth aligned to colour) rs frames of the live pipeline's syncer."""
         frames = self._next_frameset(rs, timeout)
         if self._align is not None:
             frames = self._align.process(frames)
@@ -256,8 +299,26 @@ class _PipelineBackend:
         depth_frame = frames.get_depth_frame()
         if not color_frame or not depth_frame:
             raise CameraError(f"{self._describe()}: frameset without colour or depth")
-        # Copy out of librealsense's buffers so the pipeline can reuse them.
-        color = np.array(np.asanyarray(color_frame.get_data()), dtype=np.uint8, copy=True)
+        return color_frame, depth_frame
+
+    def _to_frame(self, color_frame: Any, depth_frame: Any) -> Frame:
+        """Copy an rs colour + aligned depth pair out of librealsense's buffers into a Frame (RGB, mm)."""
+        color_frame, depth_frame = color_frame.as_video_frame(), depth_frame.as_video_frame()
+        color_format = color_frame.get_profile().format().name
+        if color_format not in COLOR_FORMATS:
+            raise CameraError(f"{self._describe()}: colour stream format {color_format} is not supported; "
+                              f"one of {list(COLOR_FORMATS)}")
+        if color_format == "yuyv":
+            # librealsense's own YUY2 -> rgb8 (what a live rgb8 stream of the YUY2 colour sensor gets).
+            if self._yuyv_decoder is None:
+                self._yuyv_decoder = _rs().yuy_decoder()
+            color_frame = self._yuyv_decoder.process(color_frame).as_video_frame()
+            color_format = color_frame.get_profile().format().name
+        color = color_to_rgb(_frame_bytes(color_frame), color_format, color_frame.get_width(),
+                             color_frame.get_height(), self._describe())
+        depth_format = depth_frame.get_profile().format().name
+        if depth_format != "z16":
+            raise CameraError(f"{self._describe()}: depth stream format {depth_format} is not supported (only z16)")
         depth = np.asanyarray(depth_frame.get_data())
         if self._depth_to_mm == 1.0:
             depth = np.array(depth, dtype=np.uint16, copy=True)
@@ -290,6 +351,9 @@ class _PipelineBackend:
 
     def stop(self) -> None:
         """Stop the pipeline (idempotent)."""
+        if self._resumer is not None:
+            self._resumer.join(timeout=15.0)  # librealsense's own flush gives up after 10 s
+            self._resumer = None
         if self._pipeline is not None:
             try:
                 self._pipeline.stop()
@@ -363,12 +427,100 @@ class RealSenseBackend(_PipelineBackend):
                 pass  # the depth scale read after start converts to millimetres instead
 
 
+@dataclass
+class _StreamFrame:
+    """One colour or depth frame as the playback's pairing sees it (payload: the kept rs frame)."""
+
+    number: int
+    timestamp_ms: float
+    payload: Any
+
+
+class FramePairer:
+    """Pairs colour and depth frames that arrive any number of times each (librealsense's syncer repeats them).
+
+    A frame is identified by (stream, frame number, timestamp): repeats are ignored. A colour frame
+    pairs with the depth frame nearest in timestamp within `tolerance_ms` (equal frame numbers win a
+    tie), so pairing does not depend on the first frame number nor on both streams sharing one
+    counter. Frames arrive in recorded order, so a frame older than the other stream's newest by more
+    than the tolerance can no longer pair: it is counted as dropped, never paired with a neighbour.
+    """
+
+    STREAMS = ("color", "depth")
+
+    def __init__(self, tolerance_ms: float) -> None:
+        if not tolerance_ms > 0:
+            raise ValueError(f"pairing tolerance must be positive milliseconds, got {tolerance_ms}")
+        self.tolerance_ms = float(tolerance_ms)
+        self.ready: deque[tuple[Any, Any]] = deque()  # (colour payload, depth payload), in recorded order
+        self.pairs = 0
+        self.unpaired: dict[str, list[int]] = {s: [] for s in self.STREAMS}  # frame numbers left without a partner
+        self.gaps: dict[str, int] = {s: 0 for s in self.STREAMS}  # frame numbers missing from a stream's count
+        self._seen: dict[str, set[tuple[int, float]]] = {s: set() for s in self.STREAMS}
+        self._pending: dict[str, list[_StreamFrame]] = {s: [] for s in self.STREAMS}
+        self._last_number: dict[str, int | None] = {s: None for s in self.STREAMS}
+
+    def is_new(self, stream: str, number: int, timestamp_ms: float) -> bool:
+        """True if this frame of `stream` ("color" or "depth") has not been offered before."""
+        if stream not in self.STREAMS:
+            raise ValueError(f"stream must be one of {self.STREAMS}, got {stream!r}")
+        return (int(number), float(timestamp_ms)) not in self._seen[stream]
+
+    def add(self, stream: str, number: int, timestamp_ms: float, payload: Any) -> bool:
+        """Offer a frame of `stream` ("color" or "depth"); False if it was seen before (a repeat)."""
+        if not self.is_new(stream, number, timestamp_ms):
+            return False
+        key = (int(number), float(timestamp_ms))
+        self._seen[stream].add(key)
+        last = self._last_number[stream]
+        if last is not None and number > last + 1:
+            self.gaps[stream] += number - last - 1
+        self._last_number[stream] = number if last is None else max(last, number)
+        frame = _StreamFrame(int(number), float(timestamp_ms), payload)
+        other = "depth" if stream == "color" else "color"
+        candidates = [f for f in self._pending[other] if abs(f.timestamp_ms - frame.timestamp_ms) <= self.tolerance_ms]
+        if candidates:
+            match = min(candidates, key=lambda f: (abs(f.timestamp_ms - frame.timestamp_ms), f.number != frame.number))
+            self._pending[other].remove(match)
+            self.ready.append((frame.payload, match.payload) if stream == "color" else (match.payload, frame.payload))
+            self.pairs += 1
+        else:
+            self._pending[stream].append(frame)
+        stale = [f for f in self._pending[other] if f.timestamp_ms < frame.timestamp_ms - self.tolerance_ms]
+        for f in stale:
+            self._pending[other].remove(f)
+            self.unpaired[other].append(f.number)
+        return True
+
+    def finish(self) -> None:
+        """The recording ended: what is still waiting for a partner is dropped."""
+        for stream in self.STREAMS:
+            self.unpaired[stream].extend(f.number for f in self._pending[stream])
+            self._pending[stream].clear()
+
+    def report(self) -> str:
+        """What was paired and what was dropped, for logs."""
+        parts = [f"{self.pairs} colour+depth pairs"]
+        for stream, name in (("color", "colour"), ("depth", "depth")):
+            if self.unpaired[stream]:
+                numbers = self.unpaired[stream]
+                shown = ", ".join(map(str, numbers[:10])) + (", ..." if len(numbers) > 10 else "")
+                parts.append(f"{len(numbers)} {name} frame(s) without a partner dropped (frame numbers {shown})")
+            if self.gaps[stream]:
+                parts.append(f"{self.gaps[stream]} {name} frame number(s) missing from the recording")
+        return "; ".join(parts)
+
+
 class PlaybackBackend(_PipelineBackend):
     """A RealSense recording (.db3 from librealsense 2.58+, .bag from older) played through a pipeline.
 
-    Plays every frame once, then raises EndOfRecording. librealsense reads the file as fast as the
-    consumer asks (its own real-time mode drops frames a slow consumer misses); with `real_time`
-    frames are additionally held back to the recorded frame spacing, still never dropped.
+    Delivers every recorded colour + depth pair once, then raises EndOfRecording (its message says how
+    many pairs were delivered and which frames were dropped for lack of a partner). librealsense's
+    syncer hands out each frame in several framesets and mixes neighbours (colour k with depth k+1), so
+    frames are taken out of the framesets one by one and paired by FramePairer; other streams
+    (infrared) are not played. librealsense reads the file as fast as the consumer asks (its own
+    real-time mode drops frames a slow consumer misses); with `real_time` frames are additionally held
+    back to the recorded frame spacing, still never dropped.
     """
 
     def __init__(self, path: str | Path, real_time: bool = False, clock: Callable[[], float] = time.monotonic) -> None:
@@ -377,6 +529,21 @@ class PlaybackBackend(_PipelineBackend):
         self.real_time = bool(real_time)
         self._clock = clock
         self._origin: tuple[float, float] | None = None  # (recording time, clock time) of the first frame
+        self.pairer: FramePairer | None = None  # after start: what was paired and dropped so far
+        self._ended = False
+        self._composer: Any = None  # (processing block, its queue, partner slot): a colour+depth frameset for rs.align
+
+    def start(self) -> None:
+        """Open the recording and start playing it from its first frame."""
+        if self._pipeline is not None:
+            return
+        super().start()
+        profile = self._pipeline.get_active_profile()
+        rs = _rs()
+        fps = min(profile.get_stream(s).fps() for s in (rs.stream.color, rs.stream.depth))
+        # Half a frame period: the nearest depth of a colour frame, never its neighbour's.
+        self.pairer = FramePairer(500.0 / fps if fps > 0 else 1.0)
+        self._ended = False
 
     def wait_for_frame(self, timeout: float = 1.0) -> Frame:
         """The next recorded frame (held back to recorded timing when real_time)."""
@@ -390,6 +557,51 @@ class PlaybackBackend(_PipelineBackend):
                 time.sleep(min(delay, 10.0))
         return frame
 
+    def _next_pair(self, rs: Any, timeout: float) -> tuple[Any, Any]:
+        """The next recorded pair, each frame once, depth aligned to colour."""
+        pairer = self.pairer
+        deadline = time.monotonic() + timeout
+        while not pairer.ready:
+            if self._ended:
+                raise EndOfRecording(f"{self._describe()}: end of recording ({pairer.report()})")
+            try:
+                frames = self._next_frameset(rs, max(0.0, deadline - time.monotonic()))
+            except EndOfRecording:
+                self._ended = True
+                pairer.finish()
+                continue
+            for f in frames:
+                kind = f.get_profile().stream_type()
+                stream = "color" if kind == rs.stream.color else "depth" if kind == rs.stream.depth else None
+                if stream is not None and pairer.is_new(stream, f.get_frame_number(), f.get_timestamp()):
+                    f.keep()  # held past its frameset until its partner arrives
+                    pairer.add(stream, int(f.get_frame_number()), float(f.get_timestamp()), f)
+        color, depth = pairer.ready.popleft()
+        if self._align is None:
+            return color, depth
+        frames = self._align.process(self._compose(rs, color, depth))
+        return frames.get_color_frame(), frames.get_depth_frame()
+
+    def _compose(self, rs: Any, color: Any, depth: Any) -> Any:
+        """A frameset of exactly this colour and depth frame (what rs.align takes)."""
+        if self._composer is None:
+            slot: list[Any] = [None]
+            block = rs.processing_block(lambda f, source: source.frame_ready(
+                source.allocate_composite_frame([slot[0], f])))
+            queue = rs.frame_queue(1)
+            block.start(queue)
+            self._composer = (block, queue, slot)
+        block, queue, slot = self._composer
+        slot[0] = color
+        block.invoke(depth)
+        slot[0] = None
+        return queue.wait_for_frame(1000).as_frameset()
+
+    def stop(self) -> None:
+        """Stop playing and release the recording (idempotent)."""
+        self._composer = None
+        super().stop()
+
     def _describe(self) -> str:
         return f"playback {self.path}"
 
@@ -397,6 +609,9 @@ class PlaybackBackend(_PipelineBackend):
         if not self.path.is_file():
             raise CameraError(f"playback file {self.path} does not exist")
         config.enable_device_from_file(str(self.path), repeat_playback=False)
+        # Only colour and depth, in whatever format they were recorded: other streams are not played.
+        config.enable_stream(rs.stream.color)
+        config.enable_stream(rs.stream.depth)
 
 
 class SimBackend:
