@@ -112,7 +112,7 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
-    from ct_capture.topics import COLOR_TOPIC, SCAN_ACTION
+    from ct_capture.topics import SCAN_ACTION, camera_topics
     from ct_interfaces.action import Scan
 
     context = rclpy.Context()
@@ -135,7 +135,7 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
     from rclpy.qos import qos_profile_sensor_data
 
     images = []
-    node.create_subscription(Image, COLOR_TOPIC, lambda m: images.append(1), qos_profile_sensor_data,
+    node.create_subscription(Image, camera_topics().color, lambda m: images.append(1), qos_profile_sensor_data,
                              raw=True)
     try:
         # The scanner checks for the camera when the goal arrives: wait until frames flow (the sim

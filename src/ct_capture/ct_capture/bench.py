@@ -24,7 +24,7 @@ from pathlib import Path
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagReader, ScanBagWriter
 from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                               SCAN_ACTION, TURNTABLE_JOINT)
+                               SCAN_ACTION, TURNTABLE_JOINT, camera_topics)
 
 TARGET_RIG_TIME_S = 30.0
 FPS = 30.0
@@ -167,7 +167,7 @@ def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> 
         from sensor_msgs.msg import Image
 
         seen = []
-        node.create_subscription(Image, COLOR_TOPIC, lambda m: seen.append(1), 1, raw=True)
+        node.create_subscription(Image, camera_topics().color, lambda m: seen.append(1), 1, raw=True)
         deadline = time.monotonic() + 180
         while not (client.server_is_ready() and seen) and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.1)

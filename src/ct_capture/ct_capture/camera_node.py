@@ -1,6 +1,7 @@
 """ROS 2 node `camera`: publishes colour, aligned depth, camera info (and optionally a point cloud).
 
-Topic names follow realsense-ros under the `/camera` namespace. The camera itself is a backend from
+Topic names are realsense-ros 4.x's, from ct_capture.topics.camera_topics(camera_namespace, camera_name)
+(default `/camera/camera/color/image_raw`, ...). The camera itself is a backend from
 ct_capture.camera: `realsense` (live D415), `playback` (a RealSense recording) or `sim` (the
 simulated rig, rendered at the angle `/turntable/joint_states` reports).
 """
@@ -22,8 +23,7 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from ct_capture import images
 from ct_capture.camera import (VISUAL_PRESETS, CameraBackend, CameraError, CameraTimeout, EndOfRecording,
                                PlaybackBackend, RealSenseBackend, SimBackend)
-from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC,
-                               JOINT_STATES_TOPIC, POINTS_TOPIC, TURNTABLE_JOINT)
+from ct_capture.topics import CAMERA_FRAME_ID, JOINT_STATES_TOPIC, TURNTABLE_JOINT, camera_topics
 
 BACKENDS = ("realsense", "playback", "sim")
 
@@ -50,7 +50,9 @@ class CameraNode(Node):
             "fps": (30, I, "frame rate, frames per second"),
             "visual_preset": ("high_accuracy", S, f"D415 visual preset: one of {list(VISUAL_PRESETS)}"),
             "emitter_enabled": (True, B, "IR projector on (better depth on the black paint)"),
-            "publish_pointcloud": (False, B, f"also publish {POINTS_TOPIC} (xyz + rgb)"),
+            "camera_namespace": ("camera", S, "realsense-ros camera_namespace: topics are /<namespace>/<name>/..."),
+            "camera_name": ("camera", S, "realsense-ros camera_name: topics are /<namespace>/<name>/..."),
+            "publish_pointcloud": (False, B, "also publish /<namespace>/<name>/depth/color/points (xyz + rgb)"),
             "pointcloud_stride": (1, I, "use every n-th pixel row and column for the point cloud"),
             "frame_id": (CAMERA_FRAME_ID, S, "frame of colour, aligned depth and points"),
             "wait_for_device": (False, B, "keep retrying when the camera is missing instead of exiting"),
@@ -78,12 +80,17 @@ class CameraNode(Node):
         self._frame_id = p["frame_id"]
         self._angle = 0.0  # radians, the turntable's last reported position (sim)
 
+        try:
+            topics = camera_topics(p["camera_namespace"], p["camera_name"])
+        except ValueError as exc:
+            raise CameraError(f"parameter {exc}") from exc
+        # Reliable + volatile, as realsense-ros offers (images SYSTEM_DEFAULT, infos and points DEFAULT).
         qos = QoSProfile(depth=5, reliability=ReliabilityPolicy.RELIABLE)
-        self._color_pub = self.create_publisher(Image, COLOR_TOPIC, qos)
-        self._depth_pub = self.create_publisher(Image, DEPTH_TOPIC, qos)
-        self._color_info_pub = self.create_publisher(CameraInfo, COLOR_INFO_TOPIC, qos)
-        self._depth_info_pub = self.create_publisher(CameraInfo, DEPTH_INFO_TOPIC, qos)
-        self._points_pub = self.create_publisher(PointCloud2, POINTS_TOPIC, qos) if p["publish_pointcloud"] else None
+        self._color_pub = self.create_publisher(Image, topics.color, qos)
+        self._depth_pub = self.create_publisher(Image, topics.depth, qos)
+        self._color_info_pub = self.create_publisher(CameraInfo, topics.color_info, qos)
+        self._depth_info_pub = self.create_publisher(CameraInfo, topics.depth_info, qos)
+        self._points_pub = self.create_publisher(PointCloud2, topics.points, qos) if p["publish_pointcloud"] else None
         if p["backend"] == "sim":
             self.create_subscription(JointState, JOINT_STATES_TOPIC, self._on_joint_states, 10)
 

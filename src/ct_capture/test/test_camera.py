@@ -10,6 +10,7 @@ import pytest
 from ct_capture import images
 from ct_capture.camera import (CameraError, EndOfRecording, Frame, Intrinsics, PlaybackBackend, RealSenseBackend,
                                deproject, write_realsense_recording)
+from ct_capture.topics import COLOR_TOPIC, camera_topics
 
 INTR = Intrinsics(96, 54, 68.6, 68.9, 47.6, 26.8, "inverse_brown_conrady", (0.01, -0.02, 0.001, 0.002, 0.003))
 
@@ -210,3 +211,26 @@ def test_pointcloud_matches_deprojection():
     assert rgb.tolist() == [[255, 105, 180], [1, 2, 3]]
     points, pixels = deproject(depth, intr)
     assert pixels.tolist() == [[1, 2], [4, 7]] and np.allclose(points, xyz, atol=1e-6)
+
+
+# ------------------------------------------------------------------------------------------------ topic names
+
+def test_camera_topics_default_to_realsense_ros_4():
+    """realsense-ros 4.x (ros2-master, rs_launch.py camera_namespace:=camera camera_name:=camera) names."""
+    names = camera_topics()
+    assert (names.color, names.depth, names.color_info, names.depth_info, names.points) == (
+        "/camera/camera/color/image_raw", "/camera/camera/aligned_depth_to_color/image_raw",
+        "/camera/camera/color/camera_info", "/camera/camera/aligned_depth_to_color/camera_info",
+        "/camera/camera/depth/color/points")
+    assert camera_topics("", "d415").color == "/d415/color/image_raw"
+    assert camera_topics("/lab/rig/", "d415").depth_info == "/lab/rig/d415/aligned_depth_to_color/camera_info"
+    # The scan bag keeps its canonical names whatever the live camera is called.
+    assert COLOR_TOPIC == "/camera/color/image_raw" != names.color
+
+
+@pytest.mark.parametrize("namespace, name, bad", [("camera", "", "camera_name ''"), ("camera", "d4/15", "camera_name"),
+                                                  ("1lab", "camera", "camera_namespace '1lab'"),
+                                                  ("lab//rig", "camera", "camera_namespace")])
+def test_camera_topics_reject_invalid_names(namespace, name, bad):
+    with pytest.raises(ValueError, match=f"^{bad}.* is not a valid ROS name"):
+        camera_topics(namespace, name)

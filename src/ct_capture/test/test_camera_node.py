@@ -7,30 +7,31 @@ import threading
 
 import numpy as np
 import pytest
+from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from ct_capture import images
 from ct_capture.sim_rig import SimRig, record_sim_to_realsense_file
-from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                               POINTS_TOPIC, TURNTABLE_JOINT)
+from ct_capture.topics import JOINT_STATES_TOPIC, TURNTABLE_JOINT, CameraTopics, camera_topics
 
 # Cross-process timing (emulator replies, camera frames, discovery) on a shared 2-core machine: a failure
 # is retried twice and reported as a rerun in the summary, so a real regression still fails.
-pytestmark = pytest.mark.flaky(reruns=2)
+pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
 
 W, H = 160, 90
+T = camera_topics()  # realsense-ros 4.x defaults: /camera/camera/...
 
 
 class _Collector:
     """Keeps every message of the camera topics, by topic."""
 
-    def __init__(self, node, points: bool = False) -> None:
+    def __init__(self, node, points: bool = False, names: CameraTopics = T) -> None:
         self.lock = threading.Lock()
         self.msgs: dict[str, list] = {}
-        topics = [(COLOR_TOPIC, Image), (DEPTH_TOPIC, Image), (COLOR_INFO_TOPIC, CameraInfo),
-                  (DEPTH_INFO_TOPIC, CameraInfo)]
+        topics = [(names.color, Image), (names.depth, Image), (names.color_info, CameraInfo),
+                  (names.depth_info, CameraInfo)]
         if points:
-            topics.append((POINTS_TOPIC, PointCloud2))
+            topics.append((names.points, PointCloud2))
         for topic, kind in topics:
             self.msgs[topic] = []
             node.create_subscription(kind, topic, lambda m, t=topic: self._add(t, m), 10)
@@ -68,18 +69,18 @@ def test_sim_camera_publishes_matching_colour_depth_info_and_points(processes, r
     except AssertionError as exc:
         raise AssertionError(f"{exc}; counts {[got.count(t) for t in got.msgs]}; node output:\n"
                              f"{processes.output(proc)}") from None
-    colors, depths = got.get(COLOR_TOPIC), got.get(DEPTH_TOPIC)
+    colors, depths = got.get(T.color), got.get(T.depth)
     c, d = colors[0], depths[0]
     assert (c.encoding, c.width, c.height, c.header.frame_id) == ("rgb8", W, H, "camera_color_optical_frame")
     assert (d.encoding, d.width, d.height, d.header.frame_id) == ("16UC1", W, H, "camera_color_optical_frame")
     # Every depth image has a colour image with the same stamp (one frame = one stamp).
     color_stamps = {_stamp(m) for m in colors}
     assert all(_stamp(m) in color_stamps for m in depths[:-1])
-    info_stamps = {_stamp(m) for m in got.get(COLOR_INFO_TOPIC)}
+    info_stamps = {_stamp(m) for m in got.get(T.color_info)}
     assert _stamp(colors[0]) in info_stamps
 
     want = SimRig.from_yaml(None, width=W, height=H).intrinsics
-    for info in (got.get(COLOR_INFO_TOPIC)[0], got.get(DEPTH_INFO_TOPIC)[0]):
+    for info in (got.get(T.color_info)[0], got.get(T.depth_info)[0]):
         assert (info.width, info.height, info.distortion_model) == (W, H, "plumb_bob")
         assert np.allclose(info.k, [want.fx, 0, want.cx, 0, want.fy, want.cy, 0, 0, 1])
         assert np.allclose(info.p, [want.fx, 0, want.cx, 0, 0, want.fy, want.cy, 0, 0, 0, 1, 0])
@@ -87,7 +88,7 @@ def test_sim_camera_publishes_matching_colour_depth_info_and_points(processes, r
 
     depth = images.depth_from_image(d)
     assert np.mean(depth > 0) > 0.8 and 200 < np.median(depth[depth > 0]) < 1000  # mm: the rig is ~0.35 m away
-    by_stamp = {_stamp(m): m for m in got.get(POINTS_TOPIC)}
+    by_stamp = {_stamp(m): m for m in got.get(T.points)}
     pairs = [(m, by_stamp[_stamp(m)]) for m in depths if _stamp(m) in by_stamp]
     assert pairs, "a point cloud shares a stamp with a depth image"
     dm, pm = pairs[0]
@@ -97,14 +98,14 @@ def test_sim_camera_publishes_matching_colour_depth_info_and_points(processes, r
                        atol=1e-6)
 
     # Turning the turntable changes what the camera sees.
-    before = images.depth_from_image(got.get(DEPTH_TOPIC)[-1]).astype(int)
+    before = images.depth_from_image(got.get(T.depth)[-1]).astype(int)
     pub = ros.node.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
-    n0 = got.count(DEPTH_TOPIC)
+    n0 = got.count(T.depth)
 
     def turned():
         msg = JointState(name=[TURNTABLE_JOINT], position=[math.pi / 2], velocity=[0.0])
         pub.publish(msg)
-        msgs = got.get(DEPTH_TOPIC)
+        msgs = got.get(T.depth)
         if len(msgs) < n0 + 3:
             return False
         after = images.depth_from_image(msgs[-1]).astype(int)
@@ -123,16 +124,16 @@ def test_playback_backend_publishes_the_recorded_frames(processes, ros, tmp_path
     got = _Collector(ros.node)
     proc = _node(processes, "backend:=playback", f"playback_file:={tmp_path / 'scan.db3'}")
     processes.wait_for_output(proc, r"end of recording", timeout=30.0)
-    ros.wait_until(lambda: got.count(DEPTH_TOPIC) >= 10, timeout=5.0, what="played-back depth images")
+    ros.wait_until(lambda: got.count(T.depth) >= 10, timeout=5.0, what="played-back depth images")
     # Late subscribers can miss the first frames (a different number per topic), so pair colour and
     # depth by stamp; every pair that arrived is one of the recording's frames, unchanged.
-    depth_by_stamp = {_stamp(dm): dm for dm in got.get(DEPTH_TOPIC)}
-    pairs = [(cm, depth_by_stamp[_stamp(cm)]) for cm in got.get(COLOR_TOPIC) if _stamp(cm) in depth_by_stamp]
+    depth_by_stamp = {_stamp(dm): dm for dm in got.get(T.depth)}
+    pairs = [(cm, depth_by_stamp[_stamp(cm)]) for cm in got.get(T.color) if _stamp(cm) in depth_by_stamp]
     assert len(pairs) >= 10, "colour and depth images of one frame must share a stamp"
     for cm, dm in pairs:
         color, depth = images.color_from_image(cm), images.depth_from_image(dm)
         assert any(np.array_equal(depth, f.depth) and np.array_equal(color, f.color) for f in written)
-    info = got.get(COLOR_INFO_TOPIC)[0]
+    info = got.get(T.color_info)[0]
     assert np.allclose(info.k, rig.intrinsics.K.ravel(), atol=1e-4)
     assert processes.stop(proc) == 0, processes.output(proc)
 
@@ -142,6 +143,7 @@ def test_playback_backend_publishes_the_recorded_frames(processes, ros, tmp_path
     (["backend:=realsense", "serial_number:=123456789012"], r"no RealSense connected"),
     (["backend:=playback", "playback_file:=/nonexistent/rec.db3"], r"playback file /nonexistent/rec.db3 does not exist"),
     (["backend:=kinect"], r"backend='kinect' is not one of \['realsense', 'playback', 'sim'\]"),
+    (["backend:=sim", "camera_name:=3d"], r"parameter camera_name '3d' is not a valid ROS name"),
     (["backend:=sim", "object_mesh:=/nonexistent/teapot.ply"], r"sim camera: object mesh '/nonexistent/teapot.ply'"),
 ])
 def test_missing_camera_is_a_clear_error_and_exit_code(processes, params, message):
@@ -155,4 +157,22 @@ def test_wait_for_device_keeps_retrying(processes):
     processes.wait_for_output(proc, r"no RealSense connected; retrying every", timeout=20.0)
     processes.wait_for_output(proc, r"no RealSense connected; retrying\n", timeout=10.0)
     assert proc.poll() is None
+    assert processes.stop(proc) == 0, processes.output(proc)
+
+
+def test_camera_namespace_and_name_set_the_topics_with_realsense_ros_qos(processes, ros):
+    """`camera_namespace`/`camera_name` move every topic like realsense-ros's; publishers offer reliable + volatile."""
+    names = camera_topics("lab", "d415")
+    assert names.color == "/lab/d415/color/image_raw"
+    proc = _node(processes, "backend:=sim", f"width:={W}", f"height:={H}", "fps:=15", "camera_namespace:=lab",
+                 "camera_name:=d415")
+    got = _Collector(ros.node, names=names)
+    ros.wait_until(lambda: min(got.count(t) for t in got.msgs) >= 1, timeout=30.0,
+                   what="a message on every /lab/d415 camera topic")
+    # realsense-ros offers images SYSTEM_DEFAULT and infos DEFAULT: both reliable + volatile; ours the same.
+    for topic in (names.color, names.depth, names.color_info, names.depth_info):
+        (info,) = ros.node.get_publishers_info_by_topic(topic)
+        assert info.qos_profile.reliability == ReliabilityPolicy.RELIABLE, topic
+        assert info.qos_profile.durability == DurabilityPolicy.VOLATILE, topic
+    assert ros.node.get_publishers_info_by_topic(T.color) == []
     assert processes.stop(proc) == 0, processes.output(proc)
