@@ -351,14 +351,15 @@ class _PipelineBackend:
 
     def stop(self) -> None:
         """Stop the pipeline (idempotent)."""
-        if self._resumer is not None:
-            self._resumer.join(timeout=15.0)  # librealsense's own flush gives up after 10 s
-            self._resumer = None
         if self._pipeline is not None:
             try:
                 self._pipeline.stop()
             except RuntimeError:
                 pass
+        if self._resumer is not None:
+            # After the pipeline stopped: a resume still waiting for a consumer then returns too.
+            self._resumer.join(timeout=15.0)  # librealsense's own flush gives up after 10 s
+            self._resumer = None
         self._pipeline = None
         self._playback = None
         self._align = None
