@@ -331,14 +331,14 @@ def scan_keyframe(ros: RosClient, children: Children, name: str, mesh_path: Path
     Ctrl-C (KeyboardInterrupt) during the scan cancels the goal and waits for its result, so the
     scanner closes the bag (status cancelled) before the caller stops the nodes.
     """
-    from ct_capture.topics import COLOR_TOPIC, SCAN_ACTION
+    from ct_capture.topics import SCAN_ACTION, camera_topics
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
     from ct_interfaces.action import Scan
 
     t = time.monotonic()
-    images = ros.message_count(COLOR_TOPIC, Image, qos_profile_sensor_data)
+    images = ros.message_count(camera_topics().color, Image, qos_profile_sensor_data)
     images_before = images()
     rig = {node: children.start(f"scan_{name}_{node}", argv)
            for node, argv in sim_rig_commands(scan_dir, mesh_path, keyframe_path, resolution).items()}

@@ -27,12 +27,12 @@ from ct_ros.rosbag2_format import qos_profile
 from ct_capture.scan import (FramePairer, ScanError, ScanPlan, ScanStopped, ViewCapture, ViewRecord, bag_folder,
                              make_plan, run_scan)
 from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                               POINTS_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT, VIEWS_TOPIC)
+                               POINTS_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT, VIEWS_TOPIC, camera_topics)
 from ct_interfaces.action import Rotate, Scan
 from ct_interfaces.msg import ScanView
 from ct_ros.action_client import ActionClient
 from ct_ros.goals import Finished, GoalContext, GoalStopped, Outcome
-from ct_ros.params import Param, ParameterTable, at_least, in_range, non_negative, positive
+from ct_ros.params import Param, ParameterError, ParameterTable, at_least, in_range, non_negative, positive
 from ct_ros.runtime import CtNode, run_node
 from rclpy.serialization import serialize_message
 
@@ -61,6 +61,9 @@ PARAMETERS = [
           "reliable publishers, as camera_node and realsense-ros are); false: best effort", read_only=True),
     Param("adaptive_compression", True, "store chunks uncompressed while the recorder queue is deep instead of "
           "dropping frames"),
+    Param("camera_namespace", "camera", "namespace of the camera node (realsense-ros: camera_namespace); the live "
+          "topics are ct_capture.topics.camera_topics(camera_namespace, camera_name)", read_only=True),
+    Param("camera_name", "camera", "name of the camera node (realsense-ros: camera_name)", read_only=True),
     Param("queue_size_mb", scanbag.DEFAULT_QUEUE_BYTES // 2**20,
           "recorder queue bound, MiB; beyond it messages are dropped and counted", at_least(16)),
 ]
@@ -86,14 +89,19 @@ class ScanNode(CtNode):
         # makes recorders drop frames; best effort remains for best-effort-only publishers.
         reliability = ReliabilityPolicy.RELIABLE if self._params["reliable"] else ReliabilityPolicy.BEST_EFFORT
         sensor = QoSProfile(depth=10, reliability=reliability, history=HistoryPolicy.KEEP_LAST)
+        try:
+            self.camera = camera_topics(self._params["camera_namespace"], self._params["camera_name"])
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from None
+        # Live names from the camera's namespace; the bag records every topic under its canonical name.
         sub = self.create_subscription
-        sub(Image, COLOR_TOPIC, lambda m: self._on_image("color", m), sensor, raw=True, callback_group=group)
-        sub(Image, DEPTH_TOPIC, lambda m: self._on_image("depth", m), sensor, raw=True, callback_group=group)
-        for topic in (COLOR_INFO_TOPIC, DEPTH_INFO_TOPIC):
-            sub(CameraInfo, topic, lambda m, t=topic: self._on_info(t, m), sensor, raw=True, callback_group=group)
+        sub(Image, self.camera.color, lambda m: self._on_image("color", m), sensor, raw=True, callback_group=group)
+        sub(Image, self.camera.depth, lambda m: self._on_image("depth", m), sensor, raw=True, callback_group=group)
+        for live, topic in ((self.camera.color_info, COLOR_INFO_TOPIC), (self.camera.depth_info, DEPTH_INFO_TOPIC)):
+            sub(CameraInfo, live, lambda m, t=topic: self._on_info(t, m), sensor, raw=True, callback_group=group)
         sub(JointState, JOINT_STATES_TOPIC, self._on_joint_state, sensor, raw=True, callback_group=group)
         if self._params["record_pointcloud"]:
-            sub(PointCloud2, POINTS_TOPIC, self._on_points, sensor, raw=True, callback_group=group)
+            sub(PointCloud2, self.camera.points, self._on_points, sensor, raw=True, callback_group=group)
         self._rotate = ActionClient(self, Rotate, ROTATE_ACTION, callback_group=group)
         self._server = self.single_goal_server(Scan, "~/scan", self._scan, "scan", callback_group=group)
         self.get_logger().info(f"scan action ready on {self.get_fully_qualified_name()}/scan")
@@ -117,7 +125,7 @@ class ScanNode(CtNode):
             (c_recv, c_raw), (_, d_raw) = pair.color, pair.depth
             if len(pairer.pairs) == 1:  # intrinsics once per view, just before its frames
                 if COLOR_INFO_TOPIC not in self._infos:
-                    self.get_logger().warn(f"no {COLOR_INFO_TOPIC} received yet: this view's frames are "
+                    self.get_logger().warn(f"no {self.camera.color_info} received yet: this view's frames are "
                                            "recorded without intrinsics", throttle_duration_sec=5.0)
                 for topic, (_, info) in self._infos.items():
                     writer.write(topic, scanbag.CAMERA_INFO_TYPE, c_recv, info)
@@ -128,12 +136,10 @@ class ScanNode(CtNode):
                 self._pair_event.set()
 
     def _offered_qos(self, topic: str) -> list:
-        """The QoS the publishers of `topic` offer, as the bag records it (like `ros2 bag record`)."""
-        return [qos_profile(info.qos_profile) for info in self.get_publishers_info_by_topic(topic)]
-
-    def _offered_qos(self, topic: str) -> list:
-        """The QoS the publishers of `topic` offer, as the bag records it (like `ros2 bag record`)."""
-        return [qos_profile(info.qos_profile) for info in self.get_publishers_info_by_topic(topic)]
+        """The QoS the publishers of bag topic `topic` offer (looked up on its live name), as `ros2 bag record` does."""
+        live = {COLOR_TOPIC: self.camera.color, DEPTH_TOPIC: self.camera.depth, COLOR_INFO_TOPIC: self.camera.color_info,
+                DEPTH_INFO_TOPIC: self.camera.depth_info, POINTS_TOPIC: self.camera.points}.get(topic, topic)
+        return [qos_profile(info.qos_profile) for info in self.get_publishers_info_by_topic(live)]
 
     def _on_info(self, topic: str, raw: bytes) -> None:
         self._infos[topic] = (time.time_ns(), raw)
@@ -243,7 +249,7 @@ class _NodeRig:
         node, timeout = self._node, float(self._p["capture_timeout"])
         seen = dict(node._camera_seen)
         if not self._wait(lambda: all(node._camera_seen[k] > seen[k] for k in seen), timeout):
-            missing = [t for k, t in (("color", COLOR_TOPIC), ("depth", DEPTH_TOPIC))
+            missing = [t for k, t in (("color", node.camera.color), ("depth", node.camera.depth))
                        if node._camera_seen[k] == seen[k]]
             raise ScanStopped("aborted", f"camera missing: no images on {', '.join(missing)} for {timeout:.1f} s "
                                          "(is camera_node running?)")
@@ -308,7 +314,7 @@ class _NodeRig:
                 node._pairer = None
             raise ScanStopped("aborted", f"view {k}: {len(pairer.pairs)}/{frames} colour+depth pairs, "
                                          f"then none for {timeout:.1f} s (received {pairer.colors_seen} colour on "
-                                         f"{COLOR_TOPIC}, {pairer.depths_seen} depth on {DEPTH_TOPIC}"
+                                         f"{node.camera.color}, {pairer.depths_seen} depth on {node.camera.depth}"
                                          "); camera stopped?")
         return ViewCapture(len(pairer.pairs), pairer.pairs[0].stamp_ns,
                            (joint[1], joint[2]) if joint is not None else None, list(node._joint_during_capture))

@@ -9,8 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC,
-                               JOINT_STATES_TOPIC, POINTS_TOPIC, ROTATE_ACTION, SCAN_ACTION, TURNTABLE_JOINT)
+from ct_capture.topics import (CAMERA_FRAME_ID, JOINT_STATES_TOPIC, ROTATE_ACTION, SCAN_ACTION, TURNTABLE_JOINT,
+                               camera_topics)
 
 W, H = 64, 48
 FX, FY, CX, CY = 50.0, 51.0, 31.5, 23.5
@@ -84,14 +84,14 @@ class FakeRig:
                                    goal_callback=lambda g: GoalResponse.ACCEPT,
                                    cancel_callback=lambda g: CancelResponse.ACCEPT)
         self.js_pub = node.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
-        self.color_pub = node.create_publisher(Image, COLOR_TOPIC, 10)
-        self.depth_pub = node.create_publisher(Image, DEPTH_TOPIC, 10)
+        live = camera_topics()  # the names realsense-ros and camera_node publish by default
+        self.color_pub = node.create_publisher(Image, live.color, 10)
+        self.depth_pub = node.create_publisher(Image, live.depth, 10)
         from sensor_msgs.msg import PointCloud2
 
-        self.points_pub = node.create_publisher(PointCloud2, POINTS_TOPIC, 10)
+        self.points_pub = node.create_publisher(PointCloud2, live.points, 10)
         self.PointCloud2 = PointCloud2
-        self.info_pubs = [node.create_publisher(CameraInfo, t, 10) for t in
-                          (COLOR_INFO_TOPIC, DEPTH_INFO_TOPIC)]
+        self.info_pubs = [node.create_publisher(CameraInfo, t, 10) for t in (live.color_info, live.depth_info)]
         self.JointState, self.Image, self.CameraInfo = JointState, Image, CameraInfo
         self.frames_published = 0
         node.create_timer(0.02, self._publish_joint_state, callback_group=group)

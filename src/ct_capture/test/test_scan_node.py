@@ -166,7 +166,7 @@ def test_cancel_and_missing_camera(tmp_path, processes, ros) -> None:
 
     rig.camera_on = False
     r = client.run(trial_id="t1", keyframe_name="final", view_count=2, frames_per_view=1).result
-    assert not r.success and "camera missing" in r.message and "/camera/color/image_raw" in r.message
+    assert not r.success and "camera missing" in r.message and "/camera/camera/color/image_raw" in r.message
     # A scan that never started leaves no (empty) bag folder behind (issue 8).
     assert r.bag_path == "" and not list((tmp_path / "scans").glob("t1_final_*")), r.message
 
