@@ -20,6 +20,7 @@ import threading
 import time
 from pathlib import Path
 
+from ct.launch_args import ros_args, scan_nodes
 from ct.paths import config_file
 
 NODES = (  # (name, executable, module): the order they start in; they stop in reverse
@@ -64,19 +65,20 @@ def stop_process(proc: subprocess.Popen, timeout: float = 15.0, name: str = "",
     return proc.wait()
 
 
-def node_commands(params_file: Path, sim: bool, port: str | None, camera_serial: str | None,
+def node_commands(params_file: Path, sim: bool | None, port: str | None, camera_serial: str | None,
                   output_dir: str | None, extra: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
-    """The argv of each node: `--ros-args --params-file <file>` plus the launch file's overrides."""
-    overrides = {
-        "turntable": ["-p", f"sim:={'true' if sim else 'false'}"] + (["-p", f"port:={port}"] if port else []),
-        "camera": ["-p", "backend:=sim"] if sim else
-                  ["-p", "backend:=realsense"] + (["-p", f"serial_number:='{camera_serial}'"] if camera_serial else []),
-        "scanner": ["-p", f"output_dir:={output_dir}"] if output_dir else [],
-    }
+    """The argv of each node: `--ros-args --params-file <file>` plus scan.launch.py's overrides of what is given.
+
+    None (or empty) leaves a parameter to the file, as a launch argument left out does.
+    """
+    given = {name: text for name, text in (("sim", None if sim is None else str(sim).lower()), ("port", port),
+                                           ("camera_serial", camera_serial), ("output_dir", output_dir)) if text}
+    modules = {name: (exe, module) for name, exe, module in NODES}
     commands = {}
-    for name, exe, module in NODES:
-        commands[name] = executable(exe, module) + ["--ros-args", "--params-file", str(params_file)] \
-            + overrides[name] + (extra or {}).get(name, [])
+    for spec in scan_nodes(str(params_file), given):
+        params_file_arg, *overrides = spec.parameters
+        commands[spec.name] = executable(*modules[spec.name]) + ["--ros-args", "--params-file", str(params_file_arg)] \
+            + [a for values in overrides for a in ros_args(values)] + (extra or {}).get(spec.name, [])
     return commands
 
 
@@ -187,7 +189,8 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
 def scan_rig(argv: list[str] | None = None) -> int:
     """`ct-scan-rig`: run turntable, camera and scanner nodes like scan.launch.py (optionally one scan)."""
     parser = argparse.ArgumentParser(prog="ct-scan-rig", description=__doc__.split("\n\n")[1])
-    parser.add_argument("--sim", action="store_true", help="simulated rig: XM430 emulator and sim camera")
+    parser.add_argument("--sim", action="store_true",
+                        help="simulated rig: XM430 emulator and sim camera (default: as the parameter file says)")
     parser.add_argument("--port", help="turntable serial port (hardware; default from the parameter file)")
     parser.add_argument("--camera-serial", help="RealSense serial number (hardware; default: the only one)")
     parser.add_argument("--output-dir", help="folder for the scan bags (default from the parameter file)")
@@ -203,7 +206,7 @@ def scan_rig(argv: list[str] | None = None) -> int:
     if not params.is_file():
         parser.error(f"parameter file {params} does not exist")
     extra = {"camera": [x for a in args.camera_arg for x in ("-p", a)]}
-    rig = Rig(node_commands(params, args.sim, args.port, args.camera_serial, args.output_dir, extra))
+    rig = Rig(node_commands(params, args.sim or None, args.port, args.camera_serial, args.output_dir, extra))
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0

@@ -54,7 +54,7 @@ def test_executable_exists_and_runs_the_node_module() -> None:
 
 def test_params_file_exists_with_the_node_section() -> None:
     assert checks.launch_params_files() == [PARAMS]
-    assert config_file("reconstruct.yaml").resolve() == PARAMS.resolve()
+    checks.assert_installed_copy(config_file("reconstruct.yaml"), PARAMS)
     assert file_parameters()  # one `reconstructor` section with parameters
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from ct import run
+from ct import launch_args, run
 from ct.paths import config_file
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -27,36 +27,48 @@ def _const(node: ast.AST):
     return node.value if isinstance(node, ast.Constant) else None
 
 
+# Launch file -> (its override arguments, its node specs with no argument given, the ct.launch_args names it uses).
+LAUNCH_TABLES = {
+    "scan.launch.py": (launch_args.SCAN_ARGUMENTS, lambda f: launch_args.scan_nodes(f, {}),
+                       ("SCAN_ARGUMENTS", "scan_nodes")),
+    "reconstruct.launch.py": (launch_args.RECONSTRUCT_ARGUMENTS, lambda f: launch_args.reconstruct_nodes(f, {}),
+                              ("RECONSTRUCT_ARGUMENTS", "reconstruct_nodes")),
+    "interpolate.launch.py": (launch_args.INTERPOLATE_ARGUMENTS, lambda f: launch_args.interpolate_nodes(f, {}),
+                              ("INTERPOLATE_ARGUMENTS", "interpolate_nodes")),
+}
+
+
 def launch_nodes() -> list[dict]:
-    """Each launch_ros Node(...) in the launch file: package, executable, name, override keys, condition."""
-    tree = ast.parse(LAUNCH_FILE.read_text())
-    nodes = []
-    for call in ast.walk(tree):
-        if isinstance(call, ast.Call) and getattr(call.func, "id", None) == "Node":
-            kw = {k.arg: k.value for k in call.keywords}
-            overrides = {}
-            for item in getattr(kw.get("parameters"), "elts", []):
-                if isinstance(item, ast.Dict):
-                    overrides.update({_const(k): ast.unparse(v) for k, v in zip(item.keys, item.values)})
-            nodes.append(dict(package=_const(kw["package"]), executable=_const(kw["executable"]),
-                              name=_const(kw["name"]), overrides=overrides,
-                              condition=ast.unparse(kw["condition"]) if "condition" in kw else None))
-    return nodes
+    """Each node the launch file starts (camera_driver:=ct): package, executable, name, overridable parameters.
+
+    The launch file makes its nodes with ct.launch_args (checked here from its source); the specs
+    come from there, with its own parameter file.
+    """
+    arguments, specs, names = LAUNCH_TABLES[LAUNCH_FILE.name]
+    used = {node.attr for node in ast.walk(ast.parse(LAUNCH_FILE.read_text()))
+            if isinstance(node, ast.Attribute) and getattr(node.value, "id", None) == "launch_args"}
+    assert set(names) <= used, f"{LAUNCH_FILE.name} does not use ct.launch_args.{set(names) - used}"
+    (params,) = launch_params_files()
+    return [dict(package=s.package, executable=s.executable, name=s.name, namespace=s.namespace,
+                 overrides={a.parameter for a in arguments if a.node == s.name}, parameters=s.parameters)
+            for s in specs(str(params))]
 
 
 def launch_params_files() -> list[Path]:
-    """Parameter files the launch file names as PathJoinSubstitution([FindPackageShare(pkg), ...])."""
+    """Parameter files the launch file names: given_only_overrides(CONFIG, ...) -> the share's config/CONFIG."""
     tree = ast.parse(LAUNCH_FILE.read_text())
     files = []
     for call in ast.walk(tree):
-        if isinstance(call, ast.Call) and getattr(call.func, "id", None) == "PathJoinSubstitution":
-            parts = call.args[0].elts
-            share = parts[0]
-            assert getattr(share.func, "id", None) == "FindPackageShare"
-            package = _const(share.args[0])
-            assert package == "ct", "only the bringup package's share is mapped to the source tree here"
-            files.append(ROOT / "launch" / Path(*[_const(p) for p in parts[1:]]))
+        if isinstance(call, ast.Call) and getattr(call.func, "id", None) == "given_only_overrides":
+            files.append(ROOT / "launch" / "config" / _const(call.args[0]))
     return files
+
+
+def assert_installed_copy(installed: Path, source: Path) -> None:
+    """The config file the code finds is the source file (editable or symlink install) or a same-content copy."""
+    if installed.resolve() != source.resolve():  # a plain colcon install copies the share files
+        assert installed.read_bytes() == source.read_bytes(), \
+            f"{installed} differs from {source}: rebuild the install (colcon build) or use the source tree"
 
 
 def console_scripts(package: str) -> dict[str, str]:
@@ -73,8 +85,8 @@ def console_scripts(package: str) -> dict[str, str]:
 
 def test_every_executable_exists_and_runs_the_declared_module() -> None:
     nodes = launch_nodes()
-    assert {(n["executable"], n["name"]) for n in nodes} == {
-        ("turntable_node", "turntable"), ("camera_node", "camera"), ("scan_node", "scanner")}
+    assert [(n["executable"], n["name"]) for n in nodes] == [
+        ("turntable_node", "turntable"), ("camera_node", "camera"), ("scan_node", "scanner")]
     for n in nodes:
         scripts = console_scripts(n["package"])
         assert n["executable"] in scripts, f"{n['executable']} is not a console script of {n['package']}"
@@ -90,7 +102,7 @@ def test_every_executable_exists_and_runs_the_declared_module() -> None:
 def test_params_files_exist_with_a_section_per_node() -> None:
     files = launch_params_files()
     assert files == [ROOT / "launch" / "config" / "scan.yaml"]
-    assert config_file("scan.yaml").resolve() == files[0].resolve()
+    assert_installed_copy(config_file("scan.yaml"), files[0])
     data = yaml.safe_load(files[0].read_text())
     assert set(data) == {n["name"] for n in launch_nodes()}
     for name, section in data.items():
@@ -98,13 +110,11 @@ def test_params_files_exist_with_a_section_per_node() -> None:
 
 
 def test_launch_and_rig_override_the_same_parameters(tmp_path) -> None:
-    by_condition = {(n["name"], n["condition"]): set(n["overrides"]) for n in launch_nodes()}
-    assert by_condition == {
-        ("turntable", None): {"sim", "port"},
-        ("camera", "IfCondition(sim)"): {"backend"},
-        ("camera", "UnlessCondition(sim)"): {"backend", "serial_number"},
-        ("scanner", None): {"output_dir"},
-    }
+    by_node = {n["name"]: n["overrides"] for n in launch_nodes()}
+    assert by_node == {"turntable": {"sim", "port"}, "camera": {"backend", "playback_file", "serial_number"},
+                       "scanner": {"output_dir"}}
+    for n in launch_nodes():  # nothing given: the parameter file alone
+        assert n["parameters"] == (str(launch_params_files()[0]),), n
 
     def names(argv: list[str]) -> set[str]:
         return {argv[i + 1].split(":=")[0] for i, a in enumerate(argv) if a == "-p"}
@@ -113,7 +123,9 @@ def test_launch_and_rig_override_the_same_parameters(tmp_path) -> None:
     sim = run.node_commands(params, True, "/dev/x", "123", str(tmp_path))
     hw = run.node_commands(params, False, "/dev/x", "123", str(tmp_path))
     assert names(sim["turntable"]) == names(hw["turntable"]) == {"sim", "port"}
-    assert names(sim["camera"]) == {"backend"} and names(hw["camera"]) == {"backend", "serial_number"}
+    # A given serial is passed on in sim too (the sim backend ignores it): only what is given is overridden.
+    assert names(sim["camera"]) == names(hw["camera"]) == {"backend", "serial_number"}
+    assert names(run.node_commands(params, True, None, None, None)["camera"]) == {"backend"}
     assert names(sim["scanner"]) == {"output_dir"}
     for argv in sim.values():
         assert argv[argv.index("--params-file") + 1] == str(params)
