@@ -9,7 +9,7 @@
 
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-open3d</exec_depend>
+  <!-- open3d comes from pip (README: open3d-cpu): rosdep's python3-open3d has no Ubuntu noble package -->
   <exec_depend>python3-pil</exec_depend>
 
   <!-- potpourri3d, rosbags and pyrealsense2 come from PyPI: requirements.txt installs them (README). -->

@@ -13,7 +13,7 @@
   <exec_depend>ct_capture</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
-  <exec_depend>python3-open3d</exec_depend>
+  <!-- open3d comes from pip (README: open3d-cpu): rosdep's python3-open3d has no Ubuntu noble package -->
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
