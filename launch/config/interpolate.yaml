@@ -1,5 +1,5 @@
 # Parameters of the interpolator node (ct_interpolate, executable interpolation_node).
-# Loaded by launch/interpolate.launch.py; launch arguments override single values.
+# Loaded by launch/interpolate.launch.py; a launch argument overrides its value only when given.
 interpolator:
   ros__parameters:
     frame_id: object            # TF frame of the object: header.frame_id of frames, series, markers
