@@ -1,6 +1,6 @@
 # The scan rig: turntable (Dynamixel XM430), camera (RealSense D415) and scanner (Scan action + bag
 # recorder). One section per node name; read by launch/scan.launch.py and by `ct-scan-rig`, which
-# override only the values whose arguments are given (sim, port, camera backend, camera serial, output folder).
+# override only the values whose arguments are given (sim, port, camera backend and serial, output folder).
 # Units: radians, seconds, rad/s, rad/s^2 (parameter descriptions: `ros2 param describe`).
 
 turntable:
