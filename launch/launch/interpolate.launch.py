@@ -11,11 +11,13 @@ argument overrides its parameter only when given (`--show-args` lists them). A s
 params_file:=...
 Replay a recorded series bag with `ros2 run ct_interpolate ct-replay BAG [--loop] [--rate X]`.
 """
+from launch import LaunchDescription
+
 from ct import launch_args
 from ct.launch_description import given_only_overrides
 
 
-def generate_launch_description():
+def generate_launch_description() -> LaunchDescription:
     """The interpolator node with params_file; arguments override it only when given."""
     return given_only_overrides("interpolate.yaml", "parameter file with an `interpolator` section",
                                 launch_args.INTERPOLATE_ARGUMENTS,

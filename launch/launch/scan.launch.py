@@ -13,6 +13,7 @@ realsense2_camera_node, given the parameters the scan needs; docs/camera.md) or 
 started elsewhere). The nodes and overrides are ct.launch_args.scan_nodes; without ROS 2 launch,
 `ct-scan-rig` (ct.run.scan_rig) starts the same nodes from it.
 """
+from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 
@@ -20,7 +21,7 @@ from ct import launch_args
 from ct.launch_description import given_only_overrides
 
 
-def generate_launch_description():
+def generate_launch_description() -> LaunchDescription:
     """Turntable, camera and scanner nodes; arguments override the params_file only when given."""
     return given_only_overrides(
         "scan.yaml", "parameter file with turntable, camera and scanner sections", launch_args.SCAN_ARGUMENTS,
