@@ -29,22 +29,43 @@ def console_scripts(setup_py: Path) -> list[str]:
     return []
 
 
+def colcon_env() -> dict[str, str]:
+    """colcon against the venv's ROS, as against a sourced /opt/ros/jazzy."""
+    prefix = sys.prefix
+    return dict(os.environ, AMENT_PREFIX_PATH=prefix, CMAKE_PREFIX_PATH=prefix,
+                PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
+
+
 @pytest.fixture(scope="module")
-def colcon_install(tmp_path_factory) -> Path:
+def colcon_ws(tmp_path_factory) -> Path:
     ws = tmp_path_factory.mktemp("colcon_ws")
     ignore = shutil.ignore_patterns("__pycache__", "*.egg-info", "build", "install", "log", "test")
     shutil.copytree(ROOT / "src", ws / "src", ignore=ignore)
     shutil.copytree(ROOT / "launch", ws / "launch", ignore=ignore)
-    prefix = sys.prefix
-    env = dict(os.environ, AMENT_PREFIX_PATH=prefix, CMAKE_PREFIX_PATH=prefix,
-               PATH=f"{Path(sys.executable).parent}:{os.environ['PATH']}")
+    return ws
+
+
+@pytest.fixture(scope="module")
+def colcon_install(colcon_ws) -> Path:
+    """The README's plain `colcon build` (share files copied into the install tree)."""
     proc = subprocess.run(
         [sys.executable, "-m", "colcon", "build", "--base-paths", "src", "launch",
          "--event-handlers", "console_cohesion+",
          "--cmake-args", "-DBUILD_TESTING=OFF", f"-DPython3_EXECUTABLE={sys.executable}"],
-        cwd=ws, env=env, capture_output=True, text=True, timeout=900)
+        cwd=colcon_ws, env=colcon_env(), capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, f"colcon build failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
-    return ws / "install"
+    return colcon_ws / "install"
+
+
+@pytest.fixture(scope="module")
+def symlink_install(colcon_ws) -> Path:
+    """`colcon build --symlink-install` of the bringup package `ct` (the share files are symlinks)."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "colcon", "build", "--symlink-install", "--base-paths", "launch",
+         "--packages-select", "ct", "--build-base", "build_symlink", "--install-base", "install_symlink"],
+        cwd=colcon_ws, env=colcon_env(), capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"colcon build failed:\n{proc.stdout[-4000:]}\n{proc.stderr[-4000:]}"
+    return colcon_ws / "install_symlink"
 
 
 def test_every_package_is_built_and_indexed(colcon_install):
@@ -83,3 +104,25 @@ def test_installed_interfaces_import_from_the_install_tree(colcon_install):
                         "action": ["Rotate", "Scan", "Reconstruct"]}.items():
         for name in names:
             assert (colcon_install / "ct_interfaces" / "share" / "ct_interfaces" / kind / f"{name}.{kind}").exists()
+
+
+# The launch tests that look up the installed config files (through the ament index, as with the
+# install sourced): they must pass whether colcon copied the share files or symlinked them.
+INSTALL_SENSITIVE_TESTS = [
+    "launch/test/test_scan_launch.py::test_params_files_exist_with_a_section_per_node",
+    "launch/test/test_reconstruct_launch.py::test_params_file_exists_with_the_node_section",
+]
+
+
+@pytest.mark.parametrize("kind", ["plain", "symlink"])
+def test_the_launch_tests_pass_against_a_plain_and_a_symlink_install(kind, request) -> None:
+    install = request.getfixturevalue({"plain": "colcon_install", "symlink": "symlink_install"}[kind])
+    share = install / "ct" / "share" / "ct" / "config" / "scan.yaml"
+    assert share.is_symlink() == (kind == "symlink"), share
+    env = dict(os.environ, AMENT_PREFIX_PATH=f"{install / 'ct'}:{sys.prefix}")
+    found = subprocess.run([sys.executable, "-c", "from ct.paths import config_file; print(config_file('scan.yaml'))"],
+                           env=env, capture_output=True, text=True, timeout=60)
+    assert found.stdout.strip() == str(share), found.stderr  # the tests below really read the install tree
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", *INSTALL_SENSITIVE_TESTS],
+                          cwd=ROOT, env=env, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stdout[-4000:] + proc.stderr[-2000:]
