@@ -9,6 +9,7 @@
 
   <exec_depend>launch</exec_depend>
   <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
   <exec_depend>ct_capture</exec_depend>
   <exec_depend>ct_reconstruct</exec_depend>
   <exec_depend>ct_interpolate</exec_depend>

@@ -15,6 +15,7 @@ ros_packages:
   launch_ros: launch_ros 0.26.12-1
   rcl_interfaces: rcl_interfaces 2.0.4-1
   rclpy: rclpy 7.1.11-1
+  ros2launch: launch_ros 0.26.12-1
   rosidl_default_generators: rosidl_defaults 1.6.1-1
   rosidl_default_runtime: rosidl_defaults 1.6.1-1
   sensor_msgs: common_interfaces 5.3.8-1
