@@ -5,7 +5,6 @@ parameter file itself is loaded by a real node in test_interpolation_node.py (st
 """
 from __future__ import annotations
 
-import ast
 from pathlib import Path
 
 import yaml
@@ -23,38 +22,25 @@ def declared_parameters() -> set[str]:
     return {row.name for row in node_module.PARAMETERS}
 
 
-def launch_tree() -> ast.AST:
-    return ast.parse(LAUNCH_FILE.read_text())
-
-
-def calls(tree: ast.AST, name: str) -> list[ast.Call]:
-    return [c for c in ast.walk(tree) if isinstance(c, ast.Call) and getattr(c.func, "id", None) == name]
-
-
 def test_launch_node_matches_the_console_script_and_node_name():
-    (node_call,) = calls(launch_tree(), "Node")
-    kw = {k.arg: k.value for k in node_call.keywords}
-    assert kw["package"].value == "ct_interpolate"
-    assert kw["executable"].value == "interpolation_node"
-    assert kw["name"].value == node_module.NODE_NAME == "interpolator"
+    from ct import launch_args
+
+    (spec,) = launch_args.interpolate_nodes(str(CONFIG), {})
+    assert spec.package == "ct_interpolate" and spec.executable == "interpolation_node"
+    assert spec.name == node_module.NODE_NAME == "interpolator"
+    assert spec.parameters == (str(CONFIG),)  # nothing given: the parameter file alone decides
     assert "interpolation_node = ct_interpolate.node:main" in SETUP.read_text()
 
 
 def test_launch_overrides_are_declared_parameters_and_arguments_are_declared():
-    tree = launch_tree()
-    (node_call,) = calls(tree, "Node")
-    params = next(k.value for k in node_call.keywords if k.arg == "parameters")
-    overrides = [item for item in params.elts if isinstance(item, ast.Dict)]
-    keys = {k.value for d in overrides for k in d.keys}
+    from ct import launch_args
+
+    keys = {a.parameter for a in launch_args.INTERPOLATE_ARGUMENTS}
     assert keys and keys <= declared_parameters(), keys - declared_parameters()
-    declared_args = {c.args[0].value for c in calls(tree, "DeclareLaunchArgument")}
-    used_args = {c.args[0].value for c in calls(tree, "LaunchConfiguration")}
-    assert used_args == declared_args
-    # The default parameter file is the bringup's interpolate.yaml.
-    (join,) = calls(tree, "PathJoinSubstitution")
-    parts = join.args[0].elts
-    assert parts[0].func.id == "FindPackageShare" and parts[0].args[0].value == "ct"
-    assert [p.value for p in parts[1:]] == ["config", "interpolate.yaml"]
+    assert {a.node for a in launch_args.INTERPOLATE_ARGUMENTS} == {node_module.NODE_NAME}
+    # The launch file builds its node from that table and defaults to the bringup's interpolate.yaml.
+    text = LAUNCH_FILE.read_text()
+    assert "launch_args.INTERPOLATE_ARGUMENTS" in text and '"interpolate.yaml"' in text
 
 
 def test_parameter_file_has_an_interpolator_section_of_declared_parameters():
