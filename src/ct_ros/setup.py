@@ -15,6 +15,11 @@ setup(
     ],
     install_requires=["setuptools"],
     zip_safe=True,
+    entry_points={
+        "console_scripts": [
+            "ct-keystore = ct_ros.keystore:main",
+        ],
+    },
     maintainer="Contact Tracing maintainers",
     maintainer_email="maintainers@contact-tracing.invalid",
     description="The ROS layer every Contact Tracing node shares: runtime, single-goal action servers, "
