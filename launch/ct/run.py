@@ -7,6 +7,10 @@ the progress and the bag path, and exits when the scan is done.
 
     ct-scan-rig --sim --scan t1 initial --output-dir /tmp/scans
     ct-scan-rig --port /dev/ttyUSB0 --camera-serial 123456789012
+    ct-scan-rig --sim --keystore ~/ct_keystore    # SROS2 enforced (docs/security.md)
+
+Every node gets its SROS2 enclave (`--ros-args --enclave /ct/<node>`); rcl uses it only when
+ROS_SECURITY_ENABLE=true, which `--keystore` sets (with Enforce) for the nodes and the Scan client.
 """
 from __future__ import annotations
 
@@ -21,6 +25,7 @@ import time
 from pathlib import Path
 
 from ct.paths import config_file
+from ct_ros.keystore import CLIENT_ENCLAVE, NODE_ENCLAVES, KeystoreError, security_environment
 
 NODES = (  # (name, executable, module): the order they start in; they stop in reverse
     ("turntable", "turntable_node", "ct_capture.turntable_node"),
@@ -75,7 +80,8 @@ def node_commands(params_file: Path, sim: bool, port: str | None, camera_serial:
     }
     commands = {}
     for name, exe, module in NODES:
-        commands[name] = executable(exe, module) + ["--ros-args", "--params-file", str(params_file)] \
+        commands[name] = executable(exe, module) + ["--ros-args", "--enclave", NODE_ENCLAVES[name],
+                                                    "--params-file", str(params_file)] \
             + overrides[name] + (extra or {}).get(name, [])
     return commands
 
@@ -116,7 +122,8 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
     from ct_interfaces.action import Scan
 
     context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C is ours
+    rclpy.init(args=["--ros-args", "--enclave", CLIENT_ENCLAVE], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C is ours
     node = rclpy.create_node("ct_scan_rig_client", context=context)
     client = ActionClient(node, Scan, SCAN_ACTION)
     executor = SingleThreadedExecutor(context=context)
@@ -198,7 +205,15 @@ def scan_rig(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=0, help="with --scan: frame pairs per view (0: default)")
     parser.add_argument("--camera-arg", action="append", default=[], metavar="NAME:=VALUE",
                         help="extra camera_node parameter, e.g. width:=640 (repeatable)")
+    parser.add_argument("--keystore", type=Path,
+                        help="SROS2 keystore (ct-keystore create): run every node and the client enforced")
     args = parser.parse_args(argv)
+    security: dict[str, str] = {}
+    if args.keystore is not None:
+        try:
+            security = security_environment(args.keystore)
+        except KeystoreError as e:
+            parser.error(f"--keystore: {e}")
     params = args.params_file or config_file("scan.yaml")
     if not params.is_file():
         parser.error(f"parameter file {params} does not exist")
@@ -207,6 +222,8 @@ def scan_rig(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
+    saved = {k: os.environ.get(k) for k in security}
+    os.environ.update(security)  # rcl reads ROS_SECURITY_* from the environment: the children's and our client's
     try:
         rig.start()
         if args.scan:
@@ -222,6 +239,11 @@ def scan_rig(argv: list[str] | None = None) -> int:
         rig.stop()
         for s, handler in previous.items():
             signal.signal(s, handler)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     return code
 
 

@@ -34,6 +34,7 @@ import numpy as np
 
 from ct.paths import config_file
 from ct.run import executable, node_commands, stop_process
+from ct_ros.keystore import CLIENT_ENCLAVE, NODE_ENCLAVES
 
 if TYPE_CHECKING:  # the heavy imports stay lazy: a user's script pays only for the steps it calls
     from ct_interpolate.core import ContactFrame, Interpolation, PatchEvent
@@ -118,7 +119,8 @@ class RosClient:
         from rclpy.signals import SignalHandlerOptions
 
         self.context = rclpy.Context()
-        rclpy.init(context=self.context, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=["--ros-args", "--enclave", CLIENT_ENCLAVE], context=self.context,
+                   signal_handler_options=SignalHandlerOptions.NO)
         self.node = rclpy.create_node(name, context=self.context)
         self.executor = MultiThreadedExecutor(num_threads=2, context=self.context)
         self.executor.add_node(self.node)
@@ -193,7 +195,8 @@ def quiet_domain(tries: int = 6, listen_s: float = 0.8) -> tuple[int, str]:
     for _ in range(tries):
         domain = rng.randint(1, 101)
         context = rclpy.Context()
-        rclpy.init(context=context, domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        rclpy.init(args=["--ros-args", "--enclave", CLIENT_ENCLAVE], context=context, domain_id=domain,
+                   signal_handler_options=SignalHandlerOptions.NO)
         try:
             node = rclpy.create_node("ct_demo_domain_probe", context=context)
             time.sleep(listen_s)  # discovery runs in the middleware's threads: no spinning needed
@@ -231,13 +234,13 @@ def isolate_ros(out: Path) -> list[str]:
 def interpolator_argv(bag_dir: Path) -> list[str]:
     """interpolation_node with the launch file's parameter file and the series bag folder."""
     return executable("interpolation_node", "ct_interpolate.node") + [
-        "--ros-args", "--params-file", str(config_file("interpolate.yaml")), "-p", f"series_bag_dir:={bag_dir}"]
+        "--ros-args", "--enclave", NODE_ENCLAVES["interpolator"], "--params-file", str(config_file("interpolate.yaml")), "-p", f"series_bag_dir:={bag_dir}"]
 
 
 def reconstructor_argv(out_dir: Path) -> list[str]:
     """reconstruct_node with the bringup's parameter file, the sim rig as prior and an output folder."""
     return executable("reconstruct_node", "ct_reconstruct.node") + [
-        "--ros-args", "--params-file", str(config_file("reconstruct.yaml")),
+        "--ros-args", "--enclave", NODE_ENCLAVES["reconstructor"], "--params-file", str(config_file("reconstruct.yaml")),
         "-p", f"rig_file:={config_file('rig_sim.yaml')}", "-p", f"output_dir:={out_dir}"]
 
 
