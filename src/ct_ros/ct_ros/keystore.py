@@ -364,6 +364,8 @@ class Keystore:
 
     def create(self, domain_id: int) -> None:
         """CA, symlinks, signed governance (kept if present, as sros2 create_keystore)."""
+        if self.root.exists() and not self.root.is_dir():
+            raise KeystoreError(f"keystore {self.root}: is a file, not a folder")
         if self.root.exists() and not self.is_valid() and any(self.root.iterdir()):
             raise KeystoreError(f"keystore {self.root}: exists, is not empty and is not a keystore "
                                 "(no public/identity_ca.cert.pem ... enclaves/governance.p7s); choose another folder")
@@ -453,16 +455,76 @@ def default_domain() -> int:
 
 
 # -- checks --------------------------------------------------------------------------------------------
-def verify_signed(p7s: Path, ca_cert: Path) -> bytes:
-    """The content of a .p7s after checking its signature against the CA with OpenSSL (what Fast DDS uses)."""
-    import subprocess
+_MESSAGE_DIGEST_OID = bytes.fromhex("06092a864886f70d010904")  # pkcs-9 messageDigest, DER
 
-    proc = subprocess.run(["openssl", "smime", "-verify", "-in", str(p7s), "-CAfile", str(ca_cert), "-text"],
-                          capture_output=True)
-    if proc.returncode != 0:
-        raise KeystoreError(f"signature {p7s}: does not verify against {ca_cert}: "
-                            f"{proc.stderr.decode(errors='replace').strip().splitlines()[-1:]}")
-    return proc.stdout
+
+def _tlv(buf: bytes, i: int) -> tuple[int, int, int]:
+    """(tag, value start, value end) of the DER element at i."""
+    tag, n = buf[i], buf[i + 1]
+    i += 2
+    if n & 0x80:
+        k = n & 0x7F
+        n = int.from_bytes(buf[i:i + k], "big")
+        i += k
+    if i + n > len(buf):
+        raise ValueError("truncated DER")
+    return tag, i, i + n
+
+
+def _children(buf: bytes, start: int, end: int) -> list[tuple[int, int, int, int]]:
+    """(tag, element start, value start, value end) of each DER element in buf[start:end]."""
+    out, i = [], start
+    while i < end:
+        tag, s, e = _tlv(buf, i)
+        out.append((tag, i, s, e))
+        i = e
+    return out
+
+
+def verify_signed(p7s: Path, ca_cert: Path, content: bytes) -> None:
+    """Check that the S/MIME .p7s is the CA's signature of exactly `content` (text mode, as sros2 signs).
+
+    The PKCS#7 SignedData is read here (cryptography has no PKCS#7 verify): the signer's
+    messageDigest attribute must be the SHA-256 of the canonical text (a text/plain header, CRLF
+    line ends) and the signed attributes must carry the CA key's ECDSA/SHA-256 signature.
+    """
+    import email
+    import hashlib
+
+    from cryptography.exceptions import InvalidSignature
+    from cryptography.hazmat.primitives import hashes
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    try:
+        message = email.message_from_bytes(p7s.read_bytes())
+        parts = message.get_payload() if message.is_multipart() else []
+        der = next(p.get_payload(decode=True) for p in parts
+                   if p.get_content_type() in ("application/x-pkcs7-signature", "application/pkcs7-signature"))
+        _, s, e = _tlv(der, 0)  # ContentInfo
+        explicit = _children(der, s, e)[1][2]  # inside [0] EXPLICIT: the SignedData
+        _, s, e = _tlv(der, explicit)
+        signer_infos = _children(der, s, e)[-1]
+        _, s, e = _tlv(der, signer_infos[2])  # the first SignerInfo
+        fields = _children(der, s, e)
+        attrs = next(f for f in fields if f[0] == 0xA0)
+        signature = next(f for f in fields if f[0] == 0x04)
+        signed_attrs = b"\x31" + der[attrs[1] + 1:attrs[3]]  # signed as a SET, not as [0]
+        digest = None
+        for _, _, s, e in _children(der, attrs[2], attrs[3]):
+            kids = _children(der, s, e)
+            if der[kids[0][1]:kids[0][3]] == _MESSAGE_DIGEST_OID:
+                _, _, vs, ve = _children(der, kids[1][2], kids[1][3])[0]
+                digest = der[vs:ve]
+    except (OSError, StopIteration, IndexError, ValueError, TypeError) as e:
+        raise KeystoreError(f"signature {p7s}: not an S/MIME PKCS#7 signature ({type(e).__name__})") from e
+    canonical = b"Content-Type: text/plain\r\n\r\n" + content.replace(b"\r\n", b"\n").replace(b"\n", b"\r\n")
+    if digest != hashlib.sha256(canonical).digest():
+        raise KeystoreError(f"signature {p7s}: signs other content than {p7s.with_suffix('.xml').name}")
+    try:
+        _load_cert(ca_cert).public_key().verify(der[signature[2]:signature[3]], signed_attrs,
+                                                ec.ECDSA(hashes.SHA256()))
+    except (InvalidSignature, TypeError, AttributeError) as e:
+        raise KeystoreError(f"signature {p7s}: not made by the CA {ca_cert} ({type(e).__name__})") from e
 
 
 def check_keystore(root: Path, graphs: list[NodeGraph] | None = None) -> list[str]:
@@ -476,10 +538,9 @@ def check_keystore(root: Path, graphs: list[NodeGraph] | None = None) -> list[st
     ca = _load_cert(store.root / "public/identity_ca.cert.pem")
     ca_path = store.root / "public/permissions_ca.cert.pem"
     try:
-        content = verify_signed(store.enclaves_dir / "governance.p7s", ca_path)
-        if content.replace(b"\r\n", b"\n") != (store.enclaves_dir / "governance.xml").read_bytes():
-            problems.append("enclaves/governance.p7s: signs other content than governance.xml")
-    except KeystoreError as e:
+        verify_signed(store.enclaves_dir / "governance.p7s", ca_path,
+                      (store.enclaves_dir / "governance.xml").read_bytes())
+    except (KeystoreError, OSError) as e:
         problems.append(str(e))
     for graph in graphs if graphs is not None else suite_graph():
         folder = store.enclave_dir(graph.enclave)
@@ -494,12 +555,9 @@ def check_keystore(root: Path, graphs: list[NodeGraph] | None = None) -> list[st
         except (InvalidSignature, ValueError, TypeError) as e:
             problems.append(f"enclave {graph.enclave}: cert.pem not issued by the keystore's CA ({type(e).__name__})")
         try:
-            signed = verify_signed(folder / "permissions.p7s", ca_path).replace(b"\r\n", b"\n")
+            verify_signed(folder / "permissions.p7s", ca_path, (folder / "permissions.xml").read_bytes())
         except KeystoreError as e:
-            problems.append(str(e))
-            continue
-        if signed != (folder / "permissions.xml").read_bytes():
-            problems.append(f"enclave {graph.enclave}: permissions.p7s signs other content than permissions.xml")
+            problems.append(f"enclave {graph.enclave}: {e}")
         granted = granted_topics((folder / "permissions.xml").read_text())
         publish, subscribe = dds_topics(graph)
         want = {("publish", x) for x in publish + [ROS_DISCOVERY_TOPIC]} | \

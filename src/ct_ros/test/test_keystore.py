@@ -15,8 +15,6 @@ import pytest
 
 from ct_ros import keystore as ks
 
-pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
-
 NB = datetime.datetime(2026, 12, 17, 2, 0, 0)
 NA = datetime.datetime(2036, 12, 15, 2, 0, 0)
 
@@ -69,11 +67,27 @@ def test_certificates_chain_to_the_ca_and_every_signature_verifies(store) -> Non
         assert cert.subject.rfc4514_string() == f"CN={enclave}"
         assert isinstance(cert.public_key(), ec.EllipticCurvePublicKey) and cert.public_key().curve.name == "secp256r1"
         assert not cert.extensions.get_extension_for_class(x509.BasicConstraints).value.ca
-        signed = ks.verify_signed(folder / "permissions.p7s", store.root / "public/permissions_ca.cert.pem")
-        assert signed.replace(b"\r\n", b"\n") == (folder / "permissions.xml").read_bytes()
-    signed = ks.verify_signed(store.enclaves_dir / "governance.p7s", store.root / "public/ca.cert.pem")
-    assert b"<allow_unauthenticated_participants>false</allow_unauthenticated_participants>" in signed
-    assert b"<id>42</id>" in signed
+        ks.verify_signed(folder / "permissions.p7s", store.root / "public/permissions_ca.cert.pem",
+                         (folder / "permissions.xml").read_bytes())
+    governance = (store.enclaves_dir / "governance.xml").read_bytes()
+    ks.verify_signed(store.enclaves_dir / "governance.p7s", store.root / "public/ca.cert.pem", governance)
+    assert b"<allow_unauthenticated_participants>false</allow_unauthenticated_participants>" in governance
+    assert b"<id>42</id>" in governance
+    with pytest.raises(ks.KeystoreError, match="signs other content"):
+        ks.verify_signed(store.enclaves_dir / "governance.p7s", store.root / "public/ca.cert.pem",
+                         governance.replace(b"false", b"true"))
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl command")
+def test_openssl_accepts_every_signature_as_fast_dds_would(store) -> None:
+    """OpenSSL's S/MIME verify (what Fast DDS's PKI plugins call) against the CA, content extracted."""
+    files = [store.enclaves_dir / "governance.p7s"] + [store.enclave_dir(e) / "permissions.p7s"
+                                                       for e in store.enclaves()]
+    for p7s in files:
+        proc = subprocess.run(["openssl", "smime", "-verify", "-in", str(p7s), "-CAfile",
+                               str(store.root / "public/permissions_ca.cert.pem"), "-text"], capture_output=True)
+        assert proc.returncode == 0, proc.stderr.decode()
+        assert proc.stdout.replace(b"\r\n", b"\n") == p7s.with_suffix(".xml").read_bytes()
 
 
 def test_check_finds_a_tampered_permissions_file_and_a_foreign_certificate(store, tmp_path) -> None:
@@ -82,11 +96,16 @@ def test_check_finds_a_tampered_permissions_file_and_a_foreign_certificate(store
     scanner = ks.Keystore(copy).enclave_dir("/ct/scanner")
     text = (scanner / "permissions.xml").read_text()
     (scanner / "permissions.xml").write_text(text.replace("<default>DENY</default>", "<default>ALLOW</default>"))
-    other = ks.create_keystore(tmp_path / "other", [ks.suite_graph()[0]], domain_id=42)
+    other = ks.create_keystore(tmp_path / "other", ks.suite_graph()[:2], domain_id=42)
     shutil.copy(other.enclave_dir("/ct/turntable") / "cert.pem", ks.Keystore(copy).enclave_dir("/ct/turntable"))
+    for name in ("permissions.xml", "permissions.p7s"):  # validly signed, by another CA
+        shutil.copy(other.enclave_dir("/ct/camera") / name, ks.Keystore(copy).enclave_dir("/ct/camera"))
     problems = ks.check_keystore(copy)
-    assert any("/ct/scanner: permissions.p7s signs other content" in p for p in problems), problems
+    assert any(re.search(r"/ct/scanner: signature .*permissions.p7s: signs other content", p) for p in problems), \
+        problems
     assert any("/ct/turntable: cert.pem not issued by the keystore's CA" in p for p in problems), problems
+    assert any(re.search(r"/ct/camera: signature .*: not made by the CA", p) for p in problems), problems
+    assert len(problems) == 3, problems
     assert ks.main(["check", str(copy)]) == 2
 
 
