@@ -27,6 +27,7 @@ setup(
         "console_scripts": [
             "ct-demo = ct.demo:main",
             "ct-scan-rig = ct.run:scan_rig",
+            "ct-keystore = ct.keystore:main",
         ],
     },
 )

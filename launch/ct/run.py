@@ -7,6 +7,10 @@ the progress and the bag path, and exits when the scan is done.
 
     ct-scan-rig --sim --scan t1 initial --output-dir /tmp/scans
     ct-scan-rig --port /dev/ttyUSB0 --camera-serial 123456789012
+    ct-scan-rig --sim --keystore ~/ct_keystore    # SROS2 enforced (docs/security.md)
+
+Every node gets its SROS2 enclave (`--ros-args --enclave /ct/<node>`); rcl uses it only when
+ROS_SECURITY_ENABLE=true, which `--keystore` sets (with Enforce) for the nodes and the Scan client.
 """
 from __future__ import annotations
 
@@ -22,6 +26,7 @@ from pathlib import Path
 
 from ct.launch_args import ros_args, scan_nodes
 from ct.paths import config_file
+from ct.keystore import CLIENT_ENCLAVE, NODE_ENCLAVES, KeystoreError, security_environment
 
 NODES = (  # (name, executable, module): the order they start in; they stop in reverse
     ("turntable", "turntable_node", "ct_capture.turntable_node"),
@@ -77,7 +82,8 @@ def node_commands(params_file: Path, sim: bool | None, port: str | None, camera_
     commands = {}
     for spec in scan_nodes(str(params_file), given):
         params_file_arg, *overrides = spec.parameters
-        commands[spec.name] = executable(*modules[spec.name]) + ["--ros-args", "--params-file", str(params_file_arg)] \
+        commands[spec.name] = executable(*modules[spec.name]) + ["--ros-args", "--enclave", NODE_ENCLAVES[spec.name],
+                                                           "--params-file", str(params_file_arg)] \
             + [a for values in overrides for a in ros_args(values)] + (extra or {}).get(spec.name, [])
     return commands
 
@@ -118,7 +124,8 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
     from ct_interfaces.action import Scan
 
     context = rclpy.Context()
-    rclpy.init(context=context, signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C is ours
+    rclpy.init(args=["--ros-args", "--enclave", CLIENT_ENCLAVE], context=context,
+               signal_handler_options=SignalHandlerOptions.NO)  # Ctrl-C is ours
     node = rclpy.create_node("ct_scan_rig_client", context=context)
     client = ActionClient(node, Scan, SCAN_ACTION)
     executor = SingleThreadedExecutor(context=context)
@@ -201,7 +208,15 @@ def scan_rig(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=0, help="with --scan: frame pairs per view (0: default)")
     parser.add_argument("--camera-arg", action="append", default=[], metavar="NAME:=VALUE",
                         help="extra camera_node parameter, e.g. width:=640 (repeatable)")
+    parser.add_argument("--keystore", type=Path,
+                        help="SROS2 keystore (ct-keystore create): run every node and the client enforced")
     args = parser.parse_args(argv)
+    security: dict[str, str] = {}
+    if args.keystore is not None:
+        try:
+            security = security_environment(args.keystore)
+        except KeystoreError as e:
+            parser.error(f"--keystore: {e}")
     params = args.params_file or config_file("scan.yaml")
     if not params.is_file():
         parser.error(f"parameter file {params} does not exist")
@@ -210,6 +225,8 @@ def scan_rig(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
     code = 0
+    saved = {k: os.environ.get(k) for k in security}
+    os.environ.update(security)  # rcl reads ROS_SECURITY_* from the environment: the children's and our client's
     try:
         rig.start()
         if args.scan:
@@ -225,6 +242,11 @@ def scan_rig(argv: list[str] | None = None) -> int:
         rig.stop()
         for s, handler in previous.items():
             signal.signal(s, handler)
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     return code
 
 

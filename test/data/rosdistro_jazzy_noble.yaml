@@ -24,6 +24,9 @@ ros_packages:
   std_srvs: common_interfaces 5.3.8-1
   visualization_msgs: common_interfaces 5.3.8-1
 rosdep:
+  python3-cryptography:
+    ubuntu:
+    - python3-cryptography
   python3-matplotlib:
     ubuntu:
     - python3-matplotlib

@@ -17,6 +17,7 @@ POINTS_TOPIC = "/camera/depth/color/points"  # sensor_msgs/PointCloud2 xyz + rgb
 JOINT_STATES_TOPIC = "/turntable/joint_states"  # sensor_msgs/JointState of the turntable, radians, rad/s
 VIEWS_TOPIC = "/scan/views"  # ct_interfaces/ScanView, one per completed view (recorded in the bag only)
 
+REBOOT_SERVICE = "/turntable/reboot"  # std_srvs/Trigger, served by turntable_node: clears a hardware error
 ROTATE_ACTION = "/turntable/rotate"  # ct_interfaces/action/Rotate, served by turntable_node
 SCAN_ACTION = "/scanner/scan"  # ct_interfaces/action/Scan, served by scan_node (node `scanner`, `~/scan`)
 

@@ -16,7 +16,7 @@ from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
 
 from ct_capture.dynamixel import OPERATING_MODES, DynamixelBus
-from ct_capture.topics import JOINT_STATES_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT
+from ct_capture.topics import JOINT_STATES_TOPIC, REBOOT_SERVICE, ROTATE_ACTION, TURNTABLE_JOINT
 from ct_capture.turntable import RotationCanceled, Turntable, TurntableError
 from ct_capture.xm430_emulator import Xm430Emulator
 from ct_ros.goals import Finished, GoalContext, Outcome
@@ -79,7 +79,7 @@ class TurntableNode(CtNode):
         polling = MutuallyExclusiveCallbackGroup()
         self.create_timer(1.0 / p["joint_state_rate"], self._publish_joint_state, callback_group=polling)
         self.create_timer(HEALTH_PERIOD, self._poll_health, callback_group=polling)
-        self.create_service(Trigger, "~/reboot", self._reboot)
+        self.create_service(Trigger, REBOOT_SERVICE, self._reboot)
 
         try:
             self.turntable.connect()

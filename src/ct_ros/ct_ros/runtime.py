@@ -136,7 +136,11 @@ def _stop_workers(executor: Executor, timeout: float) -> None:
 def run_node(factory: Callable[[], CtNode], name: str, args: list[str] | None = None,
              threads: int = 4) -> int:
     """Create the node, spin it until a signal or external shutdown, stop it cleanly; the exit code."""
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # noqa: BLE001 - e.g. SROS2 enforced without the node's enclave: one line
+        print(f"[FATAL] [{name}]: cannot start ROS 2: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_FAULT
     signals = _Signals()
     log = rclpy.logging.get_logger(name)
     executor: Executor = MultiThreadedExecutor(num_threads=threads) if threads > 1 else SingleThreadedExecutor()
