@@ -12,7 +12,7 @@ import os
 from typing import Callable, Iterable, Sequence
 
 from launch import LaunchContext, LaunchDescription, LaunchDescriptionEntity
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.substitutions import FindPackageShare
@@ -39,12 +39,20 @@ def given_only_overrides(config_name: str, params_description: str, arguments: S
         params_file = os.path.expanduser(LaunchConfiguration("params_file").perform(context))
         if not os.path.isfile(params_file):
             raise RuntimeError(f"launch argument params_file:={params_file!r}: no such file")
-        return [_node(spec) for spec in specs(context, params_file, dict(seen))]
+        security: list[LaunchDescriptionEntity] = []
+        keystore = LaunchConfiguration("keystore").perform(context)
+        if keystore:  # SROS2 enforced: every node runs in its enclave of this keystore (docs/security.md)
+            from ct.keystore import security_environment
+
+            security = [SetEnvironmentVariable(k, v) for k, v in security_environment(os.path.expanduser(keystore)).items()]
+        return security + [_node(spec) for spec in specs(context, params_file, dict(seen))]
 
     declared = [
         DeclareLaunchArgument(
             "params_file", default_value=PathJoinSubstitution([FindPackageShare("ct"), "config", config_name]),
             description=params_description),
+        DeclareLaunchArgument("keystore", default_value="", description="SROS2 keystore (ct-keystore create DIR): "
+                              "run every node enforced in its enclave; empty: no DDS security"),
         *extra_arguments,
         # Choices are checked by launch_args.parse: launch would check the empty default against them too.
         *(DeclareLaunchArgument(a.name, default_value="", description=launch_args.description(a))
@@ -63,5 +71,9 @@ def _node(spec: NodeSpec) -> Node:
         hint = INSTALL_HINTS.get(spec.package, "build and source the workspace that holds it")
         raise RuntimeError(f"package {spec.package!r} (executable {spec.executable}) is not installed: {hint}") \
             from None
+    from ct.keystore import NODE_ENCLAVES
+
+    enclave = NODE_ENCLAVES.get(spec.name)  # the vendor camera driver has none of ours
     return Node(package=spec.package, executable=spec.executable, name=spec.name, namespace=spec.namespace or None,
-                parameters=list(spec.parameters), output="screen")
+                parameters=list(spec.parameters), output="screen",
+                ros_arguments=["--enclave", enclave] if enclave else None)
