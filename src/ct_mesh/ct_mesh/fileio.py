@@ -62,36 +62,45 @@ def read_ply(path: str | Path) -> PlyData:
     fmt = None
     comments: list[str] = []
     elements: list[tuple[str, int, list[tuple]]] = []
-    for line in header[1:]:
+    # Errors name the header line, never its text: the file may not be the caller's (see ct_ros.paths).
+    for lineno, line in enumerate(header[1:], 2):
         words = line.strip().split()
         if not words:
             continue
-        if words[0] == "format":
-            fmt = words[1]
-        elif words[0] in ("comment", "obj_info"):
-            comments.append(line.strip()[len(words[0]) + 1:])
-        elif words[0] == "element":
-            elements.append((words[1], int(words[2]), []))
-        elif words[0] == "property":
-            if not elements:
-                raise MeshFormatError(f"{path}: property before any element in the header")
-            if words[1] == "list":
-                if words[2] not in _PLY_TYPES or words[3] not in _PLY_TYPES:
-                    raise MeshFormatError(f"{path}: unknown PLY type in '{line.strip()}'")
-                elements[-1][2].append(("list", words[4], _PLY_TYPES[words[2]], _PLY_TYPES[words[3]]))
-            else:
-                if words[1] not in _PLY_TYPES:
-                    raise MeshFormatError(f"{path}: unknown PLY type in '{line.strip()}'")
-                elements[-1][2].append(("scalar", words[2], _PLY_TYPES[words[1]]))
+        try:
+            if words[0] == "format":
+                fmt = words[1]
+            elif words[0] in ("comment", "obj_info"):
+                comments.append(line.strip()[len(words[0]) + 1:])
+            elif words[0] == "element":
+                count = int(words[2])
+                if count < 0:
+                    raise ValueError("negative count")
+                elements.append((words[1], count, []))
+            elif words[0] == "property":
+                if not elements:
+                    raise MeshFormatError(f"{path}:{lineno}: property before any element in the header")
+                if words[1] == "list":
+                    if words[2] not in _PLY_TYPES or words[3] not in _PLY_TYPES:
+                        raise MeshFormatError(f"{path}:{lineno}: unknown PLY type in the header")
+                    elements[-1][2].append(("list", words[4], _PLY_TYPES[words[2]], _PLY_TYPES[words[3]]))
+                else:
+                    if words[1] not in _PLY_TYPES:
+                        raise MeshFormatError(f"{path}:{lineno}: unknown PLY type in the header")
+                    elements[-1][2].append(("scalar", words[2], _PLY_TYPES[words[1]]))
+        except MeshFormatError:
+            raise
+        except (IndexError, ValueError):
+            raise MeshFormatError(f"{path}:{lineno}: malformed PLY header line") from None
     if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
-        raise MeshFormatError(f"{path}: unsupported PLY format {fmt!r}")
+        raise MeshFormatError(f"{path}: unsupported PLY format (ascii, binary_little_endian or binary_big_endian)")
     vertex: dict[str, np.ndarray] = {}
     faces = np.zeros((0, 3), dtype=np.int64)
     if fmt == "ascii":
         try:
             faces = _read_ascii_body(data[body_start:].split(), elements, vertex, path)
-        except (ValueError, IndexError) as exc:
-            raise MeshFormatError(f"{path}: malformed ASCII PLY data: {exc}") from None
+        except (ValueError, IndexError):  # their messages quote the data: say only where
+            raise MeshFormatError(f"{path}: malformed ASCII PLY data (a non-number or a missing value)") from None
     else:
         endian = "<" if fmt == "binary_little_endian" else ">"
         pos = body_start
@@ -229,6 +238,16 @@ def _colors_to_uint8(colors: np.ndarray, n: int) -> np.ndarray:
     return c.astype(np.uint8)
 
 
+def _column(line: str, words: list[str]) -> int:
+    """1-based column of the first word of an OBJ vertex line that is not a number."""
+    for w in words[1:7]:
+        try:
+            float(w)
+        except ValueError:
+            return line.find(w) + 1
+    return 1
+
+
 def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """Read vertices, faces (fan-triangulated) and optional per-vertex colours of an OBJ file."""
     path = Path(path)
@@ -241,16 +260,25 @@ def read_obj(path: str | Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | Non
         if words[0] == "v":
             try:
                 verts.append([float(w) for w in words[1:7]])
-            except ValueError:
-                raise MeshFormatError(f"{path}:{lineno}: bad vertex line {line!r}") from None
+            except ValueError:  # line and column only: the file may not be the caller's
+                raise MeshFormatError(f"{path}:{lineno}: bad vertex line (column {_column(line, words)})") from None
         elif words[0] == "f":
             idx = []
             for w in words[1:]:
-                i = int(w.split("/")[0])
+                try:
+                    i = int(w.split("/")[0])
+                except ValueError:
+                    raise MeshFormatError(f"{path}:{lineno}: bad face line (column {line.find(w) + 1})") from None
+                if i == 0 or -i > len(verts):  # 0 is no index; negative ones count back from here
+                    raise MeshFormatError(f"{path}:{lineno}: face refers to vertex {i}, the file has "
+                                          f"{len(verts)} vertices so far")
                 idx.append(i - 1 if i > 0 else len(verts) + i)
             polys.append(idx)
     if not verts:
         raise MeshFormatError(f"{path}: no vertices in OBJ file")
+    top = max((max(poly) for poly in polys if poly), default=-1)
+    if top >= len(verts):
+        raise MeshFormatError(f"{path}: a face refers to vertex {top + 1}, the file has {len(verts)} vertices")
     widths = {len(v) for v in verts}
     if widths - {3, 6}:
         raise MeshFormatError(f"{path}: OBJ vertices need 3 (or 6 with colour) numbers")
@@ -296,7 +324,10 @@ def read_stl(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
         nums = re.findall(r"vertex\s+(\S+)\s+(\S+)\s+(\S+)", text)
         if len(nums) % 3:
             raise MeshFormatError(f"{path}: ASCII STL vertex count is not a multiple of 3")
-        tris = np.asarray(nums, dtype=np.float64).reshape(-1, 3, 3)
+        try:
+            tris = np.asarray(nums, dtype=np.float64).reshape(-1, 3, 3)
+        except ValueError:  # its message quotes the text
+            raise MeshFormatError(f"{path}: ASCII STL vertex with a non-number coordinate") from None
     corners = tris.reshape(-1, 3)
     # STL stores a triangle soup by design; sharing equal corners is parsing, not repair.
     uniq, inverse = np.unique(corners, axis=0, return_inverse=True)

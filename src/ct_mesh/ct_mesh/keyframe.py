@@ -58,43 +58,48 @@ class Keyframe:
         self.names = [str(n) for n in self.names]
         for n in self.names:
             if not n or n != n.strip() or "\n" in n:
-                raise KeyframeError(f"{source}: invalid label name {n!r} (non-empty, no surrounding "
-                                    f"spaces or newlines)")
+                raise KeyframeError(f"{source}: invalid label name number {self.names.index(n)} (non-empty, "
+                                    "no surrounding spaces or newlines)")
         if len(set(self.names)) != len(self.names):
-            raise KeyframeError(f"{source}: label names must be unique, got {self.names}")
+            dup = next(i for i, n in enumerate(self.names) if n in self.names[:i])
+            raise KeyframeError(f"{source}: label names must be unique; name {dup} repeats an earlier one")
         if self.labels.size:
             lo, hi = int(self.labels.min()), int(self.labels.max())
             if lo < NO_CONTACT or hi >= len(self.names):
                 raise KeyframeError(f"{source}: labels must be -1 or in [0, {len(self.names)}) "
-                                    f"(names {self.names}), found range [{lo}, {hi}]")
+                                    f"({len(self.names)} names), found range [{lo}, {hi}]")
         try:
             self.time = float(self.time)
         except (TypeError, ValueError):
-            raise KeyframeError(f"{source}: time must be a number of seconds, got {self.time!r}") from None
+            raise KeyframeError(f"{source}: time must be a number of seconds, got a {type(self.time).__name__}") from None
         if not math.isfinite(self.time):
             raise KeyframeError(f"{source}: time must be finite, got {self.time}")
         self.mesh_hash = str(self.mesh_hash or "")
         nv = len(self.labels)
         roots = {}
-        for k, v in dict(self.roots).items():
+        # Overrides are named by position, not quoted: a file the caller did not write may hold anything.
+        for j, (k, v) in enumerate(dict(self.roots).items()):
             if k not in self.names:
-                raise KeyframeError(f"{source}: root override for unknown label {k!r} (names {self.names})")
-            v = int(v)
+                raise KeyframeError(f"{source}: root override {j} is for a label not in the label names")
+            try:
+                v = int(v)
+            except (TypeError, ValueError):
+                raise KeyframeError(f"{source}: root override {j} is not a vertex index") from None
             if not 0 <= v < nv:
-                raise KeyframeError(f"{source}: root override {k!r}={v} is not a vertex index in [0, {nv})")
+                raise KeyframeError(f"{source}: root override {j} ({v}) is not a vertex index in [0, {nv})")
             roots[str(k)] = v
         self.roots = roots
         starts = {}
-        for k, v in dict(self.starts).items():
+        for j, (k, v) in enumerate(dict(self.starts).items()):
             if k not in self.names:
-                raise KeyframeError(f"{source}: start override for unknown label {k!r} (names {self.names})")
+                raise KeyframeError(f"{source}: start override {j} is for a label not in the label names")
             try:
                 s, d = (int(x) for x in v)
             except (TypeError, ValueError):
-                raise KeyframeError(f"{source}: start override {k!r} must be a pair (start vertex, "
-                                    f"direction vertex), got {v!r}") from None
+                raise KeyframeError(f"{source}: start override {j} must be a pair (start vertex, "
+                                    "direction vertex)") from None
             if not (0 <= s < nv and 0 <= d < nv):
-                raise KeyframeError(f"{source}: start override {k!r}={v} has a vertex outside [0, {nv})")
+                raise KeyframeError(f"{source}: start override {j} has a vertex outside [0, {nv})")
             starts[str(k)] = (s, d)
         self.starts = starts
 
@@ -247,25 +252,34 @@ def _load_npz(path: Path) -> Keyframe:
     try:
         z = np.load(path, allow_pickle=False)
     except Exception as exc:  # zipfile/numpy raise several unrelated types for corrupt files
-        raise KeyframeError(f"{path}: not a readable .npz file: {exc}") from None
-    with z:
-        missing = [k for k in ("labels", "names", "time") if k not in z.files]
-        if missing:
-            raise KeyframeError(f"{path}: missing array(s) {missing} (have {sorted(z.files)})")
-        if "format" in z.files and str(z["format"]) != FORMAT_NAME:
-            raise KeyframeError(f"{path}: format is {str(z['format'])!r}, expected {FORMAT_NAME!r}")
-        if "version" in z.files and int(z["version"]) > FORMAT_VERSION:
-            raise KeyframeError(f"{path}: keyframe format version {int(z['version'])} is newer than "
-                                f"supported ({FORMAT_VERSION})")
-        try:
-            time = float(np.asarray(z["time"]).reshape(()))
-        except (TypeError, ValueError):
-            raise KeyframeError(f"{path}: 'time' must be a single number (seconds)") from None
-        names = [str(n) for n in np.atleast_1d(z["names"]).tolist()]
-        labels = z["labels"]
-        mesh_hash = str(z["mesh_hash"]) if "mesh_hash" in z.files else ""
-        roots = _json(str(z["roots"]), "roots", path) if "roots" in z.files else {}
-        starts = _json(str(z["starts"]), "starts", path) if "starts" in z.files else {}
+        raise KeyframeError(f"{path}: not a readable .npz file ({type(exc).__name__})") from None
+    try:
+        with z:
+            return _read_npz(z, path)
+    except KeyframeError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - numpy/zipfile messages may quote the data: name the type only
+        raise KeyframeError(f"{path}: malformed .npz keyframe ({type(exc).__name__})") from None
+
+
+def _read_npz(z, path: Path) -> Keyframe:
+    missing = [k for k in ("labels", "names", "time") if k not in z.files]
+    if missing:
+        raise KeyframeError(f"{path}: missing array(s) {missing}")
+    if "format" in z.files and str(z["format"]) != FORMAT_NAME:
+        raise KeyframeError(f"{path}: not a {FORMAT_NAME!r} file (its 'format' array differs)")
+    if "version" in z.files and int(z["version"]) > FORMAT_VERSION:
+        raise KeyframeError(f"{path}: keyframe format version {int(z['version'])} is newer than "
+                            f"supported ({FORMAT_VERSION})")
+    try:
+        time = float(np.asarray(z["time"]).reshape(()))
+    except (TypeError, ValueError):
+        raise KeyframeError(f"{path}: 'time' must be a single number (seconds)") from None
+    names = [str(n) for n in np.atleast_1d(z["names"]).tolist()]
+    labels = z["labels"]
+    mesh_hash = str(z["mesh_hash"]) if "mesh_hash" in z.files else ""
+    roots = _json(str(z["roots"]), "roots", path) if "roots" in z.files else {}
+    starts = _json(str(z["starts"]), "starts", path) if "starts" in z.files else {}
     if labels.size and not np.issubdtype(labels.dtype, np.integer):
         raise KeyframeError(f"{path}: 'labels' must be an integer array, got {labels.dtype}")
     return _build(path, labels, names, time, mesh_hash, roots, starts)
@@ -287,8 +301,7 @@ def _load_ply(path: Path) -> tuple[Keyframe, ObjectMesh]:
     except (fileio.MeshFormatError, ValueError) as exc:
         raise KeyframeError(str(exc)) from None
     if "label" not in ply.vertex:
-        raise KeyframeError(f"{path}: PLY has no per-vertex 'label' property (have "
-                            f"{sorted(ply.vertex)})")
+        raise KeyframeError(f"{path}: PLY has no per-vertex 'label' property")
     meta: dict[str, str] = {}
     for c in ply.comments:
         key, _, rest = c.partition(" ")
@@ -300,7 +313,7 @@ def _load_ply(path: Path) -> tuple[Keyframe, ObjectMesh]:
     try:
         time = float(meta["ct_time"])
     except ValueError:
-        raise KeyframeError(f"{path}: 'ct_time {meta['ct_time']}' is not a number of seconds") from None
+        raise KeyframeError(f"{path}: header comment 'ct_time' is not a number of seconds") from None
     names = _json(meta["ct_names"], "ct_names", path)
     if not isinstance(names, list):
         raise KeyframeError(f"{path}: ct_names must be a JSON list of strings")

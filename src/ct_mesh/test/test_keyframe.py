@@ -71,7 +71,7 @@ def test_invalid_keyframes_raise(mesh):
         Keyframe(np.array([0, 3]), ["a"], 0.0)
     with pytest.raises(KeyframeError, match="unique"):
         Keyframe(np.array([0]), ["a", "a"], 0.0)
-    with pytest.raises(KeyframeError, match="unknown label"):
+    with pytest.raises(KeyframeError, match="not in the label names"):
         Keyframe(np.array([0]), ["a"], 0.0, roots={"b": 0})
     with pytest.raises(KeyframeError, match="vertex index"):
         Keyframe(np.array([0]), ["a"], 0.0, roots={"a": 5})
