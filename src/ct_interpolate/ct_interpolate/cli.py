@@ -18,14 +18,14 @@ import sys
 import time
 from pathlib import Path
 
-from ct_mesh.keyframe import KeyframeError, load_keyframe
-from ct_mesh.mesh import MeshError, load_mesh
+from ct_mesh.commands import run_command
+from ct_mesh.keyframe import load_keyframe
+from ct_mesh.mesh import load_mesh
 
 from .core import InterpolationError, InterpolationOptions, PatchEvent, interpolate
-from .export import JSON_NAME, SeriesFileError, export_series, plot_areas, render_contact_sheet
+from .export import JSON_NAME, export_series, plot_areas, render_contact_sheet
 from .geodesics import PATH_METHODS
-
-EXIT_BAD_INPUT = 2
+from .limits import Limits, check_budget, check_fields, check_times
 
 
 class UsageError(ValueError):
@@ -82,6 +82,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-frame-ply", action="store_true", help="skip the per-frame PLY files")
     p.add_argument("--overwrite", action="store_true", help="replace an existing series in --out")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--max-frames", type=int, default=Limits.max_frames, metavar="N",
+                   help=f"refuse series of more frames (default {Limits.max_frames})")
+    p.add_argument("--memory-budget-mb", type=int, default=Limits.memory_budget_bytes // 2**20, metavar="MB",
+                   help="refuse series estimated to need more memory (default %(default)s MiB)")
     return p
 
 
@@ -94,19 +98,32 @@ def run(args: argparse.Namespace) -> dict[str, Path]:
         raise UsageError(f"--out {out}: already holds a series ({JSON_NAME}); choose another directory or pass --overwrite")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory")
-    mesh = load_mesh(args.mesh)
-    keyframes = [load_keyframe(k) for k in args.keyframes]
+    limits = Limits(max_frames=args.max_frames, memory_budget_bytes=args.memory_budget_mb * 2**20)
+    events = list(args.create) + list(args.delete)
+    if args.events:
+        events += read_events(args.events)
+    # The same limits as the node's, checked before any work (ct_interpolate.limits).
+    check_fields(args.fps, args.boundary_points or 0, args.boundary_spacing or 0.0, len(args.keyframes),
+                 len(events), limits)
+    times = None
     if args.times:
         try:
             times = [float(x) for x in args.times.split(",")]
         except ValueError:
             raise UsageError(f"--times {args.times!r}: expected comma-separated seconds") from None
-        if len(times) != len(keyframes):
-            raise UsageError(f"--times gives {len(times)} times for {len(keyframes)} keyframes")
+        if len(times) != len(args.keyframes):
+            raise UsageError(f"--times gives {len(times)} times for {len(args.keyframes)} keyframes")
+        check_times(times, args.fps, limits, "--times")
+    keyframes = [load_keyframe(k) for k in args.keyframes]
+    if times is not None:
         keyframes = [dataclasses.replace(k, time=t) for k, t in zip(keyframes, times)]
-    events = list(args.create) + list(args.delete)
-    if args.events:
-        events += read_events(args.events)
+    else:
+        check_times([k.time for k in keyframes], args.fps, limits, "keyframe times (from the files)",
+                    lambda i: f"keyframe {args.keyframes[i]}")
+    mesh = load_mesh(args.mesh)
+    frames = int(round((keyframes[-1].time - keyframes[0].time) * args.fps)) + 1
+    check_budget(mesh.vertices, [k.labels for k in keyframes], [k.names for k in keyframes], frames,
+                 args.boundary_points or 0, args.boundary_spacing or 0.0, limits)
     options = InterpolationOptions(frame_rate=args.fps, boundary_point_count=args.boundary_points,
                                    boundary_point_spacing=args.boundary_spacing, path_method=args.path_method,
                                    events=events)
@@ -157,15 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     """Console entry point; returns the exit code (2 for bad input, with a one-line message)."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        run(args)
-    except (InterpolationError, MeshError, KeyframeError, SeriesFileError, UsageError) as e:
-        print(f"ct-interpolate: error: {e}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as e:
-        print(f"ct-interpolate: error: {e.filename or ''}: {e.strerror}", file=sys.stderr)
-        return EXIT_BAD_INPUT
-    return 0
+    return run_command("ct-interpolate", lambda: (run(args), 0)[1])
 
 
 if __name__ == "__main__":

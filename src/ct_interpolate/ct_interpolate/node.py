@@ -2,9 +2,11 @@
 
 A thin layer over the ROS-free core (`ct_interpolate.core.interpolate`): it turns requests and
 parameters into core calls, the core's results into ct_interfaces messages, and the core's errors
-into `success=false` answers naming the input. The core can take seconds, so services run on a
-MultiThreadedExecutor in reentrant callback groups: GetContactFrame and the stream keep going
-while a series is prepared. See docs/ros-graph-interpolation.md.
+into `success=false` answers naming the input. Every request is checked before any work
+(`check_interpolate_request`: paths under the data roots, `ct_interpolate.limits`), then runs on
+the node's one core worker thread; at most `max_queued` requests wait for it, more are answered
+"busy". GetContactFrame, play/stop and the stream have callback groups of their own, so they
+keep their latency while series are prepared. See docs/ros-graph-interpolation.md ("Limits").
 """
 from __future__ import annotations
 
@@ -18,6 +20,7 @@ import traceback
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import rclpy
@@ -34,12 +37,14 @@ from ct_interfaces.srv import GetContactFrame, Interpolate
 
 from ct_interpolate import convert
 from ct_interpolate.core import InterpolationError, InterpolationOptions, interpolate
+from ct_interpolate.limits import MAX_SERIES_ID_CHARS, LimitError, Limits, check_budget, check_fields, check_times
 from ct_interpolate.geodesics import PATH_METHODS
 from ct_interpolate.patches import PatchError
 from ct_interpolate.series_bag import SeriesBagError, write_series_bag
 from ct_mesh.keyframe import KeyframeError, load_keyframe
 from ct_mesh.mesh import MeshError, load_mesh
 from ct_ros.params import Param, ParameterTable, in_range, not_empty, one_of
+from ct_ros.paths import DATA_ROOTS, PathRefused, data_roots_param, resolve_under
 from ct_ros.runtime import CtNode, run_node
 
 NODE_NAME = "interpolator"
@@ -72,7 +77,8 @@ PARAMETERS = [
           "(read at play start)", in_range(0.01, 100.0)),
     Param("loop", False, "true: play the series on contact_frames over and over; false: play it once"),
     Param("autostart", True, "start playing a series on contact_frames as soon as Interpolate prepared it"),
-    Param("series_bag_dir", "", "folder where each prepared series is recorded as an MCAP bag; empty: do not record"),
+    Param("series_bag_dir", "", "folder (under data_roots) where each prepared series is recorded as an MCAP bag; "
+          "empty: do not record", read_only=True),
     Param("default_frame_rate", 10.0, "frames per second when a request's frame_rate is 0", in_range(0.01, 1000.0)),
     Param("path_method", "flip", "geodesic path method of the core: flip (edge-flip geodesics), dijkstra or "
           "euclidean", one_of(PATH_METHODS)),
@@ -80,12 +86,131 @@ PARAMETERS = [
           "contact_markers"),
     Param("max_series", 16, "prepared series kept for GetContactFrame; the oldest is dropped beyond this",
           in_range(1, 1000)),
-    Param("mesh_path", "", "startup series: object mesh; empty: prepare nothing at start"),
-    Param("keyframe_paths", Parameter.Type.STRING_ARRAY, "startup series: annotated keyframe files (two or more)"),
+    Param("mesh_path", "", "startup series: object mesh; empty: prepare nothing at start", read_only=True),
+    Param("keyframe_paths", Parameter.Type.STRING_ARRAY, "startup series: annotated keyframe files (two or more)",
+          read_only=True),
     Param("keyframe_times", Parameter.Type.DOUBLE_ARRAY, "startup series: keyframe times in seconds; unset: the "
-          "times in the files"),
-    Param("series_id", DEFAULT_SERIES_ID, "startup series: its id", not_empty),
+          "times in the files", read_only=True),
+    Param("series_id", DEFAULT_SERIES_ID, "startup series: its id", not_empty, read_only=True),
+    data_roots_param(),
+    Param("max_frames", Limits.max_frames, "an Interpolate giving more frames than this is refused",
+          in_range(2, 10_000_000), read_only=True),
+    Param("memory_budget_mb", Limits.memory_budget_bytes // 2**20, "an Interpolate whose series is estimated to "
+          "take more memory than this (MiB; from frames, patch sizes and boundary points) is refused",
+          in_range(1, 1 << 20), read_only=True),
+    Param("max_queued", 1, "Interpolate requests that may wait while one runs; more are answered busy (each "
+          "waiting request holds one executor thread: keep it below the node's threads - 2)", in_range(0, 16),
+          read_only=True),
+    Param("max_meshes", 8, "meshes kept loaded (least recently used dropped beyond this)", in_range(1, 1000),
+          read_only=True),
+    Param("mesh_cache_mb", 512, "MiB of mesh arrays kept loaded (least recently used dropped beyond this)",
+          in_range(1, 1 << 20), read_only=True),
 ]
+
+
+@dataclass(frozen=True)
+class RequestSettings:
+    """What request checking needs of the node: its data roots, defaults and limits."""
+
+    roots: tuple[str, ...]
+    default_frame_rate: float
+    path_method: str
+    limits: Limits
+
+
+@dataclass
+class CheckedRequest:
+    """An Interpolate request that passed every check that needs no file: resolved paths, options."""
+
+    series_id: str
+    mesh_path: Path
+    keyframe_paths: list[Path]
+    keyframe_times: list[float]
+    options: InterpolationOptions
+
+
+def check_interpolate_request(request: Interpolate.Request, settings: RequestSettings) -> CheckedRequest:
+    """Check every field of an Interpolate request before any work; RequestError names the field."""
+    try:
+        series_id = request.series_id or DEFAULT_SERIES_ID
+        if len(series_id) > MAX_SERIES_ID_CHARS:
+            raise RequestError(f"series_id: {len(series_id)} characters, limit {MAX_SERIES_ID_CHARS}")
+        if "/" in series_id or "\x00" in series_id:
+            raise RequestError("series_id: must not contain '/' or NUL (it names the series bag)")
+        limits = settings.limits
+        check_fields(request.frame_rate, int(request.boundary_point_count), request.boundary_point_spacing,
+                     len(request.keyframe_paths), len(request.events), limits)
+        rate = float(request.frame_rate) or float(settings.default_frame_rate)
+        events = []
+        for i, ev in enumerate(request.events):
+            try:
+                events.append(convert.event_from_msg(ev))
+            except ValueError as e:
+                raise RequestError(f"events[{i}]: {e}") from e
+        if not request.mesh_path:
+            raise RequestError("mesh_path is empty: give the object mesh file (PLY/OBJ/STL)")
+        mesh_path = resolve_under(request.mesh_path, settings.roots, "mesh_path")
+        paths = list(request.keyframe_paths)
+        if len(paths) < 2:
+            raise RequestError(f"keyframe_paths: need two or more keyframes, got {len(paths)}")
+        keyframe_paths = [resolve_under(p, settings.roots, f"keyframe_paths[{i}]") for i, p in enumerate(paths)]
+        times = [float(t) for t in request.keyframe_times]
+        if times and len(times) != len(paths):
+            raise RequestError(f"keyframe_times: {len(times)} times for {len(paths)} keyframe_paths")
+        check_times(times, rate, limits)
+    except (LimitError, PathRefused) as e:
+        raise RequestError(str(e)) from None
+    options = InterpolationOptions(frame_rate=rate,
+                                   boundary_point_count=int(request.boundary_point_count) or None,
+                                   boundary_point_spacing=float(request.boundary_point_spacing) or None,
+                                   path_method=settings.path_method, events=events)
+    return CheckedRequest(series_id, mesh_path, keyframe_paths, times, options)
+
+
+def frame_index_for(request: GetContactFrame.Request, times: np.ndarray, series_id: str) -> tuple[int, str]:
+    """The frame a GetContactFrame request asks for (index, note); RequestError when out of range."""
+    n = len(times)
+    if request.by_index:
+        index = int(request.frame_index)
+        if index >= n:
+            raise RequestError(f"frame_index {index} out of range: series '{series_id}' has {n} frames (0..{n - 1})")
+        return index, ""
+    t = float(request.time)
+    if not math.isfinite(t):
+        raise RequestError(f"time {t}: not a finite number of seconds")
+    # Clamped first: far outside the series, times - t rounds to one value and argmin would say frame 0.
+    clamped = min(max(t, float(times[0])), float(times[-1]))
+    return int(np.argmin(np.abs(times - clamped))), f" (nearest to {t:g} s)"
+
+
+class _Job:
+    """One admitted Interpolate: the checked request, then its outcome (set by the core worker)."""
+
+    def __init__(self, checked: CheckedRequest | None, request: Interpolate.Request | None = None) -> None:
+        self.checked = checked
+        self.request = request
+        self.done = threading.Event()
+        self.result: tuple[PreparedSeries, str] | None = None
+        self.error: BaseException | None = None
+
+
+class _Interrupted(Exception):
+    """The node stops: the running core call ends early."""
+
+
+def mesh_bytes(mesh: Any) -> int:
+    """Bytes of the numpy arrays a loaded mesh holds (its attributes and their dict values)."""
+    total = 0
+    for value in vars(mesh).values():
+        items = value.values() if isinstance(value, dict) else (value,)
+        total += sum(int(v.nbytes) for v in items if isinstance(v, np.ndarray))
+    return total
+
+
+def evict_lru(cache: OrderedDict, max_count: int, max_bytes: int) -> None:
+    """Drop least recently used entries (value[2] = bytes) beyond `max_count` or `max_bytes`; keeps the newest."""
+    while len(cache) > 1 and (len(cache) > max_count or sum(v[2] for v in cache.values()) > max_bytes):
+        cache.popitem(last=False)
 
 
 class InterpolatorNode(CtNode):
@@ -95,16 +220,23 @@ class InterpolatorNode(CtNode):
         super().__init__(NODE_NAME, **kwargs)
         self._params = ParameterTable(self, PARAMETERS)
         self._lock = threading.RLock()  # guards _series, _latest_id, _playback
-        self._core_lock = threading.Lock()  # one core run at a time: two would only share 2 cores
         self._mesh_lock = threading.Lock()
         self._series: OrderedDict[str, PreparedSeries] = OrderedDict()
         self._latest_id: str | None = None
-        self._mesh_cache: dict[str, tuple[int, int, object]] = {}
+        # path -> (mtime ns, size, bytes, mesh), least recently used first
+        self._mesh_cache: OrderedDict[str, tuple[int, int, int, object]] = OrderedDict()
         self._playback: dict | None = None
         self._timer = None
+        # One core run at a time (two would only share 2 cores), on a worker thread of its own: a
+        # request waiting for it holds no lock, and shutdown never waits for the core.
+        self._jobs_lock = threading.Lock()
+        self._jobs: list[_Job] = []  # admitted, not finished; [0] runs
+        self._jobs_ready = threading.Condition(self._jobs_lock)
+        self._worker = threading.Thread(target=self._work_loop, name="interpolate-core", daemon=True)
 
-        self._work_group = ReentrantCallbackGroup()  # Interpolate: long-running
-        self._serve_group = ReentrantCallbackGroup()  # GetContactFrame, play/stop: quick
+        self._work_group = ReentrantCallbackGroup()  # Interpolate: waits for the core worker
+        self._serve_group = ReentrantCallbackGroup()  # GetContactFrame: quick
+        self._control_group = MutuallyExclusiveCallbackGroup()  # play/stop: quick, one at a time
         self._timer_group = MutuallyExclusiveCallbackGroup()  # the stream: one tick at a time
 
         self._frames_pub = self.create_publisher(ContactFrameMsg, convert.FRAMES_TOPIC, convert.FRAMES_QOS)
@@ -114,15 +246,17 @@ class InterpolatorNode(CtNode):
         self.create_service(Interpolate, "~/interpolate", self._on_interpolate, callback_group=self._work_group)
         self.create_service(GetContactFrame, "~/get_contact_frame", self._on_get_contact_frame,
                             callback_group=self._serve_group)
-        self.create_service(Trigger, "~/play", self._on_play, callback_group=self._serve_group)
-        self.create_service(Trigger, "~/stop", self._on_stop, callback_group=self._serve_group)
+        self.create_service(Trigger, "~/play", self._on_play, callback_group=self._control_group)
+        self.create_service(Trigger, "~/stop", self._on_stop, callback_group=self._control_group)
+        self._worker.start()
 
-        self._startup_timer = None
-        self._startup_done = threading.Event()
         if self._param("mesh_path"):
-            # Prepare the startup series off the constructor, in the work group, once.
-            self._startup_timer = self.create_timer(0.0, self._prepare_startup_series,
-                                                    callback_group=self._work_group)
+            request = Interpolate.Request()
+            request.mesh_path = self._param("mesh_path")
+            request.keyframe_paths = list(self._param("keyframe_paths", []) or [])
+            request.keyframe_times = [float(t) for t in (self._param("keyframe_times", []) or [])]
+            request.series_id = self._param("series_id") or DEFAULT_SERIES_ID
+            self._admit(_Job(None, request), startup=True)  # prepared by the worker, off the constructor
         self.get_logger().info(
             f"ready: services {self.resolve_service_name('~/interpolate')}, "
             f"{self.resolve_service_name('~/get_contact_frame')}; frame_id '{self._param('frame_id')}'")
@@ -134,21 +268,87 @@ class InterpolatorNode(CtNode):
         value = self._params[name]
         return default if value is None else value
 
+    def request_settings(self) -> RequestSettings:
+        """The data roots, defaults and limits requests are checked against."""
+        limits = Limits(max_frames=int(self._param("max_frames")),
+                        memory_budget_bytes=int(self._param("memory_budget_mb")) * 2**20)
+        return RequestSettings(tuple(self._param(DATA_ROOTS)), float(self._param("default_frame_rate")),
+                               self._param("path_method"), limits)
+
     # -- Interpolate -------------------------------------------------------------------------
+
+    def _admit(self, job: _Job, startup: bool = False) -> str | None:
+        """Queue a job for the core worker; the reason it is refused (busy, stopping), else None."""
+        with self._jobs_lock:
+            if self.stopping:
+                return "the interpolator is shutting down"
+            limit = 1 + int(self._param("max_queued"))
+            if len(self._jobs) >= limit and not startup:
+                return (f"busy: {len(self._jobs)} Interpolate requests running or queued (limit {limit}: one "
+                        "running + parameter max_queued); try again later")
+            self._jobs.append(job)
+            self._jobs_ready.notify()
+        return None
+
+    def _work_loop(self) -> None:
+        while True:
+            with self._jobs_lock:
+                while not self._jobs and not self.stopping:
+                    self._jobs_ready.wait(0.5)
+                if self.stopping:
+                    for job in self._jobs:
+                        job.error = RequestError("interrupted: the interpolator is shutting down")
+                        job.done.set()
+                    self._jobs.clear()
+                    return
+                job = self._jobs[0]
+            try:
+                if job.checked is None:  # the startup series: checked here, like any request
+                    job.checked = check_interpolate_request(job.request, self.request_settings())
+                job.result = self._prepare(job.checked)
+            except BaseException as e:  # noqa: BLE001 - handed to the waiting request, which answers
+                job.error = e
+            with self._jobs_lock:
+                if self._jobs and self._jobs[0] is job:
+                    self._jobs.pop(0)
+            job.done.set()
+            if job.request is not None:  # the startup series: nobody waits for its answer
+                self._log_startup(job)
+
+    def _log_startup(self, job: _Job) -> None:
+        if job.error is not None:
+            self.get_logger().error(f"startup series '{job.request.series_id}' failed: {job.error}")
+        else:
+            self.get_logger().info(f"startup {job.result[1]}")
+
+    def begin_shutdown(self, reason: str) -> None:
+        """Stop taking Interpolates; queued ones are answered as interrupted, the running core stops."""
+        super().begin_shutdown(reason)
+        with self._jobs_lock:
+            self._jobs_ready.notify_all()
 
     def _on_interpolate(self, request: Interpolate.Request, response: Interpolate.Response):
         started = time.perf_counter()
         series_id = request.series_id or DEFAULT_SERIES_ID
         try:
-            prepared, summary = self._prepare(request)
+            job = _Job(check_interpolate_request(request, self.request_settings()))
+            refused = self._admit(job)
+            if refused:
+                raise RequestError(refused)
+            while not job.done.wait(0.05):
+                if self.stopping:
+                    raise RequestError("interrupted: the interpolator is shutting down")
+            if job.error is not None:
+                raise job.error
+            prepared, summary = job.result
         except RequestError as e:
             response.success, response.message = False, str(e)
-            self.get_logger().error(f"Interpolate '{series_id}' refused: {e}")
+            self.get_logger().error(f"Interpolate '{series_id[:MAX_SERIES_ID_CHARS]}' refused: {e}")
             return response
         except Exception as e:  # a core bug must not take the node down: answer and keep serving
             response.success = False
             response.message = f"internal error while interpolating series '{series_id}': {type(e).__name__}: {e}"
-            self.get_logger().error(response.message + "\n" + traceback.format_exc())
+            self.get_logger().error(response.message + "\n" + "".join(traceback.format_exception(e)))
             return response
         response.success = True
         response.message = summary
@@ -157,44 +357,40 @@ class InterpolatorNode(CtNode):
         self.get_logger().info(f"Interpolate '{series_id}': {summary} (service {time.perf_counter() - started:.2f} s)")
         return response
 
-    def _prepare_startup_series(self) -> None:
-        with self._lock:  # the zero-period timer may fire again in another thread before cancel
-            if self._startup_done.is_set():
-                return
-            self._startup_done.set()
-            self._startup_timer.cancel()
-        request = Interpolate.Request()
-        request.mesh_path = self._param("mesh_path")
-        request.keyframe_paths = list(self._param("keyframe_paths", []) or [])
-        request.keyframe_times = [float(t) for t in (self._param("keyframe_times", []) or [])]
-        request.series_id = self._param("series_id") or DEFAULT_SERIES_ID
-        try:
-            _, summary = self._prepare(request)
-            self.get_logger().info(f"startup {summary}")
-        except Exception as e:
-            self.get_logger().error(f"startup series '{request.series_id}' failed: {e}")
+    def _core_progress(self, done: int, total: int) -> None:
+        if self.stopping:  # the core calls this between tracks: the cheapest place to stop it
+            raise _Interrupted("interrupted: the interpolator is shutting down")
 
-    def _prepare(self, request: Interpolate.Request) -> tuple[PreparedSeries, str]:
-        """Validate, interpolate, convert, store, record and (autostart) play a series."""
-        series_id = request.series_id or DEFAULT_SERIES_ID
-        options = self._options(request)
-        mesh_path = self._check_mesh_path(request.mesh_path)
-        keyframes = self._load_keyframes(request)
+    def _prepare(self, checked: CheckedRequest) -> tuple[PreparedSeries, str]:
+        """Load, check the budget, interpolate, convert, store, record and (autostart) play a series."""
+        series_id = checked.series_id
+        options = checked.options
+        settings = self.request_settings()
+        keyframes = self._load_keyframes(checked, settings.limits)
+        mesh_path = checked.mesh_path
         mesh = self._load_mesh(mesh_path)
-        with self._core_lock:
-            t0 = time.perf_counter()
-            try:
-                result = interpolate(mesh, keyframes, options)
-            except (InterpolationError, PatchError, KeyframeError, MeshError) as e:
-                # The core names keyframes by index: say which file each index is.
-                legend = ", ".join(f"{i} = '{p}'" for i, p in enumerate(request.keyframe_paths))
-                raise RequestError(f"cannot interpolate series '{series_id}': {e} "
-                                   f"[keyframes: {legend}; mesh_path '{mesh_path}']") from e
-            t1 = time.perf_counter()
-            frame_id = self._param("frame_id")
-            msg = convert.series_to_msg(result, frame_id=frame_id, mesh_uri=str(mesh_path),
-                                        stamp=self.get_clock().now().to_msg(), series_id=series_id)
-            t2 = time.perf_counter()
+        frames = int(round((keyframes[-1].time - keyframes[0].time) * options.frame_rate)) + 1
+        try:
+            check_budget(mesh.vertices, [k.labels for k in keyframes], [k.names for k in keyframes], frames,
+                         int(options.boundary_point_count or 0), float(options.boundary_point_spacing or 0.0),
+                         settings.limits)
+        except LimitError as e:
+            raise RequestError(str(e)) from None
+        t0 = time.perf_counter()
+        try:
+            result = interpolate(mesh, keyframes, options, progress=self._core_progress)
+        except _Interrupted as e:
+            raise RequestError(str(e)) from None
+        except (InterpolationError, PatchError, KeyframeError, MeshError) as e:
+            # The core names keyframes by index: say which file each index is.
+            legend = ", ".join(f"{i} = '{p}'" for i, p in enumerate(checked.keyframe_paths))
+            raise RequestError(f"cannot interpolate series '{series_id}': {e} "
+                               f"[keyframes: {legend}; mesh_path '{mesh_path}']") from e
+        t1 = time.perf_counter()
+        frame_id = self._param("frame_id")
+        msg = convert.series_to_msg(result, frame_id=frame_id, mesh_uri=str(mesh_path),
+                                    stamp=self.get_clock().now().to_msg(), series_id=series_id)
+        t2 = time.perf_counter()
         stages = ", ".join(f"{k} {v:.3f}" for k, v in getattr(result, "stage_timings", {}).items())
         self.get_logger().info(f"series '{series_id}': core stages (s): {stages}")
         if not msg.frames:
@@ -205,9 +401,10 @@ class InterpolatorNode(CtNode):
         bag_dir = self._param("series_bag_dir")
         if bag_dir:
             try:
-                prepared.bag_path = write_series_bag(msg, bag_dir, series_id)
+                bag_root = resolve_under(bag_dir, settings.roots, "parameter series_bag_dir")
+                prepared.bag_path = write_series_bag(msg, bag_root, series_id)
                 bag_note = f"; recorded to {prepared.bag_path}"
-            except SeriesBagError as e:
+            except (SeriesBagError, PathRefused) as e:
                 # The series itself is fine and served; say loudly that it was not recorded.
                 bag_note = f"; WARNING: not recorded: {e}"
                 self.get_logger().error(f"series '{series_id}' not recorded: {e}")
@@ -222,82 +419,54 @@ class InterpolatorNode(CtNode):
                    f"interpolate {t1 - t0:.2f} s, frames to messages {t2 - t1:.2f} s" + bag_note)
         return prepared, summary
 
-    def _options(self, request: Interpolate.Request) -> InterpolationOptions:
-        rate = request.frame_rate
-        if not math.isfinite(rate) or rate < 0.0:
-            raise RequestError(f"frame_rate {rate}: must be a positive number of frames per second (0: default)")
-        if rate == 0.0:
-            rate = float(self._param("default_frame_rate"))
-        spacing = request.boundary_point_spacing
-        if not math.isfinite(spacing) or spacing < 0.0:
-            raise RequestError(f"boundary_point_spacing {spacing}: must be a positive distance in metres (0: auto)")
-        events = []
-        for i, ev in enumerate(request.events):
-            try:
-                events.append(convert.event_from_msg(ev))
-            except ValueError as e:
-                raise RequestError(f"events[{i}]: {e}") from e
-        return InterpolationOptions(
-            frame_rate=rate,
-            boundary_point_count=int(request.boundary_point_count) or None,
-            boundary_point_spacing=spacing or None,
-            path_method=self._param("path_method"),
-            events=events)
-
-    @staticmethod
-    def _check_mesh_path(mesh_path: str) -> Path:
-        if not mesh_path:
-            raise RequestError("mesh_path is empty: give the object mesh file (PLY/OBJ/STL)")
-        path = Path(mesh_path).expanduser()
-        if not path.is_file():
-            raise RequestError(f"mesh_path '{mesh_path}': no such file")
-        return path.resolve()
-
     def _load_mesh(self, path: Path):
-        """The mesh at `path`, from the cache when the file is unchanged (path + mtime + size)."""
+        """The mesh at `path`, from the LRU cache when the file is unchanged (path + mtime + size)."""
+        if not path.is_file():
+            raise RequestError(f"mesh_path '{path}': no such file")
         try:
             st = path.stat()
         except OSError as e:
-            raise RequestError(f"mesh_path '{path}': cannot read it ({e})") from e
+            raise RequestError(f"mesh_path '{path}': cannot read it ({e.strerror})") from None
         key = str(path)
         with self._mesh_lock:
             hit = self._mesh_cache.get(key)
             if hit is not None and hit[0] == st.st_mtime_ns and hit[1] == st.st_size:
-                return hit[2]
+                self._mesh_cache.move_to_end(key)
+                return hit[3]
         try:
             mesh = load_mesh(path)
-        except (MeshError, ValueError, OSError) as e:
-            raise RequestError(f"mesh_path '{path}': {e}") from e
+        except MeshError as e:  # the readers quote no file content (line/column at most)
+            raise RequestError(f"mesh_path '{path}': {e}") from None
+        except (ValueError, OSError) as e:
+            raise RequestError(f"mesh_path '{path}': unreadable mesh ({type(e).__name__})") from None
         with self._mesh_lock:
-            self._mesh_cache[key] = (st.st_mtime_ns, st.st_size, mesh)
+            self._mesh_cache.pop(key, None)
+            self._mesh_cache[key] = (st.st_mtime_ns, st.st_size, mesh_bytes(mesh), mesh)
+            evict_lru(self._mesh_cache, int(self._param("max_meshes")), int(self._param("mesh_cache_mb")) * 2**20)
         return mesh
 
     @staticmethod
-    def _load_keyframes(request: Interpolate.Request) -> list:
-        paths = list(request.keyframe_paths)
-        if len(paths) < 2:
-            raise RequestError(f"keyframe_paths: need two or more keyframes, got {len(paths)}")
-        times = list(request.keyframe_times)
-        if times and len(times) != len(paths):
-            raise RequestError(f"keyframe_times: {len(times)} times for {len(paths)} keyframe_paths")
-        bad = [t for t in times if not math.isfinite(t)]
-        if bad:
-            raise RequestError(f"keyframe_times {times}: {bad[0]} is not a finite number of seconds")
+    def _load_keyframes(checked: CheckedRequest, limits: Limits) -> list:
         keyframes = []
-        for i, p in enumerate(paths):
-            if not p or not Path(p).expanduser().is_file():
+        times = checked.keyframe_times
+        for i, p in enumerate(checked.keyframe_paths):
+            if not p.is_file():
                 raise RequestError(f"keyframe_paths[{i}] '{p}': no such file")
             try:
-                kf = load_keyframe(Path(p).expanduser())
-            except (KeyframeError, ValueError, OSError) as e:
-                raise RequestError(f"keyframe_paths[{i}] '{p}': unreadable keyframe: {e}") from e
+                kf = load_keyframe(p)
+            except KeyframeError as e:  # the reader quotes no file content
+                raise RequestError(f"keyframe_paths[{i}] '{p}': unreadable keyframe: {e}") from None
+            except (ValueError, OSError) as e:
+                raise RequestError(f"keyframe_paths[{i}] '{p}': unreadable keyframe ({type(e).__name__})") from None
             if times:
                 kf = dataclasses.replace(kf, time=float(times[i]))
-            if kf.time < 0.0:  # time_from_start is a non-negative Duration
-                source = "keyframe_times" if times else "its file's time"
-                raise RequestError(f"keyframe_paths[{i}] '{p}': time {kf.time:g} s ({source}) is negative; "
-                                   "times are seconds from the start of the manipulation")
             keyframes.append(kf)
+        if not times:  # the files' own times: the same limits as times in the request
+            try:
+                check_times([k.time for k in keyframes], checked.options.frame_rate, limits,
+                            "keyframe times (from the files)", lambda i: f"keyframe_paths[{i}] time")
+            except LimitError as e:
+                raise RequestError(str(e)) from None
         return keyframes
 
     def _store(self, prepared: PreparedSeries) -> None:
@@ -325,27 +494,15 @@ class InterpolatorNode(CtNode):
     def _on_get_contact_frame(self, request: GetContactFrame.Request, response: GetContactFrame.Response):
         try:
             prepared = self._lookup(request.series_id)
-            n = prepared.frame_count
-            response.frame_count = n
-            if request.by_index:
-                index = int(request.frame_index)
-                if index >= n:
-                    raise RequestError(f"frame_index {index} out of range: series '{prepared.series_id}' has "
-                                       f"{n} frames (0..{n - 1})")
-                note = ""
-            else:
-                t = float(request.time)
-                if not math.isfinite(t):
-                    raise RequestError(f"time {t}: not a finite number of seconds")
-                index = int(np.argmin(np.abs(prepared.times - t)))
-                note = f" (nearest to {t:g} s)"
+            response.frame_count = prepared.frame_count
+            index, note = frame_index_for(request, prepared.times, prepared.series_id)
         except RequestError as e:
             response.success, response.message = False, str(e)
             self.get_logger().warning(f"GetContactFrame refused: {e}")
             return response
         response.frame = self._stamped(prepared.msg.frames[index])
         response.success = True
-        response.message = (f"series '{prepared.series_id}' frame {index} of {n} at "
+        response.message = (f"series '{prepared.series_id}' frame {index} of {prepared.frame_count} at "
                             f"{prepared.times[index]:g} s{note}")
         return response
 

@@ -120,6 +120,12 @@ def test_cli_end_to_end_and_bad_input(mesh, tmp_path, capsys):
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--fps", "0"], "zero frames"),
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--delete", "palm@0.5"], "delete event for 'palm'"),
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--times", "0,1,2"], "--times gives 3 times"),
+        # Limits, checked before any work (the CLI used to hang on --times 0,1e6 and trace back on these).
+        ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--times", "0,1e6"], "10000001 frames, limit 10000"),
+        ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--boundary-points", "1000000"],
+         "boundary_point_count 1000000: must be 0 (from spacing) or 3..2048"),
+        ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--boundary-spacing", "1e-12"], "at least 1e-06 m"),
+        ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--fps", "1e9"], "up to 1000"),
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--events", tmp_path / "bad.json"], "bad.json: expected a JSON list"),
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--events", tmp_path / "none.json"], "none.json: cannot read"),
     ]

@@ -204,12 +204,18 @@ def bad_requests(case: Case) -> list[tuple[str, Interpolate.Request, str]]:
     """(what, request, expected message regex) for every invalid Interpolate input."""
     ev = PatchEvent(label="pinky", kind=PatchEvent.CREATE, time=1.0)
     return [
-        ("unknown mesh path", case.request(mesh_path="/no/such/mesh.ply"),
-         r"mesh_path '/no/such/mesh.ply': no such file"),
+        ("mesh path outside the data roots", case.request(mesh_path="/no/such/mesh.ply"),
+         r"mesh_path '/no/such/mesh.ply': outside the node's data roots \(data_roots: "),
+        ("an existing file outside the data roots: the same refusal, nothing read",
+         case.request(mesh_path="/etc/passwd"), r"^mesh_path '/etc/passwd': outside the node's data roots"),
+        ("unknown mesh path", case.request(mesh_path=str(case.root / "no_such_mesh.ply")),
+         r"mesh_path '.*no_such_mesh.ply': no such file"),
         ("unreadable mesh", case.request(mesh_path=str(case.garbage_mesh)), r"mesh_path '.*garbage.ply'"),
         ("one keyframe", case.request(keyframe_paths=[str(case.kf0)]), r"need two or more keyframes, got 1"),
-        ("missing keyframe", case.request(keyframe_paths=[str(case.kf0), "/no/kf.npz"]),
-         r"keyframe_paths\[1\] '/no/kf.npz': no such file"),
+        ("keyframe outside the data roots", case.request(keyframe_paths=[str(case.kf0), "/no/kf.npz"]),
+         r"keyframe_paths\[1\] '/no/kf.npz': outside the node's data roots"),
+        ("missing keyframe", case.request(keyframe_paths=[str(case.kf0), str(case.root / "no_kf.npz")]),
+         r"keyframe_paths\[1\] '.*no_kf.npz': no such file"),
         ("unreadable keyframe", case.request(keyframe_paths=[str(case.kf0), str(case.garbage_kf)]),
          r"keyframe_paths\[1\] '.*garbage.npz': unreadable keyframe"),
         ("keyframe of another mesh", case.request(keyframe_paths=[str(case.kf0), str(case.kf_other)]),
@@ -223,20 +229,34 @@ def bad_requests(case: Case) -> list[tuple[str, Interpolate.Request, str]]:
          r"keyframe 1 .*patch 'index' is empty.*1 = '.*kf_empty.npz'"),
         ("patch over two components", case.request(keyframe_paths=[str(case.kf0), str(case.kf_two)]),
          r"patch 'thumb' covers 2 separate components.*kf_two.npz"),
-        ("times not increasing", case.request(keyframe_times=[1.0, 0.5]), r"keyframe times must increase"),
+        ("times not increasing", case.request(keyframe_times=[1.0, 0.5]),
+         r"keyframe times must increase: keyframe_times\[1\] \(0.5 s\) is not later than keyframe_times\[0\] "
+         r"\(1 s\)"),
         ("negative time", case.request(keyframe_times=[-1.0, 1.0]),
-         r"keyframe_paths\[0\] '.*kf0.npz': time -1 s \(keyframe_times\) is negative"),
+         r"keyframe_times\[0\] -1: must be a finite number of seconds within 0..1e\+06"),
+        ("ten million frames", case.request(keyframe_times=[0.0, 1e6]),
+         r"keyframe_times 0..1e\+06 s at 10 fps: 10000001 frames, limit 10000 \(parameter max_frames\)"),
+        ("frame rate beyond the limit", case.request(frame_rate=1e9), r"frame_rate 1e\+09: .* up to 1000"),
+        ("a million boundary points", case.request(boundary_point_count=1_000_000),
+         r"boundary_point_count 1000000: must be 0 \(from spacing\) or 3..2048"),
+        ("spacing 1e-12", case.request(boundary_point_spacing=1e-12),
+         r"boundary_point_spacing 1e-12: .*at least 1e-06 m"),
+        ("spacing finer than the mesh allows", case.request(boundary_point_spacing=1e-5),
+         r"boundary_point_spacing 1e-05 m: up to \d+ boundary points per patch on this mesh .*limit 2048"),
+        ("series beyond the memory budget", case.request(keyframe_times=[0.0, 999.0]),
+         r"about \d+ MiB, limit 16 MiB \(parameter memory_budget_mb\)"),
+        ("over-long series_id", case.request(series_id="s" * 300), r"series_id: 300 characters, limit 255"),
         ("wrong number of times", case.request(keyframe_times=[0.0, 1.0, 2.0]),
          r"keyframe_times: 3 times for 2 keyframe_paths"),
         ("zero frames", case.request(keyframe_times=[0.0, 0.01]), r"zero frames"),
-        ("negative frame rate", case.request(frame_rate=-5.0), r"frame_rate -5.0"),
+        ("negative frame rate", case.request(frame_rate=-5.0), r"frame_rate -5:"),
         ("bad event kind", case.request(events=[PatchEvent(label="thumb", kind=9, time=1.0)]),
          r"events\[0\]: .*kind 9 is neither CREATE"),
     ]
 
 
 def test_bad_requests_fail_clearly_and_the_node_keeps_serving(processes, ros, case):
-    proc = start_node(processes, "publish_markers:=false")
+    proc = start_node(processes, "publish_markers:=false", "memory_budget_mb:=16")
     interp, get = clients(ros)
     r = call(ros, get, GetContactFrame.Request(by_index=True, frame_index=0))
     assert not r.success and "no series prepared yet" in r.message
@@ -258,6 +278,11 @@ def test_bad_requests_fail_clearly_and_the_node_keeps_serving(processes, ros, ca
     assert not r.success and "not a finite number" in r.message
     r = call(ros, get, GetContactFrame.Request(by_index=True, frame_index=10))
     assert r.success and r.frame.frame_index == 10
+    # Far beyond the series: the last frame (not frame 0, as argmin over rounded differences said).
+    r = call(ros, get, GetContactFrame.Request(by_index=False, time=1e17))
+    assert r.success and r.frame.frame_index == 10, r.message
+    r = call(ros, get, GetContactFrame.Request(by_index=False, time=-1e17))
+    assert r.success and r.frame.frame_index == 0, r.message
     out = processes.output(proc)
     assert "refused" in out and "Traceback" not in out
     assert proc.poll() is None

@@ -1,0 +1,69 @@
+"""One request cannot wedge the interpolator: serving goes on, the queue is bounded, Ctrl-C stops it in 2 s."""
+from __future__ import annotations
+
+import signal
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from rclpy.parameter import Parameter
+from rclpy.parameter_client import AsyncParameterClient
+
+from ct_interfaces.srv import GetContactFrame
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_interpolation_node import Case, call, clients, start_node  # noqa: E402
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+@pytest.fixture(scope="module")
+def case(tmp_path_factory) -> Case:
+    return Case(tmp_path_factory.mktemp("wedge_case"))
+
+
+def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_sigint(processes, ros, case, tmp_path):
+    proc = start_node(processes, "publish_markers:=false", "autostart:=false", "max_queued:=1")
+    interp, get = clients(ros)
+    assert call(ros, interp, case.request(series_id="small")).success
+
+    # Parameters that redirect files or widen limits are read-only after start.
+    params = AsyncParameterClient(ros.node, "/interpolator")
+    assert params.wait_for_services(timeout_sec=10.0)
+    for name, value in (("series_bag_dir", str(tmp_path)), ("data_roots", ["/"]), ("max_frames", 10**7),
+                        ("memory_budget_mb", 10**6), ("mesh_path", "/etc/shadow")):
+        future = params.set_parameters([Parameter(name, value=value)])
+        ros.wait_until(future.done, 10.0, f"set {name}")
+        result = future.result().results[0]
+        assert not result.successful and "read-only" in result.reason, (name, result.reason)
+
+    # ~10,000 frames: allowed by the limits, and long (tens of seconds) on this machine.
+    huge = interp.call_async(case.request(series_id="huge", keyframe_times=[0.0, 999.0]))
+    time.sleep(1.0)
+    queued = interp.call_async(case.request(series_id="queued", frame_rate=5.0))
+    time.sleep(0.5)
+    busy = call(ros, interp, case.request(series_id="third"), timeout=10.0)
+    assert not busy.success and busy.message.startswith("busy: 2 Interpolate requests running or queued (limit 2")
+
+    latencies = []
+    for _ in range(40):
+        t0 = time.monotonic()
+        r = call(ros, get, GetContactFrame.Request(series_id="small", by_index=True, frame_index=3), timeout=10.0)
+        latencies.append(time.monotonic() - t0)
+        assert r.success and r.frame.frame_index == 3, r.message
+        time.sleep(0.02)
+    assert not huge.done(), "the huge Interpolate finished too soon to show anything"
+    latencies.sort()
+    print(f"GetContactFrame during a huge Interpolate: median {latencies[20] * 1000:.1f} ms, "
+          f"max {latencies[-1] * 1000:.1f} ms")
+    assert latencies[-1] < 0.5, latencies
+
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    code = proc.wait(timeout=10.0)
+    stopped = time.monotonic() - t0
+    print(f"stopped {stopped:.2f} s after SIGINT with exit code {code}")
+    assert stopped <= 2.0, processes.output(proc)
+    assert code == 0, processes.output(proc)
+    assert not queued.done() or not queued.result().success
