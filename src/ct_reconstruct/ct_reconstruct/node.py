@@ -17,12 +17,14 @@ import dataclasses
 import math
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 from ct_interfaces.action import Reconstruct
 from ct_interfaces.msg import ReconstructionQuality
 from ct_ros.goals import Finished, GoalContext, GoalStopped, Outcome
 from ct_ros.params import Param, ParameterTable
+from ct_ros.paths import DATA_ROOTS, PathRefused, data_roots_param, resolve_under
 from ct_ros.runtime import CtNode, run_node
 
 from .colormap import ColorOptions
@@ -36,6 +38,8 @@ from .segment import ReconstructionError, SegmentOptions
 # image takes about as long as a small reconstruction).
 CORE_SHARE = 0.95
 COLOR_METHODS = ("projection", "rigid", "non_rigid")
+MAX_VIEW_COUNT = 3600  # a scan has at most 3600 views (ct_capture.scan.make_plan)
+MAX_KEYFRAME_TIME = 1e6  # seconds, as the interpolator's keyframe times (ct_interpolate.limits.MAX_TIME)
 
 # Core options a deployment sets, as (parameter name, options section, field, description). The
 # defaults are read from the core's dataclasses, so node and core cannot disagree.
@@ -118,8 +122,50 @@ def options_from_parameters(values: dict, view_count: int, keyframe_time: float)
         setattr(opts, s, dataclasses.replace(getattr(opts, s), **sections[s]))
     rig_file = str(values.get("rig_file") or "")
     if rig_file:
-        opts.rig = load_rig_prior(Path(rig_file).expanduser())
+        roots = values.get(DATA_ROOTS)
+        path = resolve_under(rig_file, roots, "parameter rig_file") if roots else Path(rig_file).expanduser()
+        opts.rig = load_rig_prior(path)
     return opts
+
+
+@dataclass(frozen=True)
+class GoalPaths:
+    """A Reconstruct goal's files, resolved under the data roots, and its checked numbers."""
+
+    scan_bag: Path
+    cad_mesh: Path
+    labels: Path | None
+    output_dir: Path
+    view_count: int
+    keyframe_time: float
+
+
+def check_goal(req: Reconstruct.Goal, values: dict) -> GoalPaths:
+    """Check a goal before any work: paths under the data roots, view_count and keyframe_time bounds."""
+    if not req.scan_bag_path:
+        raise ReconstructionError("the goal names no scan bag (scan_bag_path is empty)")
+    if not req.cad_mesh_path:
+        raise ReconstructionError("the goal names no CAD mesh (cad_mesh_path is empty)")
+    if req.view_count > MAX_VIEW_COUNT:
+        raise ReconstructionError(f"view_count {req.view_count}: limit {MAX_VIEW_COUNT} (0: the node's default)")
+    t = float(req.keyframe_time)
+    if not math.isfinite(t) or not 0.0 <= t <= MAX_KEYFRAME_TIME:
+        raise ReconstructionError(f"keyframe_time {t:g}: must be a finite number of seconds within "
+                                  f"0..{MAX_KEYFRAME_TIME:g}")
+    roots = values[DATA_ROOTS]
+    try:
+        bag = resolve_under(req.scan_bag_path, roots, "scan_bag_path")
+        cad = resolve_under(req.cad_mesh_path, roots, "cad_mesh_path")
+        labels = resolve_under(req.labels_path, roots, "labels_path") if req.labels_path else None
+        if req.output_dir:
+            out = resolve_under(req.output_dir, roots, "output_dir")
+        elif values["output_dir"]:
+            out = resolve_under(values["output_dir"], roots, "parameter output_dir")
+        else:
+            out = bag.parent  # beside the bag: under the roots as the bag is
+    except PathRefused as exc:
+        raise ReconstructionError(str(exc)) from None
+    return GoalPaths(bag, cad, labels, out, int(req.view_count) or int(values["view_count"]), t)
 
 
 def quality_message(quality: dict) -> ReconstructionQuality:
@@ -140,13 +186,14 @@ class ReconstructNode(CtNode):
     def __init__(self) -> None:
         super().__init__("reconstructor")
         rows = [
-            Param("output_dir", "", "folder for the outputs when the goal leaves output_dir empty; empty: beside "
-                  "the scan bag"),
+            Param("output_dir", "", "folder (under data_roots) for the outputs when the goal leaves output_dir "
+                  "empty; empty: beside the scan bag", read_only=True),
             Param("view_count", ReconstructOptions.view_count, "views used when the goal asks for 0 (equal "
                   "turntable increments); 0 here: every usable view"),
-            Param("rig_file", "", "rig parameter file (e.g. the ct package's config/rig_sim.yaml) used as the "
-                  "registration prior: camera pose, object placement, turntable height; empty: none (azimuth "
-                  "searched, disk fitted), as ct-reconstruct"),
+            Param("rig_file", "", "rig parameter file (under data_roots; e.g. the ct package's config/rig_sim.yaml) "
+                  "used as the registration prior: camera pose, object placement, turntable height; empty: none "
+                  "(azimuth searched, disk fitted), as ct-reconstruct", read_only=True),
+            data_roots_param(),
             Param("write_report", True, "also draw the report image (views, registration overlay, coloured mesh, "
                   "patches)"),
         ] + [Param(name, core_default(section, field_name), text)
@@ -175,17 +222,14 @@ class ReconstructNode(CtNode):
                 feedback(stage, CORE_SHARE * min(max(fraction, 0.0), 1.0), detail)
 
         try:
-            if not req.scan_bag_path:
-                raise ReconstructionError("the goal names no scan bag (scan_bag_path is empty)")
-            if not req.cad_mesh_path:
-                raise ReconstructionError("the goal names no CAD mesh (cad_mesh_path is empty)")
-            bag = Path(req.scan_bag_path).expanduser()
-            out_dir = Path(req.output_dir or values["output_dir"] or bag.resolve().parent).expanduser()
-            opts = options_from_parameters(values, int(req.view_count) or int(values["view_count"]),
-                                           float(req.keyframe_time))
-            log.info(f"reconstructing {bag} with {req.cad_mesh_path} ({opts.view_count or 'all'} views) -> {out_dir}")
-            res = reconstruct(bag, Path(req.cad_mesh_path).expanduser(),
-                              Path(req.labels_path).expanduser() if req.labels_path else None, opts, progress)
+            goal = check_goal(req, values)
+            bag, out_dir = goal.scan_bag, goal.output_dir
+            try:
+                opts = options_from_parameters(values, goal.view_count, goal.keyframe_time)
+            except PathRefused as exc:
+                raise ReconstructionError(str(exc)) from None
+            log.info(f"reconstructing {bag} with {goal.cad_mesh} ({opts.view_count or 'all'} views) -> {out_dir}")
+            res = reconstruct(bag, goal.cad_mesh, goal.labels, opts, progress)
             ctx.check()  # last chance to stop: from here the goal finishes
             paths = write_outputs(res, out_dir, report=bool(values["write_report"]))
             quality = res.quality()

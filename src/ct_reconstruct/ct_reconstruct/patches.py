@@ -265,18 +265,29 @@ def split_by_seeds(mesh: ObjectMesh, comp: np.ndarray, seeds: list[int]) -> list
     return [np.sort(comp[owner == k]) for k in range(len(seeds))]
 
 
+def read_yaml(path: Path, what: str) -> object:
+    """A YAML file's data; errors name the file and at most the line and column, never its text."""
+    try:
+        return yaml.safe_load(path.read_text())
+    except FileNotFoundError:
+        raise ReconstructionError(f"{what} {path} does not exist") from None
+    except UnicodeDecodeError:
+        raise ReconstructionError(f"{what} {path} is not a text file") from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
+        raise ReconstructionError(f"{what} {path} is not valid YAML{where}") from None
+    except OSError as exc:
+        raise ReconstructionError(f"{what} {path}: cannot read it ({exc.strerror})") from None
+
+
 def load_labels(path: str | Path) -> list[LabelSpec]:
     """Read a labels file: YAML mapping label -> [x, y, z] (object frame, metres) or a vertex index.
 
     Either at the top level or under a `labels:` key; a value may also be {point: [x,y,z]} or {vertex: n}.
     """
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except FileNotFoundError:
-        raise ReconstructionError(f"labels file {path} does not exist") from None
-    except yaml.YAMLError as exc:
-        raise ReconstructionError(f"labels file {path} is not valid YAML: {exc}") from None
+    data = read_yaml(path, "labels file")
     if isinstance(data, dict) and isinstance(data.get("labels"), dict):
         data = data["labels"]
     if not isinstance(data, dict) or not data:
@@ -293,9 +304,10 @@ def load_labels(path: str | Path) -> list[LabelSpec]:
         elif isinstance(value, (list, tuple)) and len(value) == 3 and all(isinstance(x, (int, float)) for x in value):
             specs.append(LabelSpec(label, point=np.asarray(value, dtype=np.float64)))
         else:
+            # Named by position, not quoted: the file may not be the caller's (ct_ros.paths).
             raise ReconstructionError(
-                f"labels file {path}: label {label!r} needs a point [x, y, z] in metres or a vertex index, "
-                f"got {value!r}")
+                f"labels file {path}: entry {len(specs) + 1} needs a point [x, y, z] in metres or a vertex "
+                f"index, got a {type(value).__name__}")
     return specs
 
 

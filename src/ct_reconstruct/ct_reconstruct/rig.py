@@ -10,11 +10,11 @@ import os
 from pathlib import Path
 
 import numpy as np
-import yaml
 from scipy.spatial.transform import Rotation
 
 from ct_mesh.render import look_at
 
+from .patches import read_yaml
 from .register import RigPrior
 from .segment import ReconstructionError
 
@@ -30,12 +30,7 @@ def camera_pose(distance: float, tilt_deg: float, azimuth_deg: float, target_hei
 def load_rig_prior(path: str | os.PathLike) -> RigPrior:
     """RigPrior (camera pose, placement rotation, turntable height) from a rig yaml file."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text()) or {}
-    except FileNotFoundError:
-        raise ReconstructionError(f"rig file {path} does not exist") from None
-    except yaml.YAMLError as exc:
-        raise ReconstructionError(f"rig file {path} is not valid YAML: {exc}") from None
+    data = read_yaml(path, "rig file") or {}
     try:
         cam = data.get("camera") or {}
         pose = None
@@ -46,6 +41,7 @@ def load_rig_prior(path: str | os.PathLike) -> RigPrior:
         rot = Rotation.from_euler("xyz", [float(x) for x in obj.get("rotation_deg", [0, 0, 0])], degrees=True)
         tt = data.get("turntable") or {}
         height = float(tt["height"]) if tt.get("height") is not None else None
-    except (TypeError, ValueError, AttributeError) as exc:
-        raise ReconstructionError(f"rig file {path}: {exc}") from None
+    except (TypeError, ValueError, AttributeError, KeyError) as exc:  # messages quote values: type only
+        raise ReconstructionError(f"rig file {path}: camera, object or turntable entry is not a number where "
+                                  f"one is expected ({type(exc).__name__})") from None
     return RigPrior(placement_rotation=rot.as_matrix(), world_from_camera=pose, turntable_height=height)

@@ -254,15 +254,21 @@ def test_parameters_default_to_the_core_and_bad_values_are_refused(tmp_path, pro
         ros.wait_until(future.done, 10.0, "set parameter")
         result = future.result().results[0]
         assert not result.successful and reason in result.reason, result.reason
-    future = params.set_parameters([Parameter("segment.far", Parameter.Type.DOUBLE, 0.8),
-                                    Parameter("rig_file", Parameter.Type.STRING, str(tmp_path / "no_rig.yaml"))])
+    # Files are read-only after start: a peer cannot point the node at another rig file or output folder.
+    for name in ("rig_file", "output_dir", "data_roots"):
+        value = ["/"] if name == "data_roots" else str(tmp_path / "no_rig.yaml")
+        future = params.set_parameters([Parameter(name, value=value)])
+        ros.wait_until(future.done, 10.0, "set parameter")
+        result = future.result().results[0]
+        assert not result.successful and "read-only" in result.reason, (name, result.reason)
+    future = params.set_parameters([Parameter("segment.far", Parameter.Type.DOUBLE, 0.8)])
     ros.wait_until(future.done, 10.0, "set parameter")
     assert all(r.successful for r in future.result().results)
-    # Parameters are read per goal: the missing rig file fails the next goal, naming the file.
+    # Outside the data roots: refused before any work, naming the field (not whether the file exists).
     client = ReconstructClient(ros)
     client.wait_ready()
-    res = client.run(scan_bag_path=str(scan_bag), cad_mesh_path=str(box_ply), output_dir=str(tmp_path / "out"))
-    assert not res.result.success and "rig file" in res.result.message and "no_rig.yaml" in res.result.message
+    res = client.run(scan_bag_path="/etc/shadow", cad_mesh_path=str(box_ply), output_dir=str(tmp_path / "out"))
+    assert not res.result.success and "scan_bag_path '/etc/shadow': outside the node's data roots" in res.result.message
     assert outputs(tmp_path / "out") == []
 
 
