@@ -24,6 +24,9 @@ from ct_capture.topics import COLOR_TOPIC
 
 TWO_PI = 2.0 * math.pi
 _SAFE_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
+# The bag folder <trial>_<keyframe>_<UTC time> must fit a file name (255 bytes): 100 + 1 + 100 + 1 + 15.
+MAX_NAME_CHARS = 100
+MAX_SETTLE_TIME = 60.0  # seconds: a turntable rests in well under a second; more is a typo
 
 
 class ScanError(ValueError):
@@ -61,8 +64,10 @@ class ScanPlan:
 
 def make_plan(trial_id: str, keyframe_name: str, view_count: int, frames_per_view: int, settle_time: float,
               start_angle: float = 0.0) -> ScanPlan:
-    """A validated ScanPlan (names must be safe as a folder name; counts positive; settle_time >= 0)."""
+    """A validated ScanPlan (names safe as a folder name, at most MAX_NAME_CHARS; counts and settle_time bounded)."""
     for what, value in (("trial_id", trial_id), ("keyframe_name", keyframe_name)):
+        if len(value or "") > MAX_NAME_CHARS:
+            raise ScanError(f"{what}: {len(value)} characters, limit {MAX_NAME_CHARS} (it names the bag folder)")
         if not _SAFE_NAME.match(value or ""):
             raise ScanError(f"{what} {value!r} must be non-empty letters, digits, '.', '_' or '-' (it names the "
                             "bag folder)")
@@ -70,8 +75,8 @@ def make_plan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
         raise ScanError(f"view_count must be 1..3600, got {view_count}")
     if frames_per_view < 1 or frames_per_view > 1000:
         raise ScanError(f"frames_per_view must be 1..1000, got {frames_per_view}")
-    if not math.isfinite(settle_time) or settle_time < 0:
-        raise ScanError(f"settle_time must be a non-negative number of seconds, got {settle_time}")
+    if not math.isfinite(settle_time) or not 0 <= settle_time <= MAX_SETTLE_TIME:
+        raise ScanError(f"settle_time must be 0..{MAX_SETTLE_TIME:g} seconds, got {settle_time}")
     if not math.isfinite(start_angle):
         raise ScanError(f"start_angle must be finite radians, got {start_angle}")
     return ScanPlan(trial_id, keyframe_name, int(view_count), int(frames_per_view), float(settle_time),

@@ -24,15 +24,16 @@ from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagError, ScanBagWriter, cdr_header_stamp
 from ct_ros.rosbag2_format import qos_profile
-from ct_capture.scan import (FramePairer, ScanError, ScanPlan, ScanStopped, ViewCapture, ViewRecord, bag_folder,
-                             make_plan, run_scan)
+from ct_capture.scan import (MAX_SETTLE_TIME, FramePairer, ScanError, ScanPlan, ScanStopped, ViewCapture,
+                             ViewRecord, bag_folder, make_plan, run_scan)
 from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
                                POINTS_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT, VIEWS_TOPIC)
 from ct_interfaces.action import Rotate, Scan
 from ct_interfaces.msg import ScanView
 from ct_ros.action_client import ActionClient
 from ct_ros.goals import Finished, GoalContext, GoalStopped, Outcome
-from ct_ros.params import Param, ParameterTable, at_least, in_range, non_negative, positive
+from ct_ros.params import Param, ParameterTable, at_least, in_range, positive
+from ct_ros.paths import DATA_ROOTS, PathRefused, data_roots_param, resolve_under
 from ct_ros.runtime import CtNode, run_node
 from rclpy.serialization import serialize_message
 
@@ -40,11 +41,13 @@ from rclpy.serialization import serialize_message
 _OUTCOMES = {"complete": Outcome.SUCCEEDED, "cancelled": Outcome.CANCELED}
 
 PARAMETERS = [
-    Param("output_dir", "~/ct_scans", "folder the scan bags go in (a new <trial>_<keyframe>_<UTC time> folder per scan)"),
+    Param("output_dir", "~/ct_scans", "folder (under data_roots) the scan bags go in (a new "
+          "<trial>_<keyframe>_<UTC time> folder per scan)", read_only=True),
+    data_roots_param(),
     Param("view_count", 12, "views per scan when the goal asks for 0", in_range(1, 3600)),
     Param("frames_per_view", 3, "colour+depth pairs per view when the goal asks for 0", in_range(1, 1000)),
     Param("settle_time", 0.1, "seconds to wait after the turntable reports the motion done (goal value < 0)",
-          non_negative),
+          in_range(0.0, MAX_SETTLE_TIME)),
     Param("rotate_timeout", 10.0, "seconds one rotation may take before the scan aborts", positive),
     Param("start_angle", 0.0, "turntable angle of view 0, radians", in_range(-2 * math.pi, 2 * math.pi)),
     Param("record_pointcloud", False, f"also record {POINTS_TOPIC} during captures", read_only=True),
@@ -167,8 +170,9 @@ class ScanNode(CtNode):
             plan = make_plan(req.trial_id, req.keyframe_name, int(req.view_count) or int(p["view_count"]),
                              int(req.frames_per_view) or int(p["frames_per_view"]),
                              float(p["settle_time"]) if settle < 0 else settle, float(p["start_angle"]))
-            folder = bag_folder(p["output_dir"], plan.trial_id, plan.keyframe_name)
-        except ScanError as exc:
+            folder = bag_folder(resolve_under(p["output_dir"], p[DATA_ROOTS], "parameter output_dir"),
+                                plan.trial_id, plan.keyframe_name)
+        except (ScanError, PathRefused) as exc:
             return Finished(Outcome.ABORTED, Scan.Result(success=False, message=f"scan not started: {exc}"))
 
         def open_writer() -> ScanBagWriter:

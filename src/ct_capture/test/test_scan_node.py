@@ -87,19 +87,24 @@ def test_scan_records_views_frames_and_survives_bad_goals(tmp_path, processes, r
         assert all(t.settle >= 0.05 and t.capture > 0 for t in timings)
         assert all(t.rotate >= 0.1 for t in timings[1:])  # the fake turntable takes 0.15 s per move
 
+    # A peer cannot redirect the bags: output_dir is read-only after start.
+    result = set_output_dir(ros, tmp_path / "elsewhere")
+    assert not result.successful and "read-only" in result.reason, result.reason
+
     # Output folder not writable (a file is in the way): clear error naming it, the node keeps serving.
-    (tmp_path / "blocker").write_text("not a folder")
-    set_output_dir(ros, tmp_path / "blocker" / "scans")
+    out.rename(tmp_path / "scans_before")
+    out.write_text("not a folder")
     res = client.run(trial_id="t2", keyframe_name="initial", view_count=1, frames_per_view=1)
     assert not res.result.success and "cannot create output folder" in res.result.message
-    assert "blocker" in res.result.message
-    set_output_dir(ros, out)
+    assert str(out) in res.result.message
+    out.unlink()
     res = client.run(trial_id="t2", keyframe_name="initial", view_count=1, frames_per_view=1)
     assert res.result.success, res.result.message
     assert proc.poll() is None
 
 
-def set_output_dir(ros, path: Path) -> None:
+def set_output_dir(ros, path: Path):
+    """Try to set /scanner output_dir; the SetParametersResult."""
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
@@ -107,7 +112,7 @@ def set_output_dir(ros, path: Path) -> None:
     assert params.wait_for_services(timeout_sec=10.0)
     future = params.set_parameters([Parameter("output_dir", Parameter.Type.STRING, str(path))])
     ros.wait_until(future.done, 10.0, "set output_dir")
-    assert all(r.successful for r in future.result().results)
+    return future.result().results[0]
 
 
 def test_record_pointcloud_adds_the_points_topic(tmp_path, processes, ros) -> None:
