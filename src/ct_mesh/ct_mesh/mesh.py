@@ -15,6 +15,7 @@ from scipy.sparse.csgraph import breadth_first_order, connected_components
 from scipy.spatial import cKDTree
 
 from . import fileio
+from .commands import run_command
 
 # Bounding-box diagonals outside this range suggest the file is not in metres.
 MAX_DIAGONAL_M = 2.0
@@ -344,7 +345,12 @@ def _vertex_components(n_vertices: int, faces: np.ndarray) -> tuple[int, np.ndar
 def _degenerate_faces(mesh: ObjectMesh) -> np.ndarray:
     f = mesh.faces
     repeated = (f[:, 0] == f[:, 1]) | (f[:, 1] == f[:, 2]) | (f[:, 2] == f[:, 0])
-    tol = 1e-12 * max(mesh.bbox_diagonal, 1e-9) ** 2
+    # Relative to the median edge, not the bounding box: one far-away vertex (1e30) must not make
+    # every face "degenerate".
+    v = mesh.vertices
+    edges = np.linalg.norm(v[f[:, [1, 2, 0]]] - v[f], axis=2) if len(f) else np.zeros((0, 3))
+    scale = float(np.median(edges)) if edges.size and np.isfinite(edges).all() else mesh.bbox_diagonal
+    tol = 1e-12 * max(scale, 1e-9) ** 2
     return np.flatnonzero(repeated | (mesh.face_areas <= tol))
 
 
@@ -444,6 +450,20 @@ def check_mesh(mesh: ObjectMesh) -> None:
 # ---------------------------------------------------------------- repair
 
 
+def _drop_fins(faces: np.ndarray) -> np.ndarray:
+    """Remove dangling fins: faces on an edge shared by more than two faces that also have an open edge."""
+    for _ in range(len(faces)):  # a fin strip goes one face per pass
+        topo = _edge_topology(faces)
+        edge_of = np.empty(len(topo.keys), dtype=np.int64)
+        edge_of[topo.order] = np.repeat(np.arange(len(topo.group_start)), topo.group_count)
+        count = topo.group_count[edge_of].reshape(3, -1)  # per face: faces sharing each of its edges
+        fin = np.any(count > 2, axis=0) & np.any(count == 1, axis=0)
+        if not fin.any():
+            return faces
+        faces = faces[~fin]
+    return faces
+
+
 def _orient_faces(faces: np.ndarray) -> np.ndarray:
     """Flip faces so that every two faces sharing a manifold edge traverse it in opposite directions."""
     nf = len(faces)
@@ -462,7 +482,10 @@ def _orient_faces(faces: np.ndarray) -> np.ndarray:
             continue
         order, pred = breadth_first_order(g, root, directed=False, return_predecessors=True)
         seen[order] = True
-        rel = np.asarray(g[order[1:], pred[order[1:]]]).ravel() > 1.5
+        if len(order) < 2:  # a face joined to no other by a manifold edge (e.g. a fin): nothing to propagate
+            continue
+        pair = g[order[1:], pred[order[1:]]]  # np.matrix, or a sparse matrix on some scipy versions
+        rel = np.asarray(pair.todense() if sp.issparse(pair) else pair).ravel() > 1.5
         # Parent before child in BFS order, so one pass propagates the flips.
         for k, fidx in enumerate(order[1:]):
             flip[fidx] = flip[pred[fidx]] ^ rel[k]
@@ -723,7 +746,8 @@ def repair_mesh(mesh: ObjectMesh, target_edge_length: float | None = None,
     """A NEW mesh: scaled (optional), cleaned, largest component, holes closed, oriented outward.
 
     Steps: multiply coordinates by `scale` (e.g. 0.001 for millimetres); drop non-finite vertices;
-    merge vertices with identical coordinates; drop degenerate and duplicate faces; split
+    merge vertices with identical coordinates; drop degenerate and duplicate faces; drop dangling fins
+    (faces on an edge of more than two faces with an open edge of their own); split
     non-manifold vertices into one copy per fan; keep the largest connected component; orient
     faces consistently; close simple boundary loops with a centroid fan (`fill_holes`); flip
     everything if the volume is negative; drop unreferenced vertices; finally, if `target_edge_length`
@@ -747,6 +771,9 @@ def repair_mesh(mesh: ObjectMesh, target_edge_length: float | None = None,
     f = np.delete(f, _duplicate_faces(f), axis=0)
     if len(f) == 0:
         raise MeshError(f"{mesh.uri or 'mesh'}: nothing left after removing degenerate faces")
+    f = _drop_fins(f)
+    if len(f) == 0:
+        raise MeshError(f"{mesh.uri or 'mesh'}: nothing left after removing dangling fins")
     v, f = _split_nonmanifold_vertices(v, f)
     ncomp, lab = _vertex_components(len(v), f)
     if ncomp > 1:
@@ -777,16 +804,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--keep-holes", action="store_true", help="do not close boundary loops")
     ap.add_argument("--overwrite", action="store_true", help="allow replacing an existing OUTPUT")
     a = ap.parse_args(argv)
+    return run_command("ct-repair-mesh", lambda: _repair_command(a))
+
+
+def _repair_command(a: argparse.Namespace) -> int:
     src, dst = Path(a.input), Path(a.output)
     if dst.exists() and (dst.resolve() == src.resolve() or not a.overwrite):
-        print(f"ct-repair-mesh: refusing to overwrite {dst} (choose a new file"
-              f"{'' if dst.resolve() == src.resolve() else ' or pass --overwrite'})", file=sys.stderr)
-        return 2
-    try:
-        mesh = load_mesh(src, validate=False)
-    except MeshError as exc:
-        print(f"ct-repair-mesh: {exc}", file=sys.stderr)
-        return 2
+        raise MeshError(f"refusing to overwrite {dst} (choose a new file"
+                        f"{'' if dst.resolve() == src.resolve() else ' or pass --overwrite'})")
+    mesh = load_mesh(src, validate=False)
     before = validate_mesh(mesh)
     print(f"{src}: {mesh.vertex_count} vertices, {mesh.face_count} faces, "
           f"{len(before)} problem(s)" + "".join(f"\n  - {p}" for p in before))

@@ -17,6 +17,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from .commands import run_command
 from .mesh import ObjectMesh, save_mesh, validate_mesh
 
 DEFAULT_EDGE_LENGTH = 0.0015  # metres
@@ -262,6 +263,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--names", nargs="+", default=list(OBJECT_NAMES), choices=OBJECT_NAMES)
     ap.add_argument("--overwrite", action="store_true", help="replace existing files")
     a = ap.parse_args(argv)
+    return run_command("ct-make-objects", lambda: _make_objects(a))
+
+
+def _make_objects(a: argparse.Namespace) -> int:
     a.outdir.mkdir(parents=True, exist_ok=True)
     status = 0
     for name in a.names:
