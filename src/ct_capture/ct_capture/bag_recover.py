@@ -23,6 +23,7 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import parse_qos
 
 from ct_capture.bag import DEFAULT_QUEUE_BYTES, SCAN_VIEW_TYPE, ScanBagError, ScanBagWriter, decode_cdr
+from ct_mesh.commands import run_command
 from ct_ros.resources import typestore
 from ct_ros.rosbag2_format import QOS_KEY
 from ct_capture.topics import COLOR_TOPIC, VIEWS_TOPIC
@@ -240,13 +241,11 @@ def main(argv: list[str] | None = None) -> int:
                         help=f"folder for the recovered bag (default: BAG{RECOVERED_SUFFIX}, beside it; "
                              "never overwritten)")
     args = parser.parse_args(argv)
-    try:
-        out, summary = recover(args.bag, args.output)
-    except (ScanBagError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    print(f"{out}: {summary}")
-    return 0
+    done: list = []
+    code = run_command("ct-bag-recover", lambda: done.append(recover(args.bag, args.output)))
+    if not code:
+        print(f"{done[0][0]}: {done[0][1]}")
+    return code
 
 
 if __name__ == "__main__":

@@ -109,7 +109,7 @@ def test_cli_never_overwrites_and_reports_bad_input_in_one_line(killed_bag: Path
                        (closed, "nothing to recover"), (not_mcap, "not an MCAP file")):
         assert main([str(bad)]) == 2
         err = capsys.readouterr().err
-        assert err.startswith("error: ") and err.count("\n") == 1 and words in err, err
+        assert err.startswith("ct-bag-recover: error: ") and err.count("\n") == 1 and words in err, err
     assert digest(recovered_path(killed_bag)) == before
 
 

@@ -20,7 +20,8 @@ from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
 
 from ct_interpolate import convert
-from ct_interpolate.series_bag import SeriesBag, SeriesBagError, read_series_bag
+from ct_interpolate.series_bag import SeriesBag, read_series_bag
+from ct_mesh.commands import run_command
 from ct_ros.runtime import CtNode, run_node
 
 NODE_NAME = "contact_replay"
@@ -151,11 +152,11 @@ def main(args: list[str] | None = None) -> int:
     """Replay a series bag until done (or Ctrl-C with --loop)."""
     argv = list(sys.argv if args is None else args)
     opts = parse_args(remove_ros_args(argv)[1:])
-    try:
-        bag = read_series_bag(opts.bag)
-    except SeriesBagError as e:
-        print(f"ct-replay: {e}", file=sys.stderr)
-        return 2
+    loaded: list = []
+    code = run_command("ct-replay", lambda: loaded.append(read_series_bag(opts.bag)))
+    if code:
+        return code
+    bag = loaded[0]
     return run_node(lambda: ReplayNode(bag, loop=opts.loop, rate=opts.rate, start_delay=opts.start_delay,
                                        wait_subscribers=opts.wait_subscribers, mesh_path=opts.mesh),
                     NODE_NAME, argv, threads=1)

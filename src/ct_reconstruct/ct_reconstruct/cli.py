@@ -5,12 +5,13 @@ import argparse
 import sys
 from pathlib import Path
 
+from ct_mesh.commands import run_command
 from tqdm import tqdm
 
 from .patches import PatchOptions
 from .pipeline import STAGE_START, ReconstructOptions, reconstruct, write_outputs
 from .rig import load_rig_prior
-from .segment import ReconstructionError
+
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -66,19 +67,24 @@ def main(argv: list[str] | None = None) -> int:
         bar.update(max(0, int(round(100 * (fraction - a) / max(b - a, 1e-9))) - bar.n))
         bar.set_postfix_str(detail, refresh=True)
 
-    try:
-        if args.rig:
-            opts.rig = load_rig_prior(args.rig)
-        result = reconstruct(args.bag, args.mesh, options=opts, progress=progress)
-        for b in bars.values():
-            b.update(100 - b.n)
-            b.close()
-        paths = write_outputs(result, out_dir, stem=args.name, report=not args.no_report)
-    except ReconstructionError as exc:
-        for b in bars.values():
-            b.close()
-        print(f"ct-reconstruct: error: {exc}", file=sys.stderr)
-        return 2
+    def work():
+        try:
+            if args.rig:
+                opts.rig = load_rig_prior(args.rig)
+            result = reconstruct(args.bag, args.mesh, options=opts, progress=progress)
+            for b in bars.values():
+                b.update(100 - b.n)
+                b.close()
+            return result, write_outputs(result, out_dir, stem=args.name, report=not args.no_report)
+        finally:
+            for b in bars.values():
+                b.close()
+
+    done: list = []
+    code = run_command("ct-reconstruct", lambda: done.append(work()))
+    if code:
+        return code
+    result, paths = done[0]
     q = result.quality()
     print(f"views {q['view_indices']}  ICP fitness {min(q['icp_fitness']):.2f}..{max(q['icp_fitness']):.2f}  "
           f"RMSE <= {max(q['icp_rmse']) * 1000:.1f} mm")
