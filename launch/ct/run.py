@@ -64,6 +64,14 @@ def stop_process(proc: subprocess.Popen, timeout: float = 15.0, name: str = "",
     return proc.wait()
 
 
+def data_roots_args(*folders: str | Path) -> list[str]:
+    """`-p data_roots:=[...]`: the node's default data roots plus folders this run writes and reads."""
+    from ct_ros.paths import default_data_roots
+
+    roots = list(dict.fromkeys(default_data_roots() + [str(Path(f).expanduser().resolve()) for f in folders]))
+    return ["-p", f"data_roots:=[{', '.join(roots)}]"]
+
+
 def node_commands(params_file: Path, sim: bool, port: str | None, camera_serial: str | None,
                   output_dir: str | None, extra: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
     """The argv of each node: `--ros-args --params-file <file>` plus the launch file's overrides."""
@@ -71,7 +79,8 @@ def node_commands(params_file: Path, sim: bool, port: str | None, camera_serial:
         "turntable": ["-p", f"sim:={'true' if sim else 'false'}"] + (["-p", f"port:={port}"] if port else []),
         "camera": ["-p", "backend:=sim"] if sim else
                   ["-p", "backend:=realsense"] + (["-p", f"serial_number:='{camera_serial}'"] if camera_serial else []),
-        "scanner": ["-p", f"output_dir:={output_dir}"] if output_dir else [],
+        # The folder asked for is one the scanner may write: add it to its data roots.
+        "scanner": ["-p", f"output_dir:={output_dir}", *data_roots_args(output_dir)] if output_dir else [],
     }
     commands = {}
     for name, exe, module in NODES:

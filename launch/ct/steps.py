@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Callable
 import numpy as np
 
 from ct.paths import config_file
-from ct.run import executable, node_commands, stop_process
+from ct.run import data_roots_args, executable, node_commands, stop_process
 
 if TYPE_CHECKING:  # the heavy imports stay lazy: a user's script pays only for the steps it calls
     from ct_interpolate.core import ContactFrame, Interpolation, PatchEvent
@@ -231,14 +231,16 @@ def isolate_ros(out: Path) -> list[str]:
 def interpolator_argv(bag_dir: Path) -> list[str]:
     """interpolation_node with the launch file's parameter file and the series bag folder."""
     return executable("interpolation_node", "ct_interpolate.node") + [
-        "--ros-args", "--params-file", str(config_file("interpolate.yaml")), "-p", f"series_bag_dir:={bag_dir}"]
+        "--ros-args", "--params-file", str(config_file("interpolate.yaml")), "-p", f"series_bag_dir:={bag_dir}",
+        *data_roots_args(bag_dir.parent)]  # the run's folder: trial files, scans and series bags
 
 
 def reconstructor_argv(out_dir: Path) -> list[str]:
     """reconstruct_node with the bringup's parameter file, the sim rig as prior and an output folder."""
     return executable("reconstruct_node", "ct_reconstruct.node") + [
         "--ros-args", "--params-file", str(config_file("reconstruct.yaml")),
-        "-p", f"rig_file:={config_file('rig_sim.yaml')}", "-p", f"output_dir:={out_dir}"]
+        "-p", f"rig_file:={config_file('rig_sim.yaml')}", "-p", f"output_dir:={out_dir}",
+        *data_roots_args(out_dir.parent)]  # the run's folder: scan bags in, reconstruction out
 
 
 def sim_rig_commands(scan_dir: Path, mesh_path: Path, keyframe_path: Path,
