@@ -95,8 +95,7 @@ def test_scan_records_views_frames_and_survives_bad_goals(tmp_path, processes, r
     out.rename(tmp_path / "scans_before")
     out.write_text("not a folder")
     res = client.run(trial_id="t2", keyframe_name="initial", view_count=1, frames_per_view=1)
-    assert not res.result.success and "cannot create output folder" in res.result.message
-    assert str(out) in res.result.message
+    assert not res.result.success and f"output folder {out} is not writable" in res.result.message
     out.unlink()
     res = client.run(trial_id="t2", keyframe_name="initial", view_count=1, frames_per_view=1)
     assert res.result.success, res.result.message
