@@ -8,6 +8,10 @@ from pathlib import Path
 
 import pytest
 
+from ct_mesh.keyframe import Keyframe, save_keyframe
+from ct_mesh.mesh import save_mesh
+from ct_mesh.objects import make_object
+
 pytestmark = pytest.mark.slow
 
 SCRIPTS = sorted(ep.name for ep in entry_points(group="console_scripts") if ep.name.startswith("ct-"))
@@ -21,9 +25,15 @@ def bad_inputs(tmp: Path) -> dict[str, list[list[str]]]:
     (tmp / "full").mkdir()
     (tmp / "full" / "x").write_text("x")
     missing = str(tmp / "no_such")
+    mesh = make_object("sphere", edge_length=0.006)
+    save_mesh(mesh, tmp / "sphere.ply")
+    for i, (t, x) in enumerate(((0.0, 1.0), (1.0, -1.0))):
+        near = mesh.vertices[:, 0] * x > 0.02
+        save_keyframe(Keyframe.from_masks({"thumb": near}, t, mesh_hash=mesh.content_hash), tmp / f"k{i}.npz")
+    good = [str(tmp / "sphere.ply"), str(tmp / "k0.npz"), str(tmp / "k1.npz")]
     return {
-        # Checked before the files are read: the limit, not the garbage mesh, is the error.
-        "ct-interpolate": [[str(garbage), missing, missing, "--out", str(tmp / "o"), "--boundary-points", "1000000"]],
+        # Valid files: the limit is the error (it was a MemoryError traceback, exit 1).
+        "ct-interpolate": [[*good, "--out", str(tmp / "o"), "--boundary-points", "1000000"]],
         "ct-repair-mesh": [[str(garbage), str(tmp / "out.ply")]],
         "ct-reconstruct": [[missing, str(garbage)]],
         "ct-bag-recover": [[str(tmp / "a_file")]],

@@ -10,8 +10,8 @@ docs/ros-graph-interpolation.md ("Limits").
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence
 
 import numpy as np
 

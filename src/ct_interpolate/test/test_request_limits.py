@@ -18,9 +18,15 @@ from hypothesis import strategies as st
 
 from ct_interfaces.msg import PatchEvent
 from ct_interfaces.srv import GetContactFrame, Interpolate
-from ct_interpolate.limits import Limits, LimitError, check_budget, estimate_bytes
-from ct_interpolate.node import (RequestError, RequestSettings, check_interpolate_request, evict_lru,
-                                 frame_index_for, mesh_bytes)
+from ct_interpolate.limits import LimitError, Limits, check_budget, estimate_bytes
+from ct_interpolate.node import (
+    RequestError,
+    RequestSettings,
+    check_interpolate_request,
+    evict_lru,
+    frame_index_for,
+    mesh_bytes,
+)
 from ct_mesh.objects import make_object
 
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])

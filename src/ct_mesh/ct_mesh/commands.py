@@ -8,7 +8,7 @@ with a traceback. Anything else is a bug and keeps its traceback. ROS-free.
 from __future__ import annotations
 
 import sys
-from typing import Callable
+from collections.abc import Callable
 
 EXIT_BAD_INPUT = 2
 EXPECTED_FAILURES = (ValueError, OSError, RuntimeError, MemoryError)

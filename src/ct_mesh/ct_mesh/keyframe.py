@@ -71,7 +71,8 @@ class Keyframe:
         try:
             self.time = float(self.time)
         except (TypeError, ValueError):
-            raise KeyframeError(f"{source}: time must be a number of seconds, got a {type(self.time).__name__}") from None
+            raise KeyframeError(f"{source}: time must be a number of seconds, got a "
+                                f"{type(self.time).__name__}") from None
         if not math.isfinite(self.time):
             raise KeyframeError(f"{source}: time must be finite, got {self.time}")
         self.mesh_hash = str(self.mesh_hash or "")

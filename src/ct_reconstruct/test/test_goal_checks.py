@@ -1,7 +1,6 @@
 """Reconstruct goals checked before any work, and labels/rig files read without quoting them (in-process)."""
 from __future__ import annotations
 
-
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st

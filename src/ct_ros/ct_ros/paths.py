@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any
 
 DATA_ROOTS = "data_roots"
 MAX_PATH_CHARS = 4096  # PATH_MAX on Linux: a longer string is not a path the node could open
