@@ -226,8 +226,10 @@ def _read_any(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
             return v, f, None
     except fileio.MeshFormatError as exc:
         raise MeshError(str(exc)) from None
-    except (OSError, ValueError, IndexError) as exc:
-        raise MeshError(f"{path}: cannot parse mesh file: {exc}") from None
+    except OSError as exc:
+        raise MeshError(f"{path}: cannot read mesh file ({exc.strerror or type(exc).__name__})") from None
+    except (ValueError, IndexError) as exc:  # their messages may quote the file: the type only
+        raise MeshError(f"{path}: cannot parse mesh file ({type(exc).__name__})") from None
     raise MeshError(f"{path}: unsupported mesh format {ext!r} (use .ply, .obj or .stl)")
 
 
