@@ -474,6 +474,10 @@ def write_outputs(result: ReconstructionResult, out_dir: str | os.PathLike, stem
                 continue
             _publish(tmp[k], final)
             written.append(final)
+    except BaseException:
+        for final in written:  # all or nothing: a failed goal leaves no half set of outputs behind
+            final.unlink(missing_ok=True)
+        raise
     finally:
         for t in tmp.values():
             t.unlink(missing_ok=True)

@@ -85,6 +85,24 @@ def test_outputs_are_written_and_never_overwritten(result, box, tmp_path):
     assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
 
 
+def test_a_failure_while_publishing_the_outputs_leaves_none_behind(result, tmp_path, monkeypatch):
+    import ct_reconstruct.pipeline as pipeline
+
+    res, _ = result
+    real, calls = pipeline._publish, []
+
+    def publish(tmp, final):
+        calls.append(final)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        real(tmp, final)
+
+    monkeypatch.setattr(pipeline, "_publish", publish)
+    with pytest.raises(OSError):
+        write_outputs(res, tmp_path / "out", report=False)
+    assert len(calls) == 3 and list((tmp_path / "out").iterdir()) == []
+
+
 def test_view_selection_takes_equal_increments(scan_bag, prior):
     intr, frames, records, skipped = read_scan(scan_bag, _opts(prior))
     assert len(frames) == 12 and not skipped
