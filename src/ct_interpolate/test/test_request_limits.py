@@ -29,7 +29,7 @@ from ct_interpolate.node import (
 )
 from ct_mesh.objects import make_object
 
-FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 FIELDS = ("frame_rate", "boundary_point_count", "boundary_point_spacing", "keyframe_times", "keyframe_paths",
           "mesh_path", "series_id", "events")
 

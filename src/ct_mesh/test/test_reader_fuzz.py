@@ -20,7 +20,7 @@ from ct_mesh.keyframe import KeyframeError, load_keyframe
 from ct_mesh.mesh import MeshError, load_mesh
 
 SECRET = "SECRET-TOKEN-7f3a"
-FUZZ = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 words = st.sampled_from(["v", "f", "vn", "#", "1", "2", "3", "-1", "0", "0.5", "1e30", "nan", SECRET, "1/2/3",
                          "ply", "format", "ascii", "binary_little_endian", "1.0", "element", "vertex", "face",

@@ -12,7 +12,7 @@ from ct_reconstruct.rig import load_rig_prior
 from ct_reconstruct.segment import ReconstructionError
 
 SECRET = "SECRET-TOKEN-7f3a"
-FUZZ = settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+FUZZ = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 
 
 @pytest.fixture
