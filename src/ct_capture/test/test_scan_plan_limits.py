@@ -48,6 +48,8 @@ def test_the_scanner_refuses_an_output_dir_outside_its_data_roots_and_over_long_
     proc = processes.start(scan_node_args(tmp_path / "elsewhere", "-p", f"data_roots:=[{tmp_path / 'scans'}]"),
                            name="scan_node")
     processes.wait_for_output(proc, r"scan action ready")
+    client = ScanClient(ros)  # a client that discovers the new server
+    client.wait_ready()
     res = client.run(trial_id="t1", keyframe_name="initial")
     assert not res.result.success
     assert f"parameter output_dir '{tmp_path / 'elsewhere'}': outside the node's data roots" in res.result.message
