@@ -79,8 +79,7 @@ def node_commands(params_file: Path, sim: bool, port: str | None, camera_serial:
         "turntable": ["-p", f"sim:={'true' if sim else 'false'}"] + (["-p", f"port:={port}"] if port else []),
         "camera": ["-p", "backend:=sim"] if sim else
                   ["-p", "backend:=realsense"] + (["-p", f"serial_number:='{camera_serial}'"] if camera_serial else []),
-        # The folder asked for is one the scanner may write: add it to its data roots.
-        "scanner": ["-p", f"output_dir:={output_dir}", *data_roots_args(output_dir)] if output_dir else [],
+        "scanner": ["-p", f"output_dir:={output_dir}"] if output_dir else [],
     }
     commands = {}
     for name, exe, module in NODES:

@@ -249,7 +249,7 @@ def sim_rig_commands(scan_dir: Path, mesh_path: Path, keyframe_path: Path,
     camera = ["-p", f"width:={resolution[0]}", "-p", f"height:={resolution[1]}",
               "-p", f"object_mesh:={mesh_path}", "-p", f"object_keyframe:={keyframe_path}"]
     return node_commands(config_file("scan.yaml"), sim=True, port=None, camera_serial=None,
-                         output_dir=str(scan_dir), extra={"camera": camera})
+                         output_dir=str(scan_dir), extra={"camera": camera, "scanner": data_roots_args(scan_dir)})
 
 
 # ---------------------------------------------------------------------------------------------
