@@ -1,4 +1,4 @@
-"""One request cannot wedge the interpolator: serving goes on, the queue is bounded, Ctrl-C stops it in 2 s."""
+"""One request cannot wedge the interpolator: serving goes on, the queue is bounded, SIGINT/SIGTERM stop it in 2 s."""
 from __future__ import annotations
 
 import signal
@@ -23,7 +23,8 @@ def case(tmp_path_factory) -> Case:
     return Case(tmp_path_factory.mktemp("wedge_case"))
 
 
-def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_sigint(processes, ros, case, tmp_path):
+@pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_a_stop_signal(processes, ros, case, tmp_path, stop):
     proc = start_node(processes, "publish_markers:=false", "autostart:=false", "max_queued:=1")
     interp, get = clients(ros)
     assert call(ros, interp, case.request(series_id="small")).success
@@ -60,10 +61,10 @@ def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_sigint(processes
     assert latencies[-1] < 0.5, latencies
 
     t0 = time.monotonic()
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(stop)
     code = proc.wait(timeout=10.0)
     stopped = time.monotonic() - t0
-    print(f"stopped {stopped:.2f} s after SIGINT with exit code {code}")
+    print(f"stopped {stopped:.2f} s after {stop.name} with exit code {code}")
     assert stopped <= 2.0, processes.output(proc)
     assert code == 0, processes.output(proc)
     assert not queued.done() or not queued.result().success
