@@ -70,6 +70,14 @@ def stop_process(proc: subprocess.Popen, timeout: float = 15.0, name: str = "",
     return proc.wait()
 
 
+def data_roots_args(*folders: str | Path) -> list[str]:
+    """`-p data_roots:=[...]`: the node's default data roots plus folders this run writes and reads."""
+    from ct_ros.paths import default_data_roots
+
+    roots = list(dict.fromkeys(default_data_roots() + [str(Path(f).expanduser().resolve()) for f in folders]))
+    return ["-p", f"data_roots:=[{', '.join(roots)}]"]
+
+
 def node_commands(params_file: Path, sim: bool | None, port: str | None, camera_serial: str | None,
                   output_dir: str | None, extra: dict[str, list[str]] | None = None) -> dict[str, list[str]]:
     """The argv of each node: `--ros-args --params-file <file>` plus scan.launch.py's overrides of what is given.
