@@ -181,13 +181,20 @@ def run_node(factory: Callable[[], CtNode], name: str, args: list[str] | None = 
 
 
 def _exit_if_stuck(code: int) -> None:
-    """Exit now if a callback thread is still busy, so a stop never hangs on work that cannot be cut."""
+    """Exit now if a thread still runs, so a stop never hangs on work that cannot be cut, nor aborts.
+
+    A worker still inside a long core call (an interpolation) would keep a non-daemon interpreter
+    alive, and a daemon one would be torn down mid-call by the interpreter's exit, which aborts in
+    C++ ("terminate called without an active exception"); os._exit ends the process cleanly instead.
+    Everything the node owns (bags, ports, devices) was closed by destroy_node before this point.
+    """
     deadline = time.monotonic() + THREAD_GRACE
     while time.monotonic() < deadline:
-        stuck = [t for t in threading.enumerate() if t is not threading.main_thread() and not t.daemon and t.is_alive()]
-        if not stuck:
-            return
+        running = [t for t in threading.enumerate() if t is not threading.main_thread() and t.is_alive()]
+        if not any(not t.daemon for t in running):
+            break
         time.sleep(0.05)
-    sys.stdout.flush()
-    sys.stderr.flush()
-    os._exit(code)
+    if running:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
