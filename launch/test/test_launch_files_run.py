@@ -68,10 +68,10 @@ def reconstruct_case(tmp_path: Path) -> tuple[dict, list[str], dict]:
 
 def wanted_names(name: str) -> list[str]:
     """Topics, services and actions each launch file's nodes must put on the graph."""
-    from ct_capture.topics import COLOR_TOPIC, JOINT_STATES_TOPIC, ROTATE_ACTION, SCAN_ACTION
+    from ct_capture.topics import JOINT_STATES_TOPIC, ROTATE_ACTION, SCAN_ACTION, camera_topics
 
     return {"scan.launch.py": [f"{SCAN_ACTION}/_action/send_goal", f"{ROTATE_ACTION}/_action/send_goal",
-                               COLOR_TOPIC, JOINT_STATES_TOPIC],
+                               camera_topics().color, JOINT_STATES_TOPIC],
             "interpolate.launch.py": ["/interpolator/interpolate", "/interpolator/get_contact_frame",
                                       "/contact_frames"],
             "reconstruct.launch.py": ["/reconstructor/reconstruct/_action/send_goal"]}[name]
