@@ -10,11 +10,14 @@ PYTHON=${CT_PYTHON:-python3.11}
 PIP_VERSION=26.3
 say() { printf '[bootstrap] %s\n' "$*"; }
 
-# --- Debian packages: libusb for open3d and pyrealsense2; cmake and g++ to build ct_interfaces.
+# --- Debian packages: libusb for open3d and pyrealsense2; cmake and g++ to build ct_interfaces;
+#     Mesa's EGL (libegl1 + libegl-mesa0 + the DRI drivers) for MuJoCo's headless renderer (ct_robot).
 missing=()
 ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || missing+=(libusb-1.0-0)
 command -v cmake >/dev/null || missing+=(cmake)
 command -v g++ >/dev/null || missing+=(g++)
+ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1 ' || missing+=(libegl1)
+ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so.0' || missing+=(libegl-mesa0 libgl1-mesa-dri)
 if [ ${#missing[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     say "installing Debian packages: ${missing[*]}"
@@ -77,7 +80,7 @@ if [ "$(cat "$VENV/.ct-interfaces" 2>/dev/null)" != "$if_stamp" ]; then
 fi
 
 # --- The Python packages, editable, so the tree is what runs.
-pkgs=(src/ct_ros src/ct_mesh src/ct_capture src/ct_reconstruct src/ct_interpolate launch)
+pkgs=(src/ct_ros src/ct_mesh src/ct_capture src/ct_reconstruct src/ct_interpolate src/ct_robot launch)
 py_stamp=$( (echo "pip==$PIP_VERSION"; cat $(for p in "${pkgs[@]}"; do ls "$p"/setup.py "$p"/setup.cfg "$p"/package.xml; done)) | sha256sum | cut -c1-16)
 if [ "$(cat "$VENV/.ct-packages" 2>/dev/null)" != "$py_stamp" ]; then
   say "installing the suite's Python packages (editable)"

@@ -15,6 +15,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PatchEvent.msg"
   "msg/ScanView.msg"
   "msg/ReconstructionQuality.msg"
+  "msg/TrackingError.msg"
   "srv/Interpolate.srv"
   "srv/GetContactFrame.srv"
   "action/Rotate.action"

@@ -1,0 +1,259 @@
+"""Model-based tracker: damped-least-squares IK on the fingertip sites, then joint or tendon servos.
+
+When the targets change (a new frame), the IK is iterated to convergence on the hand's kinematics
+(a scratch MjData, warm-started from the last solution): each iteration stacks the position
+Jacobians of the fingertips that have a target and solves dz = J_z^T (J_z J_z^T + lambda^2 I)^-1
+(c - x) in the hand's free joint coordinates z (q = N z: N spans the motions that keep every
+joint-coupling tendon, a narrow-range fixed tendon such as the Shadow hand's distal J0/J1
+coupling, at its length); joints at a limit that the step would push further are frozen. Every
+control step then commands the posture q*: the control that puts each position-type servo at rest
+at q* (a joint angle, a fixed tendon's length, or the foam hand's tendon contraction), plus a
+slowly integrated length offset that works off the servos' steady sag under gravity, springs and
+contact, clipped to the control ranges. Fingers without a target hold their posture.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+
+from .contact import achieved_contacts, patch_iou
+from .scene import Scene
+from .series import RobotSeries
+
+DEFAULT_DAMPING = 0.005  # m: lambda; steps through singular postures stay bounded
+IK_ITERATIONS = 30  # at most, per new set of targets
+IK_TOLERANCE = 2e-4  # m: stop iterating when every fingertip is this close (kinematically)
+SAG_GAIN = 0.02  # fraction of the length error added to the offset per control step (~50 steps)
+MAX_SAG = 0.3  # rad (or m of tendon): bound of the sag offset
+COUPLING_RANGE = 0.005  # m: a limited fixed tendon whose range is narrower than this couples joints
+
+
+def coupling_rows(scene: Scene) -> np.ndarray:
+    """(k, nq) rows c with c . q held constant: the model's joint-coupling fixed tendons."""
+    m = scene.model
+    rows = []
+    col = {int(j): k for k, j in enumerate(scene.joints)}
+    for t in range(m.ntendon):
+        width = m.tendon_range[t, 1] - m.tendon_range[t, 0]
+        if not m.tendon_limited[t] or width >= COUPLING_RANGE:
+            continue
+        row = np.zeros(len(scene.joints))
+        for w in range(m.tendon_adr[t], m.tendon_adr[t] + m.tendon_num[t]):
+            if int(m.wrap_type[w]) != int(mujoco.mjtWrap.mjWRAP_JOINT) or int(m.wrap_objid[w]) not in col:
+                break
+            row[col[int(m.wrap_objid[w])]] = m.wrap_prm[w]
+        else:
+            rows.append(row)
+    return np.array(rows).reshape(-1, len(scene.joints))
+
+
+def free_basis(scene: Scene) -> np.ndarray:
+    """N (nq x r): an orthonormal basis of the joint motions that keep the coupling tendons' lengths."""
+    c = coupling_rows(scene)
+    n = len(scene.joints)
+    if not len(c):
+        return np.eye(n)
+    _, sv, vt = np.linalg.svd(c)
+    rank = int(np.sum(sv > 1e-9 * sv.max()))
+    return vt[rank:].T
+
+
+class DlsTracker:
+    """Damped-least-squares fingertip tracker for one scene."""
+
+    def __init__(self, scene: Scene, damping: float = DEFAULT_DAMPING, iterations: int = IK_ITERATIONS) -> None:
+        if not damping > 0 or iterations < 1:
+            raise ValueError(f"tracker: damping {damping} must be > 0 and iterations {iterations} >= 1")
+        self.scene, self.damping, self.iterations = scene, damping, iterations
+        self.basis = free_basis(scene)
+        self._scratch = mujoco.MjData(scene.model)
+        self._jac = np.zeros((3, scene.model.nv))
+        self.reset()
+
+    def reset(self) -> None:
+        """Start from the hand's current posture."""
+        sc = self.scene
+        self.q_cmd = sc.data.qpos[sc.qpos_index].copy()
+        self.sag = np.zeros(sc.model.nu)
+        self._key: tuple | None = None
+        self.ik_error = 0.0
+
+    def _solve(self, jac: np.ndarray, err: np.ndarray, q: np.ndarray) -> np.ndarray:
+        sc = self.scene
+        lam2 = self.damping ** 2 * np.eye(len(err))
+        basis = self.basis
+        dq = np.zeros(len(q))
+        for _ in range(2):
+            jz = jac @ basis
+            dq = basis @ (jz.T @ np.linalg.solve(jz @ jz.T + lam2, err))
+            stuck = ((q <= sc.lower + 1e-6) & (dq < 0)) | ((q >= sc.upper - 1e-6) & (dq > 0))
+            if not stuck.any():
+                break
+            basis = basis.copy()
+            basis[stuck] = 0.0  # those joints stay where they are
+        return dq
+
+    def solve_ik(self, targets: dict[str, np.ndarray]) -> float:
+        """Iterate the DLS IK from the last posture; the largest remaining fingertip error (m)."""
+        sc = self.scene
+        m, d = sc.model, self._scratch
+        labels = [lab for lab in targets if lab in sc.site]
+        q = self.q_cmd.copy()
+        worst = 0.0
+        for _ in range(self.iterations):
+            d.qpos[:] = sc.data.qpos
+            d.qpos[sc.qpos_index] = q
+            mujoco.mj_kinematics(m, d)
+            mujoco.mj_comPos(m, d)
+            rows, errs = [], []
+            for label in labels:
+                sid = sc.site[label]
+                mujoco.mj_jacSite(m, d, self._jac, None, sid)
+                rows.append(self._jac[:, sc.dof_index].copy())
+                errs.append(np.asarray(targets[label]) - d.site_xpos[sid])
+            if not rows:
+                break
+            err = np.concatenate(errs)
+            worst = float(np.max(np.linalg.norm(err.reshape(-1, 3), axis=1)))
+            if worst < IK_TOLERANCE:
+                break
+            q = np.clip(q + self._solve(np.vstack(rows), err, q), sc.lower, sc.upper)
+        self.q_cmd = q
+        return worst
+
+    def step(self, targets: dict[str, np.ndarray]) -> np.ndarray:
+        """One control step: the actuator commands (also written to data.ctrl) for these targets."""
+        sc = self.scene
+        key = tuple(sorted((lab, tuple(np.round(p, 9))) for lab, p in targets.items()))
+        if key != self._key:
+            self._key = key
+            self.ik_error = self.solve_ik(targets)
+        q = sc.data.qpos[sc.qpos_index]
+        want = sc.actuator_matrix @ self.q_cmd
+        self.sag = np.clip(self.sag + SAG_GAIN * (want - sc.actuator_matrix @ q), -MAX_SAG, MAX_SAG)
+        ctrl = sc.hold_ctrl_lengths(want + sc.actuator_offset + self.sag)
+        sc.data.ctrl[:] = ctrl
+        return ctrl
+
+
+@dataclass
+class FrameRecord:
+    """What happened at one series frame: per label distance, achieved contact, and the reward."""
+
+    index: int
+    time: float
+    distance: dict[str, float]  # fingertip-to-target (m), labels with a target
+    reward: float  # -sum_i ||x_i - c_i||^2 (m^2)
+    iou: dict[str, float]  # achieved contact vs served patch, labels with a served patch
+    centroid_distance: dict[str, float]  # achieved contact centroid to served centroid (m)
+    qpos: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    tips: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+    targets: dict[str, np.ndarray] = field(repr=False, default_factory=dict)
+
+
+@dataclass
+class TrackResult:
+    """A whole tracking run."""
+
+    hand: str
+    series_id: str
+    frames: list[FrameRecord]
+    step_seconds: np.ndarray  # CPU time of each controller step (DLS + commands)
+    sim_seconds: float  # wall time of the whole run (simulation included)
+    frame_period: float
+    late_frames: int = 0  # frames whose control + simulation took longer than the frame period
+
+    @property
+    def labels(self) -> list[str]:
+        """Labels that had a target at some frame."""
+        seen: dict[str, None] = {}
+        for f in self.frames:
+            seen.update(dict.fromkeys(f.distance))
+        return list(seen)
+
+    def mean_distance(self) -> dict[str, float]:
+        """Mean fingertip-to-target distance (m) per label over the frames it has a target."""
+        return {lab: float(np.mean([f.distance[lab] for f in self.frames if lab in f.distance]))
+                for lab in self.labels}
+
+    def mean_iou(self) -> dict[str, float]:
+        """Mean achieved-contact IoU per label over frames with a served patch."""
+        labs = {lab for f in self.frames for lab in f.iou}
+        return {lab: float(np.mean([f.iou[lab] for f in self.frames if lab in f.iou])) for lab in sorted(labs)}
+
+    def mean_centroid_distance(self) -> dict[str, float]:
+        """Mean achieved-to-served centroid distance (m) per label over frames where it touched."""
+        labs = {lab for f in self.frames for lab in f.centroid_distance}
+        return {lab: float(np.mean([f.centroid_distance[lab] for f in self.frames if lab in f.centroid_distance]))
+                for lab in sorted(labs)}
+
+    def total_reward(self) -> float:
+        """Sum of the per-frame rewards (the episode reward)."""
+        return float(sum(f.reward for f in self.frames))
+
+    def frames_lost(self) -> int:
+        """Frames whose control + simulation took longer than the series' frame period (would be dropped live)."""
+        return int(self.late_frames)
+
+
+def reward(tips: dict[str, np.ndarray], targets: dict[str, np.ndarray]) -> float:
+    """The paper's reward r_t = -sum_i ||x_t,i - c_t,i||^2 over labels with a target."""
+    return -float(sum(np.sum((tips[lab] - c) ** 2) for lab, c in targets.items() if lab in tips))
+
+
+def record_frame(scene: Scene, series: RobotSeries, i: int, targets: dict[str, np.ndarray]) -> FrameRecord:
+    """Distances, reward and achieved contact of the scene's current state at frame i."""
+    tips = scene.fingertips()
+    dist = {lab: float(np.linalg.norm(tips[lab] - c)) for lab, c in targets.items()}
+    touched = achieved_contacts(scene)
+    iou, cdist = {}, {}
+    for j, label in enumerate(series.labels):
+        if label not in scene.site or not series.present[i, j]:
+            continue
+        served = series.vertices[i][j]
+        got = touched.get(label)
+        iou[label] = patch_iou(served, got.vertices if got else np.zeros(0, np.int64))
+        if got is not None:
+            cdist[label] = float(np.linalg.norm(got.centroid - series.centroid[i, j]))
+    return FrameRecord(index=i, time=float(series.times[i]), distance=dist, reward=reward(tips, targets),
+                       iou=iou, centroid_distance=cdist, qpos=scene.data.qpos.copy(), tips=tips, targets=targets)
+
+
+def control_substeps(scene: Scene, frame_period: float, control_period: float) -> tuple[int, int]:
+    """(control steps per frame, physics steps per control step) for a frame period and a control period."""
+    per_ctrl = max(1, int(round(control_period / scene.dt)))
+    per_frame = max(1, int(round(frame_period / (per_ctrl * scene.dt))))
+    return per_frame, per_ctrl
+
+
+def track(scene: Scene, series: RobotSeries, tracker: DlsTracker | None = None,
+          control_period: float = 0.002, settle: float = 0.5) -> TrackResult:
+    """Follow the series frame by frame (after `settle` s reaching the first targets); every frame recorded."""
+    tracker = tracker or DlsTracker(scene)
+    m, d = scene.model, scene.data
+    period = 1.0 / series.frame_rate if series.frame_rate > 0 else 0.1
+    per_frame, per_ctrl = control_substeps(scene, period, control_period)
+    steps: list[float] = []
+    first = scene.targets(series, 0)
+    for _ in range(int(round(settle / (per_ctrl * scene.dt)))):
+        tracker.step(first)
+        mujoco.mj_step(m, d, nstep=per_ctrl)
+    frames, late = [], 0
+    t_run = time.perf_counter()
+    for i in range(series.frame_count):
+        t_frame = time.perf_counter()
+        targets = scene.targets(series, i)
+        for _ in range(per_frame):
+            t0 = time.process_time()
+            tracker.step(targets)
+            steps.append(time.process_time() - t0)
+            mujoco.mj_step(m, d, nstep=per_ctrl)
+        if time.perf_counter() - t_frame > period:
+            late += 1
+        frames.append(record_frame(scene, series, i, targets))
+    return TrackResult(hand=scene.hand.name, series_id=series.series_id, frames=frames,
+                       step_seconds=np.array(steps), sim_seconds=time.perf_counter() - t_run, frame_period=period,
+                       late_frames=late)
