@@ -72,6 +72,8 @@ class _Run:
         self.scene, self.series, self.controller, self.per_ctrl = scene, series, controller, per_ctrl
         self.frame: ContactFrameMsg | None = None
         self.frame_series: RobotSeries | None = None  # the frame being followed, as a one-frame series
+        self.frame_started = 0.0  # monotonic time the frame arrived
+        self.period = 0.1  # s between the series' frames
         self.targets: dict[str, np.ndarray] = {}
         self.last_index = -1
 
@@ -127,6 +129,7 @@ class HandControllerNode(CtNode):
             return
         self._finish_frame()
         run.frame = msg
+        run.frame_started = time.monotonic()
         run.last_index = int(msg.frame_index)
         single = series_from_frames(run.series.series_id, msg.mesh_hash, run.series.mesh_uri,
                                     run.series.frame_rate, run.series.labels, [msg])
@@ -163,6 +166,7 @@ class HandControllerNode(CtNode):
         _, per_ctrl = control_substeps(scene, period, 1.0 / self.params["control_rate"])
         controller = DlsTracker(scene) if self.policy is None else self.policy
         self.run = _Run(scene, series, controller, per_ctrl)
+        self.run.period = period
         self._sim_wall = time.monotonic()
         self.get_logger().info(f"following series {msg.series_id!r} ({len(labels)} labels, mesh "
                                f"{series.mesh_hash[:19]}) with hand {scene.hand.name}")
@@ -182,7 +186,7 @@ class HandControllerNode(CtNode):
         """Advance the simulation to wall-clock time (bounded), control at control_rate."""
         run = self.run
         now = time.monotonic()
-        if run is None or run.frame is None:
+        if run is None or run.frame is None or self.stopping:
             self._sim_wall = now
             return
         sc = run.scene
@@ -192,6 +196,8 @@ class HandControllerNode(CtNode):
             self._control(run)
             mujoco.mj_step(sc.model, sc.data, nstep=run.per_ctrl)
         self._sim_wall = now if steps else self._sim_wall
+        if now - run.frame_started > 2.0 * run.period:
+            self._finish_frame()  # the series ended (or stalled): that frame is measured now
         if now - self._last_pub >= 1.0 / self.params["joint_state_rate"]:
             self._last_pub = now
             self._publish_state(run)
