@@ -110,9 +110,18 @@ class HandControllerNode(CtNode):
     # --- inputs
     def _on_series(self, msg: ContactTimeSeriesMsg) -> None:
         self.series_info[msg.series_id] = msg
-        if self.pending is not None and self.pending.series_id == msg.series_id:
+        if self.pending is not None and self._info_for(self.pending) is msg:
             frame, self.pending = self.pending, None
             self._on_frame(frame)
+
+    def _info_for(self, frame: ContactFrameMsg) -> ContactTimeSeriesMsg | None:
+        """The series message of a frame: by series id, else the latest one on the frame's mesh."""
+        info = self.series_info.get(frame.series_id)
+        if info is None:
+            # A series recorded before series carried their id ('' in the message) is matched by mesh.
+            same_mesh = [m for m in self.series_info.values() if m.mesh.content_hash == frame.mesh_hash]
+            info = same_mesh[-1] if same_mesh else None
+        return info
 
     def _on_frame(self, msg: ContactFrameMsg) -> None:
         if self.stopping:
@@ -138,8 +147,10 @@ class HandControllerNode(CtNode):
 
     def _start_series(self, msg: ContactFrameMsg) -> bool:
         """Build the scene for the series of `msg`; False (frame kept pending or refused) if it cannot."""
-        info = self.series_info.get(msg.series_id)
+        info = self._info_for(msg)
         if info is None:
+            if self.pending is None:
+                self.get_logger().info(f"series {msg.series_id!r}: waiting for its {convert.SERIES_TOPIC} message")
             self.pending = msg  # the latched series message normally arrives first; wait for it
             return False
         self._finish_frame()
@@ -283,3 +294,7 @@ class HandControllerNode(CtNode):
 def main(args: list[str] | None = None) -> int:
     """Run hand_controller_node."""
     return run_node(HandControllerNode, NODE_NAME, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,80 @@
+"""hand_controller_node across processes, fed by ct-replay from recorded series bags."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ct_interfaces.msg import TrackingError
+from ct_interpolate import convert
+from ct_interpolate.core import InterpolationOptions, interpolate
+from ct_interpolate.series_bag import write_series_bag
+from ct_mesh.keyframe import Keyframe
+from ct_mesh.mesh import ObjectMesh, save_mesh
+
+from robot_test_helpers import sphere, write_hand
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+
+
+def record(root: Path, name: str, scale: float, index_too: bool) -> Path:
+    """A series bag on a sphere scaled by `scale`: a thumb disk sliding over 1 s (11 frames at 10 fps);
+    with index_too an index patch created mid-way (absent from the first frames)."""
+    base = sphere()
+    mesh_path = root / f"{name}.ply"
+    mesh = ObjectMesh(base.vertices * scale, base.faces, uri=str(mesh_path))
+    save_mesh(mesh, mesh_path)
+
+    def disk(d, r=0.012):
+        c = np.asarray(d, float) / np.linalg.norm(d) * 0.03 * scale
+        return np.linalg.norm(mesh.vertices - c, axis=1) < r
+
+    first = {"thumb": disk((0.2, -1, 0.0))}
+    last = {"thumb": disk((0.2, -1, 0.4))}
+    if index_too:
+        last["index"] = disk((0.2, 1, 0.2), 0.010)
+    keyframes = [Keyframe.from_masks(first, 0.0, mesh_hash=mesh.content_hash),
+                 Keyframe.from_masks(last, 1.0, mesh_hash=mesh.content_hash)]
+    interp = interpolate(mesh, keyframes, InterpolationOptions(frame_rate=10.0))
+    msg = convert.series_to_msg(interp, frame_id="object", mesh_uri=str(mesh_path))
+    return write_series_bag(msg, root / "bags", name)
+
+
+def test_node_follows_recorded_series_in_order_and_switches_series(processes, ros, tmp_path):
+    first = record(tmp_path, "first", 1.0, index_too=True)
+    second = record(tmp_path, "second", 1.2, index_too=False)
+    hand = write_hand(tmp_path / "hand")
+    got: list[TrackingError] = []
+    ros.node.create_subscription(TrackingError, "/tracking_error", got.append, 100)
+    node = processes.start([sys.executable, "-m", "ct_robot.node", "--ros-args", "-p", f"hand:={hand}"],
+                           name="hand_controller")
+    processes.wait_for_output(node, r"waiting for contact_frames", timeout=60)
+
+    def replay(bag: Path):
+        proc = processes.start([sys.executable, "-m", "ct_interpolate.replay", str(bag), "--wait-subscribers", "1",
+                                "--start-delay", "0.5"], name="ct-replay")
+        assert proc.wait(timeout=60) == 0, processes.output(proc)
+
+    replay(first)
+    ros.wait_until(lambda: sum(m.series_id == "first" for m in got) >= 11, timeout=60, what="11 errors of 'first'")
+    replay(second)
+    ros.wait_until(lambda: sum(m.series_id == "second" for m in got) >= 11, timeout=60,
+                   what="11 errors of 'second'")
+    log = processes.output(node)
+    assert "following series 'first'" in log and "following series 'second'" in log, log
+    for sid in ("first", "second"):
+        frames = [m for m in got if m.series_id == sid]
+        assert [m.frame_index for m in frames] == list(range(11)), sid  # every frame, in order
+        assert all(m.hand == "two_finger" for m in frames)
+        for m in frames:
+            assert len(m.distance) == len(m.labels) == len(m.contact_iou)
+            assert np.all(np.isfinite(m.distance)) and m.reward == pytest.approx(-np.sum(np.square(m.distance)))
+    # The index patch is missing from the first frames of 'first': only the thumb is followed there.
+    labels = [tuple(m.labels) for m in got if m.series_id == "first"]
+    assert labels[0] == ("thumb",) and ("thumb", "index") in labels, labels
+    # Errors of 'second' come after every error of 'first' (the series changed mid-run).
+    order = [m.series_id for m in got]
+    assert order.index("second") > max(i for i, s in enumerate(order) if s == "first")
+    assert processes.stop(node) == 0, processes.output(node)
