@@ -78,3 +78,15 @@ def test_node_follows_recorded_series_in_order_and_switches_series(processes, ro
     order = [m.series_id for m in got]
     assert order.index("second") > max(i for i, s in enumerate(order) if s == "first")
     assert processes.stop(node) == 0, processes.output(node)
+
+
+def test_plain_entry_point_runs_replay_and_controller_together(processes, ros, tmp_path):
+    bag = record(tmp_path, "plain", 1.0, index_too=False)
+    hand = write_hand(tmp_path / "hand")
+    got: list[TrackingError] = []
+    ros.node.create_subscription(TrackingError, "/tracking_error", got.append, 100)
+    proc = processes.start([sys.executable, "-m", "ct_robot.run", "--bag", str(bag), "--hand", str(hand), "--loop"],
+                           name="ct-robot")
+    ros.wait_until(lambda: len(got) >= 3, timeout=60, what="tracking errors from ct-robot")
+    assert {m.series_id for m in got} == {"plain"}
+    assert processes.stop(proc) == 0, processes.output(proc)
