@@ -9,8 +9,9 @@ frame: distances, achieved-contact IoU and reward measured at the end of that fr
 Frames are consumed in order: a frame of the current series whose index is not above the last one
 is dropped (counted in the log), except frame 0, which starts the series over (a looped stream).
 A label missing from a frame leaves its finger holding its posture. A frame of another series
-starts that series: the scene is rebuilt when its mesh identity differs (the mesh comes from mesh_path when that file has the series' content hash,
-else from the series' recorded URI), and the object is placed from that series' first frame.
+starts that series: the scene is rebuilt when its mesh identity differs (the mesh comes from
+mesh_path when that file has the series' content hash, else from the series' recorded URI), and
+the object is placed from that series' first frame.
 """
 from __future__ import annotations
 
