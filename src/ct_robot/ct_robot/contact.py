@@ -1,47 +1,48 @@
 """Closing the loop: what the simulated hand actually touches, as mesh vertices, against the served patch.
 
-MuJoCo reports a contact for every fingertip geom within its margin (2 mm for the foam hand's
-pads) of the object. Each contact point is taken into the object frame and the mesh vertices
-within FOOTPRINT_RADIUS of it are the achieved contact patch of that fingertip's label: a rigid
-contact is a point, and the footprint stands for the pad area a soft fingertip (8 mm radius,
-~2 mm compression: sqrt(2 * 8 * 2) ~ 6 mm) covers around it.
+For each followed fingertip, the distance from each of its collision geoms to the object
+(mujoco.mj_geomDistance, against the object's convex hull as MuJoCo collides it) counts as touch
+below TOUCH_DISTANCE; the nearest point on the object, in the object frame, is that label's
+contact point, and the mesh vertices within FOOTPRINT_RADIUS of it are its achieved contact patch:
+a rigid contact is a point, and the footprint stands for the pad area a soft fingertip (8 mm
+radius, ~2 mm compression: sqrt(2 * 8 * 2) ~ 6 mm) covers around it.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 
+import mujoco
 import numpy as np
 
 FOOTPRINT_RADIUS = 0.006  # m
+TOUCH_DISTANCE = 0.002  # m: a pad this close to the object (or in it) touches
 
 
 @dataclass
 class AchievedContact:
     """One label's achieved contact at an instant (object frame)."""
 
-    points: np.ndarray  # (K, 3) MuJoCo contact points
+    points: np.ndarray  # (K, 3) nearest object points of the touching pad geoms
     vertices: np.ndarray  # mesh vertices within the footprint of any point, ascending
     centroid: np.ndarray  # (3,) mean contact point
 
 
-def achieved_contacts(scene, footprint: float = FOOTPRINT_RADIUS) -> dict:
-    """label -> AchievedContact for every mapped fingertip touching the object now."""
-    d = scene.data
+def achieved_contacts(scene, footprint: float = FOOTPRINT_RADIUS, touch: float = TOUCH_DISTANCE) -> dict:
+    """label -> AchievedContact for every followed fingertip touching the object now."""
+    m, d = scene.model, scene.data
     obj = scene.object_geom
-    points: dict[str, list[np.ndarray]] = {}
-    for k in range(d.ncon):
-        c = d.contact[k]
-        g1, g2 = int(c.geom1), int(c.geom2)
-        if obj not in (g1, g2):
-            continue
-        other = g2 if g1 == obj else g1
-        for label, geoms in scene.tip_geoms.items():
-            if other in geoms:
-                points.setdefault(label, []).append(np.array(c.pos))
+    fromto = np.zeros(6)
     out = {}
     tree = scene.mesh.kdtree
-    for label, pts in points.items():
-        local = scene.pose.inverse_apply(np.array(pts))
+    for label, geoms in scene.tip_geoms.items():
+        points = []
+        for g in geoms[scene.colliding(geoms)]:
+            dist = mujoco.mj_geomDistance(m, d, int(g), obj, touch, fromto)
+            if dist < touch:
+                points.append(fromto[3:].copy())  # the object's side of the nearest pair
+        if not points:
+            continue
+        local = scene.pose.inverse_apply(np.array(points))
         near = tree.query_ball_point(local, footprint)
         verts = np.unique(np.concatenate([np.asarray(n, np.int64) for n in near]))
         out[label] = AchievedContact(points=local, vertices=verts, centroid=local.mean(axis=0))

@@ -30,7 +30,6 @@ from .series import RobotSeries, SeriesError
 HANDS_DIR = Path(__file__).with_name("hands")
 HAND_NAMES = ("foam", "shadow")
 OBJECT_BODY = "ct_object"
-CONTACT_MARGIN = 0.002  # m: fingertip contacts are reported this far out (contact.py)
 OBJECT_FRICTION = 0.05  # sliding friction of fingertip-object contacts
 OBJECT_COLLISION_BIT = 1 << 4  # contype/conaffinity bit shared by the object and the fingertip geoms only
 
@@ -209,19 +208,13 @@ class Scene:
         followed = self.site if follow is None else [lab for lab in follow if lab in self.site]
         self.tip_geoms = {label: np.flatnonzero(self.model.geom_bodyid == self.model.site_bodyid[self.site[label]])
                           for label in followed}
-        # Report fingertip contacts up to CONTACT_MARGIN away without making them act earlier: the
-        # margin and the gap grow together (a contact acts below margin - gap).
-        for geoms in self.tip_geoms.values():
-            self.model.geom_margin[geoms] += CONTACT_MARGIN
-            self.model.geom_gap[geoms] += CONTACT_MARGIN
         # The object collides with the followed fingertips only: the series says where the pads
         # touch, not where the rest of the hand is, so other links pass through instead of blocking.
         self.model.geom_contype[self.object_geom] = OBJECT_COLLISION_BIT
         self.model.geom_conaffinity[self.object_geom] = OBJECT_COLLISION_BIT
         for geoms in self.tip_geoms.values():
-            touching = geoms[self.model.geom_contype[geoms] | self.model.geom_conaffinity[geoms] > 0]
-            self.model.geom_contype[touching] |= OBJECT_COLLISION_BIT
-            self.model.geom_conaffinity[touching] |= OBJECT_COLLISION_BIT
+            self.model.geom_contype[geoms[self.colliding(geoms)]] |= OBJECT_COLLISION_BIT
+            self.model.geom_conaffinity[geoms[self.colliding(geoms)]] |= OBJECT_COLLISION_BIT
         # Hand joints: every hinge/slide joint (the object is static, so all of them are the hand's).
         kinds = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
         self.joints = np.array([j for j in range(self.model.njnt) if int(self.model.jnt_type[j]) in kinds], int)
@@ -233,6 +226,10 @@ class Scene:
         self.ctrl_low = self.model.actuator_ctrlrange[:, 0].copy()
         self.ctrl_high = self.model.actuator_ctrlrange[:, 1].copy()
         self.reset()
+
+    def colliding(self, geoms: np.ndarray) -> np.ndarray:
+        """Mask of the geoms that collide at all (visual-only geoms have contype = conaffinity = 0)."""
+        return (self.model.geom_contype[geoms] | self.model.geom_conaffinity[geoms]) > 0
 
     @property
     def dt(self) -> float:
