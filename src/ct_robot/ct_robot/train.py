@@ -84,7 +84,7 @@ def train_ppo(env: ContactTraceEnv, eval_env: ContactTraceEnv, folder: str | Pat
         if (folder / CURVE).is_file():
             curve = json.loads((folder / CURVE).read_text())
     else:
-        model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=128, learning_rate=3e-4, gamma=0.98,
+        model = PPO("MlpPolicy", env, n_steps=n_steps, batch_size=min(128, n_steps), learning_rate=3e-4, gamma=0.98,
                     seed=seed, device="cpu", verbose=0, policy_kwargs={"net_arch": [64, 64]})
     (folder / INFO).write_text(json.dumps(info, indent=1) + "\n")
     start = int(model.num_timesteps)
