@@ -60,6 +60,7 @@ def test_not_a_series_is_refused(tmp_path):
         load_robot_series(tmp_path)
 
 
+@pytest.mark.slow
 def test_track_series_writes_figures_and_pictures(recorded, tmp_path):
     hand = write_hand(tmp_path / "hand")
     figs = track_series(recorded["bag"], hand=str(hand), out_dir=tmp_path / "out")
