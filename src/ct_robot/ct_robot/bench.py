@@ -71,7 +71,9 @@ def bench_tracker(series_dirs: dict[str, Path], hands: list[str]) -> list[dict]:
             figs = figures_of(result, reach)
             steps = result.step_seconds * 1e6
             rows.append({"trial": trial, "hand": hand, "frames": figs.frames, "lost": figs.frames_lost,
-                         "step_us_median": float(np.median(steps)), "step_us_p95": float(np.percentile(steps, 95)),
+                         "step_us_median": float(np.median(steps)), "step_us_p99": float(np.percentile(steps, 99)),
+                         "step_us_max": float(steps.max()), "steps_over_1ms": int((steps > 1000).sum()),
+                         "steps": int(len(steps)),
                          "realtime_factor": (len(result.frames) * result.frame_period) / result.sim_seconds,
                          "distance_mm": figs.mean_distance_mm, "reach": figs.reach_fraction,
                          "iou": figs.mean_iou, "centroid_mm": figs.mean_centroid_distance_mm})
@@ -90,11 +92,12 @@ def tracker_table(rows: list[dict]) -> str:
             out.append(f"{r['trial']:26s}  {r['hand']:6s}  {label:7s}  {d:7.1f}  {reach:7.0f}  "
                        f"{'-' if iou is None else f'{iou:.2f}':>4s}  {'-' if cd is None else f'{cd:.1f}':>11s}")
     out.append("")
-    out.append("trial                       hand    frames  lost  step us median  step us p95  real-time factor")
-    out.append("--------------------------  ------  ------  ----  --------------  -----------  ----------------")
+    out.append("trial                       hand    frames  lost  us median   p99   max  steps > 1 ms  real-time x")
+    out.append("--------------------------  ------  ------  ----  ---------  ----  ----  ------------  -----------")
     for r in rows:
-        out.append(f"{r['trial']:26s}  {r['hand']:6s}  {r['frames']:6d}  {r['lost']:4d}  {r['step_us_median']:14.0f}  "
-                   f"{r['step_us_p95']:11.0f}  {r['realtime_factor']:16.1f}")
+        over = f"{r['steps_over_1ms']}/{r['steps']}"
+        out.append(f"{r['trial']:26s}  {r['hand']:6s}  {r['frames']:6d}  {r['lost']:4d}  {r['step_us_median']:9.0f}  "
+                   f"{r['step_us_p99']:4.0f}  {r['step_us_max']:4.0f}  {over:>12s}  {r['realtime_factor']:11.1f}")
     return "\n".join(out)
 
 

@@ -1,8 +1,9 @@
 """Model-based tracker: damped-least-squares IK on the fingertip sites, then joint or tendon servos.
 
-When the targets change (a new frame), the IK is iterated to convergence on the hand's kinematics
-(a scratch MjData, warm-started from the last solution): each iteration stacks the position
-Jacobians of the fingertips that have a target and solves dz = J_z^T (J_z J_z^T + lambda^2 I)^-1
+The IK is iterated on the hand's kinematics (a scratch MjData, warm-started from the last
+solution) until it converges for the current targets, IK_ITERATIONS_PER_STEP iterations per control
+step so that a step stays under 1 ms (a new frame's targets take a few steps). Each iteration
+stacks the position Jacobians of the fingertips that have a target and solves dz = J_z^T (J_z J_z^T + lambda^2 I)^-1
 (c - x) in the hand's free joint coordinates z (q = N z: N spans the motions that keep every
 joint-coupling tendon, a narrow-range fixed tendon such as the Shadow hand's distal J0/J1
 coupling, at its length); joints at a limit that the step would push further are frozen. Every
@@ -24,7 +25,7 @@ from .scene import Scene
 from .series import RobotSeries
 
 DEFAULT_DAMPING = 0.005  # m: lambda; steps through singular postures stay bounded
-IK_ITERATIONS = 30  # at most, per new set of targets
+IK_ITERATIONS_PER_STEP = 1  # IK iterations per control step, until converged (~0.1-0.4 ms each)
 IK_TOLERANCE = 2e-4  # m: stop iterating when every fingertip is this close (kinematically)
 SAG_GAIN = 0.02  # fraction of the length error added to the offset per control step (~50 steps)
 MAX_SAG = 0.3  # rad (or m of tendon): bound of the sag offset
@@ -64,7 +65,8 @@ def free_basis(scene: Scene) -> np.ndarray:
 class DlsTracker:
     """Damped-least-squares fingertip tracker for one scene."""
 
-    def __init__(self, scene: Scene, damping: float = DEFAULT_DAMPING, iterations: int = IK_ITERATIONS) -> None:
+    def __init__(self, scene: Scene, damping: float = DEFAULT_DAMPING,
+                 iterations: int = IK_ITERATIONS_PER_STEP) -> None:
         if not damping > 0 or iterations < 1:
             raise ValueError(f"tracker: damping {damping} must be > 0 and iterations {iterations} >= 1")
         self.scene, self.damping, self.iterations = scene, damping, iterations
@@ -79,6 +81,7 @@ class DlsTracker:
         self.q_cmd = sc.data.qpos[sc.qpos_index].copy()
         self.sag = np.zeros(sc.model.nu)
         self._key: tuple | None = None
+        self._converged = False
         self.ik_error = 0.0
 
     def _solve(self, jac: np.ndarray, err: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -96,14 +99,14 @@ class DlsTracker:
             basis[stuck] = 0.0  # those joints stay where they are
         return dq
 
-    def solve_ik(self, targets: dict[str, np.ndarray]) -> float:
+    def solve_ik(self, targets: dict[str, np.ndarray], iterations: int | None = None) -> float:
         """Iterate the DLS IK from the last posture; the largest remaining fingertip error (m)."""
         sc = self.scene
         m, d = sc.model, self._scratch
         labels = [lab for lab in targets if lab in sc.site]
         q = self.q_cmd.copy()
         worst = 0.0
-        for _ in range(self.iterations):
+        for _ in range(self.iterations if iterations is None else iterations):
             d.qpos[:] = sc.data.qpos
             d.qpos[sc.qpos_index] = q
             mujoco.mj_kinematics(m, d)
@@ -129,8 +132,10 @@ class DlsTracker:
         sc = self.scene
         key = tuple(sorted((lab, tuple(np.round(p, 9))) for lab, p in targets.items()))
         if key != self._key:
-            self._key = key
+            self._key, self._converged = key, False
+        if not self._converged:
             self.ik_error = self.solve_ik(targets)
+            self._converged = self.ik_error < IK_TOLERANCE
         q = sc.data.qpos[sc.qpos_index]
         want = sc.actuator_matrix @ self.q_cmd
         self.sag = np.clip(self.sag + SAG_GAIN * (want - sc.actuator_matrix @ q), -MAX_SAG, MAX_SAG)
