@@ -128,8 +128,10 @@ def tracker_policy(env: ContactTraceEnv, tracker: DlsTracker | None = None):
     def act(_obs: np.ndarray) -> np.ndarray:
         if env._t == 0:
             tracker.reset()
-        ctrl = tracker.step(env.targets())
-        return env.ctrl_to_action(ctrl)
+        targets = env.targets()
+        # As many IK iterations as the tracker gets at its 500 Hz rate during one env step.
+        tracker.solve_ik(targets, iterations=env.physics_steps - 1)
+        return env.ctrl_to_action(tracker.step(targets))
 
     return act
 
