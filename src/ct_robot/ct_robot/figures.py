@@ -124,7 +124,6 @@ def plot_learning_curve(steps: list[int], rewards: list[float], path: str | Path
         ax.axhline(value, ls="--", lw=1.0, color="0.4" if "random" in name else "tab:green", label=name)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("episode reward (m²)")
-    ax.set_yscale("symlog", linthresh=1e-3)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
