@@ -101,6 +101,37 @@ def tracker_table(rows: list[dict]) -> str:
     return "\n".join(out)
 
 
+REACHABLE = 0.9  # a label whose target is in its finger's sampled workspace at >= 90 % of frames
+
+
+def targets_table(rows: list[dict], ppo: dict | None) -> str:
+    """The issue's targets next to the figures, MET / NOT MET."""
+    lines = ["TARGETS", f"{'target':80s}  {'measured':>9s}  {'required':>8s}  status", "-" * 111]
+
+    def row(name: str, measured: str, required: str, ok: bool) -> None:
+        lines.append(f"{name:80s}  {measured:>9s}  {required:>8s}  {'MET' if ok else 'NOT MET'}")
+
+    for r in rows:
+        reach = [lab for lab, f in r["reach"].items() if f >= REACHABLE]
+        worst = max(reach, key=lambda lab: r["distance_mm"][lab]) if reach else None
+        if worst is not None:
+            d = r["distance_mm"][worst]
+            row(f"{r['trial']} {r['hand']}: fingertip-target mean, worst reachable ({worst})", f"{d:.1f} mm",
+                "<= 3 mm", d <= 3.0)
+        unreachable = [lab for lab in r["reach"] if lab not in reach]
+        if unreachable:
+            lines.append(f"  (cannot reach: {', '.join(unreachable)})")
+        row(f"{r['trial']} {r['hand']}: frames lost at the series' rate", str(r["lost"]), "0", r["lost"] == 0)
+        row(f"{r['trial']} {r['hand']}: controller step CPU, p99", f"{r['step_us_p99']:.0f} us", "<= 1 ms",
+            r["step_us_p99"] <= 1000)
+    if ppo is not None:
+        better = ppo["random"] / ppo["ppo"]
+        row(f"PPO ({ppo['hand']}, {ppo['steps']} steps): reward vs random", f"{better:.1f}x", ">= 5x", better >= 5)
+        ratio = ppo["ppo"] / ppo["tracker"]
+        row(f"PPO ({ppo['hand']}): cost vs the tracker's (same env)", f"{ratio:.2f}x", "<= 2x", ratio <= 2)
+    return "\n".join(lines)
+
+
 def bench_ppo(folder: Path, hand: str, budget: int, out: Path, seed: int = 0) -> dict:
     """PPO on the series in `folder` within `budget` steps: wall time, rewards, learning curve."""
     from .cli import prepare
@@ -159,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
         print("\n" + ppo_table(r))
         report["ppo"] = r
         print(machine_line(yardstick()))
+    print("\n" + targets_table(rows, report.get("ppo")))
     if a.json:
         Path(a.json).write_text(json.dumps(report, indent=1, default=str) + "\n")
     print(f"\noutputs: {out}")
