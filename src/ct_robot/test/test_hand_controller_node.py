@@ -13,7 +13,6 @@ from ct_interpolate.core import InterpolationOptions, interpolate
 from ct_interpolate.series_bag import write_series_bag
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.mesh import ObjectMesh, save_mesh
-
 from robot_test_helpers import sphere, write_hand
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

@@ -15,7 +15,6 @@ from ct_mesh.keyframe import Keyframe
 from ct_mesh.mesh import ObjectMesh, save_mesh
 from ct_robot.cli import track_main, track_series
 from ct_robot.series import SeriesError, load_robot_series
-
 from robot_test_helpers import sphere, write_hand
 
 
