@@ -27,6 +27,7 @@ setup(
             "ct-bench-interpolation-node = ct_eval.bench_interpolation_node:main",
             "ct-bench-capture = ct_eval.bench_capture:main",
             "ct-bench-reconstruct = ct_eval.bench_reconstruct:main",
+            "ct-bench-robot = ct_eval.bench_robot:main",
         ],
     },
 )
