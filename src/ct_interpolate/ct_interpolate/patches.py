@@ -48,7 +48,10 @@ def cycle_length(mesh: ObjectMesh, cycle: np.ndarray) -> float:
 
 
 def extract_patches(mesh: ObjectMesh, keyframe: Keyframe) -> dict[str, Patch]:
-    """Every labelled patch of `keyframe` on `mesh`, keyed by label name (raises PatchError)."""
+    """Every patch present in `keyframe` on `mesh`, keyed by label name (raises PatchError).
+
+    A listed name that no vertex carries is absent (left out), not an error.
+    """
     labels = np.asarray(keyframe.labels)
     if labels.shape != (len(mesh.vertices),):
         raise PatchError(
@@ -65,7 +68,14 @@ def extract_patches(mesh: ObjectMesh, keyframe: Keyframe) -> dict[str, Patch]:
             raise PatchError(f"root override for unknown patch {name!r} (labels: {names})")
     out: dict[str, Patch] = {}
     for index, name in enumerate(names):
-        out[name] = extract_patch(mesh, name, labels == index, roots.get(name))
+        mask = labels == index
+        # A named label that no vertex carries is absent at this keyframe (e.g. the palm before it
+        # touches; docs/meshes-and-keyframes.md), exactly as if the name were not listed.
+        if not mask.any():
+            if name in roots:
+                raise PatchError(f"root override for patch {name!r}, which no vertex carries (absent)")
+            continue
+        out[name] = extract_patch(mesh, name, mask, roots.get(name))
     return out
 
 

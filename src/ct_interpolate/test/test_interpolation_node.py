@@ -219,8 +219,6 @@ def bad_requests(case: Case) -> list[tuple[str, Interpolate.Request, str]]:
         ("label set mismatch: create event for a patch on both sides",
          case.request(events=[PatchEvent(label="thumb", kind=PatchEvent.CREATE, time=1.0)]),
          r"create event for 'thumb' at t=1 s: no keyframe interval"),
-        ("empty patch", case.request(keyframe_paths=[str(case.kf0), str(case.kf_empty)]),
-         r"keyframe 1 .*patch 'index' is empty.*1 = '.*kf_empty.npz'"),
         ("patch over two components", case.request(keyframe_paths=[str(case.kf0), str(case.kf_two)]),
          r"patch 'thumb' covers 2 separate components.*kf_two.npz"),
         ("times not increasing", case.request(keyframe_times=[1.0, 0.5]), r"keyframe times must increase"),

@@ -127,9 +127,8 @@ def test_bad_patches_name_the_label_and_the_problem(sphere):
         extract_patch(sphere, "middle", single)
     kf = Keyframe(np.full(len(sphere.vertices), -1, np.int32), ["palm"], 0.0)
     kf.labels[a] = 0
-    kf.names = ["palm", "ring"]  # a name nobody painted
-    with pytest.raises(PatchError, match="'ring' is empty"):
-        extract_patches(sphere, kf)
+    kf.names = ["palm", "ring"]  # a name nobody painted: absent, not an error
+    assert list(extract_patches(sphere, kf)) == ["palm"]
     short = Keyframe(np.zeros(10, np.int32), ["palm"], 0.0)
     with pytest.raises(PatchError, match="10 labels for a mesh of"):
         extract_patches(sphere, short)
