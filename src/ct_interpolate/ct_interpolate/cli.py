@@ -24,6 +24,7 @@ from ct_mesh.mesh import MeshError, load_mesh
 from .core import InterpolationError, InterpolationOptions, PatchEvent, interpolate
 from .export import JSON_NAME, SeriesFileError, export_series, plot_areas, render_contact_sheet
 from .geodesics import PATH_METHODS
+from . import interpolation_boundary as ib
 
 EXIT_BAD_INPUT = 2
 
@@ -68,7 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--boundary-points", type=int, metavar="N", help="interpolation boundary points per patch")
     g.add_argument("--boundary-spacing", type=float, metavar="M",
-                   help="metres between interpolation boundary points (default: 2 mean edge lengths, 16..128 points)")
+                   help="metres between interpolation boundary points (default: one point per "
+                        f"{ib.DEFAULT_SPACING_EDGES:g} mean edge length(s), {ib.MIN_POINTS}..{ib.MAX_POINTS} points)")
     p.add_argument("--create", type=_event("create"), action="append", default=[], metavar="LABEL@T",
                    help="time (s) a patch absent from the earlier keyframe appears (default: interval midpoint)")
     p.add_argument("--delete", type=_event("delete"), action="append", default=[], metavar="LABEL@T",
