@@ -23,13 +23,18 @@ import numpy as np
 from ct_mesh import graph
 from ct_mesh.keyframe import Keyframe, KeyframeError, PatchEvent
 from ct_mesh.mesh import ObjectMesh
-from ct_mesh.topology import closest_point_on_triangles, half_edges, hop_paths, vertex_faces
+from ct_mesh.topology import closest_point_on_triangles, geodesic_tracer, half_edges, hop_paths, vertex_faces
 
 from .interpolation_boundary import boundary_point_count, correspondence, interpolation_boundary
+from .carried import carry_patch
 from .geodesics import PATH_METHODS, PathTracer
 from .patches import Patch, PatchError, extract_patches
 
 EVENT_KINDS = ("create", "delete")
+#: How a patch present in both keyframes of an interval moves: "carried" (default; the boundary in
+#: the root's geodesic polar coordinates, ct_interpolate.carried) or "paper" (each IB point on its
+#: own geodesic IB_i[j] -> IB_f[j], paper IV.E-F).
+BOUNDARY_MOTIONS = ("carried", "paper")
 _FRAME_CACHE_SIZE = 512
 
 
@@ -45,6 +50,7 @@ class InterpolationOptions:
     boundary_point_count: int | None = None
     boundary_point_spacing: float | None = None
     path_method: str = "flip"  # "flip" (edge-flip geodesics) | "dijkstra" | "euclidean" (baselines)
+    boundary_motion: str = "carried"  # "carried" | "paper" (BOUNDARY_MOTIONS)
     events: list[PatchEvent] = field(default_factory=list)
 
 
@@ -135,6 +141,14 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
         raise InterpolationError(
             f"mesh {mesh.uri or '(in memory)'}: the edge-flip geodesic solver rejected it ({e}); it needs a "
             "manifold, oriented mesh: repair it (ct_mesh.repair_mesh) or use path_method='dijkstra'") from e
+    if options.boundary_motion == "carried":
+        try:
+            geodesic_tracer(mesh)  # the exp map of the carried motion: needs a manifold mesh too
+        except (RuntimeError, ValueError) as e:
+            raise InterpolationError(
+                f"mesh {mesh.uri or '(in memory)'}: the geodesic tracer of boundary_motion='carried' rejected it "
+                f"({e}); it needs a manifold, oriented mesh: repair it (ct_mesh.repair_mesh) or use "
+                "boundary_motion='paper' with path_method='dijkstra'") from e
     timings["solver"] = _time.perf_counter() - t
 
     # Plan every track first (cheap) so that progress has a total.
@@ -157,7 +171,8 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
         ka, kb = keyframes[k], keyframes[k + 1]
         if kind == "move":
             tracks.append(move_patch(mesh, tracer, patches[k][label], patches[k + 1][label], counts[label],
-                                     ka.starts.get(label), kb.starts.get(label), k, i0, i1, timings))
+                                     ka.starts.get(label), kb.starts.get(label), k, i0, i1, timings,
+                                     options.boundary_motion))
         else:
             if ev_time is None:
                 ev_time = 0.5 * (ka.time + kb.time)
@@ -184,7 +199,8 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
                          labels=labels, keyframe_frames=kf_frames, tracks=tracks,
                          events=resolved_events, stage_timings=timings, path_fallbacks=tracer.fallbacks,
                          path_stats={"paths": tracer.paths, "warm_started": tracer.warm_paths,
-                                     "warm_rejected": tracer.warm_rejected, "dijkstra_fallbacks": tracer.fallbacks})
+                                     "warm_rejected": tracer.warm_rejected, "dijkstra_fallbacks": tracer.fallbacks,
+                                     "exp_traces": tracer.exp_traces})
 
 
 def subdivide_keyframes(keyframes: list[Keyframe], frame_rate: float) -> list[int]:
@@ -215,8 +231,19 @@ def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
 
 def move_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, count: int,
                start_a: tuple[int, int] | None, start_b: tuple[int, int] | None, interval: int,
-               first_frame: int, last_frame: int, timings: dict[str, float]) -> PatchTrack:
-    """A patch in both keyframes of an interval: correspondence IB_i -> IB_f, geodesic matrix M, PR's track."""
+               first_frame: int, last_frame: int, timings: dict[str, float],
+               motion: str = "paper") -> PatchTrack:
+    """A patch in both keyframes of an interval: correspondence IB_i -> IB_f, geodesic matrix M, PR's track.
+
+    motion "paper": each IB point on its own geodesic; "carried": ct_interpolate.carried.carry_patch.
+    """
+    if motion == "carried":
+        ib, root, info = carry_patch(mesh, tracer, pa, pb, count, start_a, start_b, last_frame - first_frame + 1)
+        timings["correspondence"] = timings.get("correspondence", 0.0) + info["correspondence_s"]
+        timings["paths"] = timings.get("paths", 0.0) + info["paths_s"]
+        tracer.exp_traces += info["exp_traces"]
+        return PatchTrack(pa.label, "move", interval, first_frame, ib, root, _area(mesh, pa.vertices),
+                          _area(mesh, pb.vertices))
     with _timed(timings, "correspondence"):
         ib_a, ib_b = correspondence(mesh, pa.boundary, pb.boundary, count, start_a, start_b)
     with _timed(timings, "paths"):
@@ -518,6 +545,9 @@ def _check_options(options: InterpolationOptions) -> float:
         if not math.isfinite(sp) or sp <= 0:
             raise InterpolationError(f"boundary_point_spacing {options.boundary_point_spacing!r}: must be a "
                                      "positive distance in metres")
+    if options.boundary_motion not in BOUNDARY_MOTIONS:
+        raise InterpolationError(f"boundary_motion {options.boundary_motion!r}: expected one of "
+                                 f"{', '.join(BOUNDARY_MOTIONS)}")
     if options.path_method not in PATH_METHODS:
         raise InterpolationError(f"path_method {options.path_method!r}: expected one of {', '.join(PATH_METHODS)}")
     return fps

@@ -40,6 +40,7 @@ class PathTracer:
         self.paths = 0  # polylines traced
         self.warm_paths = 0  # flip paths started from their neighbour's geodesic
         self.warm_rejected = 0  # warm starts that failed their checks and were traced from scratch
+        self.exp_traces = 0  # exp-map geodesics traced by the carried boundary motion
         self._solver = flip_solver(mesh) if method == "flip" else None
 
     def polyline(self, a: int, b: int) -> np.ndarray:

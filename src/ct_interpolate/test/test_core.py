@@ -57,11 +57,13 @@ def check_frame(mesh, frame: ContactFrame):
         assert np.min(np.linalg.norm(mesh.vertices[p.vertices] - p.centroid, axis=1)) < mesh.mean_edge_length
 
 
-def test_three_keyframes_come_back_exactly_and_every_frame_is_valid(sphere):
+@pytest.mark.parametrize("motion", ["carried", "paper"])
+def test_three_keyframes_come_back_exactly_and_every_frame_is_valid(sphere, motion):
     k0 = keyframe(sphere, 0.0, index=disk(sphere, [1, 0, 0], 0.008), thumb=disk(sphere, [-1, 0, 0], 0.009))
     k1 = keyframe(sphere, 1.0, index=disk(sphere, [1, 1, 0], 0.010), thumb=disk(sphere, [-1, 0, 1], 0.008))
     k2 = keyframe(sphere, 2.5, index=disk(sphere, [0, 1, 0.3], 0.007), thumb=disk(sphere, [-1, -0.5, 1], 0.011))
-    it = interpolate(sphere, [k0, k1, k2], InterpolationOptions(frame_rate=10, boundary_point_count=24))
+    it = interpolate(sphere, [k0, k1, k2], InterpolationOptions(frame_rate=10, boundary_point_count=24,
+                                                                boundary_motion=motion))
     assert it.frame_count == 26 and it.keyframe_frames == [0, 10, 25]
     assert np.allclose(it.times, np.arange(26) / 10)
     assert it.labels == ["index", "thumb"]
@@ -88,7 +90,14 @@ def test_three_keyframes_come_back_exactly_and_every_frame_is_valid(sphere):
     # Frames are cached and share arrays with the keyframe patches: they are read-only.
     with pytest.raises(ValueError):
         it.frame(0).patches[0].vertices[0] = 1
-    assert it.path_stats["paths"] == 2 * 2 * (24 + 1) and it.path_stats["dijkstra_fallbacks"] == 0
+    assert it.path_stats["dijkstra_fallbacks"] == 0
+    if motion == "paper":  # one geodesic per IB pair and one for the root, per patch and interval
+        assert it.path_stats["paths"] == 2 * 2 * (24 + 1) and it.path_stats["exp_traces"] == 0
+    else:  # root path + one path from the root to every PB vertex of both keyframes, then exp maps
+        pb = sum(1 + len(it.patches[k][n].boundary) + len(it.patches[k + 1][n].boundary)
+                 for k in range(2) for n in it.labels)
+        assert it.path_stats["paths"] == pb
+        assert it.path_stats["exp_traces"] == 2 * 24 * ((11 - 2) + (16 - 2))
 
 
 def test_pure_growth_of_a_disk_never_shrinks(sphere):
@@ -223,7 +232,6 @@ def _base(sphere):
     ("too close", "less than one frame apart.*zero frames"),
     ("hash", r"keyframe 1 \(t=1 s\): annotated on mesh sha256:0000"),
     ("vertex count", r"keyframe 0 \(t=0 s\): has 7 labels but mesh"),
-    ("empty patch", r"keyframe 1 \(t=1 s\): patch 'ring' is empty"),
     ("two components", r"keyframe 0 \(t=0 s\): patch 'index' covers 2 separate components"),
     ("count and spacing", "not both"),
     ("count", "boundary_point_count 2: need at least 3"),
@@ -251,8 +259,6 @@ def test_bad_input_raises_clear_errors(sphere, case, message):
         kfs = [k0, dataclasses.replace(k1, mesh_hash="sha256:" + "0" * 64)]
     elif case == "vertex count":
         kfs = [Keyframe(np.zeros(7, np.int32), ["index"], 0.0), k1]
-    elif case == "empty patch":
-        kfs = [k0, Keyframe(k1.labels, ["index", "ring"], 1.0)]
     elif case == "two components":
         kfs = [keyframe(sphere, 0.0, index=disk(sphere, [1, 0, 0], 0.006) | disk(sphere, [-1, 0, 0], 0.006)), k1]
     elif case == "count and spacing":
@@ -277,3 +283,21 @@ def test_bad_input_raises_clear_errors(sphere, case, message):
         it = interpolate(sphere, kfs, opts)
         if case == "frame index":
             it.frame(11)
+
+
+def test_an_empty_named_patch_is_absent(sphere):
+    """A keyframe naming a patch no vertex carries (the palm before it touches) means 'absent'."""
+    k0, k1 = _base(sphere)
+    palm = disk(sphere, [0, 0, 1], 0.01)
+    k1 = keyframe(sphere, 1.0, index=k1.labels == 0, palm=palm)
+    named = Keyframe(k0.labels, ["index", "palm"], 0.0)  # palm named, painted nowhere
+    listed = interpolate(sphere, [named, k1])
+    unlisted = interpolate(sphere, [k0, k1])
+    assert [e.kind for e in listed.events] == ["create"]
+    for i in range(listed.frame_count):
+        a, b = listed.membership(i), unlisted.membership(i)
+        assert set(a) == set(b)
+        assert all(np.array_equal(a[n], b[n]) for n in a)
+    assert listed.frame(0).patch("palm") is None
+    with pytest.raises(InterpolationError, match="root override for patch 'palm', which no vertex"):
+        interpolate(sphere, [dataclasses.replace(named, roots={"palm": 0}), k1])

@@ -131,7 +131,10 @@ def test_a_non_manifold_mesh_is_refused_by_name_not_by_a_crash():
     kfs = [Keyframe(a, ["index"], 0.0), Keyframe(b, ["index"], 1.0)]
     with pytest.raises(InterpolationError, match="not manifold.*path_method='dijkstra'"):
         interpolate(bad, kfs)
-    assert interpolate(bad, kfs, InterpolationOptions(path_method="dijkstra")).frame_count == 11
+    with pytest.raises(InterpolationError, match="boundary_motion='carried' rejected it.*not manifold"):
+        interpolate(bad, kfs, InterpolationOptions(path_method="dijkstra"))
+    paper = InterpolationOptions(path_method="dijkstra", boundary_motion="paper")
+    assert interpolate(bad, kfs, paper).frame_count == 11
 
 
 def test_the_example_trial_interpolates_and_the_palm_appears_after_its_event(tmp_path):

@@ -27,7 +27,7 @@ import numpy as np
 
 from .keyframe import Keyframe, PatchEvent
 from .mesh import ObjectMesh
-from .topology import flip_solver, mesh_cache
+from .topology import flip_solver, geodesic_tracer, mesh_cache
 
 #: Default frame rate of pad motions (frames per second), the paper's 10 fps.
 DEFAULT_FRAME_RATE = 10.0
@@ -66,9 +66,7 @@ class SurfaceFields:
 
     @cached_property
     def _tracer(self):
-        import potpourri3d as pp3d
-
-        return pp3d.GeodesicTracer(self.mesh.vertices, self.mesh.faces)
+        return geodesic_tracer(self.mesh)
 
     @cached_property
     def _tangent_frames(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

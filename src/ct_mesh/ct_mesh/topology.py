@@ -40,6 +40,17 @@ def flip_solver(mesh: ObjectMesh):
     return store["flip_solver"]
 
 
+def geodesic_tracer(mesh: ObjectMesh):
+    """The mesh's cached potpourri3d GeodesicTracer (straightest-geodesic exp map; built on first use)."""
+    store = mesh_cache(mesh)
+    if "geodesic_tracer" not in store:
+        import potpourri3d as pp3d
+
+        store["geodesic_tracer"] = pp3d.GeodesicTracer(
+            np.asarray(mesh.vertices, dtype=np.float64), np.asarray(mesh.faces, dtype=np.int64))
+    return store["geodesic_tracer"]
+
+
 class HalfEdges:
     """Directed edge a->b -> (owning face, third vertex of that face), by sorted-key search."""
 

@@ -1,0 +1,211 @@
+"""The "carried" boundary motion: the patch rides on its root along the surface (beyond the paper).
+
+The paper moves every IB point on its own geodesic IB_i[j] -> IB_f[j]. On a curved surface those
+geodesics converge and diverge (they bunch a patch in the middle of a long slide) and the
+Euclidean correspondence can twist. Here the root PR moves on its geodesic PR_i -> PR_f and the
+boundary is carried with it in the root's geodesic polar coordinates (a discrete log map):
+each IB point is (r_j, phi_j), r_j the geodesic distance from PR and phi_j the angle of the
+geodesic's first direction measured from the root path's direction of travel. Parallel transport
+along a geodesic keeps the angle to its tangent, so this angle is the transported one and is
+compared directly between the keyframes. The correspondence IB_i -> IB_f is the cyclic offset that
+minimises the distance of the two polar point sets, r and phi are interpolated linearly (phi the
+short way round), and at frame t each point is mapped back with the exponential map: a straightest
+geodesic of length r_j(t) traced from PR(t) in direction phi_j(t) from the travel direction
+(potpourri3d's GeodesicTracer), then snapped to the nearest vertex. A rigidly sliding patch so keeps
+its shape and size on any surface; growth, shrinkage and turning are interpolated as such.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ct_mesh.mesh import ObjectMesh
+from ct_mesh.topology import closest_point_on_triangles, geodesic_tracer, vertex_faces
+
+from .geodesics import PathTracer, resample_polyline
+from .interpolation_boundary import OFFSET_SUBSTEPS, _is_reversed, orient_cycle, sample_cycle
+from .patches import Patch
+
+#: A root path shorter than this many mean edges counts as "in place" (no direction of travel).
+STILL_EDGES = 0.5
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    return v / np.where(n > 1e-15, n, 1.0)
+
+
+def _tangent(mesh: ObjectMesh, vertex: int, direction: np.ndarray) -> np.ndarray:
+    """`direction` projected into the tangent plane at `vertex` (vertex normal), unit length."""
+    n = mesh.vertex_normals[vertex]
+    d = direction - np.dot(direction, n) * n
+    if np.linalg.norm(d) < 1e-15:  # along the normal: any tangent will do
+        d = np.cross(n, [1.0, 0.0, 0.0] if abs(n[0]) < 0.9 else [0.0, 1.0, 0.0])
+    return _unit(d)
+
+
+def centre_vertex(mesh: ObjectMesh, patch: Patch) -> int:
+    """The patch vertex nearest the patch's area-weighted centroid (its centre on the surface)."""
+    v = patch.vertices
+    w = mesh.vertex_areas[v]
+    c = (w[:, None] * mesh.vertices[v]).sum(axis=0) / max(float(w.sum()), 1e-300)
+    return int(v[int(np.argmin(np.linalg.norm(mesh.vertices[v] - c, axis=1)))])
+
+
+def polar_coordinates(mesh: ObjectMesh, tracer: PathTracer, root: int, vertices: np.ndarray,
+                      reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(r, phi) of each vertex about `root`: geodesic length and first direction's angle from `reference`.
+
+    `reference` is a unit tangent at the root; phi is counter-clockwise about the outward normal.
+    """
+    n = mesh.vertex_normals[root]
+    side = np.cross(n, reference)
+    r = np.zeros(len(vertices))
+    phi = np.zeros(len(vertices))
+    for j, v in enumerate(np.asarray(vertices, dtype=np.int64).tolist()):
+        if v == root:
+            continue
+        line = tracer.polyline(root, v)
+        tracer.paths += 1
+        seg = np.diff(line, axis=0)
+        lengths = np.linalg.norm(seg, axis=1)
+        r[j] = float(lengths.sum())
+        first = seg[int(np.argmax(lengths > 1e-12 * max(r[j], 1e-12)))]
+        d = first - np.dot(first, n) * n
+        phi[j] = float(np.arctan2(np.dot(d, side), np.dot(d, reference)))
+    return r, phi
+
+
+def _barycentric(p: np.ndarray, tri: np.ndarray) -> np.ndarray:
+    """Barycentric coordinates (3,) of a point on triangle `tri` (3, 3), clipped and normalised."""
+    a, b, c = tri
+    m = np.stack([b - a, c - a], axis=1)
+    uv = np.linalg.lstsq(m, p - a, rcond=None)[0]
+    w = np.clip(np.array([1.0 - uv.sum(), uv[0], uv[1]]), 0.0, None)
+    return w / w.sum()
+
+
+def _polar_xy(r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
+
+
+#: Weight of the turn in the correspondence cost (relative to the shapes' squared size): small, so a
+#: turning ellipse matches its turned self, and a round patch (any turn fits) does not turn.
+TURN_WEIGHT = 0.05
+
+
+def _shape_cost(a: np.ndarray, b: np.ndarray) -> float:
+    """Residual of the best rotation of polar points `a` onto `b` (2-D Procrustes), plus a turn penalty."""
+    dot = float(np.sum(a * b))
+    cross = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
+    size = float(np.sum(a * a) + np.sum(b * b))
+    fit = size - 2.0 * float(np.hypot(dot, cross))
+    turn = 1.0 - dot / max(float(np.hypot(dot, cross)), 1e-300)  # 1 - cos(best rotation)
+    return fit + TURN_WEIGHT * size * turn
+
+
+def _best_cyclic_offset(mesh: ObjectMesh, cycle: np.ndarray, xy_of: dict[int, np.ndarray],
+                        fixed_xy: np.ndarray, count: int) -> np.ndarray:
+    """IB samples of `cycle` at the arc offset whose polar points lie nearest `fixed_xy` (sum of distances)."""
+    pts = mesh.vertices[cycle]
+    total = float(np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1).sum())
+    best, best_cost = None, np.inf
+    for k in range(count * OFFSET_SUBSTEPS):
+        ib = sample_cycle(mesh, cycle, count, k * total / (count * OFFSET_SUBSTEPS))
+        xy = np.array([xy_of[int(v)] for v in ib.tolist()])
+        cost = _shape_cost(fixed_xy, xy)
+        if cost < best_cost:
+            best, best_cost = ib, cost
+    assert best is not None
+    return best
+
+
+def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, count: int,
+                start_a: tuple[int, int] | None, start_b: tuple[int, int] | None,
+                frames: int) -> tuple[np.ndarray, np.ndarray, dict]:
+    """(M (B, frames), root track (frames,), diagnostics) of a patch carried from `pa` to `pb`.
+
+    Columns 0 and frames - 1 are IB_i and IB_f exactly. Diagnostics: `twist_deg`, the mean absolute
+    change of phi between the keyframes after the best offset (a rigid slide gives about 0), the
+    seconds of the polar coordinates + correspondence and of the exp-map traces, and their count.
+    """
+    x = mesh.vertices
+    t_start = time.perf_counter()
+    # The carried frame sits at the patch's centre, not at PR: PR (the deepest vertex) is ill-defined
+    # along an ellipse's major axis and may sit off-centre differently in the two keyframes.
+    ca, cb = centre_vertex(mesh, pa), centre_vertex(mesh, pb)
+    line = tracer.polyline(ca, cb)
+    tracer.paths += 1
+    samples = resample_polyline(line, frames)
+    root_track = np.asarray(mesh.kdtree.query(samples)[1], dtype=np.int64)
+    root_track[0], root_track[-1] = pa.root, pb.root  # the keyframes' own PR at their frames
+    length = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
+    still = length < STILL_EDGES * mesh.mean_edge_length
+    ci = orient_cycle(mesh, pa.boundary, *(start_a or (None, None)))
+    cf = orient_cycle(mesh, pb.boundary, *(start_b or (None, None)))
+    if still:
+        # Same place: one fixed world direction at the shared centre serves both keyframes.
+        ref = _tangent(mesh, ca, x[int(ci[0])] - x[ca])
+        travel = np.repeat(ref[None], frames, axis=0)
+        ref_a, ref_b = ref, _tangent(mesh, cb, ref)
+    else:
+        travel = np.gradient(samples, axis=0)
+        ref_a = _tangent(mesh, ca, travel[0])
+        ref_b = _tangent(mesh, cb, travel[-1])
+    # Polar coordinates of every PB vertex of both keyframes (the IB samples are PB vertices).
+    ra, pha = polar_coordinates(mesh, tracer, ca, ci, ref_a)
+    rb, phb = polar_coordinates(mesh, tracer, cb, cf, ref_b)
+    xy_a = {int(v): p for v, p in zip(ci.tolist(), _polar_xy(ra, pha))}
+    xy_b = {int(v): p for v, p in zip(cf.tolist(), _polar_xy(rb, phb))}
+    polar_a = {int(v): (r, p) for v, r, p in zip(ci.tolist(), ra, pha)}
+    polar_b = {int(v): (r, p) for v, r, p in zip(cf.tolist(), rb, phb)}
+    if start_a is not None and start_b is not None:
+        ib_a, ib_b = sample_cycle(mesh, ci, count), sample_cycle(mesh, cf, count)
+    elif start_b is not None:
+        if _is_reversed(pb.boundary, cf):
+            ci = ci[::-1]
+        ib_b = sample_cycle(mesh, cf, count)
+        ib_a = _best_cyclic_offset(mesh, ci, xy_a, np.array([xy_b[int(v)] for v in ib_b.tolist()]), count)
+    else:
+        if start_a is not None and _is_reversed(pa.boundary, ci):
+            cf = cf[::-1]
+        ib_a = sample_cycle(mesh, ci, count)
+        ib_b = _best_cyclic_offset(mesh, cf, xy_b, np.array([xy_a[int(v)] for v in ib_a.tolist()]), count)
+    r0 = np.array([polar_a[int(v)][0] for v in ib_a.tolist()])
+    p0 = np.array([polar_a[int(v)][1] for v in ib_a.tolist()])
+    r1 = np.array([polar_b[int(v)][0] for v in ib_b.tolist()])
+    dp = np.array([polar_b[int(v)][1] for v in ib_b.tolist()]) - p0
+    dp = (dp + np.pi) % (2 * np.pi) - np.pi  # the short way round
+    t_mid = time.perf_counter()
+    ib = np.empty((count, frames), dtype=np.int64)
+    ib[:, 0], ib[:, -1] = ib_a, ib_b
+    exp_map = geodesic_tracer(mesh)
+    indptr, vf = vertex_faces(mesh)
+    for c in range(1, frames - 1):
+        s = c / (frames - 1)
+        # From the exact point on the root's geodesic (not its nearest vertex, which would shift
+        # the whole patch by up to half an edge): its face, barycentrics and face normal.
+        near = int(root_track[c])
+        fids = vf[indptr[near]:indptr[near + 1]]
+        point, which = closest_point_on_triangles(samples[c], x[mesh.faces[fids]])
+        face = int(fids[which])
+        bary = _barycentric(point, x[mesh.faces[face]])
+        n = mesh.face_normals[face]
+        t = travel[c] - np.dot(travel[c], n) * n
+        t = _unit(t) if np.linalg.norm(t) > 1e-15 else _tangent(mesh, near, travel[c])
+        side = np.cross(n, t)
+        r = (1 - s) * r0 + s * r1
+        phi = p0 + s * dp
+        ends = np.empty((count, 3))
+        for j in range(count):
+            if r[j] <= 0:
+                ends[j] = point
+                continue
+            d = r[j] * (np.cos(phi[j]) * t + np.sin(phi[j]) * side)
+            path = exp_map.trace_geodesic_from_face(face, bary, d)
+            ends[j] = np.asarray(path)[-1]
+        ib[:, c] = np.asarray(mesh.kdtree.query(ends)[1], dtype=np.int64)
+    twist = float(np.degrees(np.mean(np.abs(dp))))
+    return ib, root_track, {"twist_deg": twist, "root_path_m": length, "exp_traces": count * max(frames - 2, 0),
+                            "correspondence_s": t_mid - t_start, "paths_s": time.perf_counter() - t_mid}
