@@ -244,6 +244,16 @@ def multi_keyframe(mesh: ObjectMesh, name: str = "multi_keyframe") -> Scenario:
                     description="3 keyframes: bent path with size change; out-and-back slide")
 
 
+def fast_slide(mesh: ObjectMesh, name: str = "fast_slide") -> Scenario:
+    """A 6 mm pad sliding 40 mm in 0.3 s (13 mm a frame at 10 fps: more than its diameter)."""
+    f = surface_fields(mesh)
+    a0 = f.vertex_at((1.0, 0.0, 0.1))
+    a1 = f.trace(a0, (0.0, 0.040, 0.0))
+    pads = [PadTrajectory("index", [_wp(0.0, a0, 0.006), _wp(0.3, a1, 0.006)])]
+    return Scenario(name, mesh, pads, 0.3, [0.0, 0.3],
+                    description="fast slide: 6 mm pad moving 13 mm per frame")
+
+
 # --------------------------------------------------------------------------------------------
 # Example trial (the paper's Fig. 5 case, ct_mesh.example_trial) and the speed reference trial
 # --------------------------------------------------------------------------------------------

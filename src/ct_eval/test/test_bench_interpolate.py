@@ -29,7 +29,7 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
     text = proc.stdout
     for heading in ("ACCURACY", "CONTACT TARGETS", "IB POINT COUNT", "SPEED", "TARGETS", "precompute stage", "frame mean ms",
                     "sliding_disks/sphere", "created_patch/cylinder", "ours IoU", "nearest IoU",
-                    "euclidean IoU", "dijkstra IoU"):
+                    "euclidean IoU", "dijkstra IoU", "paper IoU"):
         assert heading in text, heading
     assert "MET" in text
     def no_constants(name):
@@ -37,7 +37,7 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
 
     figures = json.loads(out.read_text(), parse_constant=no_constants)
     rows = {r["scenario"]: r for r in figures["accuracy"]}
-    assert set(rows["sliding_disks/sphere"]["scores"]) == {"ours", "dijkstra", "euclidean", "nearest"}
+    assert set(rows["sliding_disks/sphere"]["scores"]) == {"ours", "paper", "dijkstra", "euclidean", "nearest"}
     assert not rows["sliding_disks/sphere"]["errors"]
     # An accuracy property, not a timing: ours follows a sliding disk closely even on a coarse mesh.
     assert rows["sliding_disks/sphere"]["scores"]["ours"]["mean_iou"] >= 0.8
