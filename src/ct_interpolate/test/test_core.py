@@ -301,3 +301,20 @@ def test_an_empty_named_patch_is_absent(sphere):
     assert listed.frame(0).patch("palm") is None
     with pytest.raises(InterpolationError, match="root override for patch 'palm', which no vertex"):
         interpolate(sphere, [dataclasses.replace(named, roots={"palm": 0}), k1])
+
+
+def test_the_default_motion_carries_a_sliding_disk_without_changing_its_size():
+    """A 12 mm disk sliding 115 deg round a 3 cm sphere: the paper's IB geodesics spread apart and the
+    patch swells, the carried patch keeps its area (issue 11: patches bunch/swell mid-slide)."""
+    m = make_object("sphere", edge_length=0.003)
+    turn = np.radians(115)
+    kfs = [keyframe(m, 0.0, index=disk(m, [1, 0, 0], 0.012)),
+           keyframe(m, 2.0, index=disk(m, [np.cos(turn), np.sin(turn), 0], 0.012))]
+    assert InterpolationOptions().boundary_motion == "carried"
+    ratios = {}
+    for motion in ("carried", "paper"):
+        it = interpolate(m, kfs, InterpolationOptions(boundary_motion=motion))
+        area = np.array([it.frame(i).patch("index").area for i in range(it.frame_count)])
+        ratios[motion] = area / area[0]
+    assert np.all(np.abs(ratios["carried"] - 1) < 0.1), ratios["carried"]
+    assert ratios["paper"].max() > 1.3  # the case really is one where the paper's method fails
