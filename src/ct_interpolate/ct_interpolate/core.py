@@ -35,6 +35,11 @@ EVENT_KINDS = ("create", "delete")
 #: the root's geodesic polar coordinates, ct_interpolate.carried) or "paper" (each IB point on its
 #: own geodesic IB_i[j] -> IB_f[j], paper IV.E-F).
 BOUNDARY_MOTIONS = ("carried", "paper")
+#: Notes (Interpolation.notes) are written when a correspondence turns a patch by more than this
+#: (degrees) between two keyframes, or when a frame's patch area leaves this band around the
+#: keyframes' linearly interpolated area: both are signs of a twisted correspondence or a collapse.
+TWIST_NOTE_DEG = 60.0
+AREA_NOTE_BAND = (0.5, 2.0)
 _FRAME_CACHE_SIZE = 512
 
 
@@ -98,6 +103,7 @@ class PatchTrack:
     root: np.ndarray  # (T,) int64 root vertex per column
     area_start: float  # m^2 at column 0 (0 for a creation)
     area_end: float  # m^2 at the last column (0 for a deletion)
+    twist_deg: float = 0.0  # how far the correspondence turns the patch between the keyframes
 
     @property
     def last_frame(self) -> int:
@@ -163,6 +169,7 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
             elif label in a:
                 plans.append((k, label, "delete", events.get((k, label))))
     tracks: list[PatchTrack] = []
+    notes: list[str] = []
     timings["correspondence"] = 0.0
     timings["paths"] = 0.0
     resolved_events: list[PatchEvent] = []
@@ -173,6 +180,11 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
             tracks.append(move_patch(mesh, tracer, patches[k][label], patches[k + 1][label], counts[label],
                                      ka.starts.get(label), kb.starts.get(label), k, i0, i1, timings,
                                      options.boundary_motion))
+            twist = tracks[-1].twist_deg
+            if twist > TWIST_NOTE_DEG:
+                notes.append(f"keyframes {k}-{k + 1} (t={ka.time:g}-{kb.time:g} s): patch {label!r} turns about "
+                             f"{twist:.0f} deg between them; if it does not, the IB correspondence is twisted: "
+                             f"fix it with Keyframe.starts")
         else:
             if ev_time is None:
                 ev_time = 0.5 * (ka.time + kb.time)
@@ -198,6 +210,7 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
     return Interpolation(mesh=mesh, keyframes=keyframes, options=options, patches=patches,
                          labels=labels, keyframe_frames=kf_frames, tracks=tracks,
                          events=resolved_events, stage_timings=timings, path_fallbacks=tracer.fallbacks,
+                         notes=notes,
                          path_stats={"paths": tracer.paths, "warm_started": tracer.warm_paths,
                                      "warm_rejected": tracer.warm_rejected, "dijkstra_fallbacks": tracer.fallbacks,
                                      "exp_traces": tracer.exp_traces})
@@ -243,15 +256,31 @@ def move_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, count
         timings["paths"] = timings.get("paths", 0.0) + info["paths_s"]
         tracer.exp_traces += info["exp_traces"]
         return PatchTrack(pa.label, "move", interval, first_frame, ib, root, _area(mesh, pa.vertices),
-                          _area(mesh, pb.vertices))
+                          _area(mesh, pb.vertices), info["twist_deg"])
     with _timed(timings, "correspondence"):
         ib_a, ib_b = correspondence(mesh, pa.boundary, pb.boundary, count, start_a, start_b)
+        twist = correspondence_turn(mesh, ib_a, ib_b)
     with _timed(timings, "paths"):
         frames = last_frame - first_frame + 1
         ib = tracer.geodesic_matrix(ib_a, ib_b, frames)
         root = tracer.geodesic_matrix(np.array([pa.root]), np.array([pb.root]), frames)[0]
     return PatchTrack(pa.label, "move", interval, first_frame, ib, root, _area(mesh, pa.vertices),
-                      _area(mesh, pb.vertices))
+                      _area(mesh, pb.vertices), twist)
+
+
+def correspondence_turn(mesh: ObjectMesh, ib_a: np.ndarray, ib_b: np.ndarray) -> float:
+    """Degrees a correspondence IB_a[j] -> IB_b[j] turns the patch: rigid part of the displacements.
+
+    Each boundary point's offset from its IB's mean is compared between the two sides (in 3-D;
+    the best rotation about the mean normal's axis is not needed for a twist test): the mean angle
+    between matching offsets.
+    """
+    x = mesh.vertices
+    oa = x[ib_a] - x[ib_a].mean(axis=0)
+    ob = x[ib_b] - x[ib_b].mean(axis=0)
+    cos = np.einsum("ij,ij->i", oa, ob) / np.maximum(
+        np.linalg.norm(oa, axis=1) * np.linalg.norm(ob, axis=1), 1e-300)
+    return float(np.degrees(np.mean(np.arccos(np.clip(cos, -1.0, 1.0)))))
 
 
 def create_patch(mesh: ObjectMesh, tracer: PathTracer, pb: Patch, count: int, start_b: tuple[int, int] | None,
@@ -290,7 +319,8 @@ class Interpolation:
     def __init__(self, *, mesh: ObjectMesh, keyframes: list[Keyframe], options: InterpolationOptions,
                  patches: list[dict[str, Patch]], labels: list[str], keyframe_frames: list[int],
                  tracks: list[PatchTrack], events: list[PatchEvent], stage_timings: dict[str, float],
-                 path_fallbacks: int = 0, path_stats: dict[str, int] | None = None) -> None:
+                 path_fallbacks: int = 0, path_stats: dict[str, int] | None = None,
+                 notes: list[str] | None = None) -> None:
         self.mesh = mesh
         self.keyframes = keyframes
         self.options = options
@@ -302,6 +332,10 @@ class Interpolation:
         self.stage_timings = stage_timings  # seconds per precompute stage
         self.path_fallbacks = path_fallbacks  # flip paths replaced by Dijkstra paths
         self.path_stats = dict(path_stats or {})  # how the paths were traced (counts)
+        # Warnings about the input or the result (twisted correspondences, implausible areas);
+        # frame notes are added when a frame is first built.
+        self.notes: list[str] = list(notes or [])
+        self._noted: set[tuple[str, int]] = set()
         self.frame_rate = float(options.frame_rate)
         self.keyframe_times = [float(k.time) for k in keyframes]
         self.frame_count = keyframe_frames[-1] + 1
@@ -387,8 +421,24 @@ class Interpolation:
                 continue
             s = c / max(tr.ib.shape[1] - 1, 1)
             expected = (1.0 - s) * tr.area_start + s * tr.area_end
-            out.append(self._reconstruct(tr.label, ib, root, expected))
+            patch = self._reconstruct(tr.label, ib, root, expected)
+            self._check_area(tr, i, patch.area, expected)
+            out.append(patch)
         return out
+
+    def _check_area(self, tr: PatchTrack, i: int, area: float, expected: float) -> None:
+        """Note (once per patch and interval) a frame whose patch area leaves AREA_NOTE_BAND."""
+        lo, hi = AREA_NOTE_BAND
+        if expected <= 0 or lo * expected <= area <= hi * expected:
+            return
+        with self._lock:
+            if (tr.label, tr.interval) in self._noted:
+                return
+            self._noted.add((tr.label, tr.interval))
+            self.notes.append(
+                f"frame {i} (t={self.times[i]:.3f} s): patch {tr.label!r} has {area / expected:.2f}x the area "
+                f"interpolated between its keyframes ({area * 1e6:.0f} mm^2 against {expected * 1e6:.0f} mm^2): "
+                f"it may have collapsed or leaked; check its keyframes")
 
     # ------------------------------------------------------------------ patch construction
 

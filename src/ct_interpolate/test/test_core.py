@@ -318,3 +318,33 @@ def test_the_default_motion_carries_a_sliding_disk_without_changing_its_size():
         ratios[motion] = area / area[0]
     assert np.all(np.abs(ratios["carried"] - 1) < 0.1), ratios["carried"]
     assert ratios["paper"].max() > 1.3  # the case really is one where the paper's method fails
+
+
+@pytest.mark.parametrize("motion", ["carried", "paper"])
+def test_a_twisted_correspondence_and_a_collapsing_patch_are_noted(sphere, motion):
+    a = disk(sphere, [1, 0, 0], 0.009)
+    b = disk(sphere, [1, 0.6, 0], 0.009)
+    k0, k1 = keyframe(sphere, 0.0, index=a), keyframe(sphere, 1.0, index=b)
+    plain = interpolate(sphere, [k0, k1], InterpolationOptions(boundary_motion=motion))
+    for i in range(plain.frame_count):
+        plain.frame(i)
+    assert plain.notes == []
+    # Starts on opposite sides of the two disks, both given: taken as given, a half turn.
+    pa, pb = extract_patch(sphere, "index", a), extract_patch(sphere, "index", b)
+    far_a = pa.boundary[len(pa.boundary) // 2]
+    k0.starts = {"index": (int(pa.boundary[0]), int(pa.boundary[1]))}
+    far_b = _moved_with_the_patch(sphere, far_a, pa, pb)
+    k1.starts = {"index": (far_b, int(pb.boundary[(list(pb.boundary).index(far_b) + 1) % len(pb.boundary)]))}
+    twisted = interpolate(sphere, [k0, k1], InterpolationOptions(boundary_motion=motion))
+    assert any("turns about" in n and "'index'" in n and "Keyframe.starts" in n for n in twisted.notes), twisted.notes
+    if motion == "paper":  # crossing IB paths pinch the patch in the middle
+        for i in range(twisted.frame_count):
+            twisted.frame(i)
+        assert any("the area interpolated" in n for n in twisted.notes), twisted.notes
+
+
+def _moved_with_the_patch(mesh, v, pa, pb):
+    """The PB vertex of `pb` where PB vertex `v` of `pa` goes when the patch is translated."""
+    shift = mesh.vertices[pb.vertices].mean(axis=0) - mesh.vertices[pa.vertices].mean(axis=0)
+    c = pb.boundary
+    return int(c[int(np.argmin(np.linalg.norm(mesh.vertices[c] - (mesh.vertices[v] + shift), axis=1)))])
