@@ -1,0 +1,145 @@
+"""Why interpolation loses accuracy on curved surfaces: per patch-frame diagnostics against truth.
+
+`python -m ct_eval.diagnose_interpolate CACHE [--meshes a,b] [--scenarios sliding_disks,...]` runs
+the real-mesh scenarios (ct_eval.real_meshes; `--primitives` for the bundled objects instead) with
+the paper's motion and the carried one and, for every in-between (frame, patch), compares the
+interpolated patch with the true one:
+- area ratio (predicted / true area): collapse (< 0.5) or swelling (> 1.5);
+- IB spread ratio: mean distance of IB(t) points from their mean, over the same figure for the
+  true patch's boundary vertices: below 1 the IB points bunch together;
+- centroid error (mm) and root error (PR(t) to the true centre, mm): is the patch in the right
+  place but the wrong shape?
+- walk loss: IoU of the flood fill from IB(t) against IoU of the true boundary vertices nearest the
+  IB(t) points filled the same way (what the boundary walk + flood fill lose on their own).
+Prints one table per motion: medians, and how many patch-frames fall in each failure class.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from ct_interpolate.core import InterpolationOptions, interpolate, reconstruct_patch
+
+from . import bench_interpolate as bench
+from . import metrics, synthetic
+
+
+def _spread(points: np.ndarray) -> float:
+    return float(np.linalg.norm(points - points.mean(axis=0), axis=1).mean()) if len(points) else 0.0
+
+
+def diagnose(scenario: synthetic.Scenario, motion: str) -> list[dict]:
+    """One record per in-between (frame, patch) of `scenario` interpolated with `motion`."""
+    mesh = scenario.mesh
+    x = mesh.vertices
+    result = interpolate(mesh, scenario.keyframes(), InterpolationOptions(
+        frame_rate=scenario.frame_rate, boundary_motion=motion, events=scenario.patch_events()))
+    out = []
+    for tr in result.tracks:
+        for c in range(1, tr.ib.shape[1] - 1):
+            i = tr.first_frame + c
+            t = float(result.times[i])
+            if any(abs(t - k) < 1e-9 for k in scenario.keyframe_times):
+                continue
+            truth = scenario.truth_membership(t).get(tr.label)
+            patch = result.frame(i).patch(tr.label)
+            if truth is None or patch is None or patch.root_only:
+                continue
+            pred = np.zeros(len(x), dtype=bool)
+            pred[patch.vertices] = True
+            edge = metrics.boundary_mask(mesh, truth)
+            true_pb = np.flatnonzero(edge)
+            ib = tr.ib[:, c]
+            centre = metrics.area_centroid(mesh, truth)
+            # The same walk + fill from IB points placed on the true boundary (nearest true PB vertex
+            # of each IB(t) point, in IB order): what reconstruction alone loses.
+            if len(true_pb):
+                nearest = true_pb[np.argmin(np.linalg.norm(x[true_pb][None] - x[ib][:, None], axis=2), axis=1)]
+                ideal, _ = reconstruct_patch(mesh, nearest, int(mesh.kdtree.query(centre)[1]),
+                                             float(mesh.vertex_areas[truth].sum()))
+                ideal_mask = np.zeros(len(x), dtype=bool)
+                ideal_mask[ideal] = True
+                walk_iou = metrics.area_iou(mesh, ideal_mask, truth)
+            else:
+                walk_iou = float("nan")
+            true_area = float(mesh.vertex_areas[truth].sum())
+            out.append({
+                "scenario": scenario.name, "label": tr.label, "kind": tr.kind, "frame": i,
+                "iou": metrics.area_iou(mesh, pred, truth),
+                "area_ratio": patch.area / true_area if true_area > 0 else float("nan"),
+                "spread_ratio": _spread(x[ib]) / max(_spread(x[true_pb]), 1e-12),
+                "centroid_mm": float(np.linalg.norm(patch.centroid - centre) * 1e3),
+                "root_mm": float(np.linalg.norm(x[patch.root_vertex] - centre) * 1e3),
+                "walk_iou": walk_iou,
+                "twist_deg": tr.twist_deg,
+            })
+    return out
+
+
+def summary(records: list[dict]) -> list[str]:
+    """Median figures and failure-class counts of a list of records."""
+    if not records:
+        return ["-"] * 9
+    a = {k: np.array([r[k] for r in records], dtype=float) for k in
+         ("iou", "area_ratio", "spread_ratio", "centroid_mm", "root_mm", "walk_iou")}
+    bad = a["iou"] < 0.6
+    return [str(len(records)), f"{np.nanmedian(a['iou']):.3f}", f"{np.nanmedian(a['walk_iou']):.3f}",
+            f"{np.nanmedian(a['area_ratio']):.2f}", f"{int((a['area_ratio'] < 0.5).sum())}",
+            f"{int((a['area_ratio'] > 1.5).sum())}", f"{np.nanmedian(a['spread_ratio']):.2f}",
+            f"{np.nanmedian(a['centroid_mm']):.2f}/{np.nanmedian(a['root_mm']):.2f}",
+            f"{int(bad.sum())} (ctr {np.nanmedian(a['centroid_mm'][bad]) if bad.any() else float('nan'):.1f} mm)"]
+
+
+HEADER = ["scenario kind", "patch-frames", "IoU med", "walk+fill IoU med", "area ratio med", "< 0.5x",
+          "> 1.5x", "IB spread ratio med", "centroid/root mm med", "IoU < 0.6 (their ctr err)"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Print the diagnostic tables (paper and carried motion) for the chosen scenarios."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("cache", type=Path, nargs="?", help="real-mesh cache (ct_eval.real_meshes)")
+    parser.add_argument("--meshes", help="comma-separated real mesh names (default: all in the cache)")
+    parser.add_argument("--scenarios", default="sliding_disks,ellipses,multi_keyframe,fast_slide",
+                        help="comma-separated scenario builders (default: %(default)s)")
+    parser.add_argument("--primitives", action="store_true", help="the bundled scenarios instead")
+    args = parser.parse_args(argv)
+    kinds = [k.strip() for k in args.scenarios.split(",") if k.strip()]
+    scenarios: list[synthetic.Scenario] = []
+    if args.primitives:
+        scenarios = [synthetic.make_scenario(n) for n in synthetic.scenario_names() if n.split("/")[0] in kinds]
+    else:
+        if args.cache is None:
+            parser.error("give the real-mesh CACHE folder, or --primitives")
+        from . import real_meshes
+
+        only = {m.strip() for m in (args.meshes or "").split(",") if m.strip()}
+        builders = {b.__name__: b for b in bench.REAL_SCENARIOS}
+        unknown = [k for k in kinds if k not in builders]
+        if unknown:
+            parser.error(f"unknown scenario builder(s) {unknown}; known: {', '.join(builders)}")
+        for m in real_meshes.load_real_meshes(args.cache):
+            if only and m.name not in only:
+                continue
+            mesh = m.load()
+            for k in kinds:
+                try:
+                    scenarios.append(builders[k](mesh, f"{k}/{m.name}"))
+                except Exception as exc:  # noqa: BLE001  (a truth the mesh cannot pose)
+                    print(f"skipped {k}/{m.name}: {exc}", file=sys.stderr)
+    for motion in ("paper", "carried"):
+        records: list[dict] = []
+        for sc in scenarios:
+            print(f"[diagnose] {motion} {sc.name} ...", file=sys.stderr, flush=True)
+            records += diagnose(sc, motion)
+        body = [[k] + summary([r for r in records if r["scenario"].split("/")[0] == k]) for k in kinds]
+        body.append(["all"] + summary(records))
+        print(f"\nmotion = {motion}")
+        print(bench._table(HEADER, body))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
