@@ -21,7 +21,7 @@ from pathlib import Path
 from ct_mesh.keyframe import KeyframeError, load_keyframe
 from ct_mesh.mesh import MeshError, load_mesh
 
-from .core import InterpolationError, InterpolationOptions, PatchEvent, interpolate
+from .core import BOUNDARY_MOTIONS, InterpolationError, InterpolationOptions, PatchEvent, interpolate
 from .export import JSON_NAME, SeriesFileError, export_series, plot_areas, render_contact_sheet
 from .geodesics import PATH_METHODS
 from . import interpolation_boundary as ib
@@ -80,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
                         'synthetic example trial), added to --create/--delete')
     p.add_argument("--path-method", choices=PATH_METHODS, default="flip",
                    help="flip = edge-flip geodesics (default); dijkstra / euclidean are baselines")
+    p.add_argument("--boundary-motion", choices=BOUNDARY_MOTIONS, default=InterpolationOptions().boundary_motion,
+                   help="carried = the boundary rides on the patch centre's geodesic (default); paper = each "
+                        "boundary point on its own geodesic (the paper's method)")
     p.add_argument("--times", metavar="T0,T1,...", help="override the keyframe times (seconds), one per keyframe")
     p.add_argument("--no-frame-ply", action="store_true", help="skip the per-frame PLY files")
     p.add_argument("--overwrite", action="store_true", help="replace an existing series in --out")
@@ -111,6 +114,7 @@ def run(args: argparse.Namespace) -> dict[str, Path]:
         events += read_events(args.events)
     options = InterpolationOptions(frame_rate=args.fps, boundary_point_count=args.boundary_points,
                                    boundary_point_spacing=args.boundary_spacing, path_method=args.path_method,
+                                   boundary_motion=args.boundary_motion,
                                    events=events)
     bar = tqdm(total=0, desc="geodesic paths", unit="patch", disable=args.quiet, file=sys.stderr)
 

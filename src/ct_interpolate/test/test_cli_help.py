@@ -33,3 +33,6 @@ def test_other_defaults_in_help_match_the_options():
     assert parser.get_default("path_method") == defaults.path_method
     assert f"{defaults.path_method} = " in _help(parser, "path_method")
     assert "(default)" in _help(parser, "path_method").split(";")[0]
+    assert parser.get_default("boundary_motion") == defaults.boundary_motion
+    assert f"{defaults.boundary_motion} = " in _help(parser, "boundary_motion")
+    assert "(default)" in _help(parser, "boundary_motion").split(";")[0]
