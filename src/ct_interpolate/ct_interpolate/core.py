@@ -23,7 +23,8 @@ import numpy as np
 from ct_mesh import graph
 from ct_mesh.keyframe import Keyframe, KeyframeError, PatchEvent
 from ct_mesh.mesh import ObjectMesh
-from ct_mesh.topology import closest_point_on_triangles, geodesic_tracer, half_edges, hop_paths, vertex_faces
+from ct_mesh.topology import (closest_point_on_triangles, geodesic_tracer, half_edges, hop_paths, mesh_cache,
+                              vertex_faces)
 
 from .interpolation_boundary import boundary_point_count, correspondence, interpolation_boundary
 from .carried import carry_patch
@@ -496,20 +497,22 @@ def reconstruct_patch(mesh: ObjectMesh, ib: np.ndarray, root: int,
     PB(t) joins cyclic IB(t) neighbours by fewest-hop vertex paths; the interior is flood filled
     from the root (see flood_fill). A fill larger than half the object while the keyframes say the
     patch is smaller came from the wrong side of PB(t), so the other side is taken: the result never
-    leaks over the whole object.
+    leaks over the whole object. The work is proportional to the patch, not to the mesh (no (V,)
+    array per call), except in that wrong-side case.
     """
     walk = boundary_bfs(mesh, ib)
     if len(walk) <= 1:
         v = np.asarray(walk[:1] if len(walk) else np.asarray(ib[:1]), dtype=np.int64)
         return v, v
-    inside = flood_fill(mesh, walk, root)
-    member = inside.copy()
-    member[walk] = True
+    inside = enclosed_vertices(mesh, walk, root)
+    member = np.union1d(inside, walk)
     area = float(mesh.vertex_areas[member].sum())
-    half = 0.5 * float(mesh.vertex_areas.sum())
+    half = 0.5 * _total_area(mesh)
     if area > half and expected_area < half:
-        member = ~inside
-    return np.flatnonzero(member).astype(np.int64), walk
+        other = np.ones(len(mesh.vertices), dtype=bool)
+        other[inside] = False
+        member = np.flatnonzero(other)
+    return member.astype(np.int64), walk
 
 
 def boundary_bfs(mesh: ObjectMesh, ib: np.ndarray) -> np.ndarray:
@@ -546,31 +549,70 @@ def flood_fill(mesh: ObjectMesh, walk: np.ndarray, root: int) -> np.ndarray:
     Each region reached from the root or from a vertex just left of the walk is kept if it touches
     the walk more on its left (inside, for a counter-clockwise PB) than on its right.
     """
-    n = len(mesh.vertices)
-    blocked = np.zeros(n, dtype=bool)
-    blocked[walk] = True
+    out = np.zeros(len(mesh.vertices), dtype=bool)
+    out[enclosed_vertices(mesh, walk, root)] = True
+    return out
+
+
+def enclosed_vertices(mesh: ObjectMesh, walk: np.ndarray, root: int) -> np.ndarray:
+    """flood_fill as sorted vertex indices, in time proportional to the regions filled (not to V).
+
+    Visited marks live in a per-mesh, per-thread scratch array that is reset only where it was
+    written, so a frame's patches cost their own size (issue 11: no O(V) array per patch per frame).
+    """
+    store = mesh_cache(mesh)
+    local = store.setdefault("fill_scratch", threading.local())
+    mark = getattr(local, "mark", None)
+    if mark is None:
+        mark = local.mark = np.zeros(len(mesh.vertices), dtype=np.int32)  # 0 free, -1 walk, k region
+    walk = np.asarray(walk, dtype=np.int64)
+    mark[walk] = -1
     he = half_edges(mesh)
     nxt = np.roll(walk, -1)
     _, left = he.lookup(walk, nxt)
     _, right = he.lookup(nxt, walk)
-    left = left[(left >= 0)]
-    right = right[(right >= 0)]
-    left = left[~blocked[left]]
-    right = right[~blocked[right]]
-    inside = np.zeros(n, dtype=bool)
-    outside = np.zeros(n, dtype=bool)
-    seeds = ([int(root)] if not blocked[root] else []) + left.tolist()
-    for s in seeds:
-        if inside[s] or outside[s]:
-            continue
-        region = graph.flood_fill(mesh, s, blocked, as_mask=True)
-        votes_in = int(region[left].sum())
-        votes_out = int(region[right].sum())
-        if votes_in >= votes_out:
-            inside |= region
-        else:
-            outside |= region
-    return inside
+    left = left[left >= 0]
+    right = right[right >= 0]
+    left = left[mark[left] != -1]
+    right = right[mark[right] != -1]
+    adj = graph.vertex_adjacency(mesh)
+    touched = [walk]
+    kept: list[np.ndarray] = []
+    region_id = 0
+    try:
+        seeds = ([int(root)] if mark[root] != -1 else []) + left.tolist()
+        for s in seeds:
+            if mark[s] != 0:
+                continue
+            region_id += 1
+            front = np.array([s], dtype=np.int64)
+            mark[front] = region_id
+            parts = [front]
+            while front.size:
+                starts = adj.indptr[front]
+                counts = adj.indptr[front + 1] - starts
+                offs = np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
+                nb = adj.indices[offs].astype(np.int64)
+                nb = np.unique(nb[mark[nb] == 0])
+                mark[nb] = region_id
+                parts.append(nb)
+                front = nb
+            region = np.concatenate(parts)
+            touched.append(region)
+            if int((mark[left] == region_id).sum()) >= int((mark[right] == region_id).sum()):
+                kept.append(region)
+    finally:
+        for t in touched:
+            mark[t] = 0
+    return np.sort(np.concatenate(kept)) if kept else np.zeros(0, dtype=np.int64)
+
+
+def _total_area(mesh: ObjectMesh) -> float:
+    """Surface area as the sum of vertex areas, cached per mesh."""
+    store = mesh_cache(mesh)
+    if "vertex_area_total" not in store:
+        store["vertex_area_total"] = float(mesh.vertex_areas.sum())
+    return store["vertex_area_total"]
 
 
 def _area(mesh: ObjectMesh, vertices: np.ndarray) -> float:

@@ -348,3 +348,28 @@ def _moved_with_the_patch(mesh, v, pa, pb):
     shift = mesh.vertices[pb.vertices].mean(axis=0) - mesh.vertices[pa.vertices].mean(axis=0)
     c = pb.boundary
     return int(c[int(np.argmin(np.linalg.norm(mesh.vertices[c] - (mesh.vertices[v] + shift), axis=1)))])
+
+
+def test_frame_reconstruction_allocates_in_proportion_to_the_patch_not_the_mesh():
+    """Issue 11: no O(V) array per patch per frame; same vertices as the (V,)-mask flood fill."""
+    import tracemalloc
+
+    from ct_mesh import graph
+    from ct_interpolate.core import enclosed_vertices, reconstruct_patch
+
+    big = make_object("sphere", edge_length=0.0006)  # ~ 36k vertices
+    p = extract_patch(big, "index", disk(big, [1, 0, 0], 0.004))
+    ib, root, area = p.boundary[::2], p.root, float(big.vertex_areas[p.vertices].sum())
+    verts, walk = reconstruct_patch(big, ib, root, area)  # warm the per-mesh caches
+    # The reference: the same rule with (V,) masks (ct_mesh.graph.flood_fill), as before.
+    blocked = np.zeros(len(big.vertices), bool)
+    blocked[walk] = True
+    reference = graph.flood_fill(big, root, blocked)
+    assert np.array_equal(enclosed_vertices(big, walk, root), reference)
+    assert np.array_equal(verts, np.union1d(reference, walk))
+    tracemalloc.start()
+    reconstruct_patch(big, ib, root, area)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    assert len(big.vertices) > 30_000
+    assert peak < len(big.vertices), peak  # less than one (V,) bool mask (the old fill took 5 V bytes)
