@@ -286,7 +286,12 @@ def real_mesh_rows(cache: Path, methods: Sequence[str], only: Sequence[str] = ()
                 row.errors["truth"] = f"{type(exc).__name__}: {exc}"
                 rows.append(row)
                 continue
-            rows.append(evaluate_scenario(scenario, methods))
+            try:
+                rows.append(evaluate_scenario(scenario, methods))
+            except Exception as exc:  # truth sampling for the keyframes failed on this mesh
+                row = AccuracyRow(name, len(mesh.vertices), 0)
+                row.errors["truth"] = f"{type(exc).__name__}: {exc}"
+                rows.append(row)
     return rows
 
 
