@@ -133,7 +133,10 @@ def main(argv: list[str] | None = None) -> int:
         records: list[dict] = []
         for sc in scenarios:
             print(f"[diagnose] {motion} {sc.name} ...", file=sys.stderr, flush=True)
-            records += diagnose(sc, motion)
+            try:
+                records += diagnose(sc, motion)
+            except Exception as exc:  # noqa: BLE001  (truth sampling may fail on a mesh: say so)
+                print(f"failed {motion} {sc.name}: {type(exc).__name__}: {exc}", file=sys.stderr)
         body = [[k] + summary([r for r in records if r["scenario"].split("/")[0] == k]) for k in kinds]
         body.append(["all"] + summary(records))
         print(f"\nmotion = {motion}")

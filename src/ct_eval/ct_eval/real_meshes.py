@@ -30,6 +30,9 @@ from ct_mesh.mesh import MeshError, ObjectMesh, load_mesh, repair_mesh, save_mes
 DIAGONAL_M = 0.2
 #: Meshes coarser than this mean edge are refined to it (pads are 5-14 mm across).
 MAX_EDGE_M = 0.002
+#: Refinement stays below this many vertices: the exact-geodesic truth (pygeodesic) indexes
+#: vertex pairs in 32 bits (V^2 < 2^31 overflowed at 66k vertices).
+MAX_VERTICES = 45_000
 
 
 @dataclass(frozen=True)
@@ -179,7 +182,10 @@ def normalise_mesh(mesh: ObjectMesh, diagonal: float = DIAGONAL_M,
     before = (len(mesh.vertices), len(mesh.faces))
     out = repair_mesh(centred, scale=scale)
     if out.mean_edge_length > max_edge:
-        out = repair_mesh(out, target_edge_length=max_edge)
+        coarse = out
+        out = repair_mesh(coarse, target_edge_length=max_edge)
+        if len(out.vertices) > MAX_VERTICES:  # refine less: vertex count goes with 1 / edge^2
+            out = repair_mesh(coarse, target_edge_length=max_edge * np.sqrt(len(out.vertices) / (0.8 * MAX_VERTICES)))
     problems = validate_mesh(out)
     if problems:
         raise MeshError(f"{mesh.uri or 'mesh'}: still unusable after repair: " + "; ".join(problems))
