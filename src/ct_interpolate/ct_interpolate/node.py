@@ -197,6 +197,8 @@ class InterpolatorNode(CtNode):
             t2 = time.perf_counter()
         stages = ", ".join(f"{k} {v:.3f}" for k, v in getattr(result, "stage_timings", {}).items())
         self.get_logger().info(f"series '{series_id}': core stages (s): {stages}")
+        for note in getattr(result, "notes", []):  # every frame is built by now: frame notes too
+            self.get_logger().warning(f"series '{series_id}': {note}")
         if not msg.frames:
             raise RequestError(f"series '{series_id}': the interpolation produced zero frames")
         times = np.array([convert.duration_to_seconds(f.time_from_start) for f in msg.frames])
