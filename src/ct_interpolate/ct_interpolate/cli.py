@@ -21,10 +21,10 @@ from pathlib import Path
 from ct_mesh.keyframe import KeyframeError, load_keyframe
 from ct_mesh.mesh import MeshError, load_mesh
 
+from . import interpolation_boundary as ib
 from .core import BOUNDARY_MOTIONS, InterpolationError, InterpolationOptions, PatchEvent, interpolate
 from .export import JSON_NAME, SeriesFileError, export_series, plot_areas, render_contact_sheet
 from .geodesics import PATH_METHODS
-from . import interpolation_boundary as ib
 
 EXIT_BAD_INPUT = 2
 
