@@ -30,8 +30,9 @@ from ct_mesh.mesh import MeshError, ObjectMesh, load_mesh, repair_mesh, save_mes
 DIAGONAL_M = 0.2
 #: Meshes coarser than this mean edge are refined to it (pads are 5-14 mm across).
 MAX_EDGE_M = 0.002
-#: Refinement stays below this many vertices: the exact-geodesic truth (pygeodesic) indexes
-#: vertex pairs in 32 bits (V^2 < 2^31 overflowed at 66k vertices).
+#: Refinement stays below this many vertices, so the exact-geodesic truth (pygeodesic) of a
+#: benchmark run takes minutes. (couplingdown's truth overflows a 32-bit index in pygeodesic at
+#: 66k and at 30k vertices alike; the cause is not found, its scenarios are reported as errors.)
 MAX_VERTICES = 45_000
 
 
