@@ -12,6 +12,7 @@ Each stage of the paper (sections III.B-C, IV.C-G) by its name, in the order the
 | IV.D | correspondence IB_i -> IB_f | `interpolation_boundary.correspondence` |
 | IV.E-F | geodesic paths, the B x T matrix M | `geodesics.PathTracer.geodesic_matrix` |
 | III.C | a patch moving across an interval | `core.move_patch` |
+| (beyond) | the default motion: boundary carried in the centre's geodesic polar coordinates | `carried.carry_patch` |
 | III.C | creation (from a root-only source) / deletion (into a sink) | `core.create_patch` / `core.delete_patch` |
 | IV.G | boundary BFS: PB(t) from IB(t) | `core.boundary_bfs` |
 | IV.G | flood fill: P(t) from PB(t) and PR(t) | `core.flood_fill` |

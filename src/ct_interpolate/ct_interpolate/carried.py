@@ -95,30 +95,34 @@ def _polar_xy(r: np.ndarray, phi: np.ndarray) -> np.ndarray:
 TURN_WEIGHT = 0.05
 
 
-def _shape_cost(a: np.ndarray, b: np.ndarray) -> float:
-    """Residual of the best rotation of polar points `a` onto `b` (2-D Procrustes), plus a turn penalty."""
-    dot = float(np.sum(a * b))
-    cross = float(np.sum(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]))
-    size = float(np.sum(a * a) + np.sum(b * b))
-    fit = size - 2.0 * float(np.hypot(dot, cross))
-    turn = 1.0 - dot / max(float(np.hypot(dot, cross)), 1e-300)  # 1 - cos(best rotation)
-    return fit + TURN_WEIGHT * size * turn
+def _shape_costs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Per candidate k: residual of the best rotation of polar points a (B,2) onto b[k] (B,2), plus a turn penalty.
+
+    2-D Procrustes in closed form; the penalty (1 - cos of the best rotation, times TURN_WEIGHT and
+    the shapes' squared size) keeps a round patch from turning while a turning ellipse still matches.
+    """
+    dot = np.einsum("jd,kjd->k", a, b)
+    cross = np.einsum("j,kj->k", a[:, 0], b[:, :, 1]) - np.einsum("j,kj->k", a[:, 1], b[:, :, 0])
+    size = float(np.sum(a * a)) + np.einsum("kjd,kjd->k", b, b)
+    norm = np.hypot(dot, cross)
+    turn = 1.0 - dot / np.maximum(norm, 1e-300)
+    return size - 2.0 * norm + TURN_WEIGHT * size * turn
 
 
-def _best_cyclic_offset(mesh: ObjectMesh, cycle: np.ndarray, xy_of: dict[int, np.ndarray],
-                        fixed_xy: np.ndarray, count: int) -> np.ndarray:
-    """IB samples of `cycle` at the arc offset whose polar points lie nearest `fixed_xy` (sum of distances)."""
+def _best_cyclic_offset(mesh: ObjectMesh, cycle: np.ndarray, xy: np.ndarray, fixed_xy: np.ndarray,
+                        count: int) -> np.ndarray:
+    """IB samples of `cycle` (sample_cycle's rule) at the arc offset whose polar points `xy` (one per
+    cycle vertex) fit `fixed_xy` best (_shape_costs); all OFFSET_SUBSTEPS x count offsets at once."""
     pts = mesh.vertices[cycle]
-    total = float(np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1).sum())
-    best, best_cost = None, np.inf
-    for k in range(count * OFFSET_SUBSTEPS):
-        ib = sample_cycle(mesh, cycle, count, k * total / (count * OFFSET_SUBSTEPS))
-        xy = np.array([xy_of[int(v)] for v in ib.tolist()])
-        cost = _shape_cost(fixed_xy, xy)
-        if cost < best_cost:
-            best, best_cost = ib, cost
-    assert best is not None
-    return best
+    seg = np.linalg.norm(np.roll(pts, -1, axis=0) - pts, axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    total = float(cum[-1])
+    offsets = np.arange(count * OFFSET_SUBSTEPS) * total / (count * OFFSET_SUBSTEPS)
+    targets = (offsets[:, None] + np.arange(count)[None, :] * total / count) % total
+    k = np.clip(np.searchsorted(cum, targets), 1, len(cum) - 1)
+    pick = np.where(targets - cum[k - 1] <= cum[k] - targets, k - 1, k) % len(cycle)
+    best = int(np.argmin(_shape_costs(fixed_xy, xy[pick])))
+    return cycle[pick[best]]
 
 
 def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, count: int,
@@ -156,22 +160,22 @@ def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, coun
     # Polar coordinates of every PB vertex of both keyframes (the IB samples are PB vertices).
     ra, pha = polar_coordinates(mesh, tracer, ca, ci, ref_a)
     rb, phb = polar_coordinates(mesh, tracer, cb, cf, ref_b)
-    xy_a = {int(v): p for v, p in zip(ci.tolist(), _polar_xy(ra, pha))}
-    xy_b = {int(v): p for v, p in zip(cf.tolist(), _polar_xy(rb, phb))}
     polar_a = {int(v): (r, p) for v, r, p in zip(ci.tolist(), ra, pha)}
     polar_b = {int(v): (r, p) for v, r, p in zip(cf.tolist(), rb, phb)}
     if start_a is not None and start_b is not None:
         ib_a, ib_b = sample_cycle(mesh, ci, count), sample_cycle(mesh, cf, count)
     elif start_b is not None:
         if _is_reversed(pb.boundary, cf):
-            ci = ci[::-1]
+            ci, ra, pha = ci[::-1], ra[::-1], pha[::-1]
         ib_b = sample_cycle(mesh, cf, count)
-        ib_a = _best_cyclic_offset(mesh, ci, xy_a, np.array([xy_b[int(v)] for v in ib_b.tolist()]), count)
+        fixed = _polar_xy(*np.array([polar_b[int(v)] for v in ib_b.tolist()]).T)
+        ib_a = _best_cyclic_offset(mesh, ci, _polar_xy(ra, pha), fixed, count)
     else:
         if start_a is not None and _is_reversed(pa.boundary, ci):
-            cf = cf[::-1]
+            cf, rb, phb = cf[::-1], rb[::-1], phb[::-1]
         ib_a = sample_cycle(mesh, ci, count)
-        ib_b = _best_cyclic_offset(mesh, cf, xy_b, np.array([xy_a[int(v)] for v in ib_a.tolist()]), count)
+        fixed = _polar_xy(*np.array([polar_a[int(v)] for v in ib_a.tolist()]).T)
+        ib_b = _best_cyclic_offset(mesh, cf, _polar_xy(rb, phb), fixed, count)
     r0 = np.array([polar_a[int(v)][0] for v in ib_a.tolist()])
     p0 = np.array([polar_a[int(v)][1] for v in ib_a.tolist()])
     r1 = np.array([polar_b[int(v)][0] for v in ib_b.tolist()])
