@@ -22,8 +22,9 @@ from ct_mesh.commands import run_command
 from ct_mesh.keyframe import load_keyframe
 from ct_mesh.mesh import load_mesh
 
-from .core import InterpolationError, InterpolationOptions, PatchEvent, interpolate
-from .export import JSON_NAME, export_series, plot_areas, render_contact_sheet
+from . import interpolation_boundary as ib
+from .core import BOUNDARY_MOTIONS, InterpolationError, InterpolationOptions, PatchEvent, interpolate
+from .export import JSON_NAME, SeriesFileError, export_series, plot_areas, render_contact_sheet
 from .geodesics import PATH_METHODS
 from .limits import Limits, check_budget, check_fields, check_times
 
@@ -68,7 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--boundary-points", type=int, metavar="N", help="interpolation boundary points per patch")
     g.add_argument("--boundary-spacing", type=float, metavar="M",
-                   help="metres between interpolation boundary points (default: 2 mean edge lengths, 16..128 points)")
+                   help="metres between interpolation boundary points (default: one point per "
+                        f"{ib.DEFAULT_SPACING_EDGES:g} mean edge length(s), {ib.MIN_POINTS}..{ib.MAX_POINTS} points)")
     p.add_argument("--create", type=_event("create"), action="append", default=[], metavar="LABEL@T",
                    help="time (s) a patch absent from the earlier keyframe appears (default: interval midpoint)")
     p.add_argument("--delete", type=_event("delete"), action="append", default=[], metavar="LABEL@T",
@@ -78,6 +80,9 @@ def build_parser() -> argparse.ArgumentParser:
                         'synthetic example trial), added to --create/--delete')
     p.add_argument("--path-method", choices=PATH_METHODS, default="flip",
                    help="flip = edge-flip geodesics (default); dijkstra / euclidean are baselines")
+    p.add_argument("--boundary-motion", choices=BOUNDARY_MOTIONS, default=InterpolationOptions().boundary_motion,
+                   help="carried = the boundary rides on the patch centre's geodesic (default); paper = each "
+                        "boundary point on its own geodesic (the paper's method)")
     p.add_argument("--times", metavar="T0,T1,...", help="override the keyframe times (seconds), one per keyframe")
     p.add_argument("--no-frame-ply", action="store_true", help="skip the per-frame PLY files")
     p.add_argument("--overwrite", action="store_true", help="replace an existing series in --out")
@@ -126,6 +131,7 @@ def run(args: argparse.Namespace) -> dict[str, Path]:
                  args.boundary_points or 0, args.boundary_spacing or 0.0, limits)
     options = InterpolationOptions(frame_rate=args.fps, boundary_point_count=args.boundary_points,
                                    boundary_point_spacing=args.boundary_spacing, path_method=args.path_method,
+                                   boundary_motion=args.boundary_motion,
                                    events=events)
     bar = tqdm(total=0, desc="geodesic paths", unit="patch", disable=args.quiet, file=sys.stderr)
 

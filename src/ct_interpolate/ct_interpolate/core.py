@@ -23,13 +23,24 @@ import numpy as np
 from ct_mesh import graph
 from ct_mesh.keyframe import Keyframe, KeyframeError, PatchEvent
 from ct_mesh.mesh import ObjectMesh
-from ct_mesh.topology import closest_point_on_triangles, half_edges, hop_paths, vertex_faces
+from ct_mesh.topology import (closest_point_on_triangles, geodesic_tracer, half_edges, hop_paths, mesh_cache,
+                              vertex_faces)
 
 from .interpolation_boundary import boundary_point_count, correspondence, interpolation_boundary
+from .carried import carry_patch
 from .geodesics import PATH_METHODS, PathTracer
 from .patches import Patch, PatchError, extract_patches
 
 EVENT_KINDS = ("create", "delete")
+#: How a patch present in both keyframes of an interval moves: "carried" (default; the boundary in
+#: the root's geodesic polar coordinates, ct_interpolate.carried) or "paper" (each IB point on its
+#: own geodesic IB_i[j] -> IB_f[j], paper IV.E-F).
+BOUNDARY_MOTIONS = ("carried", "paper")
+#: Notes (Interpolation.notes) are written when a correspondence turns a patch by more than this
+#: (degrees) between two keyframes, or when a frame's patch area leaves this band around the
+#: keyframes' linearly interpolated area: both are signs of a twisted correspondence or a collapse.
+TWIST_NOTE_DEG = 60.0
+AREA_NOTE_BAND = (0.5, 2.0)
 _FRAME_CACHE_SIZE = 512
 
 
@@ -45,6 +56,7 @@ class InterpolationOptions:
     boundary_point_count: int | None = None
     boundary_point_spacing: float | None = None
     path_method: str = "flip"  # "flip" (edge-flip geodesics) | "dijkstra" | "euclidean" (baselines)
+    boundary_motion: str = "carried"  # "carried" | "paper" (BOUNDARY_MOTIONS)
     events: list[PatchEvent] = field(default_factory=list)
 
 
@@ -92,6 +104,7 @@ class PatchTrack:
     root: np.ndarray  # (T,) int64 root vertex per column
     area_start: float  # m^2 at column 0 (0 for a creation)
     area_end: float  # m^2 at the last column (0 for a deletion)
+    twist_deg: float = 0.0  # how far the correspondence turns the patch between the keyframes
 
     @property
     def last_frame(self) -> int:
@@ -135,6 +148,14 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
         raise InterpolationError(
             f"mesh {mesh.uri or '(in memory)'}: the edge-flip geodesic solver rejected it ({e}); it needs a "
             "manifold, oriented mesh: repair it (ct_mesh.repair_mesh) or use path_method='dijkstra'") from e
+    if options.boundary_motion == "carried":
+        try:
+            geodesic_tracer(mesh)  # the exp map of the carried motion: needs a manifold mesh too
+        except (RuntimeError, ValueError) as e:
+            raise InterpolationError(
+                f"mesh {mesh.uri or '(in memory)'}: the geodesic tracer of boundary_motion='carried' rejected it "
+                f"({e}); it needs a manifold, oriented mesh: repair it (ct_mesh.repair_mesh) or use "
+                "boundary_motion='paper' with path_method='dijkstra'") from e
     timings["solver"] = _time.perf_counter() - t
 
     # Plan every track first (cheap) so that progress has a total.
@@ -149,6 +170,7 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
             elif label in a:
                 plans.append((k, label, "delete", events.get((k, label))))
     tracks: list[PatchTrack] = []
+    notes: list[str] = []
     timings["correspondence"] = 0.0
     timings["paths"] = 0.0
     resolved_events: list[PatchEvent] = []
@@ -157,7 +179,13 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
         ka, kb = keyframes[k], keyframes[k + 1]
         if kind == "move":
             tracks.append(move_patch(mesh, tracer, patches[k][label], patches[k + 1][label], counts[label],
-                                     ka.starts.get(label), kb.starts.get(label), k, i0, i1, timings))
+                                     ka.starts.get(label), kb.starts.get(label), k, i0, i1, timings,
+                                     options.boundary_motion))
+            twist = tracks[-1].twist_deg
+            if twist > TWIST_NOTE_DEG:
+                notes.append(f"keyframes {k}-{k + 1} (t={ka.time:g}-{kb.time:g} s): patch {label!r} turns about "
+                             f"{twist:.0f} deg between them; if it does not, the IB correspondence is twisted: "
+                             f"fix it with Keyframe.starts")
         else:
             if ev_time is None:
                 ev_time = 0.5 * (ka.time + kb.time)
@@ -183,8 +211,10 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
     return Interpolation(mesh=mesh, keyframes=keyframes, options=options, patches=patches,
                          labels=labels, keyframe_frames=kf_frames, tracks=tracks,
                          events=resolved_events, stage_timings=timings, path_fallbacks=tracer.fallbacks,
+                         notes=notes,
                          path_stats={"paths": tracer.paths, "warm_started": tracer.warm_paths,
-                                     "warm_rejected": tracer.warm_rejected, "dijkstra_fallbacks": tracer.fallbacks})
+                                     "warm_rejected": tracer.warm_rejected, "dijkstra_fallbacks": tracer.fallbacks,
+                                     "exp_traces": tracer.exp_traces})
 
 
 def subdivide_keyframes(keyframes: list[Keyframe], frame_rate: float) -> list[int]:
@@ -215,16 +245,43 @@ def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
 
 def move_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, count: int,
                start_a: tuple[int, int] | None, start_b: tuple[int, int] | None, interval: int,
-               first_frame: int, last_frame: int, timings: dict[str, float]) -> PatchTrack:
-    """A patch in both keyframes of an interval: correspondence IB_i -> IB_f, geodesic matrix M, PR's track."""
+               first_frame: int, last_frame: int, timings: dict[str, float],
+               motion: str = "paper") -> PatchTrack:
+    """A patch in both keyframes of an interval: correspondence IB_i -> IB_f, geodesic matrix M, PR's track.
+
+    motion "paper": each IB point on its own geodesic; "carried": ct_interpolate.carried.carry_patch.
+    """
+    if motion == "carried":
+        ib, root, info = carry_patch(mesh, tracer, pa, pb, count, start_a, start_b, last_frame - first_frame + 1)
+        timings["correspondence"] = timings.get("correspondence", 0.0) + info["correspondence_s"]
+        timings["paths"] = timings.get("paths", 0.0) + info["paths_s"]
+        tracer.exp_traces += info["exp_traces"]
+        return PatchTrack(pa.label, "move", interval, first_frame, ib, root, _area(mesh, pa.vertices),
+                          _area(mesh, pb.vertices), info["twist_deg"])
     with _timed(timings, "correspondence"):
         ib_a, ib_b = correspondence(mesh, pa.boundary, pb.boundary, count, start_a, start_b)
+        twist = correspondence_turn(mesh, ib_a, ib_b)
     with _timed(timings, "paths"):
         frames = last_frame - first_frame + 1
         ib = tracer.geodesic_matrix(ib_a, ib_b, frames)
         root = tracer.geodesic_matrix(np.array([pa.root]), np.array([pb.root]), frames)[0]
     return PatchTrack(pa.label, "move", interval, first_frame, ib, root, _area(mesh, pa.vertices),
-                      _area(mesh, pb.vertices))
+                      _area(mesh, pb.vertices), twist)
+
+
+def correspondence_turn(mesh: ObjectMesh, ib_a: np.ndarray, ib_b: np.ndarray) -> float:
+    """Degrees a correspondence IB_a[j] -> IB_b[j] turns the patch: rigid part of the displacements.
+
+    Each boundary point's offset from its IB's mean is compared between the two sides (in 3-D;
+    the best rotation about the mean normal's axis is not needed for a twist test): the mean angle
+    between matching offsets.
+    """
+    x = mesh.vertices
+    oa = x[ib_a] - x[ib_a].mean(axis=0)
+    ob = x[ib_b] - x[ib_b].mean(axis=0)
+    cos = np.einsum("ij,ij->i", oa, ob) / np.maximum(
+        np.linalg.norm(oa, axis=1) * np.linalg.norm(ob, axis=1), 1e-300)
+    return float(np.degrees(np.mean(np.arccos(np.clip(cos, -1.0, 1.0)))))
 
 
 def create_patch(mesh: ObjectMesh, tracer: PathTracer, pb: Patch, count: int, start_b: tuple[int, int] | None,
@@ -263,7 +320,8 @@ class Interpolation:
     def __init__(self, *, mesh: ObjectMesh, keyframes: list[Keyframe], options: InterpolationOptions,
                  patches: list[dict[str, Patch]], labels: list[str], keyframe_frames: list[int],
                  tracks: list[PatchTrack], events: list[PatchEvent], stage_timings: dict[str, float],
-                 path_fallbacks: int = 0, path_stats: dict[str, int] | None = None) -> None:
+                 path_fallbacks: int = 0, path_stats: dict[str, int] | None = None,
+                 notes: list[str] | None = None) -> None:
         self.mesh = mesh
         self.keyframes = keyframes
         self.options = options
@@ -275,6 +333,10 @@ class Interpolation:
         self.stage_timings = stage_timings  # seconds per precompute stage
         self.path_fallbacks = path_fallbacks  # flip paths replaced by Dijkstra paths
         self.path_stats = dict(path_stats or {})  # how the paths were traced (counts)
+        # Warnings about the input or the result (twisted correspondences, implausible areas);
+        # frame notes are added when a frame is first built.
+        self.notes: list[str] = list(notes or [])
+        self._noted: set[tuple[str, int]] = set()
         self.frame_rate = float(options.frame_rate)
         self.keyframe_times = [float(k.time) for k in keyframes]
         self.frame_count = keyframe_frames[-1] + 1
@@ -360,8 +422,24 @@ class Interpolation:
                 continue
             s = c / max(tr.ib.shape[1] - 1, 1)
             expected = (1.0 - s) * tr.area_start + s * tr.area_end
-            out.append(self._reconstruct(tr.label, ib, root, expected))
+            patch = self._reconstruct(tr.label, ib, root, expected)
+            self._check_area(tr, i, patch.area, expected)
+            out.append(patch)
         return out
+
+    def _check_area(self, tr: PatchTrack, i: int, area: float, expected: float) -> None:
+        """Note (once per patch and interval) a frame whose patch area leaves AREA_NOTE_BAND."""
+        lo, hi = AREA_NOTE_BAND
+        if expected <= 0 or lo * expected <= area <= hi * expected:
+            return
+        with self._lock:
+            if (tr.label, tr.interval) in self._noted:
+                return
+            self._noted.add((tr.label, tr.interval))
+            self.notes.append(
+                f"frame {i} (t={self.times[i]:.3f} s): patch {tr.label!r} has {area / expected:.2f}x the area "
+                f"interpolated between its keyframes ({area * 1e6:.0f} mm^2 against {expected * 1e6:.0f} mm^2): "
+                f"it may have collapsed or leaked; check its keyframes")
 
     # ------------------------------------------------------------------ patch construction
 
@@ -419,20 +497,22 @@ def reconstruct_patch(mesh: ObjectMesh, ib: np.ndarray, root: int,
     PB(t) joins cyclic IB(t) neighbours by fewest-hop vertex paths; the interior is flood filled
     from the root (see flood_fill). A fill larger than half the object while the keyframes say the
     patch is smaller came from the wrong side of PB(t), so the other side is taken: the result never
-    leaks over the whole object.
+    leaks over the whole object. The work is proportional to the patch, not to the mesh (no (V,)
+    array per call), except in that wrong-side case.
     """
     walk = boundary_bfs(mesh, ib)
     if len(walk) <= 1:
         v = np.asarray(walk[:1] if len(walk) else np.asarray(ib[:1]), dtype=np.int64)
         return v, v
-    inside = flood_fill(mesh, walk, root)
-    member = inside.copy()
-    member[walk] = True
+    inside = enclosed_vertices(mesh, walk, root)
+    member = np.union1d(inside, walk)
     area = float(mesh.vertex_areas[member].sum())
-    half = 0.5 * float(mesh.vertex_areas.sum())
+    half = 0.5 * _total_area(mesh)
     if area > half and expected_area < half:
-        member = ~inside
-    return np.flatnonzero(member).astype(np.int64), walk
+        other = np.ones(len(mesh.vertices), dtype=bool)
+        other[inside] = False
+        member = np.flatnonzero(other)
+    return member.astype(np.int64), walk
 
 
 def boundary_bfs(mesh: ObjectMesh, ib: np.ndarray) -> np.ndarray:
@@ -469,31 +549,70 @@ def flood_fill(mesh: ObjectMesh, walk: np.ndarray, root: int) -> np.ndarray:
     Each region reached from the root or from a vertex just left of the walk is kept if it touches
     the walk more on its left (inside, for a counter-clockwise PB) than on its right.
     """
-    n = len(mesh.vertices)
-    blocked = np.zeros(n, dtype=bool)
-    blocked[walk] = True
+    out = np.zeros(len(mesh.vertices), dtype=bool)
+    out[enclosed_vertices(mesh, walk, root)] = True
+    return out
+
+
+def enclosed_vertices(mesh: ObjectMesh, walk: np.ndarray, root: int) -> np.ndarray:
+    """flood_fill as sorted vertex indices, in time proportional to the regions filled (not to V).
+
+    Visited marks live in a per-mesh, per-thread scratch array that is reset only where it was
+    written, so a frame's patches cost their own size (issue 11: no O(V) array per patch per frame).
+    """
+    store = mesh_cache(mesh)
+    local = store.setdefault("fill_scratch", threading.local())
+    mark = getattr(local, "mark", None)
+    if mark is None:
+        mark = local.mark = np.zeros(len(mesh.vertices), dtype=np.int32)  # 0 free, -1 walk, k region
+    walk = np.asarray(walk, dtype=np.int64)
+    mark[walk] = -1
     he = half_edges(mesh)
     nxt = np.roll(walk, -1)
     _, left = he.lookup(walk, nxt)
     _, right = he.lookup(nxt, walk)
-    left = left[(left >= 0)]
-    right = right[(right >= 0)]
-    left = left[~blocked[left]]
-    right = right[~blocked[right]]
-    inside = np.zeros(n, dtype=bool)
-    outside = np.zeros(n, dtype=bool)
-    seeds = ([int(root)] if not blocked[root] else []) + left.tolist()
-    for s in seeds:
-        if inside[s] or outside[s]:
-            continue
-        region = graph.flood_fill(mesh, s, blocked, as_mask=True)
-        votes_in = int(region[left].sum())
-        votes_out = int(region[right].sum())
-        if votes_in >= votes_out:
-            inside |= region
-        else:
-            outside |= region
-    return inside
+    left = left[left >= 0]
+    right = right[right >= 0]
+    left = left[mark[left] != -1]
+    right = right[mark[right] != -1]
+    adj = graph.vertex_adjacency(mesh)
+    touched = [walk]
+    kept: list[np.ndarray] = []
+    region_id = 0
+    try:
+        seeds = ([int(root)] if mark[root] != -1 else []) + left.tolist()
+        for s in seeds:
+            if mark[s] != 0:
+                continue
+            region_id += 1
+            front = np.array([s], dtype=np.int64)
+            mark[front] = region_id
+            parts = [front]
+            while front.size:
+                starts = adj.indptr[front]
+                counts = adj.indptr[front + 1] - starts
+                offs = np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
+                nb = adj.indices[offs].astype(np.int64)
+                nb = np.unique(nb[mark[nb] == 0])
+                mark[nb] = region_id
+                parts.append(nb)
+                front = nb
+            region = np.concatenate(parts)
+            touched.append(region)
+            if int((mark[left] == region_id).sum()) >= int((mark[right] == region_id).sum()):
+                kept.append(region)
+    finally:
+        for t in touched:
+            mark[t] = 0
+    return np.sort(np.concatenate(kept)) if kept else np.zeros(0, dtype=np.int64)
+
+
+def _total_area(mesh: ObjectMesh) -> float:
+    """Surface area as the sum of vertex areas, cached per mesh."""
+    store = mesh_cache(mesh)
+    if "vertex_area_total" not in store:
+        store["vertex_area_total"] = float(mesh.vertex_areas.sum())
+    return store["vertex_area_total"]
 
 
 def _area(mesh: ObjectMesh, vertices: np.ndarray) -> float:
@@ -518,6 +637,9 @@ def _check_options(options: InterpolationOptions) -> float:
         if not math.isfinite(sp) or sp <= 0:
             raise InterpolationError(f"boundary_point_spacing {options.boundary_point_spacing!r}: must be a "
                                      "positive distance in metres")
+    if options.boundary_motion not in BOUNDARY_MOTIONS:
+        raise InterpolationError(f"boundary_motion {options.boundary_motion!r}: expected one of "
+                                 f"{', '.join(BOUNDARY_MOTIONS)}")
     if options.path_method not in PATH_METHODS:
         raise InterpolationError(f"path_method {options.path_method!r}: expected one of {', '.join(PATH_METHODS)}")
     return fps
