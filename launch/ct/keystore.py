@@ -76,7 +76,7 @@ class NodeGraph:
     execute: tuple[str, ...] = ()  # actions it serves
     call: tuple[str, ...] = ()  # actions it calls
     standard: bool = True  # add NODE_PUBLISHES / NODE_SERVICES (every rclpy node has them)
-    extra_profiles: tuple["NodeGraph", ...] = field(default=(), compare=False)
+    extra_profiles: tuple[NodeGraph, ...] = field(default=(), compare=False)
 
     def resolved(self, kind: str) -> tuple[str, ...]:
         """The fully qualified names of one kind (publish, subscribe, reply, request, execute, call)."""
@@ -273,7 +273,7 @@ def _new_key_and_cert(subject: str, ca_key=None, issuer=None):
 
     key = ec.generate_private_key(ec.SECP256R1())
     name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)])
-    now = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
+    now = datetime.datetime.now(datetime.UTC).replace(microsecond=0)
     is_ca = ca_key is None
     cert = (x509.CertificateBuilder().issuer_name(issuer.subject if issuer is not None else name)
             .subject_name(name).serial_number(x509.random_serial_number()).public_key(key.public_key())

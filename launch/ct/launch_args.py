@@ -9,8 +9,8 @@ feed it `context.launch_configurations`, tests feed it plain dicts.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Iterable, Mapping
 
 import yaml
 

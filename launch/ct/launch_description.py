@@ -9,9 +9,8 @@ nodes are made afterwards, in an OpaqueFunction, from that record.
 from __future__ import annotations
 
 import os
-from typing import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
-from launch import LaunchContext, LaunchDescription, LaunchDescriptionEntity
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, SetEnvironmentVariable
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
@@ -19,6 +18,7 @@ from launch_ros.substitutions import FindPackageShare
 
 from ct import launch_args
 from ct.launch_args import Argument, NodeSpec
+from launch import LaunchContext, LaunchDescription, LaunchDescriptionEntity
 
 # specs(context, params_file, given) -> the nodes to start; `given` maps argument name -> text.
 MakeSpecs = Callable[[LaunchContext, str, dict], list[NodeSpec]]
@@ -44,7 +44,8 @@ def given_only_overrides(config_name: str, params_description: str, arguments: S
         if keystore:  # SROS2 enforced: every node runs in its enclave of this keystore (docs/security.md)
             from ct.keystore import security_environment
 
-            security = [SetEnvironmentVariable(k, v) for k, v in security_environment(os.path.expanduser(keystore)).items()]
+            environment = security_environment(os.path.expanduser(keystore))
+            security = [SetEnvironmentVariable(k, v) for k, v in environment.items()]
         return security + [_node(spec) for spec in specs(context, params_file, dict(seen))]
 
     declared = [

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ct_ros.resources import ResourceError, share_dir as _share_dir, share_file
+from ct_ros.resources import ResourceError, share_file
+from ct_ros.resources import share_dir as _share_dir
 
 
 def share_dir() -> Path:

@@ -24,9 +24,9 @@ import threading
 import time
 from pathlib import Path
 
+from ct.keystore import CLIENT_ENCLAVE, NODE_ENCLAVES, KeystoreError, security_environment
 from ct.launch_args import ros_args, scan_nodes
 from ct.paths import config_file
-from ct.keystore import CLIENT_ENCLAVE, NODE_ENCLAVES, KeystoreError, security_environment
 
 NODES = (  # (name, executable, module): the order they start in; they stop in reverse
     ("turntable", "turntable_node", "ct_capture.turntable_node"),
@@ -116,12 +116,12 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
               stop: threading.Event, timeout: float = 600.0) -> int:
     """Send one Scan goal (waiting for the scanner), print feedback and the result; 0 on success."""
     import rclpy
-    from ct_ros.action_client import ActionClient
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from ct_capture.topics import SCAN_ACTION, camera_topics
     from ct_interfaces.action import Scan
+    from ct_ros.action_client import ActionClient
 
     context = rclpy.Context()
     rclpy.init(args=["--ros-args", "--enclave", CLIENT_ENCLAVE], context=context,
@@ -140,8 +140,8 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
             executor.spin_once(timeout_sec=0.05)
         return True
 
-    from sensor_msgs.msg import Image
     from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
 
     images = []
     node.create_subscription(Image, camera_topics().color, lambda m: images.append(1), qos_profile_sensor_data,

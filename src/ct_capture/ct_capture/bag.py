@@ -17,9 +17,9 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import yaml
@@ -29,13 +29,20 @@ from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlu
 from rosbags.rosbag2.errors import WriterError
 from rosbags.serde import SerdeError
 
+from ct_capture.bag_metadata import ViewTiming
 from ct_capture.camera import DEPTH_SCALE_M, Intrinsics
 from ct_capture.images import color_from_image, depth_from_image, intrinsics_from_camera_info
-from ct_capture.bag_metadata import ViewTiming
-from ct_ros.rosbag2_format import Rosbag2Writer
+from ct_capture.topics import (
+    COLOR_INFO_TOPIC,
+    COLOR_TOPIC,
+    DEPTH_INFO_TOPIC,
+    DEPTH_TOPIC,
+    JOINT_STATES_TOPIC,
+    TURNTABLE_JOINT,
+    VIEWS_TOPIC,
+)
 from ct_ros.resources import typestore
-from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                               TURNTABLE_JOINT, VIEWS_TOPIC)
+from ct_ros.rosbag2_format import Rosbag2Writer
 
 if sys.version_info >= (3, 14):
     from compression import zstd
@@ -181,7 +188,7 @@ class ScanBagWriter:
         self._opened_at = 0.0
 
     # -- lifecycle ------------------------------------------------------------------------------
-    def open(self) -> "ScanBagWriter":
+    def open(self) -> ScanBagWriter:
         """Create the bag folder (refusing an existing one) and start the writer thread."""
         if self.folder.exists():
             raise ScanBagError(f"bag folder {self.folder} exists already: a scan bag is never overwritten")
@@ -214,7 +221,7 @@ class ScanBagWriter:
         self._thread.start()
         return self
 
-    def __enter__(self) -> "ScanBagWriter":
+    def __enter__(self) -> ScanBagWriter:
         return self.open() if self._bag is None else self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -440,7 +447,7 @@ class ScanBagReader:
         except Exception as exc:
             raise ScanBagError(f"cannot open scan bag {self.folder}: {exc}") from exc
 
-    def __enter__(self) -> "ScanBagReader":
+    def __enter__(self) -> ScanBagReader:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -565,7 +572,8 @@ class ScanBagReader:
                 mine[stamp] = (conn, ts, raw)
                 continue
             partner = other.pop(match)
-            (c_conn, c_ts, c_raw), (d_conn, _, d_raw) = ((conn, ts, raw), partner) if is_color else (partner, (conn, ts, raw))
+            pair = ((conn, ts, raw), partner) if is_color else (partner, (conn, ts, raw))
+            (c_conn, c_ts, c_raw), (d_conn, _, d_raw) = pair
             c_stamp = stamp if is_color else match
             view = assign(c_stamp)
             if view_index is not None and view != view_index:
@@ -573,7 +581,8 @@ class ScanBagReader:
             color_msg = self._decode(c_conn, c_raw)
             yield ScanFrame(stamp_ns=c_stamp, view_index=view, color=color_from_image(color_msg),
                             depth=depth_from_image(self._decode(d_conn, d_raw)),
-                            intrinsics=info_at(COLOR_INFO_TOPIC, c_ts), depth_intrinsics=info_at(DEPTH_INFO_TOPIC, c_ts),
+                            intrinsics=info_at(COLOR_INFO_TOPIC, c_ts),
+                            depth_intrinsics=info_at(DEPTH_INFO_TOPIC, c_ts),
                             color_frame_id=str(color_msg.header.frame_id))
 
 

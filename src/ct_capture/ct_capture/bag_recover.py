@@ -23,9 +23,9 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import parse_qos
 
 from ct_capture.bag import DEFAULT_QUEUE_BYTES, SCAN_VIEW_TYPE, ScanBagError, ScanBagWriter, decode_cdr
+from ct_capture.topics import COLOR_TOPIC, VIEWS_TOPIC
 from ct_ros.resources import typestore
 from ct_ros.rosbag2_format import QOS_KEY
-from ct_capture.topics import COLOR_TOPIC, VIEWS_TOPIC
 
 if sys.version_info >= (3, 14):
     from compression import zstd

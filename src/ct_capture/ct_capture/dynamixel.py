@@ -488,7 +488,7 @@ def packet_handler():
 
 def _packet_handler_class(base: type | None = None) -> type:
     """The SDK's Protocol 2.0 handler (or `base`) with the stuffing fix where it needs one."""
-    from dynamixel_sdk import COMM_SUCCESS, COMM_TX_ERROR, COMM_TX_FAIL, COMM_PORT_BUSY, TXPACKET_MAX_LEN
+    from dynamixel_sdk import COMM_PORT_BUSY, COMM_SUCCESS, COMM_TX_ERROR, COMM_TX_FAIL, TXPACKET_MAX_LEN
     from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
 
     base = Protocol2PacketHandler if base is None else base

@@ -45,7 +45,7 @@ def image_message(pixels: np.ndarray, encoding: str, stamp: Any = None, frame_id
     dtype, channels = _ENCODINGS[encoding]
     expect_ndim = 3 if channels > 1 else 2
     if pixels.dtype != dtype or pixels.ndim != expect_ndim or (channels > 1 and pixels.shape[2] != channels):
-        raise ValueError(f"{encoding} image needs {'(H,W,%d)' % channels if channels > 1 else '(H,W)'} "
+        raise ValueError(f"{encoding} image needs {f'(H,W,{channels})' if channels > 1 else '(H,W)'} "
                          f"{np.dtype(dtype).name}, got {pixels.shape} {pixels.dtype}")
     msg = Image()
     _header(msg, stamp, frame_id)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from typing import Callable
+from collections.abc import Callable
 
 from ct_capture.dynamixel import (
     EXTENDED_POSITION_LIMIT,

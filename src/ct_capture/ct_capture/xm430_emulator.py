@@ -323,7 +323,7 @@ class Xm430Emulator:
         self.replug()
         return self.port
 
-    def __enter__(self) -> "Xm430Emulator":
+    def __enter__(self) -> Xm430Emulator:
         self.start()
         return self
 
@@ -571,7 +571,8 @@ class Xm430Emulator:
                     return b""
                 for i in range(0, len(p) - 4, 5):
                     if p[i] == my_id:
-                        address, length = int.from_bytes(p[i + 1:i + 3], "little"), int.from_bytes(p[i + 3:i + 5], "little")
+                        address = int.from_bytes(p[i + 1:i + 3], "little")
+                        length = int.from_bytes(p[i + 3:i + 5], "little")
                         if length == 0 or address + length > CONTROL_TABLE_SIZE:
                             return status_packet(my_id, self._error_byte(ERR_ACCESS))
                         return status_packet(my_id, self._error_byte(0), bytes(self._mem[address:address + length]))
@@ -757,7 +758,7 @@ def _serve_control(emulator: Xm430Emulator, server: socket.socket, stop: threadi
     while not stop.is_set():
         try:
             conn, _ = server.accept()
-        except socket.timeout:
+        except TimeoutError:
             continue
         except OSError:
             return

@@ -23,8 +23,16 @@ from pathlib import Path
 
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagReader, ScanBagWriter
-from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                               SCAN_ACTION, TURNTABLE_JOINT, camera_topics)
+from ct_capture.topics import (
+    CAMERA_FRAME_ID,
+    COLOR_INFO_TOPIC,
+    COLOR_TOPIC,
+    DEPTH_TOPIC,
+    JOINT_STATES_TOPIC,
+    SCAN_ACTION,
+    TURNTABLE_JOINT,
+    camera_topics,
+)
 
 TARGET_RIG_TIME_S = 30.0
 FPS = 30.0
@@ -86,7 +94,8 @@ def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced:
     return dict(level=level, mode=("30 fps" if paced else "flat out") + ("" if adaptive else ", zstd only"),
                 frames=n, uncompressed=stats.written_uncompressed,
                 delivered=min(c[0] for c in images), written=min(c[1] for c in images),
-                dropped=sum(c[2] for c in images), readable=readable, offered_mb_s=stats.bytes_delivered / 1e6 / (t_fed - t0),
+                dropped=sum(c[2] for c in images), readable=readable,
+                offered_mb_s=stats.bytes_delivered / 1e6 / (t_fed - t0),
                 sustained_mb_s=raw / 1e6 / (t_closed - t0), busy_mb_s=stats.write_throughput_mb_s,
                 busy_fraction=stats.write_seconds / max(t_closed - t0, 1e-9), flush_s=t_closed - t_fed,
                 peak_queue_mb=stats.peak_queue_bytes / 2**20, bag_mb=size / 1e6, ratio=raw / max(size, 1),
@@ -109,8 +118,9 @@ def bench_recorder(seconds: float, levels: list[int], width: int, height: int, r
         # Capacity: everything queued at once (a queue that never fills), compression never skipped.
         rows.append(_feed(Path(tmp) / "flat", samples, info, min(seconds, 5.0), levels[0], paced=False,
                           queue_bytes=8 * 2**30, adaptive=False))
-    header = ("zstd", "feed", "frames", "delivered", "written", "dropped msgs", "uncompressed msgs", "in bag", "offered MB/s",
-              "sustained MB/s", "writer busy MB/s", "writer busy %", "flush s", "peak queue MiB", "bag MB", "ratio")
+    header = ("zstd", "feed", "frames", "delivered", "written", "dropped msgs", "uncompressed msgs", "in bag",
+              "offered MB/s", "sustained MB/s", "writer busy MB/s", "writer busy %", "flush s", "peak queue MiB",
+              "bag MB", "ratio")
     print("\nRecorder: 1280x720-class colour (rgb8) + aligned depth (16UC1) pairs through ScanBagWriter")
     _table(header, [(r["level"], r["mode"], r["frames"], r["delivered"], r["written"], r["dropped"], r["uncompressed"],
                      r["readable"],
@@ -135,10 +145,10 @@ def _table(header, rows) -> None:
 def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> dict | None:
     """Run one Scan on the simulated rig (three node processes) and print the per-view timing."""
     import rclpy
-    from ct_ros.action_client import ActionClient
     from rclpy.executors import SingleThreadedExecutor
 
     from ct_interfaces.action import Scan
+    from ct_ros.action_client import ActionClient
 
     out = Path(tempfile.mkdtemp(prefix="ct-bench-scan-"))
     env = dict(os.environ)
@@ -152,7 +162,8 @@ def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> 
         "camera": py + ["ct_capture.camera_node", "--ros-args", "-p", "backend:=sim", "-p", f"width:={width}",
                         "-p", f"height:={height}"],
         # The sim camera renders 1280x720 at ~1-2 fps on a small shared machine: allow it long gaps.
-        "scanner": py + ["ct_capture.scan_node", "--ros-args", "-p", f"output_dir:={out}", "-p", "capture_timeout:=30.0"],
+        "scanner": py + ["ct_capture.scan_node", "--ros-args",
+                         "-p", f"output_dir:={out}", "-p", "capture_timeout:=30.0"],
     }
     procs = {name: subprocess.Popen(argv, env=env, stdout=open(out / f"{name}.log", "wb"), stderr=subprocess.STDOUT,
                                     start_new_session=True) for name, argv in commands.items()}

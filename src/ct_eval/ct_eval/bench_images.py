@@ -7,8 +7,14 @@ import time
 import numpy as np
 
 from ct_capture.camera import Intrinsics
-from ct_capture.images import (camera_info_message, color_from_image, color_message, depth_from_image,
-                               depth_message, pointcloud_message)
+from ct_capture.images import (
+    camera_info_message,
+    color_from_image,
+    color_message,
+    depth_from_image,
+    depth_message,
+    pointcloud_message,
+)
 
 
 def benchmark(width: int = 1280, height: int = 720, repeats: int = 20) -> list[tuple[str, float]]:

@@ -40,9 +40,9 @@ def objects_table(edge: float, repeat: int) -> None:
     print(f"{'object':<11}{'V':>7}{'F':>7}{'size mm':>18}{'edge mean':>10}{'p1-p99 mm':>12}"
           f"{'min angle':>10}{'gen ms':>8}{'valid ms':>9}")
     for name in OBJECT_NAMES:
-        gen, _ = _timed(lambda: make_object(name, edge), repeat)
+        gen, _ = _timed(lambda name=name: make_object(name, edge), repeat)
         m = make_object(name, edge)
-        val, _ = _timed(lambda: validate_mesh(ObjectMesh(m.vertices, m.faces)), repeat)
+        val, _ = _timed(lambda m=m: validate_mesh(ObjectMesh(m.vertices, m.faces)), repeat)
         ext = (m.bounds[1] - m.bounds[0]) * 1000
         el = m.edge_lengths * 1000
         print(f"{name:<11}{m.vertex_count:>7}{m.face_count:>7}{'x'.join(f'{e:.0f}' for e in ext):>18}"
@@ -89,16 +89,17 @@ def render_table(edge: float, repeat: int) -> None:
         raycast(meshes, cam, poses)  # warm-up: Open3D import, BVH build
         angle = iter(np.linspace(0, 2 * np.pi, 4 * repeat))
 
-        def turning():
+        # Each view's loop variables are bound as defaults: the closures run inside this iteration only.
+        def turning(angle=angle, meshes=meshes):
             a = next(angle)
             r = np.eye(4)
             r[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
             return raycast(meshes, cam, [r] + ([place] if len(meshes) > 1 else []))
 
         res = raycast(meshes, cam, poses)
-        fixed = _timed(lambda: raycast(meshes, cam, poses), repeat)
+        fixed = _timed(lambda meshes=meshes, poses=poses: raycast(meshes, cam, poses), repeat)
         moving = _timed(turning, repeat)
-        sh = _timed(lambda: shade(res, [None] * len(meshes)), repeat)
+        sh = _timed(lambda res=res, meshes=meshes: shade(res, [None] * len(meshes)), repeat)
         print(f"  {label:<18} hit {res.hit.mean() * 100:5.1f}% | raycast same pose {fixed[0]:6.1f} / {fixed[1]:<6.1f}"
               f"| raycast new object pose {moving[0]:6.1f} / {moving[1]:<6.1f}| shade {sh[0]:6.1f} / {sh[1]:<6.1f}")
 

@@ -15,8 +15,8 @@ Frames at keyframe times are left out of the aggregates: every method reproduces
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Callable, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree

@@ -112,7 +112,7 @@ def write_example_trial(
         save_keyframe(kf, path, mesh=trial.mesh)
     events = trial.events()
     (out / "events.json").write_text(
-        json.dumps([{"label": l, "kind": k, "time": t} for l, k, t in events], indent=2) + "\n"
+        json.dumps([{"label": label, "kind": kind, "time": t} for label, kind, t in events], indent=2) + "\n"
     )
     times = trial.frame_times()
     np.savez_compressed(

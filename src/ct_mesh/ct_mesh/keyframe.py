@@ -9,9 +9,9 @@ import colorsys
 import json
 import math
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -170,7 +170,7 @@ class Keyframe:
 
     @staticmethod
     def from_masks(masks: dict[str, np.ndarray], time: float, vertex_count: int | None = None,
-                   mesh_hash: str = "") -> "Keyframe":
+                   mesh_hash: str = "") -> Keyframe:
         """Build from {name: (V,) bool mask or index array}; overlapping masks raise KeyframeError."""
         if vertex_count is None:
             bools = [np.asarray(m) for m in masks.values() if np.asarray(m).dtype == bool]

@@ -19,9 +19,9 @@ vertex to vertex.
 from __future__ import annotations
 
 import weakref
+from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
 
 import numpy as np
 
@@ -418,7 +418,7 @@ class PadTruth:
 
     def patch_events(self) -> list[PatchEvent]:
         """The events as PatchEvent objects (what ct_interpolate's InterpolationOptions take)."""
-        return [PatchEvent(label=l, kind=k, time=t) for l, k, t in self.events()]
+        return [PatchEvent(label=label, kind=kind, time=t) for label, kind, t in self.events()]
 
 
 @dataclass

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -53,7 +53,7 @@ class PinholeCamera:
             uv = np.stack([self.fx * c[:, 0] / z + self.cx, self.fy * c[:, 1] / z + self.cy], axis=1)
         return uv, z
 
-    def scaled(self, factor: float) -> "PinholeCamera":
+    def scaled(self, factor: float) -> PinholeCamera:
         """The same camera at `factor` times the resolution (pixel-centre convention kept)."""
         w, h = max(1, int(round(self.width * factor))), max(1, int(round(self.height * factor)))
         sx, sy = w / self.width, h / self.height
@@ -124,7 +124,7 @@ class RaycastResult:
         return out
 
 
-_SCENES: "OrderedDict[tuple, tuple]" = OrderedDict()
+_SCENES: OrderedDict[tuple, tuple] = OrderedDict()
 _LOCK = threading.Lock()  # camera nodes render from executor threads
 _SCENE_CACHE_SIZE = 6
 
@@ -154,7 +154,7 @@ def _scene_for(meshes: tuple, poses: tuple):
     return scene, lut
 
 
-_RAYS: "OrderedDict[tuple, np.ndarray]" = OrderedDict()
+_RAYS: OrderedDict[tuple, np.ndarray] = OrderedDict()
 
 
 def camera_rays(camera: PinholeCamera) -> np.ndarray:
@@ -201,7 +201,6 @@ def raycast(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCa
         raise ValueError(f"raycast: {len(poses)} poses for {len(meshes)} meshes")
     poses = tuple(np.eye(4) if p is None else np.asarray(p, dtype=np.float64).reshape(4, 4) for p in poses)
     scene, lut = _scene_for(meshes, poses)
-    h, w = camera.height, camera.width
     rays = camera_rays(camera)
     ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=nthreads)
     t_hit = ans["t_hit"].numpy()

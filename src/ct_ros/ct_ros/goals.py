@@ -11,8 +11,9 @@ import contextlib
 import enum
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Any, Callable, Generic, Iterator, TypeVar
+from typing import Any, Generic, TypeVar
 
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.action.server import ServerGoalHandle
@@ -55,7 +56,7 @@ class Finished(Generic[ResultT]):
 class GoalContext:
     """The running goal as the work function sees it: the request, feedback, cancel/shutdown checks."""
 
-    def __init__(self, handle: ServerGoalHandle, server: "SingleGoalServer") -> None:
+    def __init__(self, handle: ServerGoalHandle, server: SingleGoalServer) -> None:
         self._handle = handle
         self._server = server
 
@@ -168,7 +169,8 @@ class SingleGoalServer:
             except Exception as exc:  # a bug or a library failure: the client still gets a result
                 finished = Finished(Outcome.ABORTED, self.failed(f"{self.what} failed: {type(exc).__name__}: {exc}"))
             message = getattr(finished.result, "message", "")
-            log_outcome(log, finished.outcome is Outcome.SUCCEEDED, f"{self.what} goal {finished.outcome.value}: {message}")
+            succeeded = finished.outcome is Outcome.SUCCEEDED
+            log_outcome(log, succeeded, f"{self.what} goal {finished.outcome.value}: {message}")
             try:
                 if finished.outcome is Outcome.SUCCEEDED:
                     handle.succeed()
