@@ -19,6 +19,8 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from ct_capture import bag as scanbag
@@ -58,8 +60,31 @@ def _sample_messages(width: int, height: int, count: int) -> tuple[list[tuple[by
     return out, serialize_message(images.camera_info_message(rig.intrinsics, frame_id=CAMERA_FRAME_ID))
 
 
-def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced: bool,
-          queue_bytes: int = scanbag.DEFAULT_QUEUE_BYTES, adaptive: bool = True) -> dict:
+@dataclass(frozen=True)
+class RecorderRow:
+    """One recorder run: frame counts (colour+depth pairs), throughputs in MB/s, times in s."""
+
+    level: int
+    mode: str
+    frames: int
+    uncompressed: int
+    delivered: int
+    written: int
+    dropped: int
+    readable: int
+    offered_mb_s: float
+    sustained_mb_s: float
+    busy_mb_s: float
+    busy_fraction: float
+    flush_s: float
+    peak_queue_mb: float
+    bag_mb: float
+    ratio: float
+    late_ms: float
+
+
+def _feed(folder: Path, samples: Sequence[tuple[bytes, bytes]], info: bytes, seconds: float, level: int, paced: bool,
+          queue_bytes: int = scanbag.DEFAULT_QUEUE_BYTES, adaptive: bool = True) -> RecorderRow:
     """Write colour + depth (+ camera info, joint states) at 30 fps (or flat out) through the writer."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
@@ -91,7 +116,7 @@ def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced:
     size = _folder_size(folder)
     with ScanBagReader(folder) as reader:
         readable = reader.frame_count()
-    return dict(level=level, mode=("30 fps" if paced else "flat out") + ("" if adaptive else ", zstd only"),
+    return RecorderRow(level=level, mode=("30 fps" if paced else "flat out") + ("" if adaptive else ", zstd only"),
                 frames=n, uncompressed=stats.written_uncompressed,
                 delivered=min(c[0] for c in images), written=min(c[1] for c in images),
                 dropped=sum(c[2] for c in images), readable=readable,
@@ -102,7 +127,7 @@ def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced:
                 late_ms=late * 1e3)
 
 
-def bench_recorder(seconds: float, levels: list[int], width: int, height: int, renders: int) -> list[dict]:
+def bench_recorder(seconds: float, levels: list[int], width: int, height: int, renders: int) -> list[RecorderRow]:
     """Recorder rows: each zstd level paced at 30 fps, then level[0] flat out."""
     print(f"rendering {renders} sim-rig frame(s) at {width}x{height} for the recorder input ...", flush=True)
     samples, info = _sample_messages(width, height, renders)
@@ -122,11 +147,10 @@ def bench_recorder(seconds: float, levels: list[int], width: int, height: int, r
               "offered MB/s", "sustained MB/s", "writer busy MB/s", "writer busy %", "flush s", "peak queue MiB",
               "bag MB", "ratio")
     print("\nRecorder: 1280x720-class colour (rgb8) + aligned depth (16UC1) pairs through ScanBagWriter")
-    _table(header, [(r["level"], r["mode"], r["frames"], r["delivered"], r["written"], r["dropped"], r["uncompressed"],
-                     r["readable"],
-                     f"{r['offered_mb_s']:.0f}", f"{r['sustained_mb_s']:.0f}", f"{r['busy_mb_s']:.0f}",
-                     f"{100 * r['busy_fraction']:.0f}", f"{r['flush_s']:.2f}", f"{r['peak_queue_mb']:.0f}",
-                     f"{r['bag_mb']:.0f}", f"{r['ratio']:.2f}") for r in rows])
+    _table(header, [(r.level, r.mode, r.frames, r.delivered, r.written, r.dropped, r.uncompressed, r.readable,
+                     f"{r.offered_mb_s:.0f}", f"{r.sustained_mb_s:.0f}", f"{r.busy_mb_s:.0f}",
+                     f"{100 * r.busy_fraction:.0f}", f"{r.flush_s:.2f}", f"{r.peak_queue_mb:.0f}",
+                     f"{r.bag_mb:.0f}", f"{r.ratio:.2f}") for r in rows])
     print("delivered/written/dropped: colour+depth pairs; uncompressed: messages stored in raw chunks while the "
           "queue was deep (adaptive); offered: raw bytes handed to write() per second of feeding; sustained: raw "
           "bytes in the bag per second from open to closed; writer busy: raw bytes per second of writer-thread "
@@ -134,11 +158,11 @@ def bench_recorder(seconds: float, levels: list[int], width: int, height: int, r
     return rows
 
 
-def _table(header, rows) -> None:
-    rows = [tuple(str(c) for c in r) for r in rows]
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
+    cells = [tuple(str(c) for c in r) for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) for i, h in enumerate(header)]
     print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
-    for r in rows:
+    for r in cells:
         print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
 
 
@@ -266,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     if not args.no_recorder:
         rows = bench_recorder(args.seconds, levels, 1280, 720, args.renders)
-        ok &= all(r["dropped"] == 0 for r in rows if r["mode"] == "30 fps" and r["level"] == levels[0])  # the default
+        ok &= all(r.dropped == 0 for r in rows if r.mode == "30 fps" and r.level == levels[0])  # the default
     if not args.no_scan:
         w, h = (int(v) for v in args.scan_size.lower().split("x"))
         scan = bench_scan(args.views, args.frames, w, h, args.keep)

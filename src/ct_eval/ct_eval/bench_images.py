@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -26,7 +27,7 @@ def benchmark(width: int = 1280, height: int = 720, repeats: int = 20) -> list[t
     depth = rng.integers(300, 900, (height, width), dtype=np.uint16)
     intr = Intrinsics(width, height, 915.0 * width / 1280, 915.0 * height / 720, width / 2, height / 2)
 
-    def best(fn) -> float:
+    def best(fn: Callable[[], object]) -> float:
         fn()  # warm up (imports, allocations)
         times = []
         for _ in range(repeats):

@@ -19,19 +19,21 @@ def benchmark(width: int = 1280, height: int = 720, angles: int = 3, frames: int
     t = time.perf_counter()
     rig = SimRig.from_yaml(None, width=width, height=height)
     rows.append(("load rig + object mesh", 1e3 * (time.perf_counter() - t)))
+    if angles < 1:
+        raise ValueError(f"benchmark: angles must be at least 1, got {angles}")
     times = []
     for k in range(angles):
         t = time.perf_counter()
-        rig.geometry(0.1 + k * 2 * math.pi / max(angles, 1))
+        settled = rig.geometry(0.1 + k * 2 * math.pi / max(angles, 1))
         times.append(1e3 * (time.perf_counter() - t))
     rows.append(("geometry, first angle (scene build)", times[0]))
     if len(times) > 1:
         rows.append(("geometry, new angle (median)", float(np.median(times[1:]))))
-    rig.render(rig._cache.angle, 0)  # noise bank
+    rig.render(settled.angle, 0)  # noise bank
     times = []
     for i in range(frames):
         t = time.perf_counter()
-        rig.render(rig._cache.angle, i + 1)
+        rig.render(settled.angle, i + 1)
         times.append(1e3 * (time.perf_counter() - t))
     rows.append(("frame at a settled angle (median)", float(np.median(times))))
     return rows

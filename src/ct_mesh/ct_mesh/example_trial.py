@@ -144,8 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mesh:      {mesh_path}")
     for p in keyframe_paths:
         print(f"keyframe:  {p}")
-    for e in events:
-        print(f"event:     {e.kind} {e.label} at {e.time:g} s")
+    for event in events:
+        print(f"event:     {event.kind} {event.label} at {event.time:g} s")
     print(f"truth:     {Path(args.out_dir) / 'truth.npz'}")
     return 0
 

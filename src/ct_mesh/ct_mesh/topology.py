@@ -9,13 +9,16 @@ derived data (solvers, lookups) and the cached edge-flip geodesic solver.
 from __future__ import annotations
 
 import weakref
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .mesh import ObjectMesh
 
-_CACHE: dict[int, tuple[weakref.ref, dict[str, Any]]] = {}
+if TYPE_CHECKING:
+    from potpourri3d import EdgeFlipGeodesicSolver
+
+_CACHE: dict[int, tuple[weakref.ref[ObjectMesh], dict[str, Any]]] = {}
 
 
 def mesh_cache(mesh: ObjectMesh) -> dict[str, Any]:
@@ -25,11 +28,15 @@ def mesh_cache(mesh: ObjectMesh) -> dict[str, Any]:
     if entry is not None and entry[0]() is mesh:
         return entry[1]
     store: dict[str, Any] = {}
-    _CACHE[key] = (weakref.ref(mesh, lambda _ref, key=key: _CACHE.pop(key, None)), store)
+
+    def forget(_ref: weakref.ref[ObjectMesh]) -> None:
+        _CACHE.pop(key, None)
+
+    _CACHE[key] = (weakref.ref(mesh, forget), store)
     return store
 
 
-def flip_solver(mesh: ObjectMesh):
+def flip_solver(mesh: ObjectMesh) -> EdgeFlipGeodesicSolver:
     """The mesh's cached potpourri3d EdgeFlipGeodesicSolver (built on first use)."""
     store = mesh_cache(mesh)
     if "flip_solver" not in store:

@@ -8,18 +8,20 @@ subclass records each request under a lock that response handling waits for.
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 from rclpy.action import ActionClient as _RclpyActionClient
+from rclpy.task import Future
 
 
 class ActionClient(_RclpyActionClient):
     """A drop-in rclpy ActionClient whose requests are recorded before their responses are matched."""
 
-    def __init__(self, *args, **kwargs) -> None:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
         super().__init__(*args, **kwargs)
         self._request_lock = threading.RLock()
 
-    def send_goal_async(self, *args, **kwargs):
+    def send_goal_async(self, *args: Any, **kwargs: Any) -> Future:
         """Send a goal (see rclpy); its response cannot overtake the bookkeeping."""
         with self._request_lock:
             return super().send_goal_async(*args, **kwargs)

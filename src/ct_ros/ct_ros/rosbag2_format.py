@@ -11,12 +11,23 @@ into the rosbags `Qos` those lists hold. ROS-free: nothing here imports rclpy.
 from __future__ import annotations
 
 import os
+from enum import Enum
 from importlib import metadata as importlib_metadata
 from io import BytesIO
 from pathlib import Path
+from typing import Protocol, TypeVar
 
 import yaml
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import (
+    Connection,
+    ConnectionExtRosbag2,
+    Qos,
+    QosDurability,
+    QosHistory,
+    QosLiveliness,
+    QosReliability,
+    QosTime,
+)
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.storage_mcap import Channel, McapWriter, write_channel, write_string
 
@@ -25,6 +36,37 @@ QOS_KEY = "offered_qos_profiles"
 TYPE_HASH_KEY = "topic_type_hash"
 # The PyPI/ROS wheels are named ros-<distro>-rclpy; a sourced ROS 2 install sets ROS_DISTRO.
 _RCLPY_WHEEL_PREFIX, _RCLPY_WHEEL_SUFFIX = "ros-", "-rclpy"
+_Policy = TypeVar("_Policy", bound=Enum)
+
+
+class Duration(Protocol):
+    """What qos_profile reads of an rclpy Duration (this module stays free of rclpy)."""
+
+    @property
+    def nanoseconds(self) -> int: ...
+
+
+class QoSProfileLike(Protocol):
+    """The fields of an rclpy QoSProfile that rosbag2 records; policies are read by their enum name."""
+
+    @property
+    def history(self) -> object: ...
+    @property
+    def depth(self) -> int: ...
+    @property
+    def reliability(self) -> object: ...
+    @property
+    def durability(self) -> object: ...
+    @property
+    def deadline(self) -> Duration: ...
+    @property
+    def lifespan(self) -> Duration: ...
+    @property
+    def liveliness(self) -> object: ...
+    @property
+    def liveliness_lease_duration(self) -> Duration: ...
+    @property
+    def avoid_ros_namespace_conventions(self) -> bool: ...
 
 
 def ros_distro() -> str:
@@ -41,17 +83,17 @@ def ros_distro() -> str:
     return ""  # what rosbag2 records when ROS_DISTRO is unset
 
 
-def _qos_time(duration) -> QosTime:
+def _qos_time(duration: Duration) -> QosTime:
     ns = int(duration.nanoseconds)
     return QosTime(sec=ns // 1_000_000_000, nsec=ns % 1_000_000_000)
 
 
-def _policy(enum, value):
+def _policy(enum: type[_Policy], value: object) -> _Policy:
     name = getattr(value, "name", str(value)).upper()
-    return enum.__members__.get(name, enum.UNKNOWN)
+    return enum.__members__.get(name, enum["UNKNOWN"])
 
 
-def qos_profile(profile) -> Qos:
+def qos_profile(profile: QoSProfileLike) -> Qos:
     """An rclpy QoSProfile as the rosbags Qos rosbag2 records (durations as sec/nsec, infinite kept)."""
     return Qos(history=_policy(QosHistory, profile.history), depth=int(profile.depth),
                reliability=_policy(QosReliability, profile.reliability),
@@ -73,8 +115,10 @@ def _with_distro(text: str) -> str:
 class _Rosbag2McapWriter(McapWriter):
     """rosbags' MCAP writer with rosbag2 Jazzy's channel metadata and ros_distro."""
 
-    def add_connection(self, connection, offered_qos_profiles: str) -> None:
+    def add_connection(self, connection: Connection, offered_qos_profiles: str) -> None:
         """Add a channel whose metadata holds offered_qos_profiles and topic_type_hash."""
+        if not isinstance(connection.ext, ConnectionExtRosbag2):  # rosbags' rosbag2 Writer makes only these
+            raise TypeError(f"connection {connection.topic!r} is not a rosbag2 connection")
         meta = BytesIO()
         for key, value in ((QOS_KEY, offered_qos_profiles), (TYPE_HASH_KEY, connection.digest)):
             write_string(meta, key)
