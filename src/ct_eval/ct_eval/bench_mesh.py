@@ -5,16 +5,18 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from collections.abc import Callable, Iterator, Sequence
+from functools import partial
 
 import numpy as np
 
 from ct_mesh.graph import dijkstra_path, flood_fill, shortest_vertex_path, vertex_adjacency
 from ct_mesh.mesh import ObjectMesh, validate_mesh
 from ct_mesh.objects import DEFAULT_EDGE_LENGTH, OBJECT_NAMES, cylinder, make_object
-from ct_mesh.render import PinholeCamera, look_at, raycast, shade
+from ct_mesh.render import PinholeCamera, RaycastResult, look_at, raycast, shade
 
 
-def _timed(fn, repeat: int) -> tuple[float, float]:
+def _timed(fn: Callable[[], object], repeat: int) -> tuple[float, float]:
     """(min, median) wall time in ms of `repeat` calls."""
     ts = []
     for _ in range(repeat):
@@ -22,6 +24,23 @@ def _timed(fn, repeat: int) -> tuple[float, float]:
         fn()
         ts.append((time.perf_counter() - t) * 1e3)
     return min(ts), float(np.median(ts))
+
+
+def _pair_queries(query: Callable[[ObjectMesh, int, int], np.ndarray], mesh: ObjectMesh,
+                  pairs: Sequence[Sequence[int]]) -> Callable[[], np.ndarray]:
+    """A call that runs query on the next (a, b) pair each time (the pairs twice over, for the warm-up)."""
+    it = iter(list(pairs) * 2)
+
+    def call() -> np.ndarray:
+        a, b = next(it)
+        return query(mesh, a, b)
+
+    return call
+
+
+def _validate_copy(mesh: ObjectMesh) -> None:
+    """Build an ObjectMesh from the arrays and validate it (what loading a mesh costs)."""
+    validate_mesh(ObjectMesh(mesh.vertices, mesh.faces))
 
 
 def _min_angles(mesh: ObjectMesh) -> np.ndarray:
@@ -40,9 +59,9 @@ def objects_table(edge: float, repeat: int) -> None:
     print(f"{'object':<11}{'V':>7}{'F':>7}{'size mm':>18}{'edge mean':>10}{'p1-p99 mm':>12}"
           f"{'min angle':>10}{'gen ms':>8}{'valid ms':>9}")
     for name in OBJECT_NAMES:
-        gen, _ = _timed(lambda name=name: make_object(name, edge), repeat)
+        gen, _ = _timed(partial(make_object, name, edge), repeat)
         m = make_object(name, edge)
-        val, _ = _timed(lambda m=m: validate_mesh(ObjectMesh(m.vertices, m.faces)), repeat)
+        val, _ = _timed(partial(_validate_copy, m), repeat)
         ext = (m.bounds[1] - m.bounds[0]) * 1000
         el = m.edge_lengths * 1000
         print(f"{name:<11}{m.vertex_count:>7}{m.face_count:>7}{'x'.join(f'{e:.0f}' for e in ext):>18}"
@@ -66,9 +85,9 @@ def graph_table(edge: float, repeat: int) -> None:
     band = np.abs(z) < edge
     print(f"\nSurface graph on the box ({m.vertex_count} vertices), ms per query (min / median)")
     rows = [
-        ("BFS path, random pairs", lambda it=iter(pairs.tolist() * 2): shortest_vertex_path(m, *next(it))),
-        ("BFS path, ~4 mm apart", lambda it=iter(near * 2): shortest_vertex_path(m, *next(it))),
-        ("Dijkstra path, random pairs", lambda it=iter(pairs.tolist() * 2): dijkstra_path(m, *next(it))),
+        ("BFS path, random pairs", _pair_queries(shortest_vertex_path, m, pairs.tolist())),
+        ("BFS path, ~4 mm apart", _pair_queries(shortest_vertex_path, m, near)),
+        ("Dijkstra path, random pairs", _pair_queries(dijkstra_path, m, pairs.tolist())),
         ("flood fill half the box", lambda: flood_fill(m, int(np.argmin(z)), band)),
     ]
     for label, fn in rows:
@@ -89,17 +108,17 @@ def render_table(edge: float, repeat: int) -> None:
         raycast(meshes, cam, poses)  # warm-up: Open3D import, BVH build
         angle = iter(np.linspace(0, 2 * np.pi, 4 * repeat))
 
-        # Each view's loop variables are bound as defaults: the closures run inside this iteration only.
-        def turning(angle=angle, meshes=meshes):
+        # This view's loop variables are bound as defaults (ruff B023), though the call runs in this iteration.
+        def turning(angle: Iterator[float] = angle, meshes: list[ObjectMesh] = meshes) -> RaycastResult:
             a = next(angle)
             r = np.eye(4)
             r[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
             return raycast(meshes, cam, [r] + ([place] if len(meshes) > 1 else []))
 
         res = raycast(meshes, cam, poses)
-        fixed = _timed(lambda meshes=meshes, poses=poses: raycast(meshes, cam, poses), repeat)
+        fixed = _timed(partial(raycast, meshes, cam, poses), repeat)
         moving = _timed(turning, repeat)
-        sh = _timed(lambda res=res, meshes=meshes: shade(res, [None] * len(meshes)), repeat)
+        sh = _timed(partial(shade, res, [None] * len(meshes)), repeat)
         print(f"  {label:<18} hit {res.hit.mean() * 100:5.1f}% | raycast same pose {fixed[0]:6.1f} / {fixed[1]:<6.1f}"
               f"| raycast new object pose {moving[0]:6.1f} / {moving[1]:<6.1f}| shade {sh[0]:6.1f} / {sh[1]:<6.1f}")
 

@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+from typing import SupportsInt
+
 import numpy as np
+import numpy.typing as npt
 import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components as _cc
 from scipy.sparse.csgraph import dijkstra
@@ -33,14 +36,14 @@ def vertex_adjacency(mesh: ObjectMesh) -> sp.csr_matrix:
     return adj
 
 
-def _check_vertex(mesh: ObjectMesh, v, what: str) -> int:
-    v = int(v)
-    if not 0 <= v < mesh.vertex_count:
-        raise GraphError(f"{what} vertex {v} is out of range [0, {mesh.vertex_count})")
-    return v
+def _check_vertex(mesh: ObjectMesh, v: SupportsInt, what: str) -> int:
+    index = int(v)
+    if not 0 <= index < mesh.vertex_count:
+        raise GraphError(f"{what} vertex {index} is out of range [0, {mesh.vertex_count})")
+    return index
 
 
-def _as_mask(mesh: ObjectMesh, sel, what: str) -> np.ndarray:
+def _as_mask(mesh: ObjectMesh, sel: npt.ArrayLike, what: str) -> np.ndarray:
     """A (V,) bool mask from a bool mask or an index array."""
     arr = np.asarray(sel)
     if arr.dtype == bool:
@@ -62,7 +65,7 @@ def neighbours(mesh: ObjectMesh, v: int) -> np.ndarray:
     return adj.indices[adj.indptr[v]:adj.indptr[v + 1]].astype(np.int64)
 
 
-def connected_components(mesh: ObjectMesh, vertex_mask) -> list[np.ndarray]:
+def connected_components(mesh: ObjectMesh, vertex_mask: npt.ArrayLike) -> list[np.ndarray]:
     """Edge-connected groups of the selected vertices (bool mask or indices), largest first, each sorted."""
     mask = _as_mask(mesh, vertex_mask, "vertex_mask")
     idx = np.flatnonzero(mask)
@@ -76,7 +79,7 @@ def connected_components(mesh: ObjectMesh, vertex_mask) -> list[np.ndarray]:
     return [g.astype(np.int64) for g in groups]
 
 
-def _expand(indptr: np.ndarray, indices: np.ndarray, frontier: np.ndarray):
+def _expand(indptr: np.ndarray, indices: np.ndarray, frontier: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """All (neighbour, parent) pairs of the frontier vertices, vectorised over CSR rows."""
     starts = indptr[frontier]
     counts = indptr[frontier + 1] - starts
@@ -86,7 +89,7 @@ def _expand(indptr: np.ndarray, indices: np.ndarray, frontier: np.ndarray):
     return indices[offs], parents
 
 
-def shortest_vertex_path(mesh: ObjectMesh, a: int, b: int, allowed=None) -> np.ndarray:
+def shortest_vertex_path(mesh: ObjectMesh, a: int, b: int, allowed: npt.ArrayLike | None = None) -> np.ndarray:
     """Fewest-hops vertex path a..b (inclusive) by bidirectional BFS over mesh edges.
 
     `allowed` (bool mask or indices) restricts the vertices the path may pass through; a and b
@@ -129,7 +132,7 @@ def shortest_vertex_path(mesh: ObjectMesh, a: int, b: int, allowed=None) -> np.n
     raise GraphError(f"no vertex path from {a} to {b} through the allowed vertices")
 
 
-def dijkstra_path(mesh: ObjectMesh, a: int, b: int, allowed=None) -> np.ndarray:
+def dijkstra_path(mesh: ObjectMesh, a: int, b: int, allowed: npt.ArrayLike | None = None) -> np.ndarray:
     """Shortest edge-length-weighted vertex path a..b (inclusive); `allowed` as in shortest_vertex_path."""
     a = _check_vertex(mesh, a, "start")
     b = _check_vertex(mesh, b, "end")
@@ -157,7 +160,7 @@ def path_length(mesh: ObjectMesh, path: np.ndarray) -> float:
     return float(np.linalg.norm(np.diff(p, axis=0), axis=1).sum())
 
 
-def flood_fill(mesh: ObjectMesh, seed, blocked_mask, as_mask: bool = False) -> np.ndarray:
+def flood_fill(mesh: ObjectMesh, seed: npt.ArrayLike, blocked_mask: npt.ArrayLike, as_mask: bool = False) -> np.ndarray:
     """Sorted vertex indices reachable from seed(s) along edges without entering blocked vertices.
 
     `seed` is one vertex or several; blocked seeds are themselves excluded (so an all-blocked seed
