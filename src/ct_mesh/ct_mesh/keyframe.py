@@ -98,16 +98,16 @@ class Keyframe:
             raise KeyframeError(f"{source}: time must be finite, got {self.time}")
         self.mesh_hash = str(self.mesh_hash or "")
         nv = len(self.labels)
-        roots = {}
-        for k, v in dict(self.roots).items():
+        roots: dict[str, int] = {}
+        for k, value in dict(self.roots).items():
             if k not in self.names:
                 raise KeyframeError(f"{source}: root override for unknown label {k!r} (names {self.names})")
-            v = int(v)
-            if not 0 <= v < nv:
-                raise KeyframeError(f"{source}: root override {k!r}={v} is not a vertex index in [0, {nv})")
-            roots[str(k)] = v
+            root = int(value)
+            if not 0 <= root < nv:
+                raise KeyframeError(f"{source}: root override {k!r}={root} is not a vertex index in [0, {nv})")
+            roots[str(k)] = root
         self.roots = roots
-        starts = {}
+        starts: dict[str, tuple[int, int]] = {}
         for k, v in dict(self.starts).items():
             if k not in self.names:
                 raise KeyframeError(f"{source}: start override for unknown label {k!r} (names {self.names})")
@@ -128,7 +128,7 @@ class Keyframe:
                 and self.time == other.time and self.mesh_hash == other.mesh_hash
                 and self.roots == other.roots and self.starts == other.starts)
 
-    __hash__ = None  # mutable
+    # No __hash__: defining __eq__ leaves it None, so a (mutable) Keyframe is unhashable.
 
     @property
     def vertex_count(self) -> int:
@@ -273,7 +273,7 @@ def load_keyframe_with_mesh(path: str | Path) -> tuple[Keyframe, ObjectMesh | No
     raise KeyframeError(f"{path}: unsupported keyframe format {ext!r} (use .npz or .ply)")
 
 
-def _json(text: str, what: str, path: Path):
+def _json(text: str, what: str, path: Path) -> object:
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
@@ -308,7 +308,9 @@ def _load_npz(path: Path) -> Keyframe:
     return _build(path, labels, names, time, mesh_hash, roots, starts)
 
 
-def _build(path, labels, names, time, mesh_hash, roots, starts) -> Keyframe:
+def _build(path: Path, labels: np.ndarray, names: list[str], time: float, mesh_hash: str,
+           roots: object, starts: object) -> Keyframe:
+    """A validated Keyframe from loaded fields; roots and starts are parsed JSON, checked here."""
     if not isinstance(roots, dict) or not isinstance(starts, dict):
         raise KeyframeError(f"{path}: roots and starts must be JSON objects keyed by label name")
     kf = Keyframe.__new__(Keyframe)

@@ -48,7 +48,8 @@ def _resample(curve: Curve, spacing: float) -> tuple[np.ndarray, np.ndarray]:
     return curve(tk)
 
 
-def _ring_strip(a_idx, a_ang, b_idx, b_ang) -> list[tuple[int, int, int]]:
+def _ring_strip(a_idx: np.ndarray, a_ang: np.ndarray, b_idx: np.ndarray,
+                b_ang: np.ndarray) -> list[tuple[int, int, int]]:
     """Triangles joining ring A (earlier on the profile) to ring B, oriented outward."""
     n, m = len(a_idx), len(b_idx)
     if n == 1:
@@ -175,11 +176,12 @@ def flashlight(edge_length: float = DEFAULT_EDGE_LENGTH, body_radius: float = 0.
 def box(size: tuple[float, float, float] = (0.06, 0.04, 0.10),
         edge_length: float = DEFAULT_EDGE_LENGTH) -> ObjectMesh:
     """Box with sharp edges (x, y, z sizes in metres) gridded into right triangles sharing edge vertices."""
-    size = np.asarray(size, dtype=np.float64)
+    extent = np.asarray(size, dtype=np.float64)
     # A grid of right triangles with legs s has mean edge s * (2 + sqrt 2) / 3.
     s = edge_length * 3.0 / (2.0 + math.sqrt(2.0))
-    n = np.maximum(1, np.round(size / s)).astype(np.int64)
-    lattice, faces = [], []
+    n = np.maximum(1, np.round(extent / s)).astype(np.int64)
+    lattice: list[np.ndarray] = []
+    faces: list[np.ndarray] = []
     offset = 0
     for d in range(3):
         for side in (0, 1):
@@ -192,21 +194,19 @@ def box(size: tuple[float, float, float] = (0.06, 0.04, 0.10),
             pts[:, d] = side * n[d]
             lattice.append(pts)
 
-            def vid(a, b, nw=n[w] + 1, base=offset):
+            def vid(a: np.ndarray, b: np.ndarray, nw: int = int(n[w]) + 1, base: int = offset) -> np.ndarray:
                 return base + a * nw + b
-            a, b = np.meshgrid(np.arange(n[u]), np.arange(n[w]), indexing="ij")
-            a, b = a.ravel(), b.ravel()
+            grid_a, grid_b = np.meshgrid(np.arange(n[u]), np.arange(n[w]), indexing="ij")
+            a, b = grid_a.ravel(), grid_b.ravel()
             p00, p10, p11, p01 = vid(a, b), vid(a + 1, b), vid(a + 1, b + 1), vid(a, b + 1)
             alt = (a + b) % 2 == 1  # alternate diagonals so no direction is preferred
             t1 = np.where(alt[:, None], np.stack([p00, p10, p01], 1), np.stack([p00, p10, p11], 1))
             t2 = np.where(alt[:, None], np.stack([p10, p11, p01], 1), np.stack([p00, p11, p01], 1))
             faces += [t1, t2]
             offset += len(pts)
-    lattice = np.concatenate(lattice)
-    uniq, inv = np.unique(lattice, axis=0, return_inverse=True)  # share vertices along box edges
-    faces = inv.reshape(-1)[np.concatenate(faces)]
-    verts = uniq / n * size - size / 2
-    return ObjectMesh(verts, faces)
+    uniq, inv = np.unique(np.concatenate(lattice), axis=0, return_inverse=True)  # share vertices along box edges
+    verts = uniq / n * extent - extent / 2
+    return ObjectMesh(verts, inv.reshape(-1)[np.concatenate(faces)])
 
 
 _MAKERS: dict[str, Callable[[float], ObjectMesh]] = {
