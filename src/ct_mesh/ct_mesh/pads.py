@@ -24,9 +24,11 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+import numpy.typing as npt
 
 from .keyframe import Keyframe, PatchEvent
 from .mesh import ObjectMesh
+from .render import o3d_tensor
 from .topology import flip_solver, mesh_cache
 
 #: Default frame rate of pad motions (frames per second), the paper's 10 fps.
@@ -81,7 +83,7 @@ class SurfaceFields:
 
         scene = o3d.t.geometry.RaycastingScene()
         scene.add_triangles(
-            self.mesh.vertices.astype(np.float32), self.mesh.faces.astype(np.uint32)
+            o3d_tensor(self.mesh.vertices.astype(np.float32)), o3d_tensor(self.mesh.faces.astype(np.uint32))
         )
         return scene
 
@@ -145,15 +147,14 @@ class SurfaceFields:
         path = np.asarray(self._tracer.trace_geodesic_from_vertex(int(v), np.asarray(displacement, float)))
         return self.nearest_vertex(path[-1])
 
-    def nearest_vertex(self, point: Sequence[float]) -> int:
+    def nearest_vertex(self, point: npt.ArrayLike) -> int:
         """Index of the mesh vertex nearest a point (metres)."""
         return int(self.mesh.kdtree.query(np.asarray(point, float))[1])
 
-    def surface_point(self, point: Sequence[float]) -> tuple[int, np.ndarray, np.ndarray]:
+    def surface_point(self, point: npt.ArrayLike) -> tuple[int, np.ndarray, np.ndarray]:
         """Closest surface point to `point`: (face index, barycentric weights (3,), position (3,))."""
-        import open3d as o3d
 
-        query = o3d.core.Tensor(np.asarray(point, np.float32).reshape(1, 3))
+        query = o3d_tensor(np.asarray(point, np.float32).reshape(1, 3))
         hit = self._scene.compute_closest_points(query)
         face = int(hit["primitive_ids"].numpy()[0])
         u, w = (float(x) for x in hit["primitive_uvs"].numpy()[0])
@@ -248,8 +249,11 @@ def _pad_state(fields: SurfaceFields, pad: PadTrajectory, t: float) -> _PadState
     w = pad.waypoints
     verts = fields.mesh.vertices
 
+    def unit(axis: tuple[float, float, float]) -> np.ndarray:
+        return np.asarray(axis, float) / np.linalg.norm(axis)
+
     def axis_of(wp: PadWaypoint) -> np.ndarray | None:
-        return None if wp.axis is None else np.asarray(wp.axis, float) / np.linalg.norm(wp.axis)
+        return None if wp.axis is None else unit(wp.axis)
 
     def minor(wp: PadWaypoint) -> float:
         return wp.radius if wp.minor_radius is None else wp.minor_radius
@@ -271,11 +275,12 @@ def _pad_state(fields: SurfaceFields, pad: PadTrajectory, t: float) -> _PadState
     s = (t - a.time) / (b.time - a.time)
     point = _point_along(fields.geodesic_path(a.vertex, b.vertex), s)
     axis = None
-    if a.axis is not None or b.axis is not None:
-        axa = axis_of(a) if a.axis is not None else axis_of(b)
-        axb = axis_of(b) if b.axis is not None else axis_of(a)
-        axis = (1 - s) * axa + s * axb
-        axis = axis / np.linalg.norm(axis)
+    # A waypoint without an axis takes its neighbour's, so the axis blends only when one is given.
+    ax_a = a.axis if a.axis is not None else b.axis
+    ax_b = b.axis if b.axis is not None else a.axis
+    if ax_a is not None and ax_b is not None:
+        blend = (1 - s) * unit(ax_a) + s * unit(ax_b)
+        axis = blend / np.linalg.norm(blend)
     return _PadState(
         point, (1 - s) * a.radius + s * b.radius, (1 - s) * minor(a) + s * minor(b), axis
     )
@@ -310,8 +315,13 @@ def _normalised_distance(fields: SurfaceFields, state: _PadState) -> tuple[np.nd
 def waypoint(t: float, v: int, r: float, minor: float | None = None,
              axis: Sequence[float] | None = None) -> PadWaypoint:
     """PadWaypoint at time t (s) on vertex v, radius r (m), optional minor radius and major axis."""
-    return PadWaypoint(time=t, vertex=int(v), radius=r, minor_radius=minor,
-                       axis=None if axis is None else tuple(float(x) for x in axis))
+    major: tuple[float, float, float] | None = None
+    if axis is not None:
+        xyz = [float(x) for x in axis]
+        if len(xyz) != 3:
+            raise ValueError(f"waypoint: axis must be a 3-vector (x, y, z), got {len(xyz)} components")
+        major = (xyz[0], xyz[1], xyz[2])
+    return PadWaypoint(time=t, vertex=int(v), radius=r, minor_radius=minor, axis=major)
 
 
 # --------------------------------------------------------------------------------------------

@@ -8,10 +8,15 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+import numpy.typing as npt
 
 from .mesh import ObjectMesh
+
+if TYPE_CHECKING:
+    import open3d as o3d
 
 
 @dataclass
@@ -63,18 +68,18 @@ class PinholeCamera:
 
 def look_at(eye: Sequence[float], target: Sequence[float], up: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:
     """4x4 world_from_camera for a camera at `eye` looking at `target`, image 'up' towards `up`."""
-    eye, target, up = (np.asarray(x, dtype=np.float64) for x in (eye, target, up))
-    z = target - eye
+    eye_w, target_w, up_w = (np.asarray(x, dtype=np.float64) for x in (eye, target, up))
+    z = target_w - eye_w
     if np.linalg.norm(z) == 0:
         raise ValueError("look_at: eye and target coincide")
     z /= np.linalg.norm(z)
-    x = np.cross(z, up)
+    x = np.cross(z, up_w)
     if np.linalg.norm(x) < 1e-9:
         raise ValueError("look_at: viewing direction is parallel to `up`")
     x /= np.linalg.norm(x)
     y = np.cross(z, x)  # image y points down
     m = np.eye(4)
-    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, eye
+    m[:3, 0], m[:3, 1], m[:3, 2], m[:3, 3] = x, y, z, eye_w
     return m
 
 
@@ -102,12 +107,18 @@ class RaycastResult:
         """Flat indices of the hit pixels."""
         return np.flatnonzero(self.hit)
 
+    def world_rays(self) -> np.ndarray:
+        """The (H,W,6) world rays cast; a result built without them cannot give points or headlight shading."""
+        if self.rays is None:
+            raise ValueError("RaycastResult has no rays (build it with raycast())")
+        return self.rays
+
     @cached_property
     def points(self) -> np.ndarray:
         """(H,W,3) float32 world hit points (zero where no hit)."""
         out = np.zeros(self.hit.shape + (3,), dtype=np.float32)
         idx = self.hit_index
-        r = self.rays.reshape(-1, 6)[idx]
+        r = self.world_rays().reshape(-1, 6)[idx]
         out.reshape(-1, 3)[idx] = r[:, :3] + r[:, 3:] * self.depth.reshape(-1)[idx, None]
         return out
 
@@ -129,7 +140,16 @@ _LOCK = threading.Lock()  # camera nodes render from executor threads
 _SCENE_CACHE_SIZE = 6
 
 
-def _scene_for(meshes: tuple, poses: tuple):
+def o3d_tensor(array: np.ndarray) -> o3d.core.Tensor:
+    """An Open3D tensor over a C-contiguous copy-or-view of `array` (dtype kept)."""
+    import open3d as o3d
+
+    return o3d.core.Tensor.from_numpy(np.ascontiguousarray(array))
+
+
+def _scene_for(meshes: tuple[ObjectMesh, ...],
+               poses: tuple[np.ndarray, ...]) -> tuple[o3d.t.geometry.RaycastingScene, np.ndarray]:
+    """The (cached) Open3D scene of the posed meshes and its geometry-id -> mesh-index table."""
     import open3d as o3d
 
     # Meshes are immutable, so (identity, pose) keys are safe; the cache holds the meshes alive.
@@ -143,8 +163,7 @@ def _scene_for(meshes: tuple, poses: tuple):
     gids = []
     for m, p in zip(meshes, poses):
         v = m.vertices @ p[:3, :3].T + p[:3, 3]
-        gids.append(scene.add_triangles(o3d.core.Tensor(v.astype(np.float32)),
-                                        o3d.core.Tensor(m.faces.astype(np.uint32))))
+        gids.append(scene.add_triangles(o3d_tensor(v.astype(np.float32)), o3d_tensor(m.faces.astype(np.uint32))))
     lut = np.full(max(gids) + 1, -1, dtype=np.int32)
     lut[np.asarray(gids)] = np.arange(len(gids), dtype=np.int32)
     with _LOCK:
@@ -199,8 +218,8 @@ def raycast(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCa
         poses = [None] * len(meshes)
     if len(poses) != len(meshes):
         raise ValueError(f"raycast: {len(poses)} poses for {len(meshes)} meshes")
-    poses = tuple(np.eye(4) if p is None else np.asarray(p, dtype=np.float64).reshape(4, 4) for p in poses)
-    scene, lut = _scene_for(meshes, poses)
+    placed = tuple(np.eye(4) if p is None else np.asarray(p, dtype=np.float64).reshape(4, 4) for p in poses)
+    scene, lut = _scene_for(meshes, placed)
     rays = camera_rays(camera)
     ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=nthreads)
     t_hit = ans["t_hit"].numpy()
@@ -213,10 +232,10 @@ def raycast(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCa
     tri = np.where(hit, ans["primitive_ids"].numpy().astype(np.int64), -1)
     bary = ans["primitive_uvs"].numpy() * hit[..., None]  # a copy: never write into Open3D memory
     depth = np.where(hit, t_hit, np.float32(0))
-    return RaycastResult(depth, hit, mesh_ids, tri, bary, meshes, poses, camera, rays)
+    return RaycastResult(depth, hit, mesh_ids, tri, bary, meshes, placed, camera, rays)
 
 
-def _as_colors(c, n: int) -> np.ndarray:
+def _as_colors(c: npt.ArrayLike | None, n: int) -> np.ndarray:
     """float32 colours in 0..1: (3,) for None (grey) or one colour, else (n,3) per-vertex colours."""
     if c is None:
         return np.full(3, 0.7, dtype=np.float32)
@@ -282,7 +301,7 @@ def shade(result: RaycastResult, vertex_colors_per_mesh: Sequence | None = None,
             if ldir is not None:
                 lam = np.clip(n @ ldir.astype(np.float32), 0, 1)
             else:  # headlight: light along each ray
-                d = result.rays.reshape(-1, 6)[idx, 3:]
+                d = result.world_rays().reshape(-1, 6)[idx, 3:]
                 lam = np.clip(-np.sum(n * d, axis=1) / np.linalg.norm(d, axis=1), 0, 1)
         val = base * (amb + dif * lam)[:, None]
         flat[idx] = np.clip(val * np.float32(255.0) + np.float32(0.5), 0, 255).astype(np.uint8)
@@ -290,9 +309,12 @@ def shade(result: RaycastResult, vertex_colors_per_mesh: Sequence | None = None,
 
 
 def render(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCamera,
-           vertex_colors_per_mesh: Sequence | None = None, poses=None, **shade_kw) -> np.ndarray:
-    """raycast + shade in one call: an (H,W,3) uint8 image."""
-    return shade(raycast(mesh_or_meshes, camera, poses), vertex_colors_per_mesh, **shade_kw)
+           vertex_colors_per_mesh: Sequence | None = None, poses: Sequence[np.ndarray | None] | None = None, *,
+           light_dir: Sequence[float] | None = None, ambient: float = 0.3,
+           background: Sequence[int] = (255, 255, 255), smooth: bool = False) -> np.ndarray:
+    """raycast + shade in one call: an (H,W,3) uint8 image (shade's keyword arguments)."""
+    return shade(raycast(mesh_or_meshes, camera, poses), vertex_colors_per_mesh,
+                 light_dir=light_dir, ambient=ambient, background=background, smooth=smooth)
 
 
 def orbit_camera(mesh: ObjectMesh, azimuth: float = 0.6, elevation: float = 0.45, size: int = 320,
