@@ -20,14 +20,17 @@ from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import TracebackType
+from typing import Any
 
 import numpy as np
 import yaml
-from rosbags.interfaces import Qos
+from rosbags.interfaces import Connection, Qos
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode, StoragePlugin
 from rosbags.rosbag2.errors import WriterError
 from rosbags.serde import SerdeError
+from rosbags.typesys.store import Typestore
 
 from ct_capture.bag_metadata import ViewTiming
 from ct_capture.camera import DEPTH_SCALE_M, Intrinsics
@@ -61,7 +64,7 @@ SCAN_VIEW_TYPE = "ct_interfaces/msg/ScanView"
 DEFAULT_COMPRESSION_LEVEL = 1
 # At level 1 a smaller hash table and longer minimum match compress those frames about a third
 # faster for 1 % more size (measured); the chunks stay plain zstd frames every reader decodes.
-LEVEL1_TUNING = {zstd.CompressionParameter.hash_log: 10, zstd.CompressionParameter.min_match: 6}
+LEVEL1_TUNING: dict[int, int] = {zstd.CompressionParameter.hash_log: 10, zstd.CompressionParameter.min_match: 6}
 # Backlog (fraction of the queue bound) above which chunks are stored uncompressed until it falls
 # below the low mark: MCAP allows per-chunk compression, and keeping every delivered frame matters
 # more than bag size when the CPU is short.
@@ -99,8 +102,12 @@ def _identity(data: bytes) -> bytes:
     return data
 
 
-def decode_cdr(store, raw: bytes | memoryview, msgtype: str):
-    """Deserialise CDR bytes with a rosbags typestore, accepting the trailing padding rclpy writes."""
+def decode_cdr(store: Typestore, raw: bytes | memoryview, msgtype: str) -> Any:
+    """Deserialise CDR bytes with a rosbags typestore, accepting the trailing padding rclpy writes.
+
+    The result is an instance of the class rosbags generates from `msgtype`'s definition at run time,
+    so no static type names it (rosbags itself says `object`); callers read the interface's fields.
+    """
     try:
         return store.deserialize_cdr(raw, msgtype)
     except SerdeError as exc:
@@ -172,12 +179,13 @@ class ScanBagWriter:
         self._sequence = 0
         self._newest_ns = 0
         self._last_written_ns = 0
-        self._zstd = None  # (compression name, compressor) of the storage while compressing
+        # (compression name, compressor) of the storage while compressing
+        self._zstd: tuple[str, Callable[[bytes], bytes]] | None = None
         self._raw = False
         self.stats = RecorderStats()
         self._bag: Rosbag2Writer | None = None
         self._typestore = typestore()
-        self._connections: dict[tuple[str, str], object] = {}
+        self._connections: dict[tuple[str, str], Connection] = {}
         self._queue: deque = deque()
         self._queued_bytes = 0
         self._cond = threading.Condition()
@@ -210,7 +218,7 @@ class ScanBagWriter:
             raise ScanBagError(f"cannot create bag folder {self.folder}: {exc}") from exc
         storage = bag.storage
         if hasattr(storage, "compressor"):  # rosbags uses zstd's default level; choose ours (see above)
-            options = {zstd.CompressionParameter.compression_level: self.compression_level}
+            options: dict[int, int] = {zstd.CompressionParameter.compression_level: self.compression_level}
             if self.compression_level == 1:
                 options.update(LEVEL1_TUNING)
             storage.compressor = functools.partial(zstd.compress, options=options)
@@ -224,9 +232,10 @@ class ScanBagWriter:
     def __enter__(self) -> ScanBagWriter:
         return self.open() if self._bag is None else self
 
-    def __exit__(self, exc_type, exc, tb) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
         if exc is not None and self._bag is not None and STATUS_KEY not in self._custom():
-            self.set_status("interrupted", f"{exc_type.__name__}: {exc}")
+            self.set_status("interrupted", f"{type(exc).__name__}: {exc}")
         self.close()
 
     @property
@@ -269,7 +278,13 @@ class ScanBagWriter:
             self._cond.notify()
         return True
 
-    def _connection(self, topic: str, msgtype: str):
+    def _open_bag(self) -> Rosbag2Writer:
+        """The bag being written (the writer thread runs only while it is open)."""
+        if self._bag is None:
+            raise ScanBagError(f"bag {self.folder} is not open")
+        return self._bag
+
+    def _connection(self, topic: str, msgtype: str) -> Connection:
         key = (topic, msgtype)
         conn = self._connections.get(key)
         if conn is None:
@@ -277,7 +292,7 @@ class ScanBagWriter:
                 qos = list(self._offered_qos(topic)) if self._offered_qos is not None else []
             except Exception:  # a failed graph query must not cost the recording: record no profile
                 qos = []
-            conn = self._bag.add_connection(topic, msgtype, typestore=self._typestore, offered_qos_profiles=qos)
+            conn = self._open_bag().add_connection(topic, msgtype, typestore=self._typestore, offered_qos_profiles=qos)
             self._connections[key] = conn
         return conn
 
@@ -305,7 +320,7 @@ class ScanBagWriter:
                 stamp, _, topic, msgtype, held = heapq.heappop(self._held)
                 self._write_one(topic, msgtype, stamp, held, backlog if data is not None else 0.0)
 
-    def _write_one(self, topic: str, msgtype: str, stamp: int, data, backlog: float) -> None:
+    def _write_one(self, topic: str, msgtype: str, stamp: int, data: bytes | memoryview, backlog: float) -> None:
         """Write one message in log-time order (writer thread only), then account for it."""
         retimed = stamp < self._last_written_ns
         stamp = max(stamp, self._last_written_ns)
@@ -317,10 +332,11 @@ class ScanBagWriter:
         t0 = time.perf_counter()
         try:
             if self._error is None:
-                self._bag.write(self._connection(topic, msgtype), stamp, data)
+                bag = self._open_bag()
+                bag.write(self._connection(topic, msgtype), stamp, data)
                 self._last_written_ns = stamp
                 if topic == VIEWS_TOPIC:  # a completed view: on disk now, not when the chunk fills
-                    self._bag.storage.flush_chunk()
+                    bag.storage.flush_chunk()
         except BaseException as exc:  # disk full, unknown type...: stop writing, report at close
             self._error = exc
         busy = time.perf_counter() - t0
@@ -341,7 +357,9 @@ class ScanBagWriter:
 
     def _set_raw(self, raw: bool) -> None:
         """Store the following chunks uncompressed (raw) or zstd-compressed again (writer thread only)."""
-        storage = self._bag.storage
+        if self._zstd is None:
+            raise ScanBagError(f"bag {self.folder}: chunks are not compressed, nothing to switch")
+        storage = self._open_bag().storage
         # rosbags' MCAP writer reads these two attributes for every chunk it closes.
         storage.compression, storage.compressor = ("", _identity) if raw else self._zstd
         self._raw = raw
@@ -450,7 +468,7 @@ class ScanBagReader:
     def __enter__(self) -> ScanBagReader:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
     def close(self) -> None:
@@ -485,15 +503,15 @@ class ScanBagReader:
         """topic -> (type, message count)."""
         return {c.topic: (c.msgtype, c.msgcount) for c in self._reader.connections}
 
-    def _messages(self, *topics: str):
+    def _messages(self, *topics: str) -> Iterator[tuple[Connection, int, bytes]]:
         conns = [c for c in self._reader.connections if c.topic in topics]
         # rosbags reads every connection when given none: a topic absent from the bag yields nothing.
         return self._reader.messages(connections=conns) if conns else iter(())
 
-    def _conns(self, *topics: str):
+    def _conns(self, *topics: str) -> list[Connection]:
         return [c for c in self._reader.connections if c.topic in topics]
 
-    def _decode(self, conn, raw):
+    def _decode(self, conn: Connection, raw: bytes | memoryview) -> Any:
         return decode_cdr(self.typestore, raw, conn.msgtype)
 
     # -- content --------------------------------------------------------------------------------

@@ -29,6 +29,7 @@ import termios
 import threading
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -120,7 +121,7 @@ class ParsedPacket:
 
 def parse_packets(buffer: bytearray) -> list[ParsedPacket]:
     """Take every complete packet off the front of `buffer` (garbage before a header is dropped)."""
-    packets = []
+    packets: list[ParsedPacket] = []
     while True:
         start = buffer.find(HEADER)
         if start < 0:
@@ -230,7 +231,7 @@ class Xm430Emulator:
     """An XM430 (W210 by default, or W350) on the master side of a pty; the driver opens `port` (the slave)."""
 
     def __init__(self, servo_id: int = 1, baud_rate: int = 57600, initial_position: int = 0,
-                 latency: float = 0.0, check_baud: bool = True, clock=time.monotonic,
+                 latency: float = 0.0, check_baud: bool = True, clock: Callable[[], float] = time.monotonic,
                  model: Xm430Model | int | str = XM430_W210) -> None:
         if baud_rate not in BAUD_RATES:
             raise ValueError(f"baud_rate {baud_rate} is not one the XM430 supports: {sorted(BAUD_RATES)}")
@@ -327,7 +328,7 @@ class Xm430Emulator:
         self.start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.stop()
 
     # -- fault injection --------------------------------------------------------------------------------
@@ -743,7 +744,8 @@ class EmulatorControl:
 
 def _serve_control(emulator: Xm430Emulator, server: socket.socket, stop: threading.Event) -> None:
     """Answer control commands, one line in, one JSON line out, until `stop`."""
-    commands = {
+    # Each command takes its words as strings and answers fields to add to the JSON reply (or None).
+    commands: dict[str, Callable[..., dict[str, object] | None]] = {
         "state": lambda: {"state": asdict(emulator.state)},
         "unplug": lambda power_loss="1": emulator.unplug(power_loss=bool(int(power_loss))),
         "replug": emulator.replug,
