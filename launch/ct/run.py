@@ -22,6 +22,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from ct.keystore import CLIENT_ENCLAVE, NODE_ENCLAVES, KeystoreError, security_environment
@@ -45,7 +46,7 @@ def executable(name: str, module: str) -> list[str]:
 
 
 def stop_process(proc: subprocess.Popen, timeout: float = 15.0, name: str = "",
-                 on_timeout=None) -> int:
+                 on_timeout: Callable[[str, str], object] | None = None) -> int:
     """Stop a child started in its own session: SIGINT (like Ctrl-C), then SIGTERM, then SIGKILL.
 
     Whatever the child left running in its session is killed last. Returns its exit code;
@@ -81,10 +82,11 @@ def node_commands(params_file: Path, sim: bool | None, port: str | None, camera_
     modules = {name: (exe, module) for name, exe, module in NODES}
     commands = {}
     for spec in scan_nodes(str(params_file), given):
-        params_file_arg, *overrides = spec.parameters
+        # In spec order (later ones win, as in launch_ros): a file as --params-file, a dict as -p pairs.
+        parameters = [a for entry in spec.parameters
+                      for a in (["--params-file", entry] if isinstance(entry, str) else ros_args(entry))]
         commands[spec.name] = executable(*modules[spec.name]) + ["--ros-args", "--enclave", NODE_ENCLAVES[spec.name],
-                                                           "--params-file", str(params_file_arg)] \
-            + [a for values in overrides for a in ros_args(values)] + (extra or {}).get(spec.name, [])
+                                                                 *parameters] + (extra or {}).get(spec.name, [])
     return commands
 
 
@@ -132,7 +134,7 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
     executor.add_node(node)
     t0 = time.monotonic()
 
-    def spin_until(done, seconds: float) -> bool:
+    def spin_until(done: Callable[[], object], seconds: float) -> bool:
         deadline = time.monotonic() + seconds
         while not done():
             if stop.is_set() or rig.dead() or time.monotonic() > deadline:
@@ -156,7 +158,7 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
         goal = Scan.Goal(trial_id=trial_id, keyframe_name=keyframe_name, view_count=view_count,
                          frames_per_view=frames_per_view, settle_time=-1.0)
 
-        def feedback(msg) -> None:
+        def feedback(msg: Scan.Impl.FeedbackMessage) -> None:
             f = msg.feedback
             print(f"[ct-scan-rig] view {f.view_index} at {f.turntable_angle * 57.29578:.1f} deg, "
                   f"{f.frames_recorded} frame pairs, {time.monotonic() - t0:.1f} s", flush=True)
