@@ -216,8 +216,8 @@ class ScanBagWriter:
             bag.open()
         except (WriterError, OSError) as exc:
             raise ScanBagError(f"cannot create bag folder {self.folder}: {exc}") from exc
-        storage = bag.storage
-        if hasattr(storage, "compressor"):  # rosbags uses zstd's default level; choose ours (see above)
+        storage = bag.mcap_storage
+        if storage.compression:  # rosbags uses zstd's default level; choose ours (see above)
             options: dict[int, int] = {zstd.CompressionParameter.compression_level: self.compression_level}
             if self.compression_level == 1:
                 options.update(LEVEL1_TUNING)
@@ -336,7 +336,7 @@ class ScanBagWriter:
                 bag.write(self._connection(topic, msgtype), stamp, data)
                 self._last_written_ns = stamp
                 if topic == VIEWS_TOPIC:  # a completed view: on disk now, not when the chunk fills
-                    bag.storage.flush_chunk()
+                    bag.mcap_storage.flush_chunk()
         except BaseException as exc:  # disk full, unknown type...: stop writing, report at close
             self._error = exc
         busy = time.perf_counter() - t0
@@ -359,7 +359,7 @@ class ScanBagWriter:
         """Store the following chunks uncompressed (raw) or zstd-compressed again (writer thread only)."""
         if self._zstd is None:
             raise ScanBagError(f"bag {self.folder}: chunks are not compressed, nothing to switch")
-        storage = self._open_bag().storage
+        storage = self._open_bag().mcap_storage
         # rosbags' MCAP writer reads these two attributes for every chunk it closes.
         storage.compression, storage.compressor = ("", _identity) if raw else self._zstd
         self._raw = raw

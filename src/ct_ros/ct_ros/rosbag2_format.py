@@ -144,6 +144,13 @@ class Rosbag2Writer(Writer):
 
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _Rosbag2McapWriter}
 
+    @property
+    def mcap_storage(self) -> _Rosbag2McapWriter:
+        """The open MCAP storage (chunk compression, flush_chunk); an error if not open or not MCAP."""
+        if not isinstance(self.storage, _Rosbag2McapWriter):
+            raise TypeError(f"bag {self.path}: not open with the MCAP storage plugin")
+        return self.storage
+
     def close(self) -> None:
         """Close the storage and write metadata.yaml with the running ros_distro."""
         super().close()
