@@ -15,12 +15,12 @@ from ct_capture.sim_rig import SimRig
 
 def benchmark(width: int = 1280, height: int = 720, angles: int = 3, frames: int = 20) -> list[tuple[str, float]]:
     """Time the sim camera: rig load, first and further new-angle geometry, settled frames; (name, ms) rows."""
+    if angles < 1:  # the frames are rendered at the last new angle
+        raise ValueError(f"benchmark: angles must be at least 1, got {angles}")
     rows = []
     t = time.perf_counter()
     rig = SimRig.from_yaml(None, width=width, height=height)
     rows.append(("load rig + object mesh", 1e3 * (time.perf_counter() - t)))
-    if angles < 1:
-        raise ValueError(f"benchmark: angles must be at least 1, got {angles}")
     times = []
     for k in range(angles):
         t = time.perf_counter()

@@ -4,8 +4,17 @@ import numpy as np
 import pytest
 
 from ct_mesh.objects import box, sphere
-from ct_mesh.render import (PinholeCamera, contact_sheet, look_at, orbit_camera, raycast, render,
-                            save_png, shade)
+from ct_mesh.render import (
+    PinholeCamera,
+    RaycastResult,
+    contact_sheet,
+    look_at,
+    orbit_camera,
+    raycast,
+    render,
+    save_png,
+    shade,
+)
 
 
 def cam(eye, target=(0, 0, 0), up=(0, 1, 0), w=160, h=120, f=150.0):
@@ -38,7 +47,8 @@ def test_tilted_plane_depth():
     r = raycast(slab, c)
     v, u = np.nonzero(r.hit)
     # Analytic: ray eye + t*d hits z = 0.005 at t = (0.005 - eye_z) / d_z; depth is t (d has camera z = 1).
-    d = np.stack([(u - c.cx) / c.fx, (v - c.cy) / c.fy, np.ones_like(u, dtype=float)], 1) @ c.world_from_camera[:3, :3].T
+    d = (np.stack([(u - c.cx) / c.fx, (v - c.cy) / c.fy, np.ones_like(u, dtype=float)], 1)
+         @ c.world_from_camera[:3, :3].T)
     t = (0.005 - eye[2]) / d[:, 2]
     assert np.allclose(r.depth[v, u], t, atol=1e-5)
     uv, z = c.project(r.points[v, u])
@@ -51,7 +61,8 @@ def test_sphere_depth_against_ray_sphere_intersection():
     c = cam([0, 0, D], up=(0, 1, 0))
     r = raycast(m, c)
     v, u = np.nonzero(r.hit)
-    d = np.stack([(u - c.cx) / c.fx, (v - c.cy) / c.fy, np.ones_like(u, dtype=float)], 1) @ c.world_from_camera[:3, :3].T
+    d = (np.stack([(u - c.cx) / c.fx, (v - c.cy) / c.fy, np.ones_like(u, dtype=float)], 1)
+         @ c.world_from_camera[:3, :3].T)
     o = np.array([0, 0, D])
     a, b, cc = np.sum(d * d, 1), 2 * d @ o, o @ o - R * R
     disc = b * b - 4 * a * cc
@@ -68,7 +79,8 @@ def test_sphere_depth_against_ray_sphere_intersection():
 
 def test_several_meshes_ids_and_poses():
     a, b = sphere(0.02, 0.005), box(size=(0.03, 0.03, 0.03), edge_length=0.005)
-    pose = np.eye(4); pose[0, 3] = 0.05
+    pose = np.eye(4)
+    pose[0, 3] = 0.05
     c = cam([0.025, 0, 0.3], [0.025, 0, 0], w=200, h=100, f=200)
     r = raycast([a, b], c, poses=[None, pose])
     assert set(np.unique(r.mesh_ids).tolist()) == {-1, 0, 1}
@@ -116,3 +128,16 @@ def test_directional_light_and_smooth_shading_agree_on_a_plane():
     # Vertex normals on the top face interior equal the face normal; rims blend with the sides.
     inner = r.hit & (np.abs(r.points[..., 0]) < 0.1) & (np.abs(r.points[..., 1]) < 0.1)
     assert np.all(np.abs(smooth[inner].astype(int) - expect) <= 1)
+
+
+def test_a_result_without_rays_names_what_is_missing():
+    camera = cam((0.0, 0.0, 0.3), w=16, h=12, f=40.0)
+    full = raycast(box(), camera)
+    assert full.hit.any()
+    bare = RaycastResult(full.depth, full.hit, full.mesh_ids, full.triangle_ids, full.barycentrics,
+                         full.meshes, full.poses, camera)  # built by hand, without the rays
+    with pytest.raises(ValueError, match="no rays"):
+        _ = bare.points
+    with pytest.raises(ValueError, match="no rays"):
+        shade(bare)  # headlight shading reads the rays too
+    assert np.array_equal(full.world_rays(), full.rays)
