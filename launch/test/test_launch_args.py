@@ -3,7 +3,6 @@ nodes get, and a launch argument overrides it only when given. Needs no ROS 2 la
 files themselves run under real launch in test_launch_files_run.py)."""
 from __future__ import annotations
 
-import shutil
 import sys
 from pathlib import Path
 

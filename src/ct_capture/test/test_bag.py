@@ -9,14 +9,20 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from ct_ros.resources import interface_file, typestore
 import yaml
 
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagError, ScanBagReader, ScanBagWriter
-from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                               TURNTABLE_JOINT, VIEWS_TOPIC)
+from ct_capture.topics import (
+    COLOR_INFO_TOPIC,
+    COLOR_TOPIC,
+    DEPTH_INFO_TOPIC,
+    DEPTH_TOPIC,
+    JOINT_STATES_TOPIC,
+    TURNTABLE_JOINT,
+    VIEWS_TOPIC,
+)
+from ct_ros.resources import interface_file, typestore
 
 W, H = 64, 48
 
@@ -138,7 +144,7 @@ def test_mcap_reader_opens_the_bag_independently(tmp_path: Path) -> None:
         assert {c.topic for c in summary.channels.values()} >= {COLOR_TOPIC, DEPTH_TOPIC, VIEWS_TOPIC}
         assert all(chunk.compression == "zstd" for chunk in summary.chunk_indexes)
         seen = {}
-        for schema, channel, message, decoded in reader.iter_decoded_messages():
+        for _schema, channel, _message, decoded in reader.iter_decoded_messages():
             seen.setdefault(channel.topic, []).append(decoded)
     assert [v.view_index for v in seen[VIEWS_TOPIC]] == [0, 1]
     assert seen[COLOR_TOPIC][0].width == W and seen[DEPTH_TOPIC][0].encoding == "16UC1"
@@ -146,8 +152,9 @@ def test_mcap_reader_opens_the_bag_independently(tmp_path: Path) -> None:
 
 def test_bytes_match_rclpy_both_ways(tmp_path: Path) -> None:
     """rosbags' CDR for ScanView equals rclpy's, so the registered .msg is the built interface."""
-    from ct_interfaces.msg import ScanView
     from rclpy.serialization import deserialize_message, serialize_message
+
+    from ct_interfaces.msg import ScanView
 
     store = typestore()
     raw = serialize_message(scan_view(123_000_000_456, 4, 12, 1.5, 3))

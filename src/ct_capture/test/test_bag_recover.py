@@ -15,10 +15,11 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "test"))
 
+from bag_judges import check_in_log_time_order, check_rosbag2_metadata  # noqa: E402
+from test_bag import write_scan  # noqa: E402
+
 from ct_capture.bag import ScanBagError, ScanBagReader  # noqa: E402
 from ct_capture.bag_recover import COMPLETE_VIEWS_KEY, main, recover, recovered_path  # noqa: E402
-from test_bag import write_scan  # noqa: E402
-from bag_judges import check_in_log_time_order, check_rosbag2_metadata  # noqa: E402
 
 # A child process writes three complete views and part of a fourth through ScanBagWriter as the scan
 # node does, waits until its writer thread is idle, then kills itself: no close, no summary.
@@ -128,9 +129,10 @@ def test_console_script_is_installed(killed_bag: Path) -> None:
 @pytest.mark.flaky(reruns=2)
 def test_sigkilled_sim_rig_scan_is_recovered_and_reconstruction_reads_it(tmp_path, processes, ros) -> None:
     """SIGKILL the scanner mid-scan on the simulated rig; reconstruction then reads the recovered views."""
-    from ct_reconstruct.pipeline import ReconstructOptions, read_scan
     from scan_helpers import ScanClient
     from test_scan_rig import start_rig
+
+    from ct_reconstruct.pipeline import ReconstructOptions, read_scan
 
     _, _, scan = start_rig(processes, tmp_path, ["-p", "sim:=true"])
     client = ScanClient(ros)

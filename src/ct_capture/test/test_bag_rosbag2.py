@@ -7,9 +7,9 @@ import sys
 from pathlib import Path
 
 import pytest
+import yaml
 
 from ct_ros.resources import typestore
-import yaml
 
 sys.path.insert(0, str(Path(__file__).parent))
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "test"))
@@ -18,8 +18,8 @@ from test_bag import joint_state, make_messages, scan_view  # noqa: E402
 
 from ct_capture import bag as scanbag  # noqa: E402
 from ct_capture.bag import ScanBagReader, ScanBagWriter  # noqa: E402
-from ct_ros.rosbag2_format import qos_profile, ros_distro  # noqa: E402
 from ct_capture.topics import COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC  # noqa: E402
+from ct_ros.rosbag2_format import qos_profile, ros_distro  # noqa: E402
 
 
 def test_out_of_order_writes_are_stored_in_log_time_order(tmp_path: Path) -> None:
@@ -107,8 +107,8 @@ def test_sim_rig_scan_bag_is_judged_clean(tmp_path, processes, ros, monkeypatch)
     joint states to come in between: before the fix such a scan (4 x 3) stored 6 messages before older
     ones (mcap doctor: 15 errors); at 128x72 none.
     """
-    from test_scan_rig import start_rig
     from scan_helpers import ScanClient
+    from test_scan_rig import start_rig
 
     monkeypatch.delenv("ROS_DISTRO", raising=False)
     # capture_timeout as ct-bench-capture gives it: the sim camera's first 1280x720 frame at a new angle is slow here

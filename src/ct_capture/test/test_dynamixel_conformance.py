@@ -126,7 +126,7 @@ def test_read_only_items_refuse_writes_with_an_access_error(link):
 
 def test_eeprom_is_locked_while_torque_is_on(link):
     link.ok_write(64, 1, 1)
-    for address, size, access, default, _range in PUBLISHED_XM430:
+    for address, size, access, _default, _range in PUBLISHED_XM430:
         if address < 64 and access == "RW":
             current = link.ok_read(address, size)
             assert link.write(1, address, size, current) == (sdk.COMM_SUCCESS, ACCESS), address

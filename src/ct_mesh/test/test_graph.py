@@ -4,8 +4,16 @@ import numpy as np
 import pytest
 from scipy.sparse.csgraph import shortest_path
 
-from ct_mesh.graph import (GraphError, connected_components, dijkstra_path, flood_fill, neighbours,
-                           path_length, shortest_vertex_path, vertex_adjacency)
+from ct_mesh.graph import (
+    GraphError,
+    connected_components,
+    dijkstra_path,
+    flood_fill,
+    neighbours,
+    path_length,
+    shortest_vertex_path,
+    vertex_adjacency,
+)
 from ct_mesh.objects import sphere
 
 

@@ -3,8 +3,18 @@
 import numpy as np
 import pytest
 
-from ct_mesh.keyframe import (HAND_PART_COLORS, NO_CONTACT_COLOR, Keyframe, KeyframeError, label_color,
-                              label_colors, label_rgb8, load_keyframe, load_keyframe_with_mesh, save_keyframe)
+from ct_mesh.keyframe import (
+    HAND_PART_COLORS,
+    NO_CONTACT_COLOR,
+    Keyframe,
+    KeyframeError,
+    label_color,
+    label_colors,
+    label_rgb8,
+    load_keyframe,
+    load_keyframe_with_mesh,
+    save_keyframe,
+)
 from ct_mesh.mesh import ObjectMesh
 from ct_mesh.objects import box
 
