@@ -9,8 +9,9 @@ from __future__ import annotations
 import termios
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Protocol
+from typing import Any, Protocol, TypeVar
 
 # -- XM430 facts (ROBOTIS e-Manual control tables of the XM430-W210 and XM430-W350; sources: docs/turntable.md)
 
@@ -85,7 +86,7 @@ class Field:
 def _f(name: str, address: int, size: int, access: str, default: int = 0, signed: bool = False,
        lo: int | None = None, hi: int | None = None) -> Field:
     return Field(name, address, size, eeprom=address < 64, writable="W" in access, signed=signed, default=default,
-                 range=None if lo is None else (lo, hi))
+                 range=None if lo is None or hi is None else (lo, hi))
 
 
 # The whole published XM430 control table, EEPROM 0-63 and RAM 64-147 (firmware 45+: Startup
@@ -227,8 +228,42 @@ def acceleration_units_to_rad_s2(units: int) -> float:
 try:
     from serial import SerialException
 except ImportError:  # pragma: no cover - pyserial comes with dynamixel-sdk
-    SerialException = OSError  # type: ignore[misc,assignment]
+    SerialException = OSError
 PORT_ERRORS: tuple[type[BaseException], ...] = (OSError, termios.error, SerialException)
+
+
+_Value = TypeVar("_Value")
+
+
+class SerialLine(Protocol):
+    """What _drain uses of the pyserial Serial the SDK's PortHandler opens."""
+
+    @property
+    def in_waiting(self) -> int: ...
+    def read(self, size: int = 1) -> bytes: ...
+
+
+class SdkPort(Protocol):
+    """What the driver uses of a dynamixel_sdk PortHandler (the SDK ships no type information)."""
+
+    is_open: bool
+    is_using: bool
+    ser: SerialLine
+
+    def closePort(self) -> None: ...  # noqa: N802 - the SDK's names
+
+
+class SdkPacketHandler(Protocol):
+    """What the driver uses of a dynamixel_sdk Protocol 2.0 packet handler: each call -> (..., result, error)."""
+
+    def ping(self, port: SdkPort, dxl_id: int) -> tuple[int, int, int]: ...
+    def readTxRx(self, port: SdkPort, dxl_id: int, address: int,  # noqa: N802
+                 length: int) -> tuple[list[int], int, int]: ...
+    def writeTxRx(self, port: SdkPort, dxl_id: int, address: int,  # noqa: N802
+                  length: int, data: list[int]) -> tuple[int, int]: ...
+    def reboot(self, port: SdkPort, dxl_id: int) -> tuple[int, int]: ...
+    def getRxPacketError(self, error: int) -> str: ...  # noqa: N802
+    def getTxRxResult(self, result: int) -> str: ...  # noqa: N802
 
 
 class DynamixelError(RuntimeError):
@@ -295,8 +330,8 @@ class DynamixelBus:
         self.retry_delay = retry_delay
         self.packet_timeout = packet_timeout
         self._lock = threading.Lock()
-        self._port_handler = None
-        self._packet_handler = None
+        self._port_handler: SdkPort | None = None
+        self._packet_handler: SdkPacketHandler | None = None
         self._alert = False
         self._stale = False  # a status packet may still be on its way (the last attempt got none)
 
@@ -355,14 +390,15 @@ class DynamixelBus:
     def write(self, servo_id: int, address: int, data: bytes) -> None:
         """Write bytes into the control table at `address` and wait for the status packet."""
         self._transact("write", servo_id, register_name(address, len(data)),
-                       lambda ph, port: (None,) + tuple(ph.writeTxRx(port, servo_id, address, len(data), list(data))))
+                       lambda ph, port: (None, *ph.writeTxRx(port, servo_id, address, len(data), list(data))))
 
     def reboot(self, servo_id: int) -> None:
         """Reboot the servo (clears Hardware Error Status; RAM back to defaults)."""
         self._transact("reboot", servo_id, "(reboot)",
-                       lambda ph, port: (None,) + tuple(ph.reboot(port, servo_id)))
+                       lambda ph, port: (None, *ph.reboot(port, servo_id)))
 
-    def _transact(self, op: str, servo_id: int, register: str, call):
+    def _transact(self, op: str, servo_id: int, register: str,
+                  call: Callable[[SdkPacketHandler, SdkPort], tuple[_Value, int, int]]) -> _Value:
         """Run one SDK call with bounded retries on communication errors."""
         from dynamixel_sdk import COMM_SUCCESS
 
@@ -370,7 +406,7 @@ class DynamixelBus:
         attempts = self.retries + 1
         for attempt in range(attempts):
             with self._lock:
-                if self._port_handler is None:
+                if self._port_handler is None or self._packet_handler is None:  # open() sets both
                     raise DynamixelError(f"Dynamixel port {self.port!r} is not open ({op} of {register}, "
                                          f"id {servo_id})", port=self.port, servo_id=servo_id, register=register)
                 ph, port = self._packet_handler, self._port_handler
@@ -381,7 +417,7 @@ class DynamixelBus:
                     value, result, error = call(ph, port)
                 except PORT_ERRORS as exc:  # the adapter went away under us (USB unplugged)
                     port.is_using = False  # the SDK leaves its busy flag set when a read/write raises
-                    value, result, error, last = None, None, 0, f"port error: {_error_text(exc)}"
+                    last = f"port error: {_error_text(exc)}"
                 else:
                     if result == COMM_SUCCESS:
                         self._alert = bool(error & ALERT_BIT)
@@ -403,11 +439,12 @@ class DynamixelBus:
             port=self.port, servo_id=servo_id, register=register, detail=last)
 
 
-def _port_handler_class(base: type) -> type:
-    """The SDK's PortHandler with a lower bound on the status-packet timeout."""
+def _port_handler_class(base: Any) -> type:
+    """The SDK's PortHandler with a lower bound on the status-packet timeout (`base`: the untyped SDK class)."""
 
     class _PortHandler(base):
         min_packet_timeout_ms = 0.0
+        packet_timeout: float  # ms, set by the SDK's setPacketTimeout
 
         def setPacketTimeout(self, packet_length):  # noqa: N802 - the SDK's name
             super().setPacketTimeout(packet_length)
@@ -423,7 +460,7 @@ def _error_text(exc: BaseException) -> str:
     return str(exc)
 
 
-def _drain(port, quiet: float) -> None:
+def _drain(port: SdkPort, quiet: float) -> None:
     """Read and drop input until the line has been quiet for `quiet` seconds (at most 4 x `quiet`).
 
     After an attempt that got no status packet, its answer may still arrive: the SDK flushes the input
@@ -463,7 +500,7 @@ def _sdk_sends_stuffed(handler_class: type) -> bool:
         def clearPort(self) -> None:  # noqa: N802 - the SDK's name
             pass
 
-        def writePort(self, packet) -> int:  # noqa: N802
+        def writePort(self, packet: list[int]) -> int:  # noqa: N802
             self.written = list(packet)
             return len(packet)
 
@@ -486,7 +523,7 @@ def packet_handler():
     return _PACKET_HANDLER_CLASS()
 
 
-def _packet_handler_class(base: type | None = None) -> type:
+def _packet_handler_class(base: Any = None) -> type:
     """The SDK's Protocol 2.0 handler (or `base`) with the stuffing fix where it needs one."""
     from dynamixel_sdk import COMM_PORT_BUSY, COMM_SUCCESS, COMM_TX_ERROR, COMM_TX_FAIL, TXPACKET_MAX_LEN
     from dynamixel_sdk.protocol2_packet_handler import Protocol2PacketHandler
