@@ -22,11 +22,12 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
+from ct.keystore import CLIENT_ENCLAVE, NODE_ENCLAVES, KeystoreError, security_environment
 from ct.launch_args import ros_args, scan_nodes
 from ct.paths import config_file
-from ct.keystore import CLIENT_ENCLAVE, NODE_ENCLAVES, KeystoreError, security_environment
 
 NODES = (  # (name, executable, module): the order they start in; they stop in reverse
     ("turntable", "turntable_node", "ct_capture.turntable_node"),
@@ -45,7 +46,7 @@ def executable(name: str, module: str) -> list[str]:
 
 
 def stop_process(proc: subprocess.Popen, timeout: float = 15.0, name: str = "",
-                 on_timeout=None) -> int:
+                 on_timeout: Callable[[str, str], object] | None = None) -> int:
     """Stop a child started in its own session: SIGINT (like Ctrl-C), then SIGTERM, then SIGKILL.
 
     Whatever the child left running in its session is killed last. Returns its exit code;
@@ -89,10 +90,11 @@ def node_commands(params_file: Path, sim: bool | None, port: str | None, camera_
     modules = {name: (exe, module) for name, exe, module in NODES}
     commands = {}
     for spec in scan_nodes(str(params_file), given):
-        params_file_arg, *overrides = spec.parameters
+        # In spec order (later ones win, as in launch_ros): a file as --params-file, a dict as -p pairs.
+        parameters = [a for entry in spec.parameters
+                      for a in (["--params-file", entry] if isinstance(entry, str) else ros_args(entry))]
         commands[spec.name] = executable(*modules[spec.name]) + ["--ros-args", "--enclave", NODE_ENCLAVES[spec.name],
-                                                           "--params-file", str(params_file_arg)] \
-            + [a for values in overrides for a in ros_args(values)] + (extra or {}).get(spec.name, [])
+                                                                 *parameters] + (extra or {}).get(spec.name, [])
     return commands
 
 
@@ -124,12 +126,12 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
               stop: threading.Event, timeout: float = 600.0) -> int:
     """Send one Scan goal (waiting for the scanner), print feedback and the result; 0 on success."""
     import rclpy
-    from ct_ros.action_client import ActionClient
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
 
     from ct_capture.topics import SCAN_ACTION, camera_topics
     from ct_interfaces.action import Scan
+    from ct_ros.action_client import ActionClient
 
     context = rclpy.Context()
     rclpy.init(args=["--ros-args", "--enclave", CLIENT_ENCLAVE], context=context,
@@ -140,7 +142,7 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
     executor.add_node(node)
     t0 = time.monotonic()
 
-    def spin_until(done, seconds: float) -> bool:
+    def spin_until(done: Callable[[], object], seconds: float) -> bool:
         deadline = time.monotonic() + seconds
         while not done():
             if stop.is_set() or rig.dead() or time.monotonic() > deadline:
@@ -148,8 +150,8 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
             executor.spin_once(timeout_sec=0.05)
         return True
 
-    from sensor_msgs.msg import Image
     from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Image
 
     images = []
     node.create_subscription(Image, camera_topics().color, lambda m: images.append(1), qos_profile_sensor_data,
@@ -164,7 +166,7 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
         goal = Scan.Goal(trial_id=trial_id, keyframe_name=keyframe_name, view_count=view_count,
                          frames_per_view=frames_per_view, settle_time=-1.0)
 
-        def feedback(msg) -> None:
+        def feedback(msg: Scan.Impl.FeedbackMessage) -> None:
             f = msg.feedback
             print(f"[ct-scan-rig] view {f.view_index} at {f.turntable_angle * 57.29578:.1f} deg, "
                   f"{f.frames_recorded} frame pairs, {time.monotonic() - t0:.1f} s", flush=True)

@@ -29,6 +29,7 @@ import termios
 import threading
 import time
 import tty
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -120,7 +121,7 @@ class ParsedPacket:
 
 def parse_packets(buffer: bytearray) -> list[ParsedPacket]:
     """Take every complete packet off the front of `buffer` (garbage before a header is dropped)."""
-    packets = []
+    packets: list[ParsedPacket] = []
     while True:
         start = buffer.find(HEADER)
         if start < 0:
@@ -230,7 +231,7 @@ class Xm430Emulator:
     """An XM430 (W210 by default, or W350) on the master side of a pty; the driver opens `port` (the slave)."""
 
     def __init__(self, servo_id: int = 1, baud_rate: int = 57600, initial_position: int = 0,
-                 latency: float = 0.0, check_baud: bool = True, clock=time.monotonic,
+                 latency: float = 0.0, check_baud: bool = True, clock: Callable[[], float] = time.monotonic,
                  model: Xm430Model | int | str = XM430_W210) -> None:
         if baud_rate not in BAUD_RATES:
             raise ValueError(f"baud_rate {baud_rate} is not one the XM430 supports: {sorted(BAUD_RATES)}")
@@ -323,11 +324,11 @@ class Xm430Emulator:
         self.replug()
         return self.port
 
-    def __enter__(self) -> "Xm430Emulator":
+    def __enter__(self) -> Xm430Emulator:
         self.start()
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.stop()
 
     # -- fault injection --------------------------------------------------------------------------------
@@ -571,7 +572,8 @@ class Xm430Emulator:
                     return b""
                 for i in range(0, len(p) - 4, 5):
                     if p[i] == my_id:
-                        address, length = int.from_bytes(p[i + 1:i + 3], "little"), int.from_bytes(p[i + 3:i + 5], "little")
+                        address = int.from_bytes(p[i + 1:i + 3], "little")
+                        length = int.from_bytes(p[i + 3:i + 5], "little")
                         if length == 0 or address + length > CONTROL_TABLE_SIZE:
                             return status_packet(my_id, self._error_byte(ERR_ACCESS))
                         return status_packet(my_id, self._error_byte(0), bytes(self._mem[address:address + length]))
@@ -742,7 +744,8 @@ class EmulatorControl:
 
 def _serve_control(emulator: Xm430Emulator, server: socket.socket, stop: threading.Event) -> None:
     """Answer control commands, one line in, one JSON line out, until `stop`."""
-    commands = {
+    # Each command takes its words as strings and answers fields to add to the JSON reply (or None).
+    commands: dict[str, Callable[..., dict[str, object] | None]] = {
         "state": lambda: {"state": asdict(emulator.state)},
         "unplug": lambda power_loss="1": emulator.unplug(power_loss=bool(int(power_loss))),
         "replug": emulator.replug,
@@ -757,7 +760,7 @@ def _serve_control(emulator: Xm430Emulator, server: socket.socket, stop: threadi
     while not stop.is_set():
         try:
             conn, _ = server.accept()
-        except socket.timeout:
+        except TimeoutError:
             continue
         except OSError:
             return

@@ -19,12 +19,22 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagReader, ScanBagWriter
-from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                               SCAN_ACTION, TURNTABLE_JOINT, camera_topics)
+from ct_capture.topics import (
+    CAMERA_FRAME_ID,
+    COLOR_INFO_TOPIC,
+    COLOR_TOPIC,
+    DEPTH_TOPIC,
+    JOINT_STATES_TOPIC,
+    SCAN_ACTION,
+    TURNTABLE_JOINT,
+    camera_topics,
+)
 
 TARGET_RIG_TIME_S = 30.0
 FPS = 30.0
@@ -50,8 +60,31 @@ def _sample_messages(width: int, height: int, count: int) -> tuple[list[tuple[by
     return out, serialize_message(images.camera_info_message(rig.intrinsics, frame_id=CAMERA_FRAME_ID))
 
 
-def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced: bool,
-          queue_bytes: int = scanbag.DEFAULT_QUEUE_BYTES, adaptive: bool = True) -> dict:
+@dataclass(frozen=True)
+class RecorderRow:
+    """One recorder run: frame counts (colour+depth pairs), throughputs in MB/s, times in s."""
+
+    level: int
+    mode: str
+    frames: int
+    uncompressed: int
+    delivered: int
+    written: int
+    dropped: int
+    readable: int
+    offered_mb_s: float
+    sustained_mb_s: float
+    busy_mb_s: float
+    busy_fraction: float
+    flush_s: float
+    peak_queue_mb: float
+    bag_mb: float
+    ratio: float
+    late_ms: float
+
+
+def _feed(folder: Path, samples: Sequence[tuple[bytes, bytes]], info: bytes, seconds: float, level: int, paced: bool,
+          queue_bytes: int = scanbag.DEFAULT_QUEUE_BYTES, adaptive: bool = True) -> RecorderRow:
     """Write colour + depth (+ camera info, joint states) at 30 fps (or flat out) through the writer."""
     from rclpy.serialization import serialize_message
     from sensor_msgs.msg import JointState
@@ -83,17 +116,18 @@ def _feed(folder: Path, samples, info: bytes, seconds: float, level: int, paced:
     size = _folder_size(folder)
     with ScanBagReader(folder) as reader:
         readable = reader.frame_count()
-    return dict(level=level, mode=("30 fps" if paced else "flat out") + ("" if adaptive else ", zstd only"),
+    return RecorderRow(level=level, mode=("30 fps" if paced else "flat out") + ("" if adaptive else ", zstd only"),
                 frames=n, uncompressed=stats.written_uncompressed,
                 delivered=min(c[0] for c in images), written=min(c[1] for c in images),
-                dropped=sum(c[2] for c in images), readable=readable, offered_mb_s=stats.bytes_delivered / 1e6 / (t_fed - t0),
+                dropped=sum(c[2] for c in images), readable=readable,
+                offered_mb_s=stats.bytes_delivered / 1e6 / (t_fed - t0),
                 sustained_mb_s=raw / 1e6 / (t_closed - t0), busy_mb_s=stats.write_throughput_mb_s,
                 busy_fraction=stats.write_seconds / max(t_closed - t0, 1e-9), flush_s=t_closed - t_fed,
                 peak_queue_mb=stats.peak_queue_bytes / 2**20, bag_mb=size / 1e6, ratio=raw / max(size, 1),
                 late_ms=late * 1e3)
 
 
-def bench_recorder(seconds: float, levels: list[int], width: int, height: int, renders: int) -> list[dict]:
+def bench_recorder(seconds: float, levels: list[int], width: int, height: int, renders: int) -> list[RecorderRow]:
     """Recorder rows: each zstd level paced at 30 fps, then level[0] flat out."""
     print(f"rendering {renders} sim-rig frame(s) at {width}x{height} for the recorder input ...", flush=True)
     samples, info = _sample_messages(width, height, renders)
@@ -109,14 +143,14 @@ def bench_recorder(seconds: float, levels: list[int], width: int, height: int, r
         # Capacity: everything queued at once (a queue that never fills), compression never skipped.
         rows.append(_feed(Path(tmp) / "flat", samples, info, min(seconds, 5.0), levels[0], paced=False,
                           queue_bytes=8 * 2**30, adaptive=False))
-    header = ("zstd", "feed", "frames", "delivered", "written", "dropped msgs", "uncompressed msgs", "in bag", "offered MB/s",
-              "sustained MB/s", "writer busy MB/s", "writer busy %", "flush s", "peak queue MiB", "bag MB", "ratio")
+    header = ("zstd", "feed", "frames", "delivered", "written", "dropped msgs", "uncompressed msgs", "in bag",
+              "offered MB/s", "sustained MB/s", "writer busy MB/s", "writer busy %", "flush s", "peak queue MiB",
+              "bag MB", "ratio")
     print("\nRecorder: 1280x720-class colour (rgb8) + aligned depth (16UC1) pairs through ScanBagWriter")
-    _table(header, [(r["level"], r["mode"], r["frames"], r["delivered"], r["written"], r["dropped"], r["uncompressed"],
-                     r["readable"],
-                     f"{r['offered_mb_s']:.0f}", f"{r['sustained_mb_s']:.0f}", f"{r['busy_mb_s']:.0f}",
-                     f"{100 * r['busy_fraction']:.0f}", f"{r['flush_s']:.2f}", f"{r['peak_queue_mb']:.0f}",
-                     f"{r['bag_mb']:.0f}", f"{r['ratio']:.2f}") for r in rows])
+    _table(header, [(r.level, r.mode, r.frames, r.delivered, r.written, r.dropped, r.uncompressed, r.readable,
+                     f"{r.offered_mb_s:.0f}", f"{r.sustained_mb_s:.0f}", f"{r.busy_mb_s:.0f}",
+                     f"{100 * r.busy_fraction:.0f}", f"{r.flush_s:.2f}", f"{r.peak_queue_mb:.0f}",
+                     f"{r.bag_mb:.0f}", f"{r.ratio:.2f}") for r in rows])
     print("delivered/written/dropped: colour+depth pairs; uncompressed: messages stored in raw chunks while the "
           "queue was deep (adaptive); offered: raw bytes handed to write() per second of feeding; sustained: raw "
           "bytes in the bag per second from open to closed; writer busy: raw bytes per second of writer-thread "
@@ -124,21 +158,21 @@ def bench_recorder(seconds: float, levels: list[int], width: int, height: int, r
     return rows
 
 
-def _table(header, rows) -> None:
-    rows = [tuple(str(c) for c in r) for r in rows]
-    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+def _table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> None:
+    cells = [tuple(str(c) for c in r) for r in rows]
+    widths = [max(len(h), *(len(r[i]) for r in cells)) for i, h in enumerate(header)]
     print("  ".join(h.rjust(w) for h, w in zip(header, widths)))
-    for r in rows:
+    for r in cells:
         print("  ".join(c.rjust(w) for c, w in zip(r, widths)))
 
 
 def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> dict | None:
     """Run one Scan on the simulated rig (three node processes) and print the per-view timing."""
     import rclpy
-    from ct_ros.action_client import ActionClient
     from rclpy.executors import SingleThreadedExecutor
 
     from ct_interfaces.action import Scan
+    from ct_ros.action_client import ActionClient
 
     out = Path(tempfile.mkdtemp(prefix="ct-bench-scan-"))
     env = dict(os.environ)
@@ -152,7 +186,8 @@ def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> 
         "camera": py + ["ct_capture.camera_node", "--ros-args", "-p", "backend:=sim", "-p", f"width:={width}",
                         "-p", f"height:={height}"],
         # The sim camera renders 1280x720 at ~1-2 fps on a small shared machine: allow it long gaps.
-        "scanner": py + ["ct_capture.scan_node", "--ros-args", "-p", f"output_dir:={out}", "-p", "capture_timeout:=30.0"],
+        "scanner": py + ["ct_capture.scan_node", "--ros-args",
+                         "-p", f"output_dir:={out}", "-p", "capture_timeout:=30.0"],
     }
     procs = {name: subprocess.Popen(argv, env=env, stdout=open(out / f"{name}.log", "wb"), stderr=subprocess.STDOUT,
                                     start_new_session=True) for name, argv in commands.items()}
@@ -255,7 +290,7 @@ def main(argv: list[str] | None = None) -> int:
     ok = True
     if not args.no_recorder:
         rows = bench_recorder(args.seconds, levels, 1280, 720, args.renders)
-        ok &= all(r["dropped"] == 0 for r in rows if r["mode"] == "30 fps" and r["level"] == levels[0])  # the default
+        ok &= all(r.dropped == 0 for r in rows if r.mode == "30 fps" and r.level == levels[0])  # the default
     if not args.no_scan:
         w, h = (int(v) for v in args.scan_size.lower().split("x"))
         scan = bench_scan(args.views, args.frames, w, h, args.keep)

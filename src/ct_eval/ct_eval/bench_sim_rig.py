@@ -6,7 +6,7 @@ import math
 import os
 import sys
 import time
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -15,6 +15,8 @@ from ct_capture.sim_rig import SimRig
 
 def benchmark(width: int = 1280, height: int = 720, angles: int = 3, frames: int = 20) -> list[tuple[str, float]]:
     """Time the sim camera: rig load, first and further new-angle geometry, settled frames; (name, ms) rows."""
+    if angles < 1:  # the frames are rendered at the last new angle
+        raise ValueError(f"benchmark: angles must be at least 1, got {angles}")
     rows = []
     t = time.perf_counter()
     rig = SimRig.from_yaml(None, width=width, height=height)
@@ -22,16 +24,16 @@ def benchmark(width: int = 1280, height: int = 720, angles: int = 3, frames: int
     times = []
     for k in range(angles):
         t = time.perf_counter()
-        rig.geometry(0.1 + k * 2 * math.pi / max(angles, 1))
+        settled = rig.geometry(0.1 + k * 2 * math.pi / max(angles, 1))
         times.append(1e3 * (time.perf_counter() - t))
     rows.append(("geometry, first angle (scene build)", times[0]))
     if len(times) > 1:
         rows.append(("geometry, new angle (median)", float(np.median(times[1:]))))
-    rig.render(rig._cache.angle, 0)  # noise bank
+    rig.render(settled.angle, 0)  # noise bank
     times = []
     for i in range(frames):
         t = time.perf_counter()
-        rig.render(rig._cache.angle, i + 1)
+        rig.render(settled.angle, i + 1)
         times.append(1e3 * (time.perf_counter() - t))
     rows.append(("frame at a settled angle (median)", float(np.median(times))))
     return rows

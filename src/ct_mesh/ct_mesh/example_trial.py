@@ -112,7 +112,7 @@ def write_example_trial(
         save_keyframe(kf, path, mesh=trial.mesh)
     events = trial.events()
     (out / "events.json").write_text(
-        json.dumps([{"label": l, "kind": k, "time": t} for l, k, t in events], indent=2) + "\n"
+        json.dumps([{"label": label, "kind": kind, "time": t} for label, kind, t in events], indent=2) + "\n"
     )
     times = trial.frame_times()
     np.savez_compressed(
@@ -144,8 +144,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"mesh:      {mesh_path}")
     for p in keyframe_paths:
         print(f"keyframe:  {p}")
-    for e in events:
-        print(f"event:     {e.kind} {e.label} at {e.time:g} s")
+    for event in events:
+        print(f"event:     {event.kind} {event.label} at {event.time:g} s")
     print(f"truth:     {Path(args.out_dir) / 'truth.npz'}")
     return 0
 

@@ -9,9 +9,9 @@ import colorsys
 import json
 import math
 import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -100,20 +100,20 @@ class Keyframe:
             raise KeyframeError(f"{source}: time must be finite, got {self.time}")
         self.mesh_hash = str(self.mesh_hash or "")
         nv = len(self.labels)
-        roots = {}
+        roots: dict[str, int] = {}
         # Overrides are named by position, not quoted: a file the caller did not write may hold anything.
-        for j, (k, v) in enumerate(dict(self.roots).items()):
+        for j, (k, value) in enumerate(dict(self.roots).items()):
             if k not in self.names:
                 raise KeyframeError(f"{source}: root override {j} is for a label not in the label names")
             try:
-                v = int(v)
+                root = int(value)
             except (TypeError, ValueError):
                 raise KeyframeError(f"{source}: root override {j} is not a vertex index") from None
-            if not 0 <= v < nv:
-                raise KeyframeError(f"{source}: root override {j} ({v}) is not a vertex index in [0, {nv})")
-            roots[str(k)] = v
+            if not 0 <= root < nv:
+                raise KeyframeError(f"{source}: root override {j} ({root}) is not a vertex index in [0, {nv})")
+            roots[str(k)] = root
         self.roots = roots
-        starts = {}
+        starts: dict[str, tuple[int, int]] = {}
         for j, (k, v) in enumerate(dict(self.starts).items()):
             if k not in self.names:
                 raise KeyframeError(f"{source}: start override {j} is for a label not in the label names")
@@ -134,7 +134,7 @@ class Keyframe:
                 and self.time == other.time and self.mesh_hash == other.mesh_hash
                 and self.roots == other.roots and self.starts == other.starts)
 
-    __hash__ = None  # mutable
+    # No __hash__: defining __eq__ leaves it None, so a (mutable) Keyframe is unhashable.
 
     @property
     def vertex_count(self) -> int:
@@ -176,7 +176,7 @@ class Keyframe:
 
     @staticmethod
     def from_masks(masks: dict[str, np.ndarray], time: float, vertex_count: int | None = None,
-                   mesh_hash: str = "") -> "Keyframe":
+                   mesh_hash: str = "") -> Keyframe:
         """Build from {name: (V,) bool mask or index array}; overlapping masks raise KeyframeError."""
         if vertex_count is None:
             bools = [np.asarray(m) for m in masks.values() if np.asarray(m).dtype == bool]
@@ -279,7 +279,7 @@ def load_keyframe_with_mesh(path: str | Path) -> tuple[Keyframe, ObjectMesh | No
     raise KeyframeError(f"{path}: unsupported keyframe format {ext!r} (use .npz or .ply)")
 
 
-def _json(text: str, what: str, path: Path):
+def _json(text: str, what: str, path: Path) -> object:
     try:
         return json.loads(text)
     except json.JSONDecodeError as exc:
@@ -323,7 +323,9 @@ def _read_npz(z, path: Path) -> Keyframe:
     return _build(path, labels, names, time, mesh_hash, roots, starts)
 
 
-def _build(path, labels, names, time, mesh_hash, roots, starts) -> Keyframe:
+def _build(path: Path, labels: np.ndarray, names: list[str], time: float, mesh_hash: str,
+           roots: object, starts: object) -> Keyframe:
+    """A validated Keyframe from loaded fields; roots and starts are parsed JSON, checked here."""
     if not isinstance(roots, dict) or not isinstance(starts, dict):
         raise KeyframeError(f"{path}: roots and starts must be JSON objects keyed by label name")
     kf = Keyframe.__new__(Keyframe)
