@@ -1,6 +1,5 @@
-from glob import glob
-
 import xml.etree.ElementTree as ET
+from glob import glob
 from pathlib import Path
 
 from setuptools import find_packages, setup

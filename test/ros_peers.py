@@ -7,6 +7,7 @@ import sys
 import time
 
 import rclpy
+from geometry_msgs.msg import Point
 from rclpy.action import ActionServer, CancelResponse, GoalResponse
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
@@ -16,7 +17,6 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from ct_interfaces.action import Rotate
 from ct_interfaces.msg import ContactFrame, ContactPatch
 from ct_interfaces.srv import GetContactFrame
-from geometry_msgs.msg import Point
 
 VERTICES = 50_000
 BOUNDARY = 2_000

@@ -9,12 +9,12 @@ from pathlib import Path
 import pytest
 
 rclpy = pytest.importorskip("rclpy")
-from ct_ros.action_client import ActionClient  # noqa: E402
 from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
 
 from ct_interfaces.action import Rotate  # noqa: E402
 from ct_interfaces.msg import ContactFrame  # noqa: E402
 from ct_interfaces.srv import GetContactFrame  # noqa: E402
+from ct_ros.action_client import ActionClient  # noqa: E402
 
 PEERS = str(Path(__file__).with_name("ros_peers.py"))
 sys.path.insert(0, str(Path(__file__).parent))

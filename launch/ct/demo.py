@@ -37,7 +37,7 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -239,7 +239,7 @@ def output_folder(requested: Path | None) -> Path:
             raise ValueError(f"--out {requested}: exists and is not an empty folder (nothing is overwritten)")
         requested.mkdir(parents=True, exist_ok=True)
         return requested.resolve()
-    stamp = datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
     for n in range(1, 1000):
         path = Path("out") / (f"demo-{stamp}" if n == 1 else f"demo-{stamp}_{n}")
         try:

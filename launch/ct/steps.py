@@ -26,24 +26,24 @@ import random
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ct.paths import config_file
 from ct.keystore import CLIENT_ENCLAVE, NODE_ENCLAVES
+from ct.paths import config_file
 from ct.run import data_roots_args, executable, node_commands, stop_process
 
 if TYPE_CHECKING:  # the heavy imports stay lazy: a user's script pays only for the steps it calls
-    from ct_interpolate.core import ContactFrame, Interpolation, PatchEvent
     from ct_eval.metrics import MethodScore
-    from ct_mesh.keyframe import Keyframe
-    from ct_mesh.mesh import ObjectMesh
-
     from ct_interfaces.msg import ContactFrame as ContactFrameMsg
     from ct_interfaces.msg import ContactTimeSeries
+    from ct_interpolate.core import ContactFrame, Interpolation, PatchEvent
+    from ct_mesh.keyframe import Keyframe
+    from ct_mesh.mesh import ObjectMesh
 
 log = logging.getLogger("ct.steps")
 TRIAL_ID = "example"
@@ -67,7 +67,7 @@ class Children:
         self.log_dir = log_dir
         self.procs: list[tuple[str, subprocess.Popen, Path]] = []
 
-    def __enter__(self) -> "Children":
+    def __enter__(self) -> Children:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -129,7 +129,7 @@ class RosClient:
         self._clients: dict[str, object] = {}
         self._counts: dict[str, list[int]] = {}
 
-    def __enter__(self) -> "RosClient":
+    def __enter__(self) -> RosClient:
         return self
 
     def __exit__(self, *exc) -> None:
@@ -337,10 +337,10 @@ def scan_keyframe(ros: RosClient, children: Children, name: str, mesh_path: Path
     Ctrl-C (KeyboardInterrupt) during the scan cancels the goal and waits for its result, so the
     scanner closes the bag (status cancelled) before the caller stops the nodes.
     """
-    from ct_capture.topics import SCAN_ACTION, camera_topics
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Image
 
+    from ct_capture.topics import SCAN_ACTION, camera_topics
     from ct_interfaces.action import Scan
 
     t = time.monotonic()
@@ -504,10 +504,9 @@ class FrameStream:
     """The ContactFrame stream as received: subscribe before the Interpolate call (autostart plays it right after)."""
 
     def __init__(self, ros: RosClient) -> None:
+        from ct_interfaces.msg import ContactFrame as ContactFrameMsg
         from ct_interpolate.convert import FRAMES_QOS
         from ct_interpolate.series_bag import FRAMES_TOPIC  # the absolute name, as recorded
-
-        from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 
         self.topic = FRAMES_TOPIC
         self.received: dict[int, tuple[float, ContactFrameMsg]] = {}  # frame index -> (arrival time, message)
@@ -543,10 +542,9 @@ def interpolate_trial(ros: RosClient, children: Children, node: subprocess.Popen
                       keyframe_paths: list[Path], times: list[float], events: list[PatchEvent],
                       series_id: str = SERIES_ID) -> Served:
     """Call the interpolator's Interpolate service with keyframes, times and events; the served series."""
+    from ct_interfaces.srv import GetContactFrame, Interpolate
     from ct_interpolate.convert import event_to_msg
     from ct_interpolate.series_bag import FRAMES_TOPIC
-
-    from ct_interfaces.srv import GetContactFrame, Interpolate
 
     alive = lambda: children.check_alive(node)  # noqa: E731
     interp_client = ros.service_client(Interpolate, INTERPOLATE_SERVICE)
@@ -624,9 +622,8 @@ class FrameOnDemand:
 def get_contact_frame(ros: RosClient, children: Children, node: subprocess.Popen, served: Served, time_s: float,
                       streamed: Streamed | None = None) -> FrameOnDemand:
     """GetContactFrame by time, as a controller polling at its own rate would ask; checked against the stream."""
-    from ct_interpolate.convert import frame_from_msg
-
     from ct_interfaces.srv import GetContactFrame
+    from ct_interpolate.convert import frame_from_msg
 
     client = ros.service_client(GetContactFrame, GET_FRAME_SERVICE)
     t = time.monotonic()

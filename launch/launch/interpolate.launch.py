@@ -11,10 +11,9 @@ argument overrides its parameter only when given (`--show-args` lists them). A s
 params_file:=...
 Replay a recorded series bag with `ros2 run ct_interpolate ct-replay BAG [--loop] [--rate X]`.
 """
-from launch import LaunchDescription
-
 from ct import launch_args
 from ct.launch_description import given_only_overrides
+from launch import LaunchDescription
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -10,10 +10,9 @@ culling, ICP limits, colour method, patch sizes); an argument overrides its para
 given. Without ROS 2 launch,
 `ros2 run ct_reconstruct reconstruct_node --ros-args --params-file .../reconstruct.yaml` starts the same node, and `ct-reconstruct BAG MESH` does the same work offline.
 """
-from launch import LaunchDescription
-
 from ct import launch_args
 from ct.launch_description import given_only_overrides
+from launch import LaunchDescription
 
 
 def generate_launch_description() -> LaunchDescription:

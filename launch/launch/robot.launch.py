@@ -9,12 +9,13 @@ The interpolator takes its parameters from config/interpolate.yaml (section `int
 hand_controller_node follows /contact_frames with the model-based tracker (controller:=tracker)
 or a PPO policy (controller:=policy policy_path:=...). `ct-robot` does the same without ROS 2 launch.
 """
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration, PathJoinSubstitution
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 from launch_ros.substitutions import FindPackageShare
+
+from launch import LaunchDescription
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -13,12 +13,12 @@ realsense2_camera_node, given the parameters the scan needs; docs/camera.md) or 
 started elsewhere). The nodes and overrides are ct.launch_args.scan_nodes; without ROS 2 launch,
 `ct-scan-rig` (ct.run.scan_rig) starts the same nodes from it.
 """
-from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.substitutions import LaunchConfiguration
 
 from ct import launch_args
 from ct.launch_description import given_only_overrides
+from launch import LaunchDescription
 
 
 def generate_launch_description() -> LaunchDescription:

@@ -6,14 +6,12 @@ from its source; test_launch_files_run.py runs it where ROS 2 launch is installe
 from __future__ import annotations
 
 import ast
-import os
 import re
 import shutil
 import sys
 import time
 from pathlib import Path
 
-import pytest
 import yaml
 
 from ct import launch_args, run

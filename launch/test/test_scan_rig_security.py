@@ -5,9 +5,9 @@ import sys
 
 import pytest
 
+from ct import keystore as ks
 from ct import run, steps
 from ct.paths import config_file
-from ct import keystore as ks
 
 
 def test_every_node_gets_its_own_enclave(tmp_path) -> None:

@@ -70,11 +70,10 @@ def test_reconstruct_step_reads_every_output_from_the_result(tmp_path: Path, ros
 
 @pytest.mark.parametrize("bag", ["/bags/example_trial_20260101T000000", ""], ids=["recorded", "not-recorded"])
 def test_interpolate_step_takes_the_series_bag_from_its_field(ros, client_and_children, bag: str) -> None:
-    from ct_interpolate.convert import FRAMES_QOS
-    from ct_interpolate.series_bag import FRAMES_TOPIC
-
     from ct_interfaces.msg import ContactFrame as ContactFrameMsg
     from ct_interfaces.srv import GetContactFrame, Interpolate
+    from ct_interpolate.convert import FRAMES_QOS
+    from ct_interpolate.series_bag import FRAMES_TOPIC
 
     client, children, node = client_and_children
     requests = []

@@ -9,9 +9,10 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -77,7 +78,7 @@ class Intrinsics:
         """The CameraInfo distortion_model name for this model ("plumb_bob" or "equidistant")."""
         return _ROS_DISTORTION[self.distortion_model]
 
-    def resized(self, width: int, height: int) -> "Intrinsics":
+    def resized(self, width: int, height: int) -> Intrinsics:
         """The same camera sampled at another resolution (focal lengths and centre scale with it)."""
         sx, sy = width / self.width, height / self.height
         # Pixel centres sit at integer coordinates: scale the continuous image plane, not the indices.

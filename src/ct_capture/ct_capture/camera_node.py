@@ -19,8 +19,16 @@ from rclpy.time import Time
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from ct_capture import images
-from ct_capture.camera import (VISUAL_PRESETS, CameraBackend, CameraError, CameraTimeout, EndOfRecording,
-                               PlaybackBackend, RealSenseBackend, SimBackend)
+from ct_capture.camera import (
+    VISUAL_PRESETS,
+    CameraBackend,
+    CameraError,
+    CameraTimeout,
+    EndOfRecording,
+    PlaybackBackend,
+    RealSenseBackend,
+    SimBackend,
+)
 from ct_capture.topics import CAMERA_FRAME_ID, JOINT_STATES_TOPIC, TURNTABLE_JOINT, camera_topics
 from ct_ros.runtime import CtNode, run_node
 
@@ -170,7 +178,7 @@ class CameraNode(CtNode):
                 return
             try:
                 self._publish(frame)
-            except Exception as exc:  # context shut down under us: stop quietly
+            except Exception:  # context shut down under us: stop quietly
                 if self._stop.is_set() or not rclpy.ok(context=self.context):
                     return
                 raise

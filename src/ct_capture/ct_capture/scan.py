@@ -10,10 +10,11 @@ from __future__ import annotations
 import math
 import re
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any, Callable, Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -85,7 +86,7 @@ def make_plan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
 
 def bag_folder(output_dir: str | Path, trial_id: str, keyframe_name: str, when: datetime | None = None) -> Path:
     """`<output_dir>/<trial_id>_<keyframe_name>_<UTC YYYYmmddTHHMMSS>` (the ROS graph contract)."""
-    when = (when or datetime.now(timezone.utc)).astimezone(timezone.utc)
+    when = (when or datetime.now(UTC)).astimezone(UTC)
     return Path(output_dir).expanduser() / f"{trial_id}_{keyframe_name}_{when:%Y%m%dT%H%M%S}"
 
 

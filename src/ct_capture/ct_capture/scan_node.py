@@ -18,24 +18,43 @@ import time
 
 from rclpy.callback_groups import ReentrantCallbackGroup
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-from rclpy.serialization import deserialize_message
+from rclpy.serialization import deserialize_message, serialize_message
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2
 
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagError, ScanBagWriter, cdr_header_stamp
-from ct_ros.rosbag2_format import qos_profile
-from ct_capture.scan import (MAX_SETTLE_TIME, FramePairer, ScanError, ScanPlan, ScanStopped, ViewCapture,
-                             ViewRecord, bag_folder, make_plan, run_scan)
-from ct_capture.topics import (COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC,
-                               POINTS_TOPIC, ROTATE_ACTION, TURNTABLE_JOINT, VIEWS_TOPIC, camera_topics)
+from ct_capture.scan import (
+    MAX_SETTLE_TIME,
+    FramePairer,
+    ScanError,
+    ScanPlan,
+    ScanStopped,
+    ViewCapture,
+    ViewRecord,
+    bag_folder,
+    make_plan,
+    run_scan,
+)
+from ct_capture.topics import (
+    COLOR_INFO_TOPIC,
+    COLOR_TOPIC,
+    DEPTH_INFO_TOPIC,
+    DEPTH_TOPIC,
+    JOINT_STATES_TOPIC,
+    POINTS_TOPIC,
+    ROTATE_ACTION,
+    TURNTABLE_JOINT,
+    VIEWS_TOPIC,
+    camera_topics,
+)
 from ct_interfaces.action import Rotate, Scan
 from ct_interfaces.msg import ScanView
 from ct_ros.action_client import ActionClient
 from ct_ros.goals import Finished, GoalContext, GoalStopped, Outcome
 from ct_ros.params import Param, ParameterError, ParameterTable, at_least, in_range, positive
 from ct_ros.paths import DATA_ROOTS, PathRefused, data_roots_param, resolve_under
+from ct_ros.rosbag2_format import qos_profile
 from ct_ros.runtime import CtNode, run_node
-from rclpy.serialization import serialize_message
 
 # How a scan's status maps onto the action's terminal state.
 _OUTCOMES = {"complete": Outcome.SUCCEEDED, "cancelled": Outcome.CANCELED}

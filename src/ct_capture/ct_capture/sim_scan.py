@@ -17,8 +17,16 @@ import numpy as np
 from ct_capture import bag as scanbag
 from ct_capture.bag import ScanBagWriter
 from ct_capture.images import camera_info_message, color_message, depth_message
-from ct_capture.topics import (CAMERA_FRAME_ID, COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_INFO_TOPIC, DEPTH_TOPIC,
-                               JOINT_STATES_TOPIC, TURNTABLE_JOINT, VIEWS_TOPIC)
+from ct_capture.topics import (
+    CAMERA_FRAME_ID,
+    COLOR_INFO_TOPIC,
+    COLOR_TOPIC,
+    DEPTH_INFO_TOPIC,
+    DEPTH_TOPIC,
+    JOINT_STATES_TOPIC,
+    TURNTABLE_JOINT,
+    VIEWS_TOPIC,
+)
 
 
 def _stamp(ns: int):
@@ -52,8 +60,9 @@ def write_sim_scan(rig, folder: str | os.PathLike, view_count: int = 12, frames_
     whose every frame is blurred (a camera shaken for the whole view).
     """
     from rclpy.serialization import serialize_message
-    from ct_interfaces.msg import ScanView
     from sensor_msgs.msg import JointState
+
+    from ct_interfaces.msg import ScanView
 
     folder = Path(folder)
     rng = np.random.default_rng(seed)

@@ -10,7 +10,6 @@ from __future__ import annotations
 import sys
 import time
 
-from ct_interfaces.action import Rotate
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from sensor_msgs.msg import JointState
 from std_srvs.srv import Trigger
@@ -19,6 +18,7 @@ from ct_capture.dynamixel import OPERATING_MODES, DynamixelBus
 from ct_capture.topics import JOINT_STATES_TOPIC, REBOOT_SERVICE, ROTATE_ACTION, TURNTABLE_JOINT
 from ct_capture.turntable import RotationCanceled, Turntable, TurntableError
 from ct_capture.xm430_emulator import Xm430Emulator
+from ct_interfaces.action import Rotate
 from ct_ros.goals import Finished, GoalContext, Outcome
 from ct_ros.params import Param, ParameterError, ParameterTable, at_least, finite, non_negative, positive
 from ct_ros.runtime import CtNode, run_node

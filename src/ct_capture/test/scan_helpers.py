@@ -9,8 +9,14 @@ from pathlib import Path
 
 import numpy as np
 
-from ct_capture.topics import (CAMERA_FRAME_ID, JOINT_STATES_TOPIC, ROTATE_ACTION, SCAN_ACTION, TURNTABLE_JOINT,
-                               camera_topics)
+from ct_capture.topics import (
+    CAMERA_FRAME_ID,
+    JOINT_STATES_TOPIC,
+    ROTATE_ACTION,
+    SCAN_ACTION,
+    TURNTABLE_JOINT,
+    camera_topics,
+)
 
 W, H = 64, 48
 FX, FY, CX, CY = 50.0, 51.0, 31.5, 23.5
@@ -26,9 +32,8 @@ class ScanClient:
     """Send Scan goals from the `ros` fixture's node and wait for results."""
 
     def __init__(self, ros) -> None:
-        from ct_ros.action_client import ActionClient
-
         from ct_interfaces.action import Scan
+        from ct_ros.action_client import ActionClient
 
         self.ros = ros
         self.Scan = Scan

@@ -8,8 +8,16 @@ import pyrealsense2 as rs
 import pytest
 
 from ct_capture import images
-from ct_capture.camera import (CameraError, EndOfRecording, Frame, Intrinsics, PlaybackBackend, RealSenseBackend,
-                               deproject, write_realsense_recording)
+from ct_capture.camera import (
+    CameraError,
+    EndOfRecording,
+    Frame,
+    Intrinsics,
+    PlaybackBackend,
+    RealSenseBackend,
+    deproject,
+    write_realsense_recording,
+)
 from ct_capture.topics import COLOR_TOPIC, camera_topics
 
 INTR = Intrinsics(96, 54, 68.6, 68.9, 47.6, 26.8, "inverse_brown_conrady", (0.01, -0.02, 0.001, 0.002, 0.003))

@@ -15,7 +15,7 @@ import numpy as np
 import pyrealsense2 as rs
 import pytest
 
-from ct_capture.camera import CameraError, EndOfRecording, RecordingPairer, PlaybackBackend, color_to_rgb
+from ct_capture.camera import CameraError, EndOfRecording, PlaybackBackend, RecordingPairer, color_to_rgb
 
 W, H, FPS = 32, 24, 30  # 768 pixels: a multiple of 16, which librealsense's YUY2 unpacker asserts
 _FORMATS = {"rgb8": (rs.format.rgb8, 3), "bgr8": (rs.format.bgr8, 3), "rgba8": (rs.format.rgba8, 4),

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from ct_capture.bag import IMAGE_TYPE, JOINT_STATE_TYPE, SCAN_VIEW_TYPE, ScanBagReader, ScanBagWriter
-from ct_ros.resources import typestore
 from ct_capture.scan import ScanStopped, ViewCapture, ViewRecord, is_settled, make_plan, measured_angle, run_scan
 from ct_capture.topics import COLOR_TOPIC, DEPTH_TOPIC, JOINT_STATES_TOPIC, VIEWS_TOPIC
+from ct_ros.resources import typestore
 
 STORE = typestore()
 Time = STORE.types["builtin_interfaces/msg/Time"]

@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 
 import numpy as np
 import pytest
@@ -42,7 +42,7 @@ def test_bad_plans_name_the_input(kwargs, match) -> None:
 
 
 def test_bag_folder_follows_the_contract(tmp_path) -> None:
-    when = datetime(2026, 12, 12, 9, 5, 7, tzinfo=timezone.utc)
+    when = datetime(2026, 12, 12, 9, 5, 7, tzinfo=UTC)
     assert bag_folder(tmp_path, "t1", "initial", when) == tmp_path / "t1_initial_20261212T090507"
 
 

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 import sys
-from datetime import datetime, timedelta, timezone
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
 import numpy as np
@@ -18,7 +18,7 @@ import pytest
 pytestmark = pytest.mark.flaky(reruns=2)
 
 sys.path.insert(0, str(Path(__file__).parent))
-from scan_helpers import CX, FX, FY, H, W, FakeRig, ScanClient, scan_node_args  # noqa: E402
+from scan_helpers import CX, FX, FY, FakeRig, H, ScanClient, W, scan_node_args  # noqa: E402
 
 from ct_capture.bag import ScanBagReader  # noqa: E402
 
@@ -41,7 +41,7 @@ def test_scan_records_views_frames_and_survives_bad_goals(tmp_path, processes, r
     assert not res.result.success and "trial_id" in res.result.message
 
     # An existing bag folder is never overwritten: occupy the names of the next seconds.
-    now = datetime.now(timezone.utc)
+    now = datetime.now(UTC)
     for s in range(0, 6):
         name = out / f"t1_final_{(now + timedelta(seconds=s)):%Y%m%dT%H%M%S}"
         name.mkdir(parents=True, exist_ok=True)

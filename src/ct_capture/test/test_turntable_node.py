@@ -8,7 +8,6 @@ import threading
 import time
 
 import pytest
-
 from emulator_process import start_emulator
 
 # Cross-process timing (emulator replies, camera frames, discovery) on a shared 2-core machine: a failure
@@ -31,9 +30,10 @@ class Client:
     """Rotate action client + joint state recorder on the test's ROS node."""
 
     def __init__(self, ros) -> None:
+        from sensor_msgs.msg import JointState
+
         from ct_interfaces.action import Rotate
         from ct_ros.action_client import ActionClient
-        from sensor_msgs.msg import JointState
 
         self.ros = ros
         self.Rotate = Rotate

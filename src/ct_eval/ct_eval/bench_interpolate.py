@@ -24,9 +24,9 @@ import math
 import os
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -423,10 +423,9 @@ def _peak_rss_bytes() -> int:
 
 def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict:
     """Measure the trial in folder/trial (mesh.ply, keyframe_*.npz) after folder/warmup, here."""
+    from ct_interpolate.core import PatchEvent
     from ct_mesh.keyframe import load_keyframe
     from ct_mesh.mesh import load_mesh
-
-    from ct_interpolate.core import PatchEvent
 
     def load(sub: str):
         events = [PatchEvent(label, kind, t)

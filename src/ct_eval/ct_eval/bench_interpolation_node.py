@@ -118,12 +118,12 @@ def _stats_ms(values: list[float]) -> str:
 def run(cases: list[str], calls: int, get_calls: int) -> int:
     """Measure every case and print the tables."""
     from rclpy.serialization import serialize_message
+    from std_srvs.srv import Trigger
 
     from ct_interfaces.srv import GetContactFrame, Interpolate
     from ct_interpolate import convert
     from ct_interpolate.convert import event_to_msg
     from ct_mesh.mesh import load_mesh
-    from std_srvs.srv import Trigger
 
     tmp = Path(tempfile.mkdtemp(prefix="ct-bench-node-"))
     os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))

@@ -10,8 +10,8 @@ accuracy benchmark's table; `precision_to_extension` is the product's example tr
 """
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -19,9 +19,18 @@ from ct_mesh import example_trial as _example
 from ct_mesh.graph import vertex_adjacency
 from ct_mesh.mesh import ObjectMesh
 from ct_mesh.objects import make_object
+
 # The pad model lives in ct_mesh (the example trial needs it); scenarios and tests use it from here.
-from ct_mesh.pads import (DEFAULT_FRAME_RATE, PadTrajectory, PadTruth, PadWaypoint, SurfaceFields,  # noqa: F401
-                          _pad_state, surface_fields, waypoint)
+from ct_mesh.pads import (  # noqa: F401
+    DEFAULT_FRAME_RATE,
+    PadTrajectory,
+    PadTruth,
+    PadWaypoint,
+    SurfaceFields,
+    _pad_state,
+    surface_fields,
+    waypoint,
+)
 
 from .metrics import boundary_mask
 

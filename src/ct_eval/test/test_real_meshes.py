@@ -4,11 +4,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from ct_mesh.mesh import MeshError, ObjectMesh, validate_mesh
-from ct_mesh.objects import make_object
-
 from ct_eval import bench_interpolate as bench
 from ct_eval import metrics, real_meshes
+from ct_mesh.mesh import MeshError, ObjectMesh, validate_mesh
+from ct_mesh.objects import make_object
 
 
 def _off_text(mesh: ObjectMesh, quads: bool = False) -> bytes:

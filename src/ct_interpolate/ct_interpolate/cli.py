@@ -24,7 +24,7 @@ from ct_mesh.mesh import load_mesh
 
 from . import interpolation_boundary as ib
 from .core import BOUNDARY_MOTIONS, InterpolationError, InterpolationOptions, PatchEvent, interpolate
-from .export import JSON_NAME, SeriesFileError, export_series, plot_areas, render_contact_sheet
+from .export import JSON_NAME, export_series, plot_areas, render_contact_sheet
 from .geodesics import PATH_METHODS
 from .limits import Limits, check_budget, check_fields, check_times
 

@@ -11,7 +11,7 @@ import math
 import struct
 import threading
 import zlib
-from typing import Iterable, Sequence
+from collections.abc import Iterable, Sequence
 
 import numpy as np
 from builtin_interfaces.msg import Duration, Time
@@ -26,8 +26,8 @@ from ct_interfaces.msg import ContactPatch as ContactPatchMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
 from ct_interfaces.msg import MeshIdentity as MeshIdentityMsg
 from ct_interfaces.msg import PatchEvent as PatchEventMsg
-
 from ct_interpolate.core import ContactFrame, ContactPatch, PatchEvent
+
 # Markers use the one label palette of every output (PLY, contact sheets, reports).
 from ct_mesh.keyframe import label_color
 

@@ -14,21 +14,27 @@ import math
 import threading
 import time as _time
 from collections import OrderedDict
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
-from typing import Callable, Iterator
 
 import numpy as np
 
 from ct_mesh import graph
 from ct_mesh.keyframe import Keyframe, KeyframeError, PatchEvent
 from ct_mesh.mesh import ObjectMesh
-from ct_mesh.topology import (closest_point_on_triangles, geodesic_tracer, half_edges, hop_paths, mesh_cache,
-                              vertex_faces)
+from ct_mesh.topology import (
+    closest_point_on_triangles,
+    geodesic_tracer,
+    half_edges,
+    hop_paths,
+    mesh_cache,
+    vertex_faces,
+)
 
-from .interpolation_boundary import boundary_point_count, correspondence, interpolation_boundary
 from .carried import carry_patch
 from .geodesics import PATH_METHODS, PathTracer
+from .interpolation_boundary import boundary_point_count, correspondence, interpolation_boundary
 from .patches import Patch, PatchError, extract_patches
 
 EVENT_KINDS = ("create", "delete")
@@ -113,7 +119,7 @@ class PatchTrack:
 
 
 def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: InterpolationOptions | None = None,
-                progress: Callable[[int, int], None] | None = None) -> "Interpolation":
+                progress: Callable[[int, int], None] | None = None) -> Interpolation:
     """Precompute the interpolation of `keyframes` on `mesh` (raises InterpolationError on bad input)."""
     options = options or InterpolationOptions()
     timings: dict[str, float] = {}

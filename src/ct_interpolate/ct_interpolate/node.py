@@ -23,10 +23,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import rclpy
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, SetParametersResult
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
-from rclpy.exceptions import ParameterException, ParameterUninitializedException
 from rclpy.parameter import Parameter
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
@@ -34,11 +31,10 @@ from visualization_msgs.msg import MarkerArray
 from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
 from ct_interfaces.srv import GetContactFrame, Interpolate
-
 from ct_interpolate import convert
 from ct_interpolate.core import InterpolationError, InterpolationOptions, interpolate
-from ct_interpolate.limits import MAX_SERIES_ID_CHARS, LimitError, Limits, check_budget, check_fields, check_times
 from ct_interpolate.geodesics import PATH_METHODS
+from ct_interpolate.limits import MAX_SERIES_ID_CHARS, LimitError, Limits, check_budget, check_fields, check_times
 from ct_interpolate.patches import PatchError
 from ct_interpolate.series_bag import SeriesBagError, write_series_bag
 from ct_mesh.keyframe import KeyframeError, load_keyframe

@@ -18,7 +18,6 @@ from visualization_msgs.msg import MarkerArray
 
 from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
-
 from ct_interpolate import convert
 from ct_interpolate.series_bag import SeriesBag, read_series_bag
 from ct_mesh.commands import run_command

@@ -18,29 +18,25 @@ publishers' QoS, topic_type_hash) and ros_distro are as rosbag2 Jazzy writes the
 """
 from __future__ import annotations
 
-import functools
 import os
 import re
-import sys
 import time
 from dataclasses import dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import yaml
-
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader, StoragePlugin
 from rosbags.rosbag2.enums import CompressionFormat, CompressionMode
 from std_msgs.msg import Header
 
-from ct_ros.resources import typestore
-from ct_ros.rosbag2_format import Rosbag2Writer, qos_profile
 from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
-
 from ct_interpolate import convert
 from ct_interpolate.convert import duration_to_ns, time_from_ns, time_to_ns
+from ct_ros.resources import typestore
+from ct_ros.rosbag2_format import Rosbag2Writer, qos_profile
 
 # Bags record absolute names: the node's relative topics as resolved in the root namespace.
 FRAMES_TOPIC = "/" + convert.FRAMES_TOPIC
@@ -89,7 +85,7 @@ def write_series_bag(series: ContactTimeSeriesMsg, bag_dir: str | os.PathLike, s
         bag_dir.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise SeriesBagError(f"series_bag_dir {str(bag_dir)!r}: cannot create it ({e})") from e
-    when = when or datetime.now(timezone.utc)
+    when = when or datetime.now(UTC)
     start_ns = time_to_ns(series.header.stamp) or time.time_ns()
     store = typestore()
     try:

@@ -6,13 +6,19 @@ import dataclasses
 import numpy as np
 import pytest
 
+from ct_interpolate.core import (
+    ContactFrame,
+    InterpolationError,
+    InterpolationOptions,
+    PatchEvent,
+    flood_fill,
+    interpolate,
+    reconstruct_patch,
+)
+from ct_interpolate.patches import extract_patch
 from ct_mesh.graph import connected_components, vertex_adjacency
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.objects import make_object
-
-from ct_interpolate.core import (ContactFrame, InterpolationError, InterpolationOptions, PatchEvent,
-                                 flood_fill, interpolate, reconstruct_patch)
-from ct_interpolate.patches import extract_patch
 
 
 @pytest.fixture(scope="module")
@@ -354,8 +360,8 @@ def test_frame_reconstruction_allocates_in_proportion_to_the_patch_not_the_mesh(
     """Issue 11: no O(V) array per patch per frame; same vertices as the (V,)-mask flood fill."""
     import tracemalloc
 
-    from ct_mesh import graph
     from ct_interpolate.core import enclosed_vertices, reconstruct_patch
+    from ct_mesh import graph
 
     big = make_object("sphere", edge_length=0.0006)  # ~ 36k vertices
     p = extract_patch(big, "index", disk(big, [1, 0, 0], 0.004))

@@ -4,15 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
-from ct_mesh.graph import connected_components, vertex_adjacency
-from ct_mesh.keyframe import Keyframe
-from ct_mesh.objects import make_object
+from interp_test_helpers import disk
 
 from ct_interpolate.core import InterpolationOptions, PatchEvent, boundary_bfs, interpolate
 from ct_interpolate.geodesics import PathTracer, resample_polyline
 from ct_interpolate.patches import extract_patch
-from interp_test_helpers import disk
+from ct_mesh.graph import connected_components, vertex_adjacency
+from ct_mesh.keyframe import Keyframe
+from ct_mesh.objects import make_object
 
 
 @pytest.fixture(scope="module")
@@ -110,9 +109,8 @@ def test_warm_started_paths_equal_paths_traced_from_scratch(sphere):
 
 
 def test_a_non_manifold_mesh_is_refused_by_name_not_by_a_crash():
-    from ct_mesh.mesh import ObjectMesh
-
     from ct_interpolate.core import InterpolationError
+    from ct_mesh.mesh import ObjectMesh
 
     m = make_object("sphere", edge_length=0.004)
     v1, f1 = m.vertices, m.faces

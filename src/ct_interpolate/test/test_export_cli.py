@@ -7,16 +7,15 @@ import sys
 
 import numpy as np
 import pytest
+from interp_test_helpers import disk
 from PIL import Image
-
-from ct_mesh.keyframe import Keyframe, save_keyframe
-from ct_mesh.mesh import load_mesh, save_mesh
-from ct_mesh.objects import make_object
 
 from ct_interpolate.cli import main
 from ct_interpolate.core import InterpolationOptions, PatchEvent, interpolate
 from ct_interpolate.export import FORMAT_NAME, SeriesFileError, export_series, load_series, sheet_frames
-from interp_test_helpers import disk
+from ct_mesh.keyframe import Keyframe, save_keyframe
+from ct_mesh.mesh import load_mesh, save_mesh
+from ct_mesh.objects import make_object
 
 
 @pytest.fixture(scope="module")

@@ -3,15 +3,14 @@ frame PLY / contact sheet (export.frame_colors) and the RViz markers (convert.fr
 from __future__ import annotations
 
 import numpy as np
+from interp_test_helpers import disk
 from visualization_msgs.msg import Marker
-
-from ct_mesh.keyframe import Keyframe
-from ct_mesh.objects import make_object
 
 from ct_interpolate import convert
 from ct_interpolate.core import interpolate
 from ct_interpolate.export import frame_colors
-from interp_test_helpers import disk
+from ct_mesh.keyframe import Keyframe
+from ct_mesh.objects import make_object
 
 
 def test_a_patch_has_one_colour_in_keyframes_series_frames_and_markers():

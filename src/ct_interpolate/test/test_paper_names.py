@@ -7,16 +7,15 @@ import re
 
 import numpy as np
 import pytest
-
-from ct_mesh.keyframe import Keyframe
-from ct_mesh.objects import make_object
+from interp_test_helpers import disk
 
 import ct_interpolate
 from ct_interpolate.core import InterpolationError, create_patch, delete_patch, subdivide_keyframes
 from ct_interpolate.geodesics import PathTracer
 from ct_interpolate.interpolation_boundary import interpolation_boundary
 from ct_interpolate.patches import extract_patch
-from interp_test_helpers import disk
+from ct_mesh.keyframe import Keyframe
+from ct_mesh.objects import make_object
 
 STAGES = ["patch boundary PB", "patch root PR", "interpolation boundary IB", "correspondence IB_i -> IB_f",
           "geodesic paths, the B x T matrix M", "boundary BFS", "flood fill", "creation", "deletion",

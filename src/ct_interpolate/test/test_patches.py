@@ -4,12 +4,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from ct_interpolate.interpolation_boundary import best_offset, correspondence, orient_cycle, sample_cycle
+from ct_interpolate.patches import PatchError, cycle_length, extract_patch, extract_patches, patch_boundary
 from ct_mesh.graph import connected_components, neighbours, vertex_adjacency
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.objects import make_object
-
-from ct_interpolate.interpolation_boundary import best_offset, correspondence, orient_cycle, sample_cycle
-from ct_interpolate.patches import PatchError, cycle_length, extract_patch, extract_patches, patch_boundary
 
 
 @pytest.fixture(scope="module")

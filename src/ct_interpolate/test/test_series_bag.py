@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import sys
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -13,10 +13,9 @@ from builtin_interfaces.msg import Time
 from ct_interfaces.msg import ContactTimeSeries
 from ct_interpolate import convert
 from ct_interpolate.core import ContactFrame, ContactPatch
-from ct_interpolate.series_bag import (FRAME_TYPE, SERIES_TYPE, SeriesBagError, read_series_bag,
-                                       write_series_bag)
-from ct_ros.resources import typestore
+from ct_interpolate.series_bag import FRAME_TYPE, SERIES_TYPE, SeriesBagError, read_series_bag, write_series_bag
 from ct_mesh.mesh import ObjectMesh
+from ct_ros.resources import typestore
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[3] / "test"))
 from bag_judges import check_in_log_time_order, check_rosbag2_metadata, file_order  # noqa: E402
@@ -61,7 +60,7 @@ def mcap_file(bag: Path) -> Path:
 
 def test_write_then_read_back(tmp_path: Path):
     series = make_series()
-    when = datetime(2026, 12, 12, 9, 30, 0, tzinfo=timezone.utc)
+    when = datetime(2026, 12, 12, 9, 30, 0, tzinfo=UTC)
     bag = write_series_bag(series, tmp_path / "bags", "trial 1/box", when=when)
     assert bag.parent == tmp_path / "bags"
     assert bag.name == "trial_1_box_20261212T093000"  # series id made safe for a folder name
@@ -81,7 +80,7 @@ def test_write_then_read_back(tmp_path: Path):
 
 def test_never_overwrites(tmp_path: Path):
     series = make_series(3)
-    when = datetime(2026, 12, 12, 9, 30, 0, tzinfo=timezone.utc)
+    when = datetime(2026, 12, 12, 9, 30, 0, tzinfo=UTC)
     first = write_series_bag(series, tmp_path, "s", when=when)
     before = {p.name: p.read_bytes() for p in first.iterdir()}
     second = write_series_bag(make_series(5), tmp_path, "s", when=when)

@@ -171,7 +171,7 @@ class ObjectMesh:
         _, idx = self.kdtree.query(np.asarray(points, dtype=np.float64))
         return np.asarray(idx, dtype=np.int64)
 
-    def transformed(self, matrix: np.ndarray) -> "ObjectMesh":
+    def transformed(self, matrix: np.ndarray) -> ObjectMesh:
         """A new mesh with vertices mapped by a 4x4 rigid/affine transform (faces flipped if mirrored)."""
         m = np.asarray(matrix, dtype=np.float64)
         v = self.vertices @ m[:3, :3].T + m[:3, 3]
@@ -187,7 +187,7 @@ class ObjectMesh:
                                          o3d.utility.Vector3iVector(self.faces.astype(np.int32)))
 
     @staticmethod
-    def from_open3d(mesh, uri: str = "") -> "ObjectMesh":
+    def from_open3d(mesh, uri: str = "") -> ObjectMesh:
         """An ObjectMesh from an open3d.geometry.TriangleMesh."""
         return ObjectMesh(np.asarray(mesh.vertices), np.asarray(mesh.triangles), uri)
 

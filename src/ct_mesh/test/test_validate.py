@@ -3,8 +3,20 @@
 import numpy as np
 import pytest
 
-from ct_mesh.mesh import (MeshError, ObjectMesh, check_mesh, flip_to_delaunay, load_mesh, main, remesh,
-                          repair_mesh, save_mesh, split_long_edges, subdivide_midpoint, validate_mesh)
+from ct_mesh.mesh import (
+    MeshError,
+    ObjectMesh,
+    check_mesh,
+    flip_to_delaunay,
+    load_mesh,
+    main,
+    remesh,
+    repair_mesh,
+    save_mesh,
+    split_long_edges,
+    subdivide_midpoint,
+    validate_mesh,
+)
 from ct_mesh.objects import box, sphere
 
 

@@ -27,7 +27,6 @@ from visualization_msgs.msg import Marker, MarkerArray
 from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
 from ct_interfaces.msg import TrackingError as TrackingErrorMsg
-
 from ct_interpolate import convert
 from ct_ros.params import Param, ParameterTable, in_range, not_empty, one_of
 from ct_ros.runtime import CtNode, run_node

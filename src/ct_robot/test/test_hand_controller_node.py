@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from robot_test_helpers import sphere, write_hand
 
 from ct_interfaces.msg import TrackingError
 from ct_interpolate import convert
@@ -13,7 +14,6 @@ from ct_interpolate.core import InterpolationOptions, interpolate
 from ct_interpolate.series_bag import write_series_bag
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.mesh import ObjectMesh, save_mesh
-from robot_test_helpers import sphere, write_hand
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
 

@@ -4,13 +4,13 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 import pytest
+from robot_test_helpers import hand_series, sphere, write_hand
 
 from ct_robot.env import ContactTraceEnv
 from ct_robot.reach import ReachError, check_reach
 from ct_robot.scene import ObjectPose, SceneError, build_scene, load_hand_spec
 from ct_robot.series import SeriesError
 from ct_robot.tracker import DlsTracker, track
-from robot_test_helpers import hand_series, sphere, write_hand
 
 POSE = {"position": [0.0, -0.05, 0.06]}
 

@@ -5,11 +5,11 @@ import json
 
 import numpy as np
 import pytest
+from robot_test_helpers import hand_series, sphere, write_hand
 
 from ct_robot.env import ContactTraceEnv
 from ct_robot.scene import build_scene
 from ct_robot.train import CHECKPOINT, CURVE, TrainError, load_policy, policy_reward, train_ppo
-from robot_test_helpers import hand_series, sphere, write_hand
 
 pytestmark = pytest.mark.slow
 

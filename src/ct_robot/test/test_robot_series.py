@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from robot_test_helpers import sphere, write_hand
 
 from ct_interpolate import convert
 from ct_interpolate.core import InterpolationOptions, interpolate
@@ -15,7 +16,6 @@ from ct_mesh.keyframe import Keyframe
 from ct_mesh.mesh import ObjectMesh, save_mesh
 from ct_robot.cli import track_main, track_series
 from ct_robot.series import SeriesError, load_robot_series
-from robot_test_helpers import sphere, write_hand
 
 
 @pytest.fixture(scope="module")
