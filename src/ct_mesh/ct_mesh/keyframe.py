@@ -12,6 +12,7 @@ import zlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -300,7 +301,7 @@ def _load_npz(path: Path) -> Keyframe:
         raise KeyframeError(f"{path}: malformed .npz keyframe ({type(exc).__name__})") from None
 
 
-def _read_npz(z, path: Path) -> Keyframe:
+def _read_npz(z: Any, path: Path) -> Keyframe:
     missing = [k for k in ("labels", "names", "time") if k not in z.files]
     if missing:
         raise KeyframeError(f"{path}: missing array(s) {missing}")

@@ -16,7 +16,7 @@ import numpy as np
 from .mesh import ObjectMesh
 
 if TYPE_CHECKING:
-    from potpourri3d import EdgeFlipGeodesicSolver
+    from potpourri3d import EdgeFlipGeodesicSolver, GeodesicTracer
 
 _CACHE: dict[int, tuple[weakref.ref[ObjectMesh], dict[str, Any]]] = {}
 
@@ -47,7 +47,7 @@ def flip_solver(mesh: ObjectMesh) -> EdgeFlipGeodesicSolver:
     return store["flip_solver"]
 
 
-def geodesic_tracer(mesh: ObjectMesh):
+def geodesic_tracer(mesh: ObjectMesh) -> GeodesicTracer:
     """The mesh's cached potpourri3d GeodesicTracer (straightest-geodesic exp map; built on first use)."""
     store = mesh_cache(mesh)
     if "geodesic_tracer" not in store:
