@@ -165,7 +165,7 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
     timings["solver"] = _time.perf_counter() - t
 
     # Plan every track first (cheap) so that progress has a total.
-    plans = []
+    plans: list[tuple[int, str, str, float | None]] = []  # (interval, label, kind, event time)
     for k in range(len(keyframes) - 1):
         a, b = patches[k], patches[k + 1]
         for label in labels:

@@ -48,7 +48,7 @@ class PathTracer:
         va, vb = self.mesh.vertices[a], self.mesh.vertices[b]
         if a == b or self.method == "euclidean":
             return np.stack([va, vb])
-        if self.method == "flip":
+        if self.method == "flip" and self._solver is not None:
             try:
                 p = np.asarray(self._solver.find_geodesic_path(int(a), int(b), max_iterations=100000))
                 if len(p) >= 2 and np.isfinite(p).all():
@@ -75,7 +75,7 @@ class PathTracer:
 
     def _warm(self, a: int, b: int, neighbour: np.ndarray) -> np.ndarray | None:
         """The flip geodesic a -> b started from waypoints on a neighbouring geodesic, or None."""
-        if self.method != "flip" or a == b:
+        if self.method != "flip" or self._solver is None or a == b:
             return None
         edge = float(self.mesh.mean_edge_length)
         length = float(np.linalg.norm(np.diff(neighbour, axis=0), axis=1).sum())

@@ -209,10 +209,10 @@ def write_ply(
     for name, values in (extra_int_properties or {}).items():
         rec[name] = np.asarray(values, dtype=np.int32)
     lines = ["ply", "format binary_little_endian 1.0"]
-    for c in comments or []:
-        if "\n" in c or "\r" in c:
+    for comment in comments or []:
+        if "\n" in comment or "\r" in comment:
             raise ValueError("PLY comments must be single lines")
-        lines.append("comment " + c)
+        lines.append("comment " + comment)
     lines.append(f"element vertex {len(vertices)}")
     names = {"<f8": "double", "u1": "uchar", "<i4": "int"}
     for name, t in fields:
