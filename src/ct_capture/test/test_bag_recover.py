@@ -126,7 +126,6 @@ def test_console_script_is_installed(killed_bag: Path) -> None:
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.flaky(reruns=2)
 def test_sigkilled_sim_rig_scan_is_recovered_and_reconstruction_reads_it(tmp_path, processes, ros) -> None:
     """SIGKILL the scanner mid-scan on the simulated rig; reconstruction then reads the recovered views."""
     from scan_helpers import ScanClient

@@ -99,7 +99,6 @@ def test_infinite_durations_are_recorded_as_rmw_writes_them() -> None:
 
 @pytest.mark.ros
 @pytest.mark.slow
-@pytest.mark.flaky(reruns=2)
 def test_sim_rig_scan_bag_is_judged_clean(tmp_path, processes, ros, monkeypatch) -> None:
     """A real scan on the simulated rig: log-time order, type hashes, the publishers' QoS, ros_distro.
 

@@ -14,9 +14,7 @@ from ct_capture import images
 from ct_capture.sim_rig import SimRig, record_sim_to_realsense_file
 from ct_capture.topics import JOINT_STATES_TOPIC, TURNTABLE_JOINT, CameraTopics, camera_topics
 
-# Cross-process timing (emulator replies, camera frames, discovery) on a shared 2-core machine: a failure
-# is retried twice and reported as a rerun in the summary, so a real regression still fails.
-pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
+pytestmark = pytest.mark.ros
 
 W, H = 160, 90
 T = camera_topics()  # realsense-ros 4.x defaults: /camera/camera/...

@@ -18,10 +18,6 @@ from ct_capture.dynamixel import (
 )
 from ct_capture.xm430_emulator import Xm430Emulator
 
-# Cross-process timing (emulator replies, camera frames, discovery) on a shared 2-core machine: a failure
-# is retried twice and reported as a rerun in the summary, so a real regression still fails.
-pytestmark = pytest.mark.flaky(reruns=2)
-
 
 @pytest.fixture
 def emulator():

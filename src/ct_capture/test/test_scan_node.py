@@ -13,10 +13,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-# Cross-process timing (emulator replies, camera frames, discovery) on a shared 2-core machine: a failure
-# is retried twice and reported as a rerun in the summary, so a real regression still fails.
-pytestmark = pytest.mark.flaky(reruns=2)
-
 sys.path.insert(0, str(Path(__file__).parent))
 from scan_helpers import CX, FX, FY, FakeRig, H, ScanClient, W, scan_node_args  # noqa: E402
 

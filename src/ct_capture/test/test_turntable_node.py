@@ -10,9 +10,7 @@ import time
 import pytest
 from emulator_process import start_emulator
 
-# Cross-process timing (emulator replies, camera frames, discovery) on a shared 2-core machine: a failure
-# is retried twice and reported as a rerun in the summary, so a real regression still fails.
-pytestmark = [pytest.mark.ros, pytest.mark.flaky(reruns=2)]
+pytestmark = pytest.mark.ros
 
 TOLERANCE = 0.005
 FAST = ["-p", "profile_velocity:=6.0", "-p", "profile_acceleration:=40.0", "-p", f"position_tolerance:={TOLERANCE}",
