@@ -68,7 +68,8 @@ class FrameServer(Node):
         self.create_service(GetContactFrame, "get_contact_frame", self.on_request)
         print("service ready", flush=True)
 
-    def on_request(self, request: GetContactFrame.Request, response: GetContactFrame.Response) -> GetContactFrame.Response:
+    def on_request(self, request: GetContactFrame.Request,
+                   response: GetContactFrame.Response) -> GetContactFrame.Response:
         index = request.frame_index if request.by_index else round(request.time * 10)
         if not 0 <= index < 20:
             response.success = False

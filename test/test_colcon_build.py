@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ["ct_interfaces", "ct_ros", "ct_mesh", "ct_capture", "ct_reconstruct", "ct_interpolate", "ct_robot", "ct_eval",
-            "ct"]
+PACKAGES = ["ct_interfaces", "ct_ros", "ct_mesh", "ct_capture", "ct_reconstruct", "ct_interpolate", "ct_robot",
+            "ct_eval", "ct"]
 
 pytestmark = pytest.mark.slow
 
@@ -93,17 +93,18 @@ def test_launch_and_parameter_files_are_installed(colcon_install):
 
 
 def test_installed_interfaces_import_from_the_install_tree(colcon_install):
-    site = colcon_install / "ct_interfaces" / "lib" / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
     lib = colcon_install / "ct_interfaces" / "lib"
+    site = lib / f"python{sys.version_info.major}.{sys.version_info.minor}" / "site-packages"
     env = dict(os.environ, PYTHONPATH=str(site), LD_LIBRARY_PATH=f"{lib}:{os.environ.get('LD_LIBRARY_PATH', '')}")
-    code = ("import ct_interfaces, ct_interfaces.msg as m; assert ct_interfaces.__file__.startswith(%r); "
+    code = (f"import ct_interfaces, ct_interfaces.msg as m; assert ct_interfaces.__file__.startswith({str(site)!r}); "
             "f = m.ContactFrame(); f.patches = [m.ContactPatch(label='thumb')]; "
             "from rclpy.serialization import serialize_message, deserialize_message; "
-            "b = serialize_message(f); assert deserialize_message(b, m.ContactFrame).patches[0].label == 'thumb'; print('ok')"
-            % str(site))
+            "b = serialize_message(f); assert deserialize_message(b, m.ContactFrame).patches[0].label == 'thumb'; "
+            "print('ok')")
     proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "ok" in proc.stdout, proc.stderr
-    for kind, names in {"msg": ["ContactPatch", "ContactFrame", "ContactTimeSeries"], "srv": ["Interpolate", "GetContactFrame"],
+    for kind, names in {"msg": ["ContactPatch", "ContactFrame", "ContactTimeSeries"],
+                        "srv": ["Interpolate", "GetContactFrame"],
                         "action": ["Rotate", "Scan", "Reconstruct"]}.items():
         for name in names:
             assert (colcon_install / "ct_interfaces" / "share" / "ct_interfaces" / kind / f"{name}.{kind}").exists()

@@ -28,7 +28,8 @@ def assert_frames_equal(got: ContactFrame, want: ContactFrame) -> None:
     assert got.frame_index == want.frame_index
     assert got.header.frame_id == want.header.frame_id
     assert got.mesh_hash == want.mesh_hash
-    assert (got.time_from_start.sec, got.time_from_start.nanosec) == (want.time_from_start.sec, want.time_from_start.nanosec)
+    assert ((got.time_from_start.sec, got.time_from_start.nanosec)
+            == (want.time_from_start.sec, want.time_from_start.nanosec))
     assert len(got.patches) == len(want.patches)
     for g, w in zip(got.patches, want.patches):
         assert g.label == w.label and g.root_only == w.root_only and g.root_vertex == w.root_vertex
@@ -79,7 +80,8 @@ def test_action_server_process_gives_feedback_succeeds_and_honours_cancel(proces
     assert client.wait_for_server(timeout_sec=20), "Rotate action server did not appear"
 
     feedback: list[float] = []
-    sent = client.send_goal_async(Rotate.Goal(angle=0.5), feedback_callback=lambda f: feedback.append(f.feedback.current_angle))
+    sent = client.send_goal_async(Rotate.Goal(angle=0.5),
+                                  feedback_callback=lambda f: feedback.append(f.feedback.current_angle))
     ros.wait_until(sent.done, what="goal acceptance")
     handle = sent.result()
     assert handle.accepted

@@ -242,7 +242,8 @@ def interpolator_argv(bag_dir: Path) -> list[str]:
 def reconstructor_argv(out_dir: Path) -> list[str]:
     """reconstruct_node with the bringup's parameter file, the sim rig as prior and an output folder."""
     return executable("reconstruct_node", "ct_reconstruct.node") + [
-        "--ros-args", "--enclave", NODE_ENCLAVES["reconstructor"], "--params-file", str(config_file("reconstruct.yaml")),
+        "--ros-args", "--enclave", NODE_ENCLAVES["reconstructor"],
+        "--params-file", str(config_file("reconstruct.yaml")),
         "-p", f"rig_file:={config_file('rig_sim.yaml')}", "-p", f"output_dir:={out_dir}",
         *data_roots_args(out_dir.parent)]  # the run's folder: scan bags in, reconstruction out
 

@@ -8,7 +8,8 @@
 Parameters come from params_file (config/reconstruct.yaml or a copy; section `reconstructor`: depth
 culling, ICP limits, colour method, patch sizes); an argument overrides its parameter only when
 given. Without ROS 2 launch,
-`ros2 run ct_reconstruct reconstruct_node --ros-args --params-file .../reconstruct.yaml` starts the same node, and `ct-reconstruct BAG MESH` does the same work offline.
+`ros2 run ct_reconstruct reconstruct_node --ros-args --params-file .../reconstruct.yaml` starts the same node,
+and `ct-reconstruct BAG MESH` does the same work offline.
 """
 from ct import launch_args
 from ct.launch_description import given_only_overrides

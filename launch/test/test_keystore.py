@@ -48,7 +48,8 @@ def test_the_keystore_has_sros2s_layout_and_one_enclave_per_node(store) -> None:
             "governance.p7s": "-> ../../governance.p7s",
             "identity_ca.cert.pem": "-> ../../../public/identity_ca.cert.pem",
             "permissions_ca.cert.pem": "-> ../../../public/permissions_ca.cert.pem"}
-        assert (store.enclave_dir(enclave) / "key.pem").stat().st_mode & 0o077 == 0, "a private key is readable by others"
+        key_mode = (store.enclave_dir(enclave) / "key.pem").stat().st_mode
+        assert key_mode & 0o077 == 0, "a private key is readable by others"
     assert (store.root / "private/ca.key.pem").stat().st_mode & 0o077 == 0
 
 

@@ -201,7 +201,8 @@ def test_show_args_lists_every_override_and_what_leaving_it_out_means(name) -> N
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         print_arguments_of_launch_file(launch_file_path=installed_launch_file(name))
-    arguments = {"scan.launch.py": launch_args.SCAN_ARGUMENTS, "interpolate.launch.py": launch_args.INTERPOLATE_ARGUMENTS,
+    arguments = {"scan.launch.py": launch_args.SCAN_ARGUMENTS,
+                 "interpolate.launch.py": launch_args.INTERPOLATE_ARGUMENTS,
                  "reconstruct.launch.py": launch_args.RECONSTRUCT_ARGUMENTS}[name]
     text = out.getvalue()
     assert "'params_file':" in text, text

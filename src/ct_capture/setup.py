@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer="Contact Tracing maintainers",
     maintainer_email="maintainers@contact-tracing.invalid",
-    description="Turntable (Dynamixel XM430) and RealSense D415 nodes, the Scan action recording ROS 2 bags, and a simulated rig.",
+    description=("Turntable (Dynamixel XM430) and RealSense D415 nodes, the Scan action recording ROS 2 bags, and a "
+                 "simulated rig."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

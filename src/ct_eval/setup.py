@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer="Contact Tracing maintainers",
     maintainer_email="maintainers@contact-tracing.invalid",
-    description="Evaluation of Contact Tracing: synthetic manipulations with known truth, accuracy metrics and every stage's benchmark.",
+    description=("Evaluation of Contact Tracing: synthetic manipulations with known truth, accuracy metrics and every "
+                 "stage's benchmark."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer="Contact Tracing maintainers",
     maintainer_email="maintainers@contact-tracing.invalid",
-    description="Contact patch interpolation along edge-flip surface geodesics, with an Interpolate service and a ContactFrame stream.",
+    description=("Contact patch interpolation along edge-flip surface geodesics, with an Interpolate service and a "
+                 "ContactFrame stream."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

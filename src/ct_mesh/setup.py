@@ -17,7 +17,8 @@ setup(
     zip_safe=True,
     maintainer="Contact Tracing maintainers",
     maintainer_email="maintainers@contact-tracing.invalid",
-    description="Object meshes and annotated keyframes: loading, validation, identity, surface graphs and GL-free rendering shared by every stage.",
+    description=("Object meshes and annotated keyframes: loading, validation, identity, surface graphs and GL-free "
+                 "rendering shared by every stage."),
     license="Apache-2.0",
     entry_points={
         "console_scripts": [

@@ -7,7 +7,8 @@ package_name = "ct_robot"
 
 setup(
     name=package_name,
-    version=ET.parse(Path(__file__).with_name("package.xml")).findtext("version"),  # VERSION, via scripts/set_version.py
+    # VERSION, via scripts/set_version.py
+    version=ET.parse(Path(__file__).with_name("package.xml")).findtext("version"),
     packages=find_packages(exclude=["test"]),
     package_data={package_name: ["hands/*.xml", "hands/*.yaml"]},
     data_files=[

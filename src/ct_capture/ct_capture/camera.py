@@ -412,8 +412,8 @@ class RealSenseBackend(_PipelineBackend):
         settings = [(rs.option.emitter_enabled, 1.0 if self.emitter_enabled else 0.0, "emitter_enabled")]
         if self.visual_preset:
             # Before the emitter: a preset sets the emitter too.
-            settings.insert(0, (rs.option.visual_preset, float(int(getattr(rs.rs400_visual_preset, self.visual_preset))),
-                                f"visual_preset {self.visual_preset}"))
+            preset = float(int(getattr(rs.rs400_visual_preset, self.visual_preset)))
+            settings.insert(0, (rs.option.visual_preset, preset, f"visual_preset {self.visual_preset}"))
         for option, value, what in settings:
             if not sensor.supports(option):
                 self.warnings.append(f"{name} has no {what} option; ignored")

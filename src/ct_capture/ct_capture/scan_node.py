@@ -159,8 +159,9 @@ class ScanNode(CtNode):
 
     def _offered_qos(self, topic: str) -> list:
         """The QoS the publishers of bag topic `topic` offer (looked up on its live name), as `ros2 bag record` does."""
-        live = {COLOR_TOPIC: self.camera.color, DEPTH_TOPIC: self.camera.depth, COLOR_INFO_TOPIC: self.camera.color_info,
-                DEPTH_INFO_TOPIC: self.camera.depth_info, POINTS_TOPIC: self.camera.points}.get(topic, topic)
+        live = {COLOR_TOPIC: self.camera.color, DEPTH_TOPIC: self.camera.depth,
+                COLOR_INFO_TOPIC: self.camera.color_info, DEPTH_INFO_TOPIC: self.camera.depth_info,
+                POINTS_TOPIC: self.camera.points}.get(topic, topic)
         return [qos_profile(info.qos_profile) for info in self.get_publishers_info_by_topic(live)]
 
     def _on_info(self, topic: str, raw: bytes) -> None:

@@ -47,10 +47,12 @@ def camera_topics(camera_namespace: str = "camera", camera_name: str = "camera")
     """
     namespace = camera_namespace.strip("/")
     tokens = namespace.split("/") if namespace else []
-    for what, value, parts in (("camera_namespace", camera_namespace, tokens), ("camera_name", camera_name, [camera_name])):
+    for what, value, parts in (("camera_namespace", camera_namespace, tokens),
+                               ("camera_name", camera_name, [camera_name])):
         if not all(_NAME_TOKEN.match(p) for p in parts):
+            separated = " (separated by /)" if what == "camera_namespace" else ""
             raise ValueError(f"{what} {value!r} is not a valid ROS name: tokens of letters, digits and "
-                             f"underscores, not starting with a digit{' (separated by /)' if what == 'camera_namespace' else ''}")
+                             f"underscores, not starting with a digit{separated}")
     base = "/" + "/".join(tokens + [camera_name])
     return CameraTopics(color=f"{base}/color/image_raw", depth=f"{base}/aligned_depth_to_color/image_raw",
                         color_info=f"{base}/color/camera_info", depth_info=f"{base}/aligned_depth_to_color/camera_info",

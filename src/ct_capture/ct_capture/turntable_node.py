@@ -84,8 +84,9 @@ class TurntableNode(CtNode):
         try:
             self.turntable.connect()
             self.get_logger().info(
-                f"turntable ready on {port} ({self.turntable.model.name}, id {p['servo_id']}, {p['operating_mode']} mode, "
-                f"{p['profile_velocity']} rad/s, {p['profile_acceleration']} rad/s^2): torque on")
+                f"turntable ready on {port} ({self.turntable.model.name}, id {p['servo_id']}, "
+                f"{p['operating_mode']} mode, {p['profile_velocity']} rad/s, "
+                f"{p['profile_acceleration']} rad/s^2): torque on")
         except TurntableError as exc:
             # keep serving: the next goal tries to connect again (servo powered later, cable replugged)
             self._report_fault(str(exc))

@@ -94,8 +94,8 @@ def test_sim_camera_publishes_matching_colour_depth_info_and_points(processes, r
     dm, pm = pairs[0]
     xyz, rgb = images.pointcloud_to_numpy(pm)
     assert len(xyz) == np.count_nonzero(images.depth_from_image(dm))
-    assert np.allclose(np.sort(xyz[:, 2]), np.sort(images.depth_from_image(dm)[images.depth_from_image(dm) > 0] / 1000.0),
-                       atol=1e-6)
+    depth = images.depth_from_image(dm)
+    assert np.allclose(np.sort(xyz[:, 2]), np.sort(depth[depth > 0] / 1000.0), atol=1e-6)
 
     # Turning the turntable changes what the camera sees.
     before = images.depth_from_image(got.get(T.depth)[-1]).astype(int)
@@ -141,7 +141,8 @@ def test_playback_backend_publishes_the_recorded_frames(processes, ros, tmp_path
 @pytest.mark.parametrize("params, message", [
     (["backend:=realsense"], r"no RealSense connected"),
     (["backend:=realsense", "serial_number:=123456789012"], r"no RealSense connected"),
-    (["backend:=playback", "playback_file:=/nonexistent/rec.db3"], r"playback file /nonexistent/rec.db3 does not exist"),
+    (["backend:=playback", "playback_file:=/nonexistent/rec.db3"],
+     r"playback file /nonexistent/rec.db3 does not exist"),
     (["backend:=kinect"], r"backend='kinect' is not one of \['realsense', 'playback', 'sim'\]"),
     (["backend:=sim", "camera_name:=3d"], r"parameter camera_name '3d' is not a valid ROS name"),
     (["backend:=sim", "object_mesh:=/nonexistent/teapot.ply"], r"sim camera: object mesh '/nonexistent/teapot.ply'"),

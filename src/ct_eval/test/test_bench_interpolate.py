@@ -27,8 +27,8 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
         capture_output=True, text=True, timeout=240)
     assert proc.returncode == 0, proc.stderr
     text = proc.stdout
-    for heading in ("ACCURACY", "CONTACT TARGETS", "IB POINT COUNT", "SPEED", "TARGETS", "precompute stage", "frame mean ms",
-                    "sliding_disks/sphere", "created_patch/cylinder", "ours IoU", "nearest IoU",
+    for heading in ("ACCURACY", "CONTACT TARGETS", "IB POINT COUNT", "SPEED", "TARGETS", "precompute stage",
+                    "frame mean ms", "sliding_disks/sphere", "created_patch/cylinder", "ours IoU", "nearest IoU",
                     "euclidean IoU", "dijkstra IoU", "paper IoU"):
         assert heading in text, heading
     assert "MET" in text

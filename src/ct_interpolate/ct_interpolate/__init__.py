@@ -8,7 +8,8 @@ Each stage of the paper (sections III.B-C, IV.C-G) by its name, in the order the
 | III.B | patch boundary PB | `patches.patch_boundary` |
 | III.B | patch root PR | `patches.patch_root` |
 | III.C | keyframe subdivision (keyframe k, k+1 -> interval k) | `core.subdivide_keyframes` |
-| III.B, IV.D | interpolation boundary IB (point count, samples of PB) | `interpolation_boundary.boundary_point_count`, `interpolation_boundary.interpolation_boundary` |
+| III.B, IV.D | interpolation boundary IB: point count | `interpolation_boundary.boundary_point_count` |
+| III.B, IV.D | interpolation boundary IB: samples of PB | `interpolation_boundary.interpolation_boundary` |
 | IV.D | correspondence IB_i -> IB_f | `interpolation_boundary.correspondence` |
 | IV.E-F | geodesic paths, the B x T matrix M | `geodesics.PathTracer.geodesic_matrix` |
 | III.C | a patch moving across an interval | `core.move_patch` |

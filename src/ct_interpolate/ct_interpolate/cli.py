@@ -63,7 +63,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Interpolate contact patches between annotated keyframes along surface geodesics "
                     "and write the time series (NPZ + JSON + one PLY per frame), a contact sheet and an area plot.")
     p.add_argument("mesh", help="object mesh (PLY/OBJ/STL, metres)")
-    p.add_argument("keyframes", nargs="+", metavar="KEYFRAME", help="annotated keyframes (.npz or labelled .ply), in time order")
+    p.add_argument("keyframes", nargs="+", metavar="KEYFRAME",
+                   help="annotated keyframes (.npz or labelled .ply), in time order")
     p.add_argument("--out", required=True, help="output directory (created; an existing series is not overwritten)")
     p.add_argument("--fps", type=float, default=10.0, help="frames per second (default 10)")
     g = p.add_mutually_exclusive_group()
@@ -100,7 +101,8 @@ def run(args: argparse.Namespace) -> dict[str, Path]:
 
     out = Path(args.out)
     if (out / JSON_NAME).exists() and not args.overwrite:
-        raise UsageError(f"--out {out}: already holds a series ({JSON_NAME}); choose another directory or pass --overwrite")
+        raise UsageError(f"--out {out}: already holds a series ({JSON_NAME}); "
+                         "choose another directory or pass --overwrite")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: exists and is not a directory")
     limits = Limits(max_frames=args.max_frames, memory_budget_bytes=args.memory_budget_mb * 2**20)

@@ -700,9 +700,10 @@ def _assign_events(keyframes: list[Keyframe], patches: list[dict[str, Patch]], e
                 break
         if match is None:
             where = [f"{kf.time:g}" for kf, p in zip(keyframes, patches) if ev.label in p]
+            change = "absent before and present after" if ev.kind == "create" else "present before and absent after"
             raise InterpolationError(
                 f"{ev.kind} event for {ev.label!r} at t={t:g} s: no keyframe interval around that time where "
-                f"{ev.label!r} is {'absent before and present after' if ev.kind == 'create' else 'present before and absent after'}"
+                f"{ev.label!r} is {change}"
                 f" (the patch is in the keyframes at t = {', '.join(where)} s)")
         if (match, ev.label) in out:
             raise InterpolationError(f"two {ev.kind} events for {ev.label!r} in the keyframe interval "

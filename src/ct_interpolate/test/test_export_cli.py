@@ -125,7 +125,8 @@ def test_cli_end_to_end_and_bad_input(mesh, tmp_path, capsys):
          "boundary_point_count 1000000: must be 0 (from spacing) or 3..2048"),
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--boundary-spacing", "1e-12"], "at least 1e-06 m"),
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--fps", "1e9"], "up to 1000"),
-        ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--events", tmp_path / "bad.json"], "bad.json: expected a JSON list"),
+        ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--events", tmp_path / "bad.json"],
+         "bad.json: expected a JSON list"),
         ([mp, tmp_path / "k0.npz", tmp_path / "k1.ply", "--events", tmp_path / "none.json"], "none.json: cannot read"),
     ]
     (tmp_path / "bad.json").write_text('[{"label": "palm"}]')

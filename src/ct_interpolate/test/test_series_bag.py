@@ -102,7 +102,7 @@ def test_readable_by_rosbags_with_registered_types(tmp_path: Path):
         assert topics == {"/contact_series": (SERIES_TYPE, 1), "/contact_frames": (FRAME_TYPE, 11)}
         assert reader.message_count == 12
         frames = []
-        for conn, t_ns, raw in reader.messages():
+        for conn, _t_ns, raw in reader.messages():
             msg = store.deserialize_cdr(raw, conn.msgtype)
             if conn.topic == "/contact_frames":
                 frames.append(msg)

@@ -1,4 +1,5 @@
-"""Object meshes and annotated keyframes: loading, validation, identity, surface graphs and GL-free rendering shared by every stage."""
+"""Object meshes and annotated keyframes: loading, validation, identity, surface graphs and GL-free rendering
+shared by every stage."""
 
 from .graph import (
                     GraphError,

@@ -27,7 +27,8 @@ def test_cached_properties_of_tetrahedron():
 
 
 def test_arrays_are_read_only_and_copied():
-    v = np.zeros((3, 3)); v[1, 0] = v[2, 1] = 1
+    v = np.zeros((3, 3))
+    v[1, 0] = v[2, 1] = 1
     m = ObjectMesh(v, [[0, 1, 2]])
     v[0, 0] = 5  # caller's array is not aliased
     assert m.vertices[0, 0] == 0
@@ -45,9 +46,11 @@ def test_bad_shapes_and_indices_raise():
 def test_content_hash_stable_and_sensitive():
     a, b = sphere(0.02, 0.006), sphere(0.02, 0.006)
     assert a.content_hash == b.content_hash and a.content_hash.startswith("sha256:")
-    v = a.vertices.copy(); v[5, 0] += 1e-12
+    v = a.vertices.copy()
+    v[5, 0] += 1e-12
     assert ObjectMesh(v, a.faces).content_hash != a.content_hash
-    f = a.faces.copy(); f[0] = f[0, [1, 2, 0]]
+    f = a.faces.copy()
+    f[0] = f[0, [1, 2, 0]]
     assert ObjectMesh(a.vertices, f).content_hash != a.content_hash
 
 

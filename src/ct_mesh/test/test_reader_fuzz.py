@@ -85,7 +85,8 @@ def _npz(arrays: dict) -> bytes:
 
 
 values = st.sampled_from([SECRET, [SECRET], [SECRET, "a"], 1.5, float("nan"), [0, 1, 2], [0, 9],
-                          json.dumps({SECRET: 1}), json.dumps({"a": SECRET}), json.dumps({"a": [SECRET, 1]}), json.dumps([SECRET]), "[", "",
+                          json.dumps({SECRET: 1}), json.dumps({"a": SECRET}), json.dumps({"a": [SECRET, 1]}),
+                          json.dumps([SECRET]), "[", "",
                           "ct_keyframe", 99, [-2, 0], [[0, 1]]])
 
 

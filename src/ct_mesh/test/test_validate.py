@@ -79,8 +79,8 @@ def test_degenerate_duplicate_unreferenced_and_repair(good):
     f = np.vstack([good.faces, [[0, 0, 1]], good.faces[[5]][:, [1, 2, 0]]])
     m = ObjectMesh(v, f)
     probs = validate_mesh(m)
-    assert "faces %d" % good.face_count in only(probs, "degenerate faces")
-    assert "faces %d" % (good.face_count + 1) in only(probs, "duplicate faces")
+    assert f"faces {good.face_count}" in only(probs, "degenerate faces")
+    assert f"faces {good.face_count + 1}" in only(probs, "duplicate faces")
     assert f"vertices {n}, {n + 1}" in only(probs, "unreferenced vertices")
     fixed = repair_mesh(m)
     assert validate_mesh(fixed) == []
@@ -130,7 +130,8 @@ def test_open_mesh_and_hole_filling(good):
 
 
 def test_nan_vertices_reported(good):
-    v = good.vertices.copy(); v[7] = np.nan
+    v = good.vertices.copy()
+    v[7] = np.nan
     assert "vertices 7" in only(validate_mesh(ObjectMesh(v, good.faces)), "NaN")
 
 
@@ -192,7 +193,8 @@ def test_flips_only_inside_flat_regions():
 
 
 def test_check_and_load_name_file_and_every_problem(tmp_path, good):
-    f = good.faces.copy(); f[0] = f[0, ::-1]
+    f = good.faces.copy()
+    f[0] = f[0, ::-1]
     bad = ObjectMesh(good.vertices * 1000, f)
     p = tmp_path / "scan_mm.ply"
     save_mesh(bad, p)
