@@ -9,6 +9,10 @@ with Lambert + ambient. The props (table, turntable, wall) are cast once; each n
 casts only the object's rays inside its projected window; frames of a settled view only pay for the
 per-frame appearance (lighting drift, colour fade, colour and depth noise, depth dropouts). Depth
 has D415-like z^2 noise, dropouts at depth edges and grazing angles, and the stereo shadow.
+
+The optional `realism:` section of the rig file (REALISM_DEFAULTS, all off; REALISM_PRESETS
+["realistic"] combines plausible levels) adds what a real scan has and the ideal rig does not; each
+effect's physical basis is in REALISM_DEFAULTS and docs/reconstruction.md.
 """
 from __future__ import annotations
 
@@ -38,6 +42,58 @@ RIG_FILE_NAME = "rig_sim.yaml"
 _PROP_EDGE_LENGTH = 0.03
 _NOISE_MARGIN = 64  # pixels: the noise bank is this much larger than the image each way
 _PATCH_NAMES = ("thumb", "index", "middle", "ring", "pinky", "palm")
+
+
+# The realism effects (rig file section `realism:`); every one is off at these values.
+REALISM_DEFAULTS: dict[str, Any] = {
+    # The scanned object is not its CAD: per-axis scale of the true object about the CAD's bounding-box
+    # centre (FDM prints shrink 0.3-2 % per axis, stock parts differ from catalogue CAD by ~1 %).
+    "cad_scale": [1.0, 1.0, 1.0],
+    # A dent (Gaussian bump pushed inward along the normal): depth (m), radius (m), where (seed).
+    "dent_depth": 0.0, "dent_radius": 0.01, "dent_seed": 1,
+    # Depth noise at grazing angles: the axial noise model of Nguyen, Izadi & Lovell (3DIMPVT 2012),
+    # sigma(theta) = sigma(z) * (1 + k theta^2 / (pi/2 - theta)^2), theta = angle to the normal; k here.
+    "grazing_noise": 0.0,
+    # Flying pixels (mixed depth) at depth edges: the stereo correlation window straddles the edge and
+    # reports a depth between fore- and background (Intel D400 post-processing whitepaper): probability
+    # that an edge-band pixel that kept its depth gets a random mix instead.
+    "flying_pixels": 0.0,
+    # Colour-depth misalignment: depth shifted by (du, dv) colour pixels at camera.width (an error of
+    # the depth-to-colour extrinsic; Intel's D400 datasheet allows re-calibration for this).
+    "depth_color_shift": [0.0, 0.0],
+    # Auto exposure and auto white balance re-converging between views: per view, a log-normal overall
+    # gain (std dev of log gain) and per-channel gains (std dev of the relative gain).
+    "exposure_sigma": 0.0, "white_balance_sigma": 0.0,
+    # Paint that is not uniform: per-vertex relative loss of the pink signature (a smooth random field
+    # in 0..1 times this; thermochromic pigment thickness and the non-uniform fade the paper notes).
+    "paint_variation": 0.0,
+    # Motion blur: horizontal box blur (pixels at camera.width) of the object window, as from a turntable
+    # still settling during the exposure (blur = image velocity x exposure time).
+    "motion_blur": 0,
+}
+
+REALISM_PRESETS: dict[str, dict[str, Any]] = {
+    "none": {},
+    # Plausible levels for a D415 scan of a printed, hand-painted object under lab light.
+    "realistic": {"cad_scale": [1.02, 0.985, 1.01], "dent_depth": 0.0015, "dent_radius": 0.008,
+                  "grazing_noise": 0.05, "flying_pixels": 0.5, "depth_color_shift": [1.5, 1.0],
+                  "exposure_sigma": 0.10, "white_balance_sigma": 0.04, "paint_variation": 0.3,
+                  "motion_blur": 2},
+}
+
+
+def with_realism(config: dict, preset: str = "realistic", **overrides: Any) -> dict:
+    """A copy of a rig config with the `realism:` section set to a preset plus overrides."""
+    import copy
+
+    if preset not in REALISM_PRESETS:
+        raise RigError(f"unknown realism preset {preset!r}; known: {', '.join(REALISM_PRESETS)}")
+    unknown = [k for k in overrides if k not in REALISM_DEFAULTS]
+    if unknown:
+        raise RigError(f"unknown realism keys {unknown}; known: {', '.join(REALISM_DEFAULTS)}")
+    out = copy.deepcopy(config)
+    out["realism"] = {**REALISM_PRESETS[preset], **overrides}
+    return out
 
 
 class RigError(ValueError):
@@ -117,6 +173,8 @@ class _Geometry:
     base: np.ndarray  # (H,W,3) float32 shaded colour with no signature (all paint black)
     signature: np.ndarray  # (h,w,3) float32 colour a full-strength pink signature adds inside `window`
     window: tuple[slice, slice]  # rows, cols of the image that the object can cover
+    noise_gain: np.ndarray | None = None  # (h,w) depth noise factor at grazing angles inside `window`
+    mixed: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (h,w) edge mask, near and far depth
 
 
 class SimRig:
@@ -174,8 +232,11 @@ class SimRig:
 
         # The object: placement rotation, then lowest point on the turntable top, bbox centre on the axis.
         self.object_mesh = object_mesh
+        self._read_realism(config.get("realism") or {}, full.width)
+        # What the camera sees: the true object (CAD scaled / dented), same vertices and faces as the CAD.
+        self.true_mesh = self._true_object(object_mesh)
         rot = Rotation.from_euler("xyz", [float(v) for v in g("object.rotation_deg")], degrees=True).as_matrix()
-        rotated = object_mesh.vertices @ rot.T
+        rotated = self.true_mesh.vertices @ rot.T
         lo, hi = rotated.min(axis=0), rotated.max(axis=0)
         self.placement = np.eye(4)
         self.placement[:3, :3] = rot
@@ -217,6 +278,71 @@ class SimRig:
         self._cache: _Geometry | None = None
         self._static_cache: _Geometry | None = None
         self._noise_bank: tuple[np.ndarray, np.ndarray] | None = None
+
+    def _read_realism(self, section: dict, full_width: int) -> None:
+        """The `realism:` section (REALISM_DEFAULTS for what is missing), checked."""
+        if not isinstance(section, dict):
+            raise RigError(f"{self.source}: realism must be a mapping, got {section!r}")
+        unknown = [k for k in section if k not in REALISM_DEFAULTS]
+        if unknown:
+            raise RigError(f"{self.source}: unknown realism keys {unknown}; known: {', '.join(REALISM_DEFAULTS)}")
+        r = {**REALISM_DEFAULTS, **section}
+        try:
+            scale = np.asarray(r["cad_scale"], dtype=np.float64).reshape(-1)
+            shift = np.asarray(r["depth_color_shift"], dtype=np.float64).reshape(-1)
+            numbers = {k: float(r[k]) for k in REALISM_DEFAULTS if k not in ("cad_scale", "depth_color_shift")}
+        except (TypeError, ValueError) as exc:
+            raise RigError(f"{self.source}: realism values must be numbers ({exc})") from None
+        if scale.shape == (1,):
+            scale = np.repeat(scale, 3)
+        if scale.shape != (3,) or not np.all((scale > 0.5) & (scale < 2.0)):
+            raise RigError(f"{self.source}: realism.cad_scale must be 1 or 3 factors in 0.5..2, got {r['cad_scale']!r}")
+        if shift.shape != (2,):
+            raise RigError(f"{self.source}: realism.depth_color_shift must be [du, dv] pixels, got {shift.tolist()}")
+        negative = [k for k, v in numbers.items() if v < 0]
+        if negative:
+            raise RigError(f"{self.source}: realism {negative} must be >= 0")
+        if numbers["flying_pixels"] > 1 or numbers["paint_variation"] > 1:
+            raise RigError(f"{self.source}: realism.flying_pixels and paint_variation are fractions in 0..1")
+        self.realism = {**numbers, "cad_scale": scale.tolist(), "depth_color_shift": shift.tolist()}
+        self.cad_scale = scale
+        self.dent_depth, self.dent_radius = numbers["dent_depth"], numbers["dent_radius"]
+        self.dent_seed = int(numbers["dent_seed"])
+        self.grazing_noise, self.flying_pixels = numbers["grazing_noise"], numbers["flying_pixels"]
+        px = self.intrinsics.width / full_width  # pixel figures are at camera.width: scale to this image
+        self.depth_color_shift = np.rint(shift * px).astype(int)
+        self.exposure_sigma, self.white_balance_sigma = numbers["exposure_sigma"], numbers["white_balance_sigma"]
+        self.paint_variation = numbers["paint_variation"]
+        self.motion_blur = int(round(numbers["motion_blur"] * px))
+
+    def _true_object(self, cad: ObjectMesh) -> ObjectMesh:
+        """The object the camera sees: the CAD dented, then scaled per axis about its bbox centre."""
+        v = cad.vertices.copy()
+        if self.dent_depth > 0:
+            centre = cad.vertices[np.random.default_rng(self.dent_seed).integers(cad.vertex_count)]
+            d2 = np.sum((cad.vertices - centre) ** 2, axis=1)
+            v -= cad.vertex_normals * (self.dent_depth * np.exp(-d2 / (2 * self.dent_radius ** 2)))[:, None]
+        if np.any(self.cad_scale != 1.0):
+            c = (cad.vertices.min(axis=0) + cad.vertices.max(axis=0)) / 2
+            v = c + (v - c) * self.cad_scale
+        if self.dent_depth <= 0 and np.all(self.cad_scale == 1.0):
+            return cad
+        return ObjectMesh(v, cad.faces, cad.uri)
+
+    def _paint(self) -> np.ndarray:
+        """(V,3) paint colour at full signature: pink on the patches (less where the paint is uneven), else black."""
+        pink = np.tile(self._pink.astype(np.float64), (self.object_mesh.vertex_count, 1))
+        if self.paint_variation > 0:
+            # A smooth random field in 0..1 (three plane waves of ~3 cm wavelength) of lost signature.
+            rng = np.random.default_rng([self.seed, 0xFADE])
+            x = self.object_mesh.vertices
+            u = np.zeros(len(x))
+            for _ in range(3):
+                k = rng.normal(size=3)
+                u += np.sin(x @ (k / np.linalg.norm(k)) * (2 * np.pi / 0.03) + rng.uniform(0, 2 * np.pi))
+            u = (u - u.min()) / max(float(np.ptp(u)), 1e-12)
+            pink = self._black + (pink - self._black) * (1 - self.paint_variation * u)[:, None]
+        return np.where(self._contact[:, None], pink, self._black.astype(np.float64)).astype(np.float32) / 255.0
 
     # ---------------------------------------------------------------------------------------------
     @classmethod
@@ -262,8 +388,8 @@ class SimRig:
         return _rotation_z(angle) @ self.placement
 
     def object_in_world(self, angle: float) -> ObjectMesh:
-        """The object mesh placed in the world at turntable angle `angle` (radians)."""
-        return _transformed(self.object_mesh, self.object_pose(angle), "object")
+        """The (true) object placed in the world at turntable angle `angle` (radians)."""
+        return _transformed(self.true_mesh, self.object_pose(angle), "object")
 
     def signature_strength(self, time_s: float) -> float:
         """Remaining fraction of the pink signature after `time_s` seconds (exp decay)."""
@@ -287,7 +413,7 @@ class SimRig:
 
     def _object_window(self, pose: np.ndarray, margin: int) -> tuple[slice, slice]:
         """Image rows/cols covering the object's projection at `pose`, grown by `margin` pixels."""
-        pts = self.object_mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
+        pts = self.true_mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
         uv, z = self.camera.project(pts)
         i = self.intrinsics
         if not np.all(z > 1e-6):  # the object reaches behind the camera: cast everything
@@ -320,7 +446,7 @@ class SimRig:
         if h > 0 and w > 0:
             crop = PinholeCamera(w, h, self.camera.fx, self.camera.fy, self.camera.cx - cols.start,
                                  self.camera.cy - rows.start, self.camera.world_from_camera)
-            obj = raycast([self.object_mesh], crop, poses=[pose])
+            obj = raycast([self.true_mesh], crop, poses=[pose])
             wins = obj.hit & (~s.hit[win] | (obj.depth < s.depth[win]))
             depth_ray[win] = np.where(wins, obj.depth, s.depth[win])
             hit[win] |= obj.hit
@@ -328,7 +454,7 @@ class SimRig:
             tri[win] = np.where(wins, obj.triangle_ids, s.triangle_ids[win])
             bary[win] = np.where(wins[..., None], obj.barycentrics, s.barycentrics[win])
         result = replace(s, depth=depth_ray, hit=hit, mesh_ids=mesh_ids, triangle_ids=tri, barycentrics=bary,
-                         meshes=tuple(self.props) + (self.object_mesh,), poses=tuple(s.poses) + (pose,))
+                         meshes=tuple(self.props) + (self.true_mesh,), poses=tuple(s.poses) + (pose,))
         depth = self._in_range(depth_ray)
         base = static.base.copy()
         dropout = static.dropout_probability.copy()
@@ -342,8 +468,8 @@ class SimRig:
                                     rays=camera_rays(crop))
             shaded = lambda obj_colors: shade(window_result, self._prop_colors + [obj_colors],  # noqa: E731
                                               self.light_direction, self.ambient, self.background).astype(np.float32)
-            black = shaded(np.tile(self._black, (self.object_mesh.vertex_count, 1)))
-            signature = shaded(np.where(self._contact[:, None], self._pink, self._black)) - black
+            black = shaded(np.tile(self._black, (self.true_mesh.vertex_count, 1)))
+            signature = shaded(self._paint()) - black
             base[win] = black
             # Dropouts near the object from a slightly larger window, so edge bands and gradients see
             # the neighbours; pasted back without that border (unless it is the image border).
@@ -358,7 +484,21 @@ class SimRig:
             local = self._dropout_probability(depth[big], (big[0].start, big[1].start))
             r0, c0 = paste[0].start - big[0].start, paste[1].start - big[1].start
             dropout[paste] = local[r0:r0 + h, c0:c0 + (paste[1].stop - paste[1].start)]
-        self._cache = _Geometry(angle, result, depth, dropout, base, signature, win)
+        gain = mixed = None
+        if h > 0 and w > 0 and self.grazing_noise > 0:
+            theta = np.arccos(np.clip(self.view_cosines(depth[win], (rows.start, cols.start)), 0.0, 1.0))
+            gain = 1 + np.float32(self.grazing_noise) * theta ** 2 / np.maximum(np.pi / 2 - theta, 0.05) ** 2
+            gain = np.minimum(gain, np.float32(20.0)).astype(np.float32)
+        if h > 0 and w > 0 and self.flying_pixels > 0:
+            from scipy.ndimage import maximum_filter, minimum_filter
+
+            d = depth[win]
+            size = 2 * self.edge_band + 1
+            near = minimum_filter(np.where(d > 0, d, np.inf), size=size)
+            far = maximum_filter(d, size=size)
+            edge = (d > 0) & np.isfinite(near) & (far - near > self.edge_jump)
+            mixed = (edge, np.where(edge, near, 0).astype(np.float32), far.astype(np.float32))
+        self._cache = _Geometry(angle, result, depth, dropout, base, signature, win, gain, mixed)
         return self._cache
 
     def _dropout_probability(self, depth: np.ndarray, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
@@ -445,20 +585,49 @@ class SimRig:
         color = geo.base.copy()
         if geo.signature.size:
             color[geo.window] += np.float32(strength) * geo.signature
+        if self.motion_blur > 1 and geo.signature.size:
+            from scipy.ndimage import uniform_filter1d
+
+            color[geo.window] = uniform_filter1d(color[geo.window], self.motion_blur, axis=1)
         color_noise, depth_noise = self._noise(rng)
         if self.color_sigma > 0:
             color += color_noise
-        color *= np.float32(brightness)
+        gains = self.view_gains(angle)
+        color *= np.float32(brightness) * gains
         color = np.clip(color, 0, 255, out=color).astype(np.uint8)
 
         # Stereo depth error grows with z^2; quantised to millimetres like the z16 stream.
         z = geo.depth
         sigma = np.float32(self.depth_sigma_ref / self.ref_distance ** 2) * z * z
+        if geo.noise_gain is not None:
+            sigma[geo.window] *= geo.noise_gain
         noisy = z + sigma * depth_noise
+        if geo.mixed is not None:
+            edge, near, far = geo.mixed
+            fly = edge & (rng.random(edge.shape, dtype=np.float32) < np.float32(self.flying_pixels))
+            mix = rng.random(edge.shape, dtype=np.float32)
+            noisy[geo.window] = np.where(fly, near + mix * (far - near), noisy[geo.window])
         keep = rng.random(z.shape, dtype=np.float32) >= geo.dropout_probability
         depth = np.where(keep & (noisy > 0), np.rint(noisy / DEPTH_SCALE_M), 0).astype(np.uint16)
+        du, dv = self.depth_color_shift
+        if du or dv:  # depth registered to colour with an extrinsic error: shifted, the uncovered border empty
+            shifted = np.zeros_like(depth)
+            H, W = depth.shape
+            shifted[max(0, dv):H + min(0, dv), max(0, du):W + min(0, du)] = \
+                depth[max(0, -dv):H + min(0, -dv), max(0, -du):W + min(0, -du)]
+            depth = shifted
         return Frame(color, depth, t, int(frame_index),
-                     {"angle": float(angle), "signature_strength": strength, "brightness": brightness})
+                     {"angle": float(angle), "signature_strength": strength, "brightness": brightness,
+                      "view_gains": gains.tolist()})
+
+    def view_gains(self, angle: float) -> np.ndarray:
+        """(3,) float32 colour gains of the view at `angle`: auto exposure times auto white balance."""
+        if self.exposure_sigma <= 0 and self.white_balance_sigma <= 0:
+            return np.ones(3, np.float32)
+        rng = np.random.default_rng([self.seed, 0xAE, int(round(math.degrees(angle) * 1000)) % (2 ** 32)])
+        exposure = math.exp(self.exposure_sigma * float(rng.standard_normal()))
+        wb = np.clip(1 + self.white_balance_sigma * rng.standard_normal(3), 0.5, 1.5)
+        return (exposure * wb).astype(np.float32)
 
     def render_views(self, angles: Iterable[float], frames_per_view: int = 1, first_index: int = 0) -> list[Frame]:
         """Frames at each angle (radians), `frames_per_view` consecutive frame indices per angle."""
