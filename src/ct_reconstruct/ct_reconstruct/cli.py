@@ -87,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
     print("labels file template (object frame, metres; rename the keys to hand parts):")
     for name, point in zip(q["patch_names"], q["patch_points"]):
         print(f"  {name}: [{point[0]}, {point[1]}, {point[2]}]")
+    for warning in result.warnings:
+        print(f"WARNING: {warning}")
     for note in result.notes:
         print(f"note: {note}")
     for k, v in paths.as_dict().items():

@@ -206,6 +206,7 @@ class ReconstructNode(CtNode):
                 f"{len(quality['view_indices'])} views in {time.monotonic() - t0:.1f} s; coloured "
                 f"{quality['colored_vertex_fraction']:.1%}, activated {quality['activated_fraction']:.1%}; "
                 f"also written: {', '.join(extra)}"
+                + "".join(f"; WARNING: {w}" for w in res.warnings)
                 + "".join(f"; note: {n}" for n in res.notes))
             feedback("done", 1.0, f"wrote {paths.keyframe.name} and the other outputs in {out_dir}")
         except GoalStopped as exc:

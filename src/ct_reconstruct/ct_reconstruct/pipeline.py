@@ -23,7 +23,8 @@ from ct_mesh.mesh import MeshError, ObjectMesh, load_mesh, save_mesh
 
 from .colormap import ColoredMesh, ColorOptions, color_mesh, vertex_visibility
 from .patches import PatchOptions, PatchSegmentation, segment_patches
-from .register import RegisterOptions, RigPrior, ViewRegistration, check_mesh_size, register_view
+from .register import (RegisterOptions, RigPrior, ShapeFit, ViewRegistration, check_mesh_size, fit_shape,
+                       refine_view, register_view, residual_stats)
 from .segment import Intrinsics, ReconstructionError, SegmentedView, SegmentOptions, segment_view
 
 Progress = Callable[[str, float, str], None]
@@ -45,6 +46,7 @@ class ReconstructOptions:
     extra_views: int = 4               # at most this many views added where the colouring is poor
     min_colored_fraction: float = 0.75  # below this, extra views are tried
     max_failed_views: int = 0          # views whose ICP fails are dropped up to this count, else an error
+    warn_cad_mismatch: float = 0.01    # warn when the object differs from its CAD by more (per axis)
     keyframe_time: float = 0.0         # stored in the keyframe, seconds
     labels_file: str | None = None
     override_file: str | None = None
@@ -96,6 +98,8 @@ class ReconstructionResult:
     timings: dict[str, float]
     notes: list[str]
     skipped: dict[int, str]            # view index -> why it was not used
+    shape: ShapeFit | None = None      # the CAD-object mismatch fit (None: not estimated)
+    warnings: list[str] = field(default_factory=list)  # what the user must check (quality report)
 
     def _patch_point(self, i: int) -> list[float]:
         """A vertex of patch i near its centroid (object frame, metres): what a labels file points at."""
@@ -126,6 +130,13 @@ class ReconstructionResult:
             "keyframe_time": self.keyframe.time,
             "timings_s": self.timings,
             "skipped_views": {str(k): v for k, v in self.skipped.items()},
+            "cad_scale": self.shape.scale.tolist() if self.shape else None,
+            "cad_mismatch": self.shape.mismatch if self.shape else None,
+            "residuals_to_cad": residual_stats(self.shape.residuals_before) if self.shape else {},
+            "residuals_to_scaled_cad": residual_stats(self.shape.residuals_after) if self.shape else {},
+            "patch_view_counts": [float(np.median(self.colored.view_counts[self.patches.labels == i]))
+                                  for i in range(len(self.patches.names))],
+            "warnings": self.warnings,
             "notes": self.notes,
         }
 
@@ -324,17 +335,42 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
     timings["segmenting"] = t_seg
     timings["registering"] = t_reg
 
+    # -- the object vs its CAD: a joint fit on the turntable with a per-axis scale -----------------
+    t0 = time.perf_counter()
+    shape, seen_mesh = None, mesh
+    if opts.register.estimate_scale != "none" and len(processed) >= 3:
+        try:
+            shape = fit_shape(mesh, [np.asarray(v.segmented.object_cloud.points) for v in processed],
+                              [v.frame.record.angle for v in processed],
+                              [v.registration.camera_from_object for v in processed], prior,
+                              per_axis=opts.register.estimate_scale == "per_axis",
+                              supports=[(v.segmented.table.normal, v.segmented.table.offset, v.segmented.disk_height)
+                                        for v in processed] if all(v.segmented.disk_height is not None
+                                                                   for v in processed) else None)
+        except ReconstructionError as exc:
+            notes.append(f"CAD-object mismatch not estimated: {exc}")
+    if shape is not None and shape.mismatch > opts.register.apply_scale_above:
+        seen_mesh = shape.scaled(mesh)
+        notes.append("coloured with the CAD scaled by " + " / ".join(f"{x:.4f}" for x in shape.scale)
+                     + " (x / y / z, fitted over all views)")
+        refined = []
+        for v, T in zip(processed, shape.camera_from_object):
+            reg = refine_view(seen_mesh, v.segmented, intr, T, opts.register)
+            refined.append(ProcessedView(v.frame, v.segmented, reg if reg.converged else v.registration))
+        processed = refined
+    timings["shape_fit"] = time.perf_counter() - t0
+
     # -- coloring -----------------------------------------------------------------------------
     t0 = time.perf_counter()
     _emit(progress, "coloring", 0.0, f"{len(processed)} views")
-    colored = _color(mesh, processed, intr, opts)
+    colored = _color(seen_mesh, processed, intr, opts)
     if colored.colored_fraction < opts.min_colored_fraction and spare and opts.extra_views > 0:
-        added = _extra_views(mesh, processed, spare, frames, intr, opts, prior, yaw, colored)
+        added = _extra_views(seen_mesh, processed, spare, frames, intr, opts, prior, yaw, colored)
         if added:
             notes.append(f"coloured fraction {colored.colored_fraction:.2f} < {opts.min_colored_fraction}: added "
                          f"views {', '.join(str(v.index) for v in added)}")
             processed = sorted(processed + added, key=lambda v: v.frame.record.angle)
-            colored = _color(mesh, processed, intr, opts)
+            colored = _color(seen_mesh, processed, intr, opts)
     notes += colored.notes
     timings["coloring"] = time.perf_counter() - t0
     _emit(progress, "coloring", 1.0, f"{colored.colored_fraction:.0%} of vertices coloured ({colored.method})")
@@ -347,11 +383,29 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
     notes += patches.notes
     keyframe = patches.keyframe(mesh, opts.keyframe_time)
     timings["labelling"] = time.perf_counter() - t0
+    warnings = quality_warnings(shape, patches, colored, opts)
     timings["total"] = time.perf_counter() - t_all
     _emit(progress, "done", 1.0, f"{len(patches.names)} patches: {', '.join(patches.names)}")
     return ReconstructionResult(mesh=mesh, intrinsics=intr, views=processed, colored=colored, patches=patches,
                                 keyframe=keyframe, keyframe_name=keyframe_name, trial_id=trial_id,
-                                timings=timings, notes=notes, skipped=skipped)
+                                timings=timings, notes=notes, skipped=skipped, shape=shape, warnings=warnings)
+
+
+def quality_warnings(shape: ShapeFit | None, patches: PatchSegmentation, colored: ColoredMesh,
+                     opts: ReconstructOptions) -> list[str]:
+    """What the user must check: the CAD not matching the object, patches seen by fewer than 2 views."""
+    out = []
+    if shape is not None and shape.mismatch > opts.warn_cad_mismatch:
+        axes = " / ".join(f"{(x - 1) * 100:+.1f} %" for x in shape.scale)
+        out.append(f"the CAD mesh does not match the object: the object is {axes} (x / y / z) of the CAD "
+                   f"(> {opts.warn_cad_mismatch:.0%}); the patches were found on the CAD scaled to the object, "
+                   f"check the mesh")
+    for i, name in enumerate(patches.names):
+        seen = colored.view_counts[patches.labels == i]
+        if len(seen) and float(np.median(seen)) < 2:
+            out.append(f"patch {name} is seen by fewer than 2 views (median {float(np.median(seen)):.0f}): "
+                       f"its boundary rests on one view's colour")
+    return out
 
 
 def _found_yaw(prior: RigPrior, reg: ViewRegistration, seg: SegmentedView, angle: float) -> float:

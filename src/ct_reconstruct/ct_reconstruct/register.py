@@ -9,6 +9,7 @@ distances. The result is the view's camera extrinsic, camera_from_object.
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,6 +113,11 @@ class RegisterOptions:
     # from the initial guess (the recorded turntable angle and the placement)
     twist_observability: float = 0.08
     seed: int = 0
+    # The object is not exactly its CAD: fit a scale per object axis ("per_axis"), one ("uniform") or
+    # none ("none") jointly over all views on the turntable (fit_shape); the fitted scale is used for
+    # colouring when it differs from 1 by more than `apply_scale_above`.
+    estimate_scale: str = "per_axis"
+    apply_scale_above: float = 0.0025
 
 
 @dataclass
@@ -294,3 +300,215 @@ def check_mesh_size(mesh: ObjectMesh, views: list[SegmentedView], prior: RigPrio
         raise ReconstructionError(
             f"the mesh does not match the scanned object: the object stands {obj_h * 1000:.0f} mm tall "
             f"on the turntable, the mesh {mesh_h * 1000:.0f} mm (placed as the rig says){hint}")
+
+
+# ---------------------------------------------------------------------------------------------
+# The object is not its CAD: a joint fit of every view on the turntable, with a per-axis scale
+# ---------------------------------------------------------------------------------------------
+
+@dataclass
+class ShapeFit:
+    """The turntable-constrained fit of all views to the CAD scaled per axis (object frame)."""
+
+    scale: np.ndarray                 # (3,) true object / CAD, per object axis, about `centre`
+    centre: np.ndarray                # (3,) CAD bounding-box centre (object frame)
+    camera_from_object: list[np.ndarray]  # per view, C Rz(angle) P: one rigid object on the turntable
+    residuals_before: np.ndarray      # signed point-to-CAD distances (m) at the per-view ICP poses
+    residuals_after: np.ndarray       # the same against the scaled CAD at the fitted poses
+    iterations: int
+
+    @property
+    def mismatch(self) -> float:
+        """Largest relative per-axis difference between the object and its CAD (0.01 = 1 %)."""
+        return float(np.max(np.abs(self.scale - 1.0)))
+
+    def scaled(self, mesh: ObjectMesh) -> ObjectMesh:
+        """The CAD mesh scaled to the object (same vertices and faces, so labels carry over)."""
+        return ObjectMesh(self.centre + (mesh.vertices - self.centre) * self.scale, mesh.faces, mesh.uri)
+
+
+def _exp_so3(w: np.ndarray) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(w).as_matrix()
+
+
+def residual_stats(r: np.ndarray) -> dict[str, float]:
+    """Signed residual distribution in mm (what the quality report prints)."""
+    if len(r) == 0:
+        return {}
+    q = np.percentile(r, [5, 50, 95]) * 1000
+    return {"p05_mm": float(q[0]), "median_mm": float(q[1]), "p95_mm": float(q[2]),
+            "rms_mm": float(np.sqrt(np.mean(r ** 2)) * 1000), "points": int(len(r))}
+
+
+def _true_distance(z: np.ndarray, p: np.ndarray, n: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Point-to-plane distance in the scaled object's metres of CAD-frame point z from CAD point p, normal n."""
+    return np.einsum("ij,ij->i", z - p, n) / np.linalg.norm(n / s, axis=1)
+
+
+def fit_shape(mesh: ObjectMesh, clouds: list[np.ndarray], angles: list[float], poses: list[np.ndarray],
+              prior: RigPrior, per_axis: bool = True, supports: list[tuple[np.ndarray, float, float]] | None = None,
+              points_per_view: int = 2500, iterations: int = 15, inlier_distance: float = 0.004,
+              seed: int = 0) -> ShapeFit:
+    """Fit one rigid object on the turntable, seen by one camera, to the CAD scaled per axis.
+
+    Each view's pose is camera_from_object = C Rz(angle_sign * angle) P (C: camera_from_turntable,
+    P: turntable_from_object), so opposite faces seen in different views fix the object's size;
+    a single view cannot (its translation absorbs a scale). Gauss-Newton on point-to-plane residuals
+    of every view's cloud (camera frame, metres) against the CAD, with re-found closest points.
+    `supports` (per view: table normal, offset in the camera frame, disk height) add that the object
+    rests on the turntable: its lowest point is on the disk (the bottom is never seen, so without it
+    the height is a scale-translation ambiguity).
+    """
+    import open3d as o3d
+
+    if len(clouds) < 3:
+        raise ReconstructionError(f"a shape fit needs at least 3 registered views, got {len(clouds)}")
+    rng = np.random.default_rng(seed)
+    pts = [c[rng.choice(len(c), min(points_per_view, len(c)), replace=False)] for c in clouds]
+    # Normals of the observed surface (camera frame, toward the camera): a point whose closest CAD
+    # point lies on a face it does not resemble (noise just inside a convex edge snaps to the
+    # neighbouring face) would pull that face inward and bias the scale low (-0.5 % on the box).
+    obs_normals = []
+    for p in pts:
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(p))
+        pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.006, max_nn=16))
+        pc.orient_normals_towards_camera_location(np.zeros(3))
+        obs_normals.append(np.asarray(pc.normals))
+    th = np.asarray(angles, dtype=np.float64) * prior.angle_sign
+    centre = (mesh.vertices.min(axis=0) + mesh.vertices.max(axis=0)) / 2
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(mesh.vertices.astype(np.float32)),
+                        o3d.core.Tensor(mesh.faces.astype(np.uint32)))
+
+    # Initial C, P from the per-view ICP poses: the turntable axis (camera frame) from the prior's
+    # camera or from the relative rotations, then the translations by linear least squares.
+    Rs = [T[:3, :3] for T in poses]
+    if prior.world_from_camera is not None:
+        CR = prior.world_from_camera[:3, :3].T
+    else:
+        from scipy.spatial.transform import Rotation
+
+        axes = []
+        for k in range(1, len(Rs)):
+            rv = Rotation.from_matrix(Rs[k] @ Rs[0].T).as_rotvec()
+            d = np.angle(np.exp(1j * (th[k] - th[0])))
+            if abs(d) > 0.3 and np.linalg.norm(rv) > 1e-6:
+                axes.append(rv / np.linalg.norm(rv) * np.sign(d))
+        if not axes:
+            raise ReconstructionError("a shape fit needs views at turntable angles at least 0.3 rad apart")
+        CR = rotation_between(np.array([0, 0, 1.0]), np.mean(axes, axis=0))
+    from scipy.spatial.transform import Rotation
+
+    PR = Rotation.from_matrix(np.stack([rot_z(-t) @ CR.T @ R for t, R in zip(th, Rs)])).mean().as_matrix()
+    A = np.vstack([np.hstack([CR @ rot_z(t), np.eye(3)]) for t in th])
+    b = np.concatenate([T[:3, 3] for T in poses])
+    sol = np.linalg.lstsq(A, b, rcond=None)[0]
+    Pt, Ct = sol[:3], sol[3:]
+
+    def compose(x: np.ndarray) -> tuple[list[np.ndarray], np.ndarray]:
+        C = np.eye(4)
+        C[:3, :3] = _exp_so3(x[0:3]) @ CR
+        C[:3, 3] = Ct + x[3:6]
+        P = np.eye(4)
+        P[:3, :3] = PR @ _exp_so3(x[6:9])
+        P[:3, 3] = Pt + x[9:12]
+        s = 1.0 + (x[12:15] if per_axis else np.repeat(x[12], 3))
+        Ts = []
+        for t in th:
+            Z = np.eye(4)
+            Z[:3, :3] = rot_z(t)
+            Ts.append(C @ Z @ P)
+        return Ts, s
+
+    def object_points(Ts: list[np.ndarray], s: np.ndarray) -> np.ndarray:
+        """Every view's points in the CAD frame (undoing the scale)."""
+        out = []
+        for T, p in zip(Ts, pts):
+            y = (p - T[:3, 3]) @ T[:3, :3]
+            out.append(centre + (y - centre) / s)
+        return np.vstack(out)
+
+    def closest(z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        ans = scene.compute_closest_points(o3d.core.Tensor(z.astype(np.float32)))
+        return ans["points"].numpy().astype(np.float64), ans["primitive_normals"].numpy().astype(np.float64)
+
+    n_par = 15 if per_axis else 13
+    x = np.zeros(n_par)
+    rest_weight = np.sqrt(points_per_view)  # the resting contact counts like a view's worth of points
+
+    def rest_residuals(x: np.ndarray, lowest: list[int]) -> np.ndarray:
+        if not supports:
+            return np.zeros(0)
+        Ts, s = compose(x)
+        out = []
+        for T, (normal, offset, disk), k in zip(Ts, supports, lowest):
+            q = centre + (mesh.vertices[k] - centre) * s
+            out.append((T[:3, :3] @ q + T[:3, 3]) @ normal + offset - disk)
+        return rest_weight * np.asarray(out)
+
+    def lowest_vertices(x: np.ndarray) -> list[int]:
+        if not supports:
+            return []
+        Ts, s = compose(x)
+        v = centre + (mesh.vertices - centre) * s
+        return [int(np.argmin(v @ (T[:3, :3].T @ normal))) for T, (normal, _, _) in zip(Ts, supports)]
+    z0 = np.vstack([centre + ((p - T[:3, 3]) @ T[:3, :3] - centre) for T, p in zip(poses, pts)])
+    p0, n0 = closest(z0)
+    before = np.einsum("ij,ij->i", z0 - p0, n0)
+    before = before[np.abs(before) < inlier_distance]
+    done = 0
+    for done in range(1, iterations + 1):
+        Ts, s = compose(x)
+        z = object_points(Ts, s)
+        p, n = closest(z)
+        r = _true_distance(z, p, n, s)
+        mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
+        seen_n = np.vstack([m @ T[:3, :3] for m, T in zip(obs_normals, Ts)])  # object frame
+        use = (np.abs(r) < min(inlier_distance, max(0.0015, 3 * mad))) & (np.einsum("ij,ij->i", seen_n, n) > 0.8)
+        low = lowest_vertices(x)
+        rr = np.concatenate([r[use], rest_residuals(x, low)])
+        J = np.empty((len(rr), n_par))
+        for k in range(n_par):
+            dx = np.zeros(n_par)
+            dx[k] = 1e-6
+            Tk, sk = compose(x + dx)
+            zk = object_points(Tk, sk)
+            rk = np.concatenate([_true_distance(zk[use], p[use], n[use], sk), rest_residuals(x + dx, low)])
+            J[:, k] = (rk - rr) / 1e-6
+        H = J.T @ J
+        step = -np.linalg.solve(H + 1e-9 * np.trace(H) / n_par * np.eye(n_par), J.T @ rr)
+        x = x + step
+        if os.environ.get("CT_DEBUG_SHAPE"):
+            print(done, compose(x)[1], float(np.sqrt(np.mean(r[use] ** 2))), int(use.sum()))
+        if np.max(np.abs(step[12:])) < 2e-5:  # the scale settled (C and P keep a gauge freedom)
+            break
+    Ts, s = compose(x)
+    z = object_points(Ts, s)
+    p, n = closest(z)
+    after = _true_distance(z, p, n, s)
+    after = after[np.abs(after) < inlier_distance]
+    return ShapeFit(s, centre, Ts, before, after, done)
+
+
+def refine_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, T_init: np.ndarray,
+                opts: RegisterOptions) -> ViewRegistration:
+    """Point-to-plane ICP of one view from a known good pose (the finest two distances of opts)."""
+    faces = visible_faces(mesh, intr, T_init, opts.visibility_scale)
+    if len(faces) == 0:
+        raise ReconstructionError(f"view {view.view_index}: the mesh is not visible from the fitted pose")
+    pts, nrm = sample_faces(mesh, faces, opts.mesh_samples, opts.seed)
+    fine = RegisterOptions(**{**opts.__dict__, "distances": tuple(opts.distances[-2:])})
+    T, stages = _icp(mesh, view, T_init, pts, nrm, fine)
+    centre = mesh.vertices.mean(axis=0)
+    weak = weak_rotation_axes(pts, nrm, centre, opts.twist_observability)
+    for axis_obj, _ in weak:
+        T = remove_twist(T, T_init, T[:3, :3] @ axis_obj, centre)
+    if weak:
+        stages.append((opts.distances[-1], *_evaluate(view, T, pts, nrm, opts.distances[-1])))
+    fit, rmse = stages[-1][1], stages[-1][2]
+    return ViewRegistration(view_index=view.view_index, camera_from_object=T, fitness=fit, inlier_rmse=rmse,
+                            converged=bool(fit >= opts.min_fitness and rmse <= opts.max_rmse),
+                            initial_camera_from_object=T_init, visible_faces=len(faces), stages=stages,
+                            twist_locked=bool(weak), locked_axes=[a for a, _ in weak])

@@ -126,7 +126,9 @@ def draw_report(result, path: str | os.PathLike, max_views: int = 12) -> None:
     q = result.quality()
     fig.suptitle(f"{result.trial_id} {result.keyframe_name}: {len(views)} views, coloured "
                  f"{q['colored_vertex_fraction']:.0%} ({q['color_method']}), activated {q['activated_fraction']:.1%}, "
-                 f"{q['patch_count']} patches, {result.timings.get('total', 0):.1f} s", fontsize=10)
+                 f"{q['patch_count']} patches, {result.timings.get('total', 0):.1f} s"
+                 + "".join(f"\nWARNING: {w}" for w in q["warnings"]),
+                 fontsize=10, color="darkred" if q["warnings"] else "black")
     fig.tight_layout()
     fig.savefig(path, dpi=70, format="png")
     plt.close(fig)

@@ -1,0 +1,69 @@
+"""An object that is not exactly its CAD: the scale fit, the patches on the scaled CAD, the warnings."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from ct_capture.sim_rig import SimRig, default_rig_file, with_realism
+from ct_capture.sim_scan import write_sim_scan
+
+from ct_reconstruct.pipeline import ReconstructOptions, reconstruct, write_outputs
+
+W, H = 320, 180
+
+
+def _scan(box, tmp_path, name, **realism):
+    cfg = with_realism(yaml.safe_load(default_rig_file().read_text()), "none", **realism)
+    rig = SimRig(cfg, box, width=W, height=H, source=name)
+    return rig, write_sim_scan(rig, tmp_path / name, 12, 1)
+
+
+def _opts(prior, estimate_scale="per_axis") -> ReconstructOptions:
+    o = ReconstructOptions(rig=prior)
+    o.color.method = "projection"
+    o.register.estimate_scale = estimate_scale
+    return o
+
+
+def _iou(box, rig, res) -> float:
+    w = box.vertex_areas
+    t, a = rig.true_labels >= 0, res.patches.activated
+    return float(w[t & a].sum() / w[t | a].sum())
+
+
+@pytest.fixture(scope="module")
+def larger(box, tmp_path_factory):
+    return _scan(box, tmp_path_factory.mktemp("cad"), "larger", cad_scale=[1.03, 1.03, 1.03])
+
+
+def test_a_cad_3_percent_small_is_found_and_warned_about(larger, box, prior, tmp_path):
+    rig, bag = larger
+    res = reconstruct(bag, box, options=_opts(prior))
+    assert res.shape is not None
+    assert np.allclose(res.shape.scale, 1.03, atol=0.006), res.shape.scale
+    assert _iou(box, rig, res) > 0.85
+    assert any("does not match the object" in w for w in res.warnings), res.warnings
+    q = res.quality()
+    assert q["cad_mismatch"] == pytest.approx(0.03, abs=0.006) and q["warnings"] == res.warnings
+    assert q["residuals_to_scaled_cad"]["rms_mm"] < q["residuals_to_cad"]["rms_mm"]
+    paths = write_outputs(res, tmp_path / "out", report=False)
+    assert json.loads(paths.quality.read_text())["warnings"] == res.warnings
+    # the keyframe stays on the CAD mesh the user gave (labels by vertex index)
+    assert res.keyframe.mesh_hash == box.content_hash
+
+
+def test_the_scale_fit_is_what_recovers_the_patches(larger, box, prior):
+    rig, bag = larger
+    without = reconstruct(bag, box, options=_opts(prior, "none"))
+    with_fit = reconstruct(bag, box, options=_opts(prior))
+    assert without.shape is None and not without.warnings
+    assert _iou(box, rig, with_fit) > _iou(box, rig, without) + 0.05
+
+
+def test_a_matched_cad_gets_no_warning(scan_bag, box, prior):
+    res = reconstruct(scan_bag, box, options=_opts(prior))
+    assert res.shape is not None and res.shape.mismatch < 0.005, res.shape.scale
+    assert not [w for w in res.warnings if "CAD" in w], res.warnings
