@@ -41,6 +41,9 @@ class ColorOptions:
     visibility_scale: float = 0.5       # raycast resolution (fraction of the image)
     max_depth: float = 1.5
     max_disagreement: float = 0.2       # median |optimizer - projection| colour above: fall back
+    # Auto exposure and white balance change between views: scale each view's channels so the
+    # vertices it shares with the other views agree (gains with geometric mean 1 over the views).
+    normalize_views: bool = True
 
 
 @dataclass
@@ -112,19 +115,41 @@ def vertex_visibility(mesh: ObjectMesh, depth_m: np.ndarray, intr: Intrinsics, c
     return ok, u, v, cos
 
 
+def view_gains(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_count: int,
+               iterations: int = 3) -> np.ndarray:
+    """(views, 3) per-channel gains making each view's vertex colours agree with the others' (median log ratio)."""
+    gains = np.ones((len(samples), 3))
+    for _ in range(iterations):
+        logs = np.full((len(samples), vertex_count, 3), np.nan)
+        for k, ((idx, _, c), g) in enumerate(zip(samples, gains)):
+            logs[k, idx] = np.log(np.maximum(c / g, 1e-3))
+        shared = np.sum(np.isfinite(logs[:, :, 0]), axis=0) >= 2
+        ref = np.nanmedian(logs[:, shared], axis=0)
+        for k, (idx, _, c) in enumerate(samples):
+            d = logs[k, shared] - ref
+            ok = np.isfinite(d[:, 0])
+            if ok.sum() >= 50:  # too little overlap: leave the view as it is
+                gains[k] *= np.exp(np.median(d[ok], axis=0))
+        gains /= np.exp(np.mean(np.log(gains), axis=0))
+    return gains
+
+
 def projection_colors(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray],
                       intr: Intrinsics, extrinsics: list[np.ndarray], opts: ColorOptions
                       ) -> tuple[np.ndarray, np.ndarray]:
     """Visibility-weighted projection average: vertex colours (V,3) 0..1 and per-vertex view counts."""
     V = len(mesh.vertices)
-    acc = np.zeros((V, 3))
-    wsum = np.zeros(V)
-    counts = np.zeros(V, dtype=np.int64)
+    samples = []
     for img, dep, T in zip(colors_rgb, depths_m, extrinsics):
         ok, u, v, cos = vertex_visibility(mesh, dep, intr, T, opts)
         idx = np.flatnonzero(ok)
-        w = cos[idx] ** 2
-        acc[idx] += w[:, None] * _bilinear(img, u[idx], v[idx]) / 255.0
+        samples.append((idx, cos[idx] ** 2, _bilinear(img, u[idx], v[idx]) / 255.0))
+    gains = view_gains(samples, V) if opts.normalize_views and len(samples) > 1 else np.ones((len(samples), 3))
+    acc = np.zeros((V, 3))
+    wsum = np.zeros(V)
+    counts = np.zeros(V, dtype=np.int64)
+    for (idx, w, c), g in zip(samples, gains):
+        acc[idx] += w[:, None] * c / g
         wsum[idx] += w
         counts[idx] += 1
     cols = np.zeros((V, 3))

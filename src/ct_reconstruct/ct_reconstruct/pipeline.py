@@ -46,7 +46,9 @@ class ReconstructOptions:
     extra_views: int = 4               # at most this many views added where the colouring is poor
     min_colored_fraction: float = 0.75  # below this, extra views are tried
     max_failed_views: int = 0          # views whose ICP fails are dropped up to this count, else an error
-    warn_cad_mismatch: float = 0.01    # warn when the object differs from its CAD by more (per axis)
+    # warn when the fitted object differs from its CAD by more (per axis): 0.7 %, so that a true 1 % is
+    # caught with the fit's error of about 0.3 % (ct-bench-reconstruct --stress; matched CADs fit within 0.2 %)
+    warn_cad_mismatch: float = 0.007
     keyframe_time: float = 0.0         # stored in the keyframe, seconds
     labels_file: str | None = None
     override_file: str | None = None
@@ -398,7 +400,7 @@ def quality_warnings(shape: ShapeFit | None, patches: PatchSegmentation, colored
     if shape is not None and shape.mismatch > opts.warn_cad_mismatch:
         axes = " / ".join(f"{(x - 1) * 100:+.1f} %" for x in shape.scale)
         out.append(f"the CAD mesh does not match the object: the object is {axes} (x / y / z) of the CAD "
-                   f"(> {opts.warn_cad_mismatch:.0%}); the patches were found on the CAD scaled to the object, "
+                   f"(> {opts.warn_cad_mismatch:.1%}); the patches were found on the CAD scaled to the object, "
                    f"check the mesh")
     for i, name in enumerate(patches.names):
         seen = colored.view_counts[patches.labels == i]

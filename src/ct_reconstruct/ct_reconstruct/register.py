@@ -494,12 +494,12 @@ def fit_shape(mesh: ObjectMesh, clouds: list[np.ndarray], angles: list[float], p
 
 def refine_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, T_init: np.ndarray,
                 opts: RegisterOptions) -> ViewRegistration:
-    """Point-to-plane ICP of one view from a known good pose (the finest two distances of opts)."""
+    """Point-to-plane ICP of one view from a known good pose (only the finest distance of opts)."""
     faces = visible_faces(mesh, intr, T_init, opts.visibility_scale)
     if len(faces) == 0:
         raise ReconstructionError(f"view {view.view_index}: the mesh is not visible from the fitted pose")
     pts, nrm = sample_faces(mesh, faces, opts.mesh_samples, opts.seed)
-    fine = RegisterOptions(**{**opts.__dict__, "distances": tuple(opts.distances[-2:])})
+    fine = RegisterOptions(**{**opts.__dict__, "distances": tuple(opts.distances[-1:])})
     T, stages = _icp(mesh, view, T_init, pts, nrm, fine)
     centre = mesh.vertices.mean(axis=0)
     weak = weak_rotation_axes(pts, nrm, centre, opts.twist_observability)

@@ -67,3 +67,25 @@ def test_a_matched_cad_gets_no_warning(scan_bag, box, prior):
     res = reconstruct(scan_bag, box, options=_opts(prior))
     assert res.shape is not None and res.shape.mismatch < 0.005, res.shape.scale
     assert not [w for w in res.warnings if "CAD" in w], res.warnings
+
+
+def test_view_gains_undo_per_view_exposure_and_white_balance():
+    from ct_reconstruct.colormap import view_gains
+
+    rng = np.random.default_rng(3)
+    V = 2000
+    true = rng.uniform(0.05, 0.9, (V, 3))
+    gains = np.exp(rng.normal(0, 0.2, (6, 3)))
+    gains /= np.exp(np.mean(np.log(gains), axis=0))
+    samples = []
+    for g in gains:
+        idx = np.sort(rng.choice(V, 900, replace=False))
+        samples.append((idx, np.ones(len(idx)), true[idx] * g + rng.normal(0, 0.005, (len(idx), 3))))
+    est = view_gains(samples, V)
+    assert np.allclose(est, gains, rtol=0.02), (est, gains)
+
+
+def test_exposure_changes_between_views_leave_the_patches(box, prior, tmp_path):
+    rig, bag = _scan(box, tmp_path, "exposure", exposure_sigma=0.3, white_balance_sigma=0.12)
+    res = reconstruct(bag, box, options=_opts(prior))
+    assert _iou(box, rig, res) > 0.85
