@@ -65,6 +65,9 @@ class Keyframe:
     mesh_hash: str = ""  # ObjectMesh.content_hash of the mesh the labels index
     roots: dict[str, int] = field(default_factory=dict)  # manual patch-root vertex per label name
     starts: dict[str, tuple[int, int]] = field(default_factory=dict)  # manual IB (start, direction) vertices
+    # (V,) float32 in 0..1: how sure the reconstruction is of each vertex's label (None: not given;
+    # older files have none). The interpolation may use or ignore it.
+    confidence: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.validate()
@@ -120,13 +123,23 @@ class Keyframe:
                 raise KeyframeError(f"{source}: start override {k!r}={v} has a vertex outside [0, {nv})")
             starts[str(k)] = (s, d)
         self.starts = starts
+        if self.confidence is not None:
+            conf = np.asarray(self.confidence, dtype=np.float32)
+            if conf.shape != (nv,):
+                raise KeyframeError(f"{source}: confidence must have one value per vertex ({nv}), got shape "
+                                    f"{conf.shape}")
+            if conf.size and not (np.all(np.isfinite(conf)) and conf.min() >= 0 and conf.max() <= 1):
+                raise KeyframeError(f"{source}: confidence values must be in 0..1")
+            self.confidence = conf
 
     def __eq__(self, other: object) -> bool:
         if not isinstance(other, Keyframe):
             return NotImplemented
         return (np.array_equal(self.labels, other.labels) and self.names == other.names
                 and self.time == other.time and self.mesh_hash == other.mesh_hash
-                and self.roots == other.roots and self.starts == other.starts)
+                and self.roots == other.roots and self.starts == other.starts
+                and (self.confidence is None) == (other.confidence is None)
+                and (self.confidence is None or np.array_equal(self.confidence, other.confidence)))
 
     __hash__ = None  # mutable
 
@@ -239,7 +252,8 @@ def save_keyframe(keyframe: Keyframe, path: str | Path, mesh: ObjectMesh | None 
                      labels=keyframe.labels.astype(np.int32),
                      names=np.array(keyframe.names, dtype=np.str_).reshape(len(keyframe.names)),
                      time=np.array(keyframe.time, dtype=np.float64),
-                     mesh_hash=np.array(mesh_hash), roots=np.array(roots), starts=np.array(starts))
+                     mesh_hash=np.array(mesh_hash), roots=np.array(roots), starts=np.array(starts),
+                     **({} if keyframe.confidence is None else {"confidence": keyframe.confidence}))
         return
     if mesh is None:
         raise KeyframeError(f"{path}: a .ply keyframe stores the mesh too; pass mesh=")
@@ -251,8 +265,11 @@ def save_keyframe(keyframe: Keyframe, path: str | Path, mesh: ObjectMesh | None 
         f"ct_roots {roots}",
         f"ct_starts {starts}",
     ]
+    extra = {"label": keyframe.labels}
+    if keyframe.confidence is not None:  # integer PLY property: per mille
+        extra["confidence_permille"] = np.rint(keyframe.confidence * 1000).astype(np.int32)
     fileio.write_ply(path, mesh.vertices, mesh.faces, label_colors(keyframe.labels, keyframe.names),
-                     {"label": keyframe.labels}, comments)
+                     extra, comments)
 
 
 def load_keyframe(path: str | Path) -> Keyframe:
@@ -303,17 +320,18 @@ def _load_npz(path: Path) -> Keyframe:
         mesh_hash = str(z["mesh_hash"]) if "mesh_hash" in z.files else ""
         roots = _json(str(z["roots"]), "roots", path) if "roots" in z.files else {}
         starts = _json(str(z["starts"]), "starts", path) if "starts" in z.files else {}
+        confidence = z["confidence"] if "confidence" in z.files else None
     if labels.size and not np.issubdtype(labels.dtype, np.integer):
         raise KeyframeError(f"{path}: 'labels' must be an integer array, got {labels.dtype}")
-    return _build(path, labels, names, time, mesh_hash, roots, starts)
+    return _build(path, labels, names, time, mesh_hash, roots, starts, confidence)
 
 
-def _build(path, labels, names, time, mesh_hash, roots, starts) -> Keyframe:
+def _build(path, labels, names, time, mesh_hash, roots, starts, confidence=None) -> Keyframe:
     if not isinstance(roots, dict) or not isinstance(starts, dict):
         raise KeyframeError(f"{path}: roots and starts must be JSON objects keyed by label name")
     kf = Keyframe.__new__(Keyframe)
-    kf.labels, kf.names, kf.time, kf.mesh_hash, kf.roots, kf.starts = (
-        labels, names, time, mesh_hash, roots, starts)
+    kf.labels, kf.names, kf.time, kf.mesh_hash, kf.roots, kf.starts, kf.confidence = (
+        labels, names, time, mesh_hash, roots, starts, confidence)
     kf.validate(str(path))
     return kf
 
@@ -346,4 +364,6 @@ def _load_ply(path: Path) -> tuple[Keyframe, ObjectMesh]:
     roots = _json(meta.get("ct_roots", "{}"), "ct_roots", path)
     starts = _json(meta.get("ct_starts", "{}"), "ct_starts", path)
     mesh_hash = meta.get("ct_mesh_hash", "") or mesh.content_hash
-    return _build(path, ply.vertex["label"], names, time, mesh_hash, roots, starts), mesh
+    conf = ply.vertex.get("confidence_permille")
+    conf = None if conf is None else np.asarray(conf, dtype=np.float32) / 1000
+    return _build(path, ply.vertex["label"], names, time, mesh_hash, roots, starts, conf), mesh

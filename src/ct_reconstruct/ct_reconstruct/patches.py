@@ -80,6 +80,16 @@ class PatchSegmentation:
                         mesh_hash=mesh.content_hash)
 
 
+def label_confidence(score: np.ndarray, threshold: float, view_counts: np.ndarray) -> np.ndarray:
+    """(V,) 0..1 per-vertex confidence of its label: score margin from the threshold x views (2+ = full).
+
+    A vertex whose score is at the threshold could go either way (0); one at twice the threshold or
+    at zero is sure (1). Seen by one view it counts half, unseen not at all.
+    """
+    margin = np.clip(np.abs(score - threshold) / max(threshold, 1e-9), 0.0, 1.0)
+    return (margin * np.clip(view_counts / 2.0, 0.0, 1.0)).astype(np.float32)
+
+
 def activation_score(colors: np.ndarray, brightness_floor: float = 0.15) -> np.ndarray:
     """Pink score (R - G) / (R + G + B + k) of RGB colours in 0..1."""
     c = np.asarray(colors, dtype=np.float64)

@@ -22,7 +22,7 @@ from ct_mesh.keyframe import Keyframe, save_keyframe
 from ct_mesh.mesh import MeshError, ObjectMesh, load_mesh, save_mesh
 
 from .colormap import ColoredMesh, ColorOptions, color_mesh, vertex_visibility
-from .patches import PatchOptions, PatchSegmentation, segment_patches
+from .patches import PatchOptions, PatchSegmentation, label_confidence, segment_patches
 from .register import (RegisterOptions, RigPrior, ShapeFit, ViewRegistration, check_mesh_size, fit_shape,
                        refine_view, register_view, residual_stats)
 from .segment import Intrinsics, ReconstructionError, SegmentedView, SegmentOptions, segment_view
@@ -384,6 +384,8 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
                               opts.patches)
     notes += patches.notes
     keyframe = patches.keyframe(mesh, opts.keyframe_time)
+    keyframe.confidence = label_confidence(patches.score, patches.threshold, colored.view_counts)
+    keyframe.validate()
     timings["labelling"] = time.perf_counter() - t0
     warnings = quality_warnings(shape, patches, colored, opts)
     timings["total"] = time.perf_counter() - t_all

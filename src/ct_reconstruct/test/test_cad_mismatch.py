@@ -89,3 +89,22 @@ def test_exposure_changes_between_views_leave_the_patches(box, prior, tmp_path):
     rig, bag = _scan(box, tmp_path, "exposure", exposure_sigma=0.3, white_balance_sigma=0.12)
     res = reconstruct(bag, box, options=_opts(prior))
     assert _iou(box, rig, res) > 0.85
+
+
+def test_keyframe_stores_per_vertex_confidence_and_old_files_still_read(scan_bag, box, prior, tmp_path):
+    from ct_mesh.keyframe import Keyframe, load_keyframe, save_keyframe
+
+    res = reconstruct(scan_bag, box, options=_opts(prior))
+    c = res.keyframe.confidence
+    assert c is not None and c.shape == (box.vertex_count,) and 0 <= c.min() and c.max() <= 1
+    unseen = res.colored.view_counts == 0
+    assert np.all(c[unseen] == 0) and np.median(c[~unseen]) > 0.5
+    paths = write_outputs(res, tmp_path / "out", report=False)
+    for f in (paths.keyframe, paths.keyframe_ply):
+        back = load_keyframe(f)
+        assert np.allclose(back.confidence, c, atol=5e-4)
+    old = Keyframe(res.keyframe.labels, res.keyframe.names, 0.0, box.content_hash)  # written without confidence
+    save_keyframe(old, tmp_path / "old.npz")
+    save_keyframe(old, tmp_path / "old.ply", mesh=box)
+    assert load_keyframe(tmp_path / "old.npz").confidence is None
+    assert load_keyframe(tmp_path / "old.ply").confidence is None
