@@ -44,6 +44,10 @@ class ColorOptions:
     # Auto exposure and white balance change between views: scale each view's channels so the
     # vertices it shares with the other views agree (gains with geometric mean 1 over the views).
     normalize_views: bool = True
+    # Colour-depth misalignment (a depth-to-colour extrinsic error): the colour pixel of each vertex
+    # is searched within this many pixels of its projection, one shift for the whole scan, the one
+    # that makes the views' colours of shared vertices agree best (0: off).
+    max_pixel_shift: int = 4
 
 
 @dataclass
@@ -115,6 +119,44 @@ def vertex_visibility(mesh: ObjectMesh, depth_m: np.ndarray, intr: Intrinsics, c
     return ok, u, v, cos
 
 
+def _disagreement(seen: list, vertex_count: int, du: float, dv: float) -> float:
+    """Weighted variance of the views' colours about each vertex's mean, over vertices seen twice or more."""
+    acc, acc2, wsum, n = (np.zeros((vertex_count, 3)), np.zeros((vertex_count, 3)), np.zeros(vertex_count),
+                          np.zeros(vertex_count))
+    for img, idx, w, u, v in seen:
+        c = _bilinear(img, u + du, v + dv) / 255.0
+        acc[idx] += w[:, None] * c
+        acc2[idx] += w[:, None] * c * c
+        wsum[idx] += w
+        n[idx] += 1
+    m = n >= 2
+    mean = acc[m] / wsum[m, None]
+    return float(np.sum(acc2[m] - wsum[m, None] * mean ** 2) / max(wsum[m].sum(), 1e-12))
+
+
+def color_shift(seen: list, vertex_count: int, radius: int) -> tuple[int, int]:
+    """The pixel shift (du, dv), |du|, |dv| <= radius, that makes the views' colours agree best.
+
+    A colour-depth misalignment puts every view's colour of a vertex a few pixels off, in the image
+    frame; as the object turns, those pixels land on different parts of the surface, so the views
+    disagree about the vertices near colour edges unless the shift is undone.
+    """
+    best, best_cost = (0, 0), _disagreement(seen, vertex_count, 0, 0)
+    centre = (0, 0)
+    for step in (2, 1):  # a coarse grid, then its best point's neighbours (33 of the 81 shifts at radius 4)
+        grid = range(-radius, radius + 1, step) if step > 1 else range(-1, 2)
+        for a in grid:
+            for b in grid:
+                du, dv = (a, b) if step > 1 else (centre[0] + a, centre[1] + b)
+                if (du, dv) == (0, 0) or max(abs(du), abs(dv)) > radius:
+                    continue
+                cost = _disagreement(seen, vertex_count, du, dv)
+                if cost < best_cost * 0.98:  # a clear improvement only: noise must not move a good alignment
+                    best, best_cost = (du, dv), cost
+        centre = best
+    return best
+
+
 def view_gains(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_count: int,
                iterations: int = 3) -> np.ndarray:
     """(views, 3) per-channel gains making each view's vertex colours agree with the others' (median log ratio)."""
@@ -136,14 +178,16 @@ def view_gains(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_
 
 def projection_colors(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray],
                       intr: Intrinsics, extrinsics: list[np.ndarray], opts: ColorOptions
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Visibility-weighted projection average: vertex colours (V,3) 0..1 and per-vertex view counts."""
+                      ) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+    """Visibility-weighted projection average: colours (V,3) 0..1, per-vertex view counts, colour pixel shift."""
     V = len(mesh.vertices)
-    samples = []
+    looks = []
     for img, dep, T in zip(colors_rgb, depths_m, extrinsics):
         ok, u, v, cos = vertex_visibility(mesh, dep, intr, T, opts)
         idx = np.flatnonzero(ok)
-        samples.append((idx, cos[idx] ** 2, _bilinear(img, u[idx], v[idx]) / 255.0))
+        looks.append((img, idx, cos[idx] ** 2, u[idx], v[idx]))
+    shift = color_shift(looks, V, opts.max_pixel_shift) if opts.max_pixel_shift > 0 and len(looks) > 1 else (0, 0)
+    samples = [(idx, w, _bilinear(img, u + shift[0], v + shift[1]) / 255.0) for img, idx, w, u, v in looks]
     gains = view_gains(samples, V) if opts.normalize_views and len(samples) > 1 else np.ones((len(samples), 3))
     acc = np.zeros((V, 3))
     wsum = np.zeros(V)
@@ -155,7 +199,7 @@ def projection_colors(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: 
     cols = np.zeros((V, 3))
     seen = wsum > 0
     cols[seen] = acc[seen] / wsum[seen, None]
-    return cols, counts
+    return cols, counts, shift
 
 
 def _run_optimizer(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray], intr: Intrinsics,
@@ -196,11 +240,14 @@ def color_mesh(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np
     opts = opts or ColorOptions()
     if not colors_rgb:
         raise ReconstructionError("no views to colour the mesh from")
-    proj, counts = projection_colors(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
+    proj, counts, shift = projection_colors(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
     colored = counts > 0
     if not colored.any():
         raise ReconstructionError("no mesh vertex is visible in any view: the registration is wrong")
     notes: list[str] = []
+    if shift != (0, 0):
+        notes.append(f"colour taken {shift[0]:+d} / {shift[1]:+d} px (u / v) from the depth projection: the views' "
+                     "colours agree best there (colour-depth misalignment)")
     if opts.method == "projection":
         return ColoredMesh(proj, colored, counts, "projection", notes)
     try:

@@ -9,7 +9,6 @@ distances. The result is the view's camera extrinsic, camera_from_object.
 """
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -437,6 +436,9 @@ def fit_shape(mesh: ObjectMesh, clouds: list[np.ndarray], angles: list[float], p
     n_par = 15 if per_axis else 13
     x = np.zeros(n_par)
     rest_weight = np.sqrt(points_per_view)  # the resting contact counts like a view's worth of points
+    anchor = np.zeros(n_par)
+    anchor[[0, 1, 2, 6, 7, 8]] = 0.1      # rad: sqrt(weight); data ~ sqrt(N) x lever arm ~ 5
+    anchor[[3, 4, 5, 9, 10, 11]] = 3.0    # m: data ~ sqrt(N) ~ 170
 
     def rest_residuals(x: np.ndarray, lowest: list[int]) -> np.ndarray:
         if not supports:
@@ -477,11 +479,14 @@ def fit_shape(mesh: ObjectMesh, clouds: list[np.ndarray], angles: list[float], p
             zk = object_points(Tk, sk)
             rk = np.concatenate([_true_distance(zk[use], p[use], n[use], sk), rest_residuals(x + dx, low)])
             J[:, k] = (rk - rr) / 1e-6
+        # Anchor C and P to the per-view ICP start: rotations a surface of revolution cannot show (and the
+        # C-P gauge about the axis) stay where ICP, locked to the recorded angle, put them; observable
+        # directions carry ~1e3-1e5 x more weight from the points.
+        J = np.vstack([J, np.diag(anchor)])
+        rr = np.concatenate([rr, anchor * x])
         H = J.T @ J
         step = -np.linalg.solve(H + 1e-9 * np.trace(H) / n_par * np.eye(n_par), J.T @ rr)
         x = x + step
-        if os.environ.get("CT_DEBUG_SHAPE"):
-            print(done, compose(x)[1], float(np.sqrt(np.mean(r[use] ** 2))), int(use.sum()))
         if np.max(np.abs(step[12:])) < 2e-5:  # the scale settled (C and P keep a gauge freedom)
             break
     Ts, s = compose(x)

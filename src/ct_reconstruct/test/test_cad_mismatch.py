@@ -108,3 +108,15 @@ def test_keyframe_stores_per_vertex_confidence_and_old_files_still_read(scan_bag
     save_keyframe(old, tmp_path / "old.ply", mesh=box)
     assert load_keyframe(tmp_path / "old.npz").confidence is None
     assert load_keyframe(tmp_path / "old.ply").confidence is None
+
+
+def test_colour_depth_misalignment_is_found_from_the_views_agreement(box, prior, tmp_path):
+    rig, bag = _scan(box, tmp_path, "shift", depth_color_shift=[12.0, 0.0])  # 3 px at 320 wide
+    iou = {}
+    for radius in (0, 4):
+        o = _opts(prior)
+        o.color.max_pixel_shift = radius
+        res = reconstruct(bag, box, options=o)
+        iou[radius] = _iou(box, rig, res)
+    assert iou[4] > 0.85 and iou[4] > iou[0] + 0.15, iou
+    assert any("-3 / +0 px" in n or "+3 / +0 px" in n for n in res.notes), res.notes
