@@ -356,8 +356,10 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
         notes.append("coloured with the CAD scaled by " + " / ".join(f"{x:.4f}" for x in shape.scale)
                      + " (x / y / z, fitted over all views)")
         refined = []
-        for v, T in zip(processed, shape.camera_from_object):
-            reg = refine_view(seen_mesh, v.segmented, intr, T, opts.register)
+        # From each view's own ICP pose, not the joint one: on surfaces of revolution the joint pose
+        # moved the rotation ICP had locked to the recorded angle (flashlight: 0.04 -> 2.3 deg).
+        for v in processed:
+            reg = refine_view(seen_mesh, v.segmented, intr, v.registration.camera_from_object, opts.register)
             refined.append(ProcessedView(v.frame, v.segmented, reg if reg.converged else v.registration))
         processed = refined
     timings["shape_fit"] = time.perf_counter() - t0
