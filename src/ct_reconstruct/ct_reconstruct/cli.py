@@ -5,13 +5,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from ct_mesh.commands import run_command
 from tqdm import tqdm
+
+from ct_mesh.commands import run_command
 
 from .patches import PatchOptions
 from .pipeline import STAGE_START, ReconstructOptions, reconstruct, write_outputs
 from .rig import load_rig_prior
-
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
             return
         bar = bars.get(stage)
         if bar is None:
-            for s, b in bars.items():
+            for b in bars.values():
                 b.update(100 - b.n)
                 b.close()
             bars.clear()
@@ -93,6 +93,8 @@ def main(argv: list[str] | None = None) -> int:
     print("labels file template (object frame, metres; rename the keys to hand parts):")
     for name, point in zip(q["patch_names"], q["patch_points"]):
         print(f"  {name}: [{point[0]}, {point[1]}, {point[2]}]")
+    for warning in result.warnings:
+        print(f"WARNING: {warning}")
     for note in result.notes:
         print(f"note: {note}")
     for k, v in paths.as_dict().items():

@@ -80,13 +80,24 @@ class PatchSegmentation:
                         mesh_hash=mesh.content_hash)
 
 
+def label_confidence(score: np.ndarray, threshold: float, view_counts: np.ndarray) -> np.ndarray:
+    """(V,) 0..1 per-vertex confidence of its label: score margin from the threshold x views (2+ = full).
+
+    A vertex whose score is at the threshold could go either way (0); one at twice the threshold or
+    at zero is sure (1). Seen by one view it counts half, unseen not at all.
+    """
+    margin = np.clip(np.abs(score - threshold) / max(threshold, 1e-9), 0.0, 1.0)
+    return (margin * np.clip(view_counts / 2.0, 0.0, 1.0)).astype(np.float32)
+
+
 def activation_score(colors: np.ndarray, brightness_floor: float = 0.15) -> np.ndarray:
     """Pink score (R - G) / (R + G + B + k) of RGB colours in 0..1."""
     c = np.asarray(colors, dtype=np.float64)
     return (c[:, 0] - c[:, 1]) / (c.sum(axis=1) + brightness_floor)
 
 
-def otsu_threshold(values: np.ndarray, weights: np.ndarray | None = None, bins: int = 256) -> tuple[float, float, float]:
+def otsu_threshold(values: np.ndarray, weights: np.ndarray | None = None,
+                   bins: int = 256) -> tuple[float, float, float]:
     """Otsu's threshold of weighted values; returns (threshold, low class mean, high class mean)."""
     w = np.ones_like(values) if weights is None else weights
     hist, edges = np.histogram(values, bins=bins, weights=w)
@@ -136,7 +147,8 @@ def classify(mesh: ObjectMesh, colors: np.ndarray, colored: np.ndarray,
     return act, score, thr, notes
 
 
-def clean_patches(mesh: ObjectMesh, activated: np.ndarray, opts: PatchOptions) -> tuple[np.ndarray, list[np.ndarray], list[str]]:
+def clean_patches(mesh: ObjectMesh, activated: np.ndarray,
+                  opts: PatchOptions) -> tuple[np.ndarray, list[np.ndarray], list[str]]:
     """Remove small islands and fill small enclosed holes; returns mask, components (by area), notes."""
     notes = []
     areas = mesh.vertex_areas
@@ -358,15 +370,16 @@ def assign_labels(mesh: ObjectMesh, components: list[np.ndarray], specs: list[La
             seeds = [v for _, v in cl]
             if len(set(seeds)) < len(seeds):
                 raise ReconstructionError(
-                    f"labels {', '.join(repr(l) for l, _ in cl)} point at the same vertex of patch {i}")
+                    f"labels {', '.join(repr(name) for name, _ in cl)} point at the same vertex of patch {i}")
             for (label, _), piece in zip(cl, split_by_seeds(mesh, c, seeds)):
                 out_comps.append(piece)
                 out_names.append(label)
-            notes.append(f"patch {i} split among the labels {', '.join(l for l, _ in cl)}")
+            notes.append(f"patch {i} split among the labels {', '.join(name for name, _ in cl)}")
     return out_comps, out_names, notes
 
 
-def apply_override(labels: np.ndarray, names: list[str], path: str | Path, vertex_count: int) -> tuple[np.ndarray, list[str]]:
+def apply_override(labels: np.ndarray, names: list[str], path: str | Path,
+                   vertex_count: int) -> tuple[np.ndarray, list[str]]:
     """Per-vertex override from a keyframe file (npz/ply): its labelled vertices take its labels."""
     try:
         kf = load_keyframe(path)

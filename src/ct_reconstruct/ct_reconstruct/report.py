@@ -13,7 +13,7 @@ from ct_mesh.keyframe import label_colors  # noqa: E402
 from ct_mesh.mesh import ObjectMesh  # noqa: E402
 from ct_mesh.render import PinholeCamera, orbit_camera, raycast, shade  # noqa: E402
 
-from .register import scaled_camera, invert  # noqa: E402
+from .register import invert, scaled_camera  # noqa: E402
 
 
 def orbit_cameras(mesh: ObjectMesh, count: int = 4, size: int = 320, elevation: float = 0.5) -> list[PinholeCamera]:
@@ -31,7 +31,8 @@ def render_colored(mesh: ObjectMesh, colors: np.ndarray, camera: PinholeCamera, 
     return shade(res, [cols], ambient=0.85 if flat else 0.35)
 
 
-def patch_labels_2d(mesh: ObjectMesh, components: list[np.ndarray], camera: PinholeCamera) -> list[tuple[int, float, float]]:
+def patch_labels_2d(mesh: ObjectMesh, components: list[np.ndarray],
+                    camera: PinholeCamera) -> list[tuple[int, float, float]]:
     """(component number, u, v) for components whose most central vertex is visible from the camera."""
     res = raycast(mesh, camera)
     depth = np.asarray(res.depth)
@@ -126,7 +127,9 @@ def draw_report(result, path: str | os.PathLike, max_views: int = 12) -> None:
     q = result.quality()
     fig.suptitle(f"{result.trial_id} {result.keyframe_name}: {len(views)} views, coloured "
                  f"{q['colored_vertex_fraction']:.0%} ({q['color_method']}), activated {q['activated_fraction']:.1%}, "
-                 f"{q['patch_count']} patches, {result.timings.get('total', 0):.1f} s", fontsize=10)
+                 f"{q['patch_count']} patches, {result.timings.get('total', 0):.1f} s"
+                 + "".join(f"\nWARNING: {w}" for w in q["warnings"]),
+                 fontsize=10, color="darkred" if q["warnings"] else "black")
     fig.tight_layout()
     fig.savefig(path, dpi=70, format="png")
     plt.close(fig)

@@ -182,7 +182,6 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
     u_ax, v_ax = _plane_basis(n)
     uv = np.stack([p @ u_ax, p @ v_ax], axis=1)
     hull = ConvexHull(uv[inliers])
-    hull_uv = uv[inliers][hull.vertices]
     heights = p @ n + d
     hull_points = p[inliers][hull.vertices] - np.outer(heights[inliers][hull.vertices], n)
     # inside the hull shrunk by hull_margin: the table's rim touches walls and clutter

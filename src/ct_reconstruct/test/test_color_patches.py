@@ -12,10 +12,8 @@ from recon_helpers import depth_m, true_camera_from_object  # noqa: E402
 
 from ct_mesh.graph import vertex_adjacency  # noqa: E402
 from ct_mesh.keyframe import Keyframe, save_keyframe  # noqa: E402
-
 from ct_reconstruct.colormap import ColorOptions, color_mesh  # noqa: E402
-from ct_reconstruct.patches import (PatchOptions, activation_score, otsu_threshold,  # noqa: E402
-                                    segment_patches)
+from ct_reconstruct.patches import PatchOptions, activation_score, otsu_threshold, segment_patches  # noqa: E402
 from ct_reconstruct.segment import ReconstructionError  # noqa: E402
 
 
@@ -88,7 +86,8 @@ def test_small_islands_are_removed_and_holes_filled(rig, box):
     far = np.flatnonzero(~truth & ((A @ truth.astype(float)) == 0))
     speck = far[len(far) // 2]
     cols[speck] = [0.9, 0.35, 0.6]                    # a lone pink vertex far from every patch
-    ps = segment_patches(box, cols, np.ones(len(box.vertices), bool), opts=PatchOptions(smooth_iterations=0, max_hole_area=2e-4))
+    ps = segment_patches(box, cols, np.ones(len(box.vertices), bool),
+                         opts=PatchOptions(smooth_iterations=0, max_hole_area=2e-4))
     assert ps.activated[hole].all(), "the hole inside patch 0 is filled"
     assert not ps.activated[speck], "the speck is removed"
     assert any("filled" in n for n in ps.notes) and any("removed" in n for n in ps.notes)
@@ -184,7 +183,7 @@ def test_override_file_wins(rig, box, tmp_path):
 
 def _two_pads(mesh, gap: float):
     """Two 9 mm pads on the box's +y face, centres 18 mm + gap apart, joined by a 3 mm wide bridge."""
-    lo, hi = mesh.vertices.min(0), mesh.vertices.max(0)
+    hi = mesh.vertices.max(0)
     on_face = mesh.vertices[:, 1] > hi[1] - 1e-6
     a = np.array([-(9e-3 + gap / 2), hi[1], 0.0])
     b = np.array([+(9e-3 + gap / 2), hi[1], 0.0])
@@ -212,8 +211,9 @@ def test_touching_pads_are_split_at_the_neck():
                           opts=PatchOptions(smooth_iterations=0, split_touching=False))
     assert len(one.components) == 1
     ca, cb = fine.vertices[pad_a].mean(0), fine.vertices[pad_b].mean(0)
-    import yaml
     import tempfile
+
+    import yaml
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as fh:
         yaml.safe_dump({"index": ca.tolist(), "middle": cb.tolist()}, fh)
     two = segment_patches(fine, cols, np.ones(len(fine.vertices), bool), labels_file=fh.name,

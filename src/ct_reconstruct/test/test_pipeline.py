@@ -17,10 +17,8 @@ from ct_capture.topics import COLOR_INFO_TOPIC, COLOR_TOPIC, DEPTH_TOPIC, JOINT_
 from ct_mesh.keyframe import Keyframe, load_keyframe  # noqa: E402
 from ct_mesh.mesh import load_mesh, load_vertex_colors, save_mesh  # noqa: E402
 from ct_mesh.objects import make_object  # noqa: E402
-
 from ct_reconstruct import cli  # noqa: E402
-from ct_reconstruct.pipeline import (ReconstructOptions, read_scan, reconstruct, select_views,  # noqa: E402
-                                     write_outputs)
+from ct_reconstruct.pipeline import ReconstructOptions, read_scan, reconstruct, select_views, write_outputs  # noqa: E402
 from ct_reconstruct.register import RegisterOptions, pose_error  # noqa: E402
 from ct_reconstruct.segment import ReconstructionError  # noqa: E402
 
@@ -281,13 +279,14 @@ def test_select_views_on_irregular_angles():
 def test_frames_taken_while_turning_are_never_used(rig, tmp_path, prior):
     # every frame of every view was taken while the turntable moved: no usable view, and why
     bag = write_sim_scan(rig, tmp_path / "moving", 2, 0, moving_frame=True)
-    with pytest.raises(ReconstructionError, match="no usable view .*view 0: every frame taken while the turntable moved"):
+    moved = "no usable view .*view 0: every frame taken while the turntable moved"
+    with pytest.raises(ReconstructionError, match=moved):
         read_scan(bag, _opts(prior))
 
 
 def test_blur_lowers_the_sharpness_measure(rig):
-    from ct_reconstruct.pipeline import laplacian_variance
     from ct_capture.sim_scan import box_blur
+    from ct_reconstruct.pipeline import laplacian_variance
 
     fr = rig.render(0.0, 0)
     assert laplacian_variance(box_blur(fr.color)) < 0.5 * laplacian_variance(fr.color)

@@ -19,7 +19,6 @@ from ct_mesh.keyframe import load_keyframe
 from ct_mesh.mesh import load_mesh, load_vertex_colors, save_mesh
 from ct_mesh.objects import make_object
 
-
 ACTION = "/reconstructor/reconstruct"
 STAGES = ["reading", "segmenting", "registering", "coloring", "labelling", "writing", "done"]
 OUTPUT_SUFFIXES = ("_colored.ply", "_keyframe.npz", "_keyframe.ply", "_report.png", "_quality.json")
@@ -29,9 +28,8 @@ class ReconstructClient:
     """Send Reconstruct goals from the `ros` fixture's node; collect feedback per goal."""
 
     def __init__(self, ros) -> None:
-        from ct_ros.action_client import ActionClient
-
         from ct_interfaces.action import Reconstruct
+        from ct_ros.action_client import ActionClient
 
         self.ros = ros
         self.Reconstruct = Reconstruct

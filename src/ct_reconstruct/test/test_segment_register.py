@@ -11,9 +11,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from recon_helpers import depth_m, true_camera_from_object  # noqa: E402
 
 from ct_mesh.render import raycast  # noqa: E402
-
-from ct_reconstruct.register import (RegisterOptions, check_mesh_size, invert, pose_error,  # noqa: E402
-                                     register_view)
+from ct_reconstruct.register import RegisterOptions, check_mesh_size, invert, pose_error, register_view  # noqa: E402
 from ct_reconstruct.segment import ReconstructionError, SegmentOptions, segment_view  # noqa: E402
 
 
