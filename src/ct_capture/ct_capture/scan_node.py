@@ -105,6 +105,7 @@ class ScanNode(CtNode):
         self._joint: tuple[int, float, float] | None = None  # (receive ns, position rad, velocity rad/s)
         self._joint_during_capture: list[float] = []
         self._camera_seen = {"color": 0, "depth": 0}
+        self._capture_windows: list[list[int]] = []  # [first, last] stamps (ns) of each view's recorded pairs
 
         group = ReentrantCallbackGroup()
         # Reliable by default: best effort loses large (fragmented) images under load, which is what
@@ -153,6 +154,7 @@ class ScanNode(CtNode):
                     writer.write(topic, scanbag.CAMERA_INFO_TYPE, c_recv, info)
             writer.write(COLOR_TOPIC, scanbag.IMAGE_TYPE, c_recv, c_raw)
             writer.write(DEPTH_TOPIC, scanbag.IMAGE_TYPE, c_recv, d_raw)
+            self._capture_windows[-1][1] = pair.stamp_ns
             if pairer.done:
                 self._pairer = None
                 self._pair_event.set()
@@ -181,8 +183,16 @@ class ScanNode(CtNode):
             writer.write(JOINT_STATES_TOPIC, scanbag.JOINT_STATE_TYPE, recv, raw)
 
     def _on_points(self, raw: bytes) -> None:
+        # Judged by stamp, not arrival: a cloud is published with its frame's stamp and, being large,
+        # can arrive after the view's last image pair completed the capture.
         writer = self._writer
-        if writer is not None and self._pairer is not None:
+        if writer is None:
+            return
+        try:
+            stamp = cdr_header_stamp(raw)
+        except ScanBagError:
+            return
+        if any(start <= stamp <= end for start, end in self._capture_windows):
             writer.write(POINTS_TOPIC, scanbag.POINTS_TYPE, time.time_ns(), raw)
 
     # -- the action: run_scan with this node as its rig ---------------------------------------
@@ -256,6 +266,7 @@ class _NodeRig:
 
     def start_recording(self, writer: ScanBagWriter) -> None:
         """Joint states (and frames during captures) go into `writer` from now on."""
+        self._node._capture_windows = []
         self._node._writer = writer
 
     def stop_recording(self) -> None:
@@ -319,6 +330,7 @@ class _NodeRig:
         node._pair_event.clear()
         node._joint_during_capture = []
         with node._lock:
+            node._capture_windows.append([pairer.not_before_ns, -1])
             node._pairer = pairer
         timeout = float(self._p["capture_timeout"])
         # The timeout restarts with every pair: a slow camera (the sim renders ~1 fps at 1280x720 on a
