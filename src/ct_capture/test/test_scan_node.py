@@ -111,10 +111,12 @@ def set_output_dir(ros, path: Path):
 
 
 def test_record_pointcloud_adds_the_points_topic(tmp_path, processes, ros) -> None:
-    FakeRig(ros.node)
+    rig = FakeRig(ros.node)
     start_scanner(processes, tmp_path, "-p", "record_pointcloud:=true")
     client = ScanClient(ros)
     client.wait_ready()
+    # Discovery matches each topic on its own: the scan is short, so wait until the clouds can reach it.
+    ros.wait_until(lambda: rig.points_pub.get_subscription_count() >= 1, 30.0, "the scanner on the points topic")
     r = client.run(trial_id="t1", keyframe_name="initial", view_count=2, frames_per_view=2).result
     assert r.success, r.message
     with ScanBagReader(r.bag_path) as reader:
