@@ -52,6 +52,19 @@ class ScanClient:
         assert handle.accepted, "scan goal rejected"
         return handle
 
+    def wait_views(self, handle, count: int, timeout: float = 60.0) -> None:
+        """Wait for `count` views' feedback; fail at once, with its message, if the scan ends first."""
+        from action_msgs.msg import GoalStatus
+
+        ended = (GoalStatus.STATUS_SUCCEEDED, GoalStatus.STATUS_ABORTED, GoalStatus.STATUS_CANCELED)
+        # The goal's status (from the status topic) rather than a result request, which would stay pending
+        # in tests that go on to stop the scanner.
+        self.ros.wait_until(lambda: len(self.feedback) >= count or handle.status in ended, timeout,
+                            f"{count} views")
+        if len(self.feedback) < count:
+            r = self.result(handle, 10.0).result
+            raise AssertionError(f"the scan ended after {len(self.feedback)} of {count} views: {r.message}")
+
     def result(self, handle, timeout: float = 60.0):
         future = handle.get_result_async()
         self.ros.wait_until(future.done, timeout, "scan result")

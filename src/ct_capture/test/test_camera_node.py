@@ -51,6 +51,12 @@ def _stamp(msg) -> int:
     return msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
 
 
+def _common_window(stamps: list[list[int]]) -> list[list[int]]:
+    """Each list's stamps from the latest first stamp to the earliest last stamp of all lists."""
+    lo, hi = max(min(s) for s in stamps), min(max(s) for s in stamps)
+    return [[x for x in s if lo <= x <= hi] for s in stamps]
+
+
 def _node(processes, *params: str):
     args = [sys.executable, "-m", "ct_capture.camera_node", "--ros-args"]
     for p in params:
@@ -71,11 +77,12 @@ def test_sim_camera_publishes_matching_colour_depth_info_and_points(processes, r
     c, d = colors[0], depths[0]
     assert (c.encoding, c.width, c.height, c.header.frame_id) == ("rgb8", W, H, "camera_color_optical_frame")
     assert (d.encoding, d.width, d.height, d.header.frame_id) == ("16UC1", W, H, "camera_color_optical_frame")
-    # Every depth image has a colour image with the same stamp (one frame = one stamp).
-    color_stamps = {_stamp(m) for m in colors}
-    assert all(_stamp(m) in color_stamps for m in depths[:-1])
-    info_stamps = {_stamp(m) for m in got.get(T.color_info)}
-    assert _stamp(colors[0]) in info_stamps
+    # One frame = one stamp on all four topics. Compared where all four were being received: on a loaded
+    # machine the subscriptions match the publishers at different moments, so their first stamps differ.
+    stamps = [[_stamp(m) for m in got.get(t)] for t in (T.color, T.depth, T.color_info, T.depth_info)]
+    window = _common_window(stamps)
+    assert window[0], f"no stamp common to every topic: {stamps}"
+    assert all(w == window[0] for w in window), window
 
     want = SimRig.from_yaml(None, width=W, height=H).intrinsics
     for info in (got.get(T.color_info)[0], got.get(T.depth_info)[0]):

@@ -35,6 +35,18 @@ def servo(emulator):
     bus.close()
 
 
+@pytest.fixture
+def patient_servo(emulator):
+    """For tests that count packets: a timeout the emulator thread meets even on a loaded machine.
+
+    With the driver's 50 ms default, a late answer is (rightly) a timeout and a retry, one packet more.
+    """
+    bus = DynamixelBus(emulator.port, baud_rate=57600, retries=2, packet_timeout=1.0)
+    bus.open()
+    yield Xm430(bus, 1)
+    bus.close()
+
+
 def test_registers_round_trip(servo, emulator):
     assert servo.ping() == 1030  # XM430-W210 (ROBOTIS e-Manual)
     assert servo.present_position() == 2048
@@ -53,7 +65,8 @@ def test_registers_round_trip(servo, emulator):
     assert servo.hardware_error_status() == 0
 
 
-def test_refusal_names_port_id_register_and_sdk_text(servo, emulator):
+def test_refusal_names_port_id_register_and_sdk_text(patient_servo, emulator):
+    servo = patient_servo
     servo.set_torque(True)
     with pytest.raises(DynamixelError) as err:
         servo.set_operating_mode(4)  # EEPROM while torque is on
@@ -281,9 +294,9 @@ def test_late_status_packet_is_not_taken_for_the_next_instruction():
         emu.stop()
 
 
-def test_a_refused_read_is_still_a_refusal(servo, emulator):
+def test_a_refused_read_is_still_a_refusal(patient_servo, emulator):
     """An error status carries no data: the parameter-count check must not mistake it for a stale packet."""
     received = emulator.state.packets_received
     with pytest.raises(DynamixelError, match=r"refused by the servo: .*not available.*\(error 0x07\)") as err:
-        servo.bus.read(1, 147, 2)  # past Backup Ready (147): access error
+        patient_servo.bus.read(1, 147, 2)  # past Backup Ready (147): access error
     assert not err.value.communication and emulator.state.packets_received == received + 1

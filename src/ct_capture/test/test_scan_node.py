@@ -147,7 +147,7 @@ def test_cancel_and_missing_camera(tmp_path, processes, ros) -> None:
     client = ScanClient(ros)
     client.wait_ready()
     handle = client.send(trial_id="t1", keyframe_name="initial", view_count=12, frames_per_view=2)
-    ros.wait_until(lambda: len(client.feedback) >= 2, 30.0, "two views")
+    client.wait_views(handle, 2, 30.0)
     second = client.client.send_goal_async(client.Scan.Goal(trial_id="t9", keyframe_name="initial"))
     ros.wait_until(second.done, 10.0, "second goal response")
     assert not second.result().accepted  # one scan at a time
@@ -178,8 +178,8 @@ def test_ctrl_c_mid_scan_leaves_a_readable_bag(tmp_path, processes, ros) -> None
     proc = start_scanner(processes, tmp_path)
     client = ScanClient(ros)
     client.wait_ready()
-    client.send(trial_id="t1", keyframe_name="initial", view_count=12, frames_per_view=2)
-    ros.wait_until(lambda: len(client.feedback) >= 2, 30.0, "two views")
+    handle = client.send(trial_id="t1", keyframe_name="initial", view_count=12, frames_per_view=2)
+    client.wait_views(handle, 2, 30.0)
     code = processes.stop(proc)
     log = processes.output(proc)
     assert code == 0, log

@@ -25,6 +25,9 @@ CAM_W, CAM_H = 128, 72
 
 def start_rig(processes, out: Path, turntable_args: list[str], camera: bool = True,
               size: tuple[int, int] = (CAM_W, CAM_H), scan_args: tuple[str, ...] = ()):
+    # The camera is its own process here: on a loaded machine the scanner can take seconds to discover
+    # it, longer than scan_helpers' 3 s, which would then abort as "camera missing" (a test passes 3 s back).
+    scan_args = ("-p", "capture_timeout:=15.0", *scan_args)
     py = [sys.executable, "-m"]
     tt = processes.start(py + ["ct_capture.turntable_node", "--ros-args", *turntable_args], name="turntable")
     cam = None
@@ -94,7 +97,7 @@ def test_servo_unplugged_mid_scan_aborts_with_a_readable_bag(tmp_path, processes
     client = ScanClient(ros)
     client.wait_ready()
     handle = client.send(trial_id="t1", keyframe_name="initial", view_count=8, frames_per_view=2)
-    ros.wait_until(lambda: len(client.feedback) >= 2, 60.0, "two views")
+    client.wait_views(handle, 2, 60.0)
     servo.unplug()
     res = client.result(handle, timeout=60)
     r = res.result
@@ -116,7 +119,7 @@ def test_servo_hardware_error_mid_scan_aborts_naming_it(tmp_path, processes, ros
     client = ScanClient(ros)
     client.wait_ready()
     handle = client.send(trial_id="t1", keyframe_name="initial", view_count=8, frames_per_view=1)
-    ros.wait_until(lambda: len(client.feedback) >= 2, 60.0, "two views")
+    client.wait_views(handle, 2, 60.0)
     servo.inject_hardware_error(0x20)  # overload
     r = client.result(handle, timeout=60).result
     assert not r.success and "hardware error" in r.message, r.message
@@ -125,7 +128,7 @@ def test_servo_hardware_error_mid_scan_aborts_naming_it(tmp_path, processes, ros
 
 
 def test_camera_missing_is_a_clear_abort(tmp_path, processes, ros) -> None:
-    start_rig(processes, tmp_path, ["-p", "sim:=true"], camera=False)
+    start_rig(processes, tmp_path, ["-p", "sim:=true"], camera=False, scan_args=("-p", "capture_timeout:=3.0"))
     client = ScanClient(ros)
     client.wait_ready()
     r = client.run(timeout=30, trial_id="t1", keyframe_name="initial", view_count=2, frames_per_view=1).result
