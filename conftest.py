@@ -28,11 +28,25 @@ _domain_seed = itertools.count(random.SystemRandom().randrange(100))
 _ROS_FIXTURES = {"ros", "processes"}
 
 
+# The longest test files (measured with --durations), run first: with `make test`'s two workers taking
+# whole files in collection order, starting the longest first lets both workers finish together.
+_LONGEST_FIRST = ("test/test_colcon_build.py", "launch/test/test_demo.py")
+
+
+def _run_order(item: pytest.Item) -> int:
+    """Sort key: the longest files first (in their listed order), then the other `slow` ones, then the rest."""
+    path = item.nodeid.split("::", 1)[0]
+    if path in _LONGEST_FIRST:
+        return _LONGEST_FIRST.index(path) - len(_LONGEST_FIRST)
+    return 1 if item.get_closest_marker("slow") else 2
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark every test that starts ROS 2 processes or an in-test ROS node with `ros`."""
+    """Mark every test that starts ROS 2 processes or an in-test ROS node with `ros`; longest files first."""
     for item in items:
         if _ROS_FIXTURES & set(getattr(item, "fixturenames", ())) and not item.get_closest_marker("ros"):
             item.add_marker(pytest.mark.ros)
+    items.sort(key=_run_order)  # stable: each file's tests keep their order
 
 
 @pytest.fixture(scope="session", autouse=True)
