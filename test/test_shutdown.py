@@ -72,19 +72,22 @@ def test_double_sigint_stops_every_node_cleanly_mid_scan(tmp_path, ros, forward_
                                       "-p", "packet_timeout:=0.25"])
         term.start("camera", py + ["ct_capture.camera_node", "--ros-args", "-p", "backend:=sim",
                                    "-p", "width:=128", "-p", "height:=72"])
-        term.start("scanner", py + ["ct_capture.scan_node", "--ros-args", "-p", f"output_dir:={tmp_path / 'scans'}"])
+        term.start("scanner", py + ["ct_capture.scan_node", "--ros-args", "-p", f"output_dir:={tmp_path / 'scans'}",
+                                    # discovering the camera takes seconds under load; 5 s default
+                                    "-p", "capture_timeout:=15.0"])
         term.wait_for("turntable", "turntable ready")
         term.wait_for("camera", "camera sim started")
         term.wait_for("scanner", "scan action ready")
         client = ScanClient(ros)
         client.wait_ready()
         handle = client.send(trial_id="t1", keyframe_name="initial", view_count=24, frames_per_view=2)
-        ros.wait_until(lambda: len(client.feedback) >= 2, 60.0, "two views scanned")
+        client.wait_views(handle, 2, 60.0)
 
         result = handle.get_result_async()  # a client waiting on the scan, as `ros2 action send_goal` does
         term.ctrl_c_under_launch(forward_after)
         codes = {name: proc.wait(timeout=15) for name, proc, _ in term.procs}
-        assert result.done(), "the interrupted scan's client got no result"
+        # The scanner sent the result before it exited; this test's executor may take a moment to take it.
+        ros.wait_until(result.done, 10.0, "the interrupted scan's result at its client")
         res = result.result()
     finally:
         term.kill_all()

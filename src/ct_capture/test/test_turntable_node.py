@@ -94,12 +94,13 @@ def test_node_rotates_tracks_cancels_refuses_and_turns_torque_off(processes, ros
     assert abs(res.result.final_angle - 2.0) <= TOLERANCE
     assert emulator.state.position * 2 * math.pi / 4096 == pytest.approx(2.0, abs=TOLERANCE)
     assert feedback and any(0.1 < a < 1.9 for a in feedback)
-    ros.wait_until(lambda: client.joint_states and client.joint_states[-1][0] > time.monotonic() - 0.05 > t_goal,
-                   what="fresh joint states")
+    # Joint states sampled in motion may still be in flight after the result on a loaded host: wait for
+    # one at rest at the goal (never arriving fails), then check the motion was seen on the way.
+    ros.wait_until(lambda: client.joint_states and abs(client.joint_states[-1][1] - 2.0) <= TOLERANCE
+                   and client.joint_states[-1][2] == 0.0, what="joint states at rest at the goal")
     with client._lock:
         during = [(p, v) for t, p, v in client.joint_states if t >= t_goal]
     assert any(0.2 < p < 1.8 and v > 0.5 for p, v in during)  # seen in motion, with velocity
-    assert during[-1][0] == pytest.approx(2.0, abs=TOLERANCE) and during[-1][1] == 0.0
 
     # out of the position mode's range: refused; the node keeps serving
     assert not client.send(7.0).accepted
