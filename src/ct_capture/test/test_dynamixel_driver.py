@@ -278,12 +278,14 @@ def test_late_status_packet_is_not_taken_for_the_next_instruction():
     emu = Xm430Emulator(initial_position=2053)  # Present Position 0x0805: its first byte is 5
     emu.start()
     try:
-        bus = DynamixelBus(emu.port, retries=0, packet_timeout=0.05)
+        # Seconds, not the driver's 50 ms: the in-process emulator must answer the next read within its
+        # timeout even on a loaded machine, and the late answer must land inside that read's wait.
+        bus = DynamixelBus(emu.port, retries=0, packet_timeout=1.0)
         bus.open()
         servo = Xm430(bus, 1)
         servo.write_field("profile_velocity", 77)
         for name, expected in (("hardware_error_status", 0), ("profile_velocity", 77)):
-            emu.latency = 0.08  # later than the packet timeout: the read fails, its answer comes anyway
+            emu.latency = 1.3  # later than the packet timeout: the read fails, its answer comes anyway
             with pytest.raises(DynamixelError, match="no status packet"):
                 servo.present_position()
             emu.latency = 0.0
