@@ -24,10 +24,10 @@ from ct_mesh import graph
 from ct_mesh.keyframe import Keyframe, KeyframeError, PatchEvent
 from ct_mesh.mesh import ObjectMesh
 from ct_mesh.topology import (
-    closest_point_on_triangles,
+    closest_points_on_triangle_groups,
     geodesic_tracer,
     half_edges,
-    hop_paths,
+    hop_walk,
     mesh_cache,
     vertex_faces,
 )
@@ -408,7 +408,8 @@ class Interpolation:
             k = self.keyframe_frames.index(i)
             return [self._from_keyframe(p) for p in self.patches[k].values()]
         k = self.interval_of(i)
-        out = []
+        out: list[ContactPatch | None] = []
+        todo: list[tuple[int, PatchTrack, np.ndarray, int, float]] = []
         for tr in self._by_interval.get(k, []):
             if not tr.first_frame <= i <= tr.last_frame:
                 continue  # created later / already deleted
@@ -428,10 +429,17 @@ class Interpolation:
                 continue
             s = c / max(tr.ib.shape[1] - 1, 1)
             expected = (1.0 - s) * tr.area_start + s * tr.area_end
-            patch = self._reconstruct(tr.label, ib, root, expected)
+            todo.append((len(out), tr, ib, root, expected))
+            out.append(None)
+        # Every reconstructed patch of the frame in one pass (shared vectorised calls).
+        built = reconstruct_patches(self.mesh, [t[2] for t in todo], [t[3] for t in todo], [t[4] for t in todo])
+        items = []
+        for (_slot, tr, _ib, root, _expected), (vertices, walk) in zip(todo, built):
+            items.append((tr.label, vertices, walk, int(walk[0]) if len(walk) <= 1 else root))
+        for (slot, tr, _ib, _root, expected), patch in zip(todo, self._contact_patches(items)):
             self._check_area(tr, i, patch.area, expected)
-            out.append(patch)
-        return out
+            out[slot] = patch
+        return [p for p in out if p is not None]
 
     def _check_area(self, tr: PatchTrack, i: int, area: float, expected: float) -> None:
         """Note (once per patch and interval) a frame whose patch area leaves AREA_NOTE_BAND."""
@@ -461,33 +469,41 @@ class Interpolation:
         _freeze(patch)
         return patch
 
-    def _reconstruct(self, label: str, ib: np.ndarray, root: int, expected_area: float) -> ContactPatch:
-        vertices, walk = reconstruct_patch(self.mesh, ib, root, expected_area)
-        if len(walk) <= 1:
-            root = int(walk[0])
-        return self._contact_patch(label, vertices, walk, root)
-
     def _contact_patch(self, label: str, vertices: np.ndarray, boundary: np.ndarray, root: int) -> ContactPatch:
+        return self._contact_patches([(label, vertices, boundary, root)])[0]
+
+    def _contact_patches(self, items: list[tuple[str, np.ndarray, np.ndarray, int]]) -> list[ContactPatch]:
+        """ContactPatch of each (label, vertices, boundary, root); the surface lookups of all in one call."""
         m = self.mesh
-        x = m.vertices[vertices]
-        w = m.vertex_areas[vertices]
-        area = float(w.sum())
-        raw = (w[:, None] * x).sum(axis=0) / area if area > 0 else x.mean(axis=0)
-        # Onto the surface: nearest patch vertex, then the nearest point of its adjacent triangles.
-        nearest = int(vertices[int(np.argmin(np.linalg.norm(x - raw, axis=1)))])
         indptr, vf = vertex_faces(m)
-        fids = vf[indptr[nearest]:indptr[nearest + 1]]
-        centroid, which = closest_point_on_triangles(raw, m.vertices[m.faces[fids]])
-        n = (w[:, None] * m.vertex_normals[vertices]).sum(axis=0)
-        norm = float(np.linalg.norm(n))
-        normal = n / norm if norm > 1e-12 else np.asarray(m.face_normals[fids[which]], dtype=np.float64)
-        boundary = np.asarray(boundary, dtype=np.int64)
-        patch = ContactPatch(label=label, root_only=False, vertices=np.asarray(vertices, dtype=np.int64),
-                             boundary_points=m.vertices[boundary], boundary_vertices=boundary,
-                             root_vertex=int(root), root_point=m.vertices[int(root)].copy(),
-                             centroid=np.asarray(centroid, dtype=np.float64), normal=normal, area=area)
-        _freeze(patch)
-        return patch
+        raws, fans, stats = [], [], []
+        for _label, vertices, _boundary, _root in items:
+            x = m.vertices[vertices]
+            w = m.vertex_areas[vertices]
+            area = float(w.sum())
+            raw = (w[:, None] * x).sum(axis=0) / area if area > 0 else x.mean(axis=0)
+            # Onto the surface: nearest patch vertex, then the nearest point of its adjacent triangles.
+            nearest = int(vertices[int(np.argmin(np.linalg.norm(x - raw, axis=1)))])
+            raws.append(raw)
+            fans.append(vf[indptr[nearest]:indptr[nearest + 1]])
+            stats.append((area, (w[:, None] * m.vertex_normals[vertices]).sum(axis=0)))
+        if not items:
+            return []
+        fids_all = np.concatenate(fans)
+        group = np.repeat(np.arange(len(items)), [len(f) for f in fans])
+        centroids, which = closest_points_on_triangle_groups(np.array(raws), m.vertices[m.faces[fids_all]], group)
+        out = []
+        for j, ((label, vertices, boundary, root), (area, n), fids) in enumerate(zip(items, stats, fans)):
+            norm = float(np.linalg.norm(n))
+            normal = n / norm if norm > 1e-12 else np.asarray(m.face_normals[fids[which[j]]], dtype=np.float64)
+            boundary = np.asarray(boundary, dtype=np.int64)
+            patch = ContactPatch(label=label, root_only=False, vertices=np.asarray(vertices, dtype=np.int64),
+                                 boundary_points=m.vertices[boundary], boundary_vertices=boundary,
+                                 root_vertex=int(root), root_point=m.vertices[int(root)].copy(),
+                                 centroid=centroids[j].copy(), normal=normal, area=area)
+            _freeze(patch)
+            out.append(patch)
+        return out
 
 
 def _freeze(patch: ContactPatch) -> None:
@@ -506,33 +522,76 @@ def reconstruct_patch(mesh: ObjectMesh, ib: np.ndarray, root: int,
     leaks over the whole object. The work is proportional to the patch, not to the mesh (no (V,)
     array per call), except in that wrong-side case.
     """
-    walk = boundary_bfs(mesh, ib)
-    if len(walk) <= 1:
-        v = np.asarray(walk[:1] if len(walk) else np.asarray(ib[:1]), dtype=np.int64)
-        return v, v
-    inside = enclosed_vertices(mesh, walk, root)
-    member = np.union1d(inside, walk)
-    area = float(mesh.vertex_areas[member].sum())
+    return reconstruct_patches(mesh, [ib], [root], [expected_area])[0]
+
+
+def reconstruct_patches(mesh: ObjectMesh, ibs: list[np.ndarray], roots: list[int],
+                        expected_areas: list[float]) -> list[tuple[np.ndarray, np.ndarray]]:
+    """reconstruct_patch for every patch of a frame at once (same results, one vectorised pass).
+
+    A frame's patches share each numpy call of the boundary search and the flood fill, so the
+    per-call overhead is paid once per frame rather than once per patch.
+    """
+    walks = boundary_walks(mesh, ibs)
+    out: list[tuple[np.ndarray, np.ndarray]] = [(np.zeros(0, dtype=np.int64),) * 2] * len(walks)
+    full = [j for j, w in enumerate(walks) if len(w) > 1]
+    for j, w in enumerate(walks):
+        if len(w) <= 1:
+            v = np.asarray(w[:1] if len(w) else np.asarray(ibs[j][:1]), dtype=np.int64)
+            out[j] = (v, v)
+    insides = _enclosed_many(mesh, [walks[j] for j in full], [int(roots[j]) for j in full])
     half = 0.5 * _total_area(mesh)
-    if area > half and expected_area < half:
-        other = np.ones(len(mesh.vertices), dtype=bool)
-        other[inside] = False
-        member = np.flatnonzero(other)
-    return member.astype(np.int64), walk
+    for j, inside in zip(full, insides):
+        walk = walks[j]
+        member = np.union1d(inside, walk)
+        area = float(mesh.vertex_areas[member].sum())
+        if area > half and expected_areas[j] < half:
+            other = np.ones(len(mesh.vertices), dtype=bool)
+            other[inside] = False
+            member = np.flatnonzero(other)
+        out[j] = (member.astype(np.int64), walk)
+    return out
 
 
 def boundary_bfs(mesh: ObjectMesh, ib: np.ndarray) -> np.ndarray:
     """PB(t) from IB(t) (paper IV.G): closed vertex walk by fewest-hop (BFS) paths between cyclic neighbours."""
-    ib = np.asarray(ib, dtype=np.int64)
-    keep = np.concatenate([[True], ib[1:] != ib[:-1]])
-    ib = ib[keep]
-    if len(ib) > 1 and ib[-1] == ib[0]:
-        ib = ib[:-1]
-    if len(ib) <= 1:
-        return ib.copy()
-    pieces = hop_paths(mesh, ib, np.roll(ib, -1))
-    walk = np.concatenate([p[:-1] for p in pieces])
-    # Drop immediate back-and-forth spurs (a -> b -> a), which enclose nothing.
+    return boundary_walks(mesh, [ib])[0]
+
+
+def boundary_walks(mesh: ObjectMesh, ibs: list[np.ndarray]) -> list[np.ndarray]:
+    """boundary_bfs of several IB(t) at once: one hop_paths call for all their neighbour pairs."""
+    cleaned = []
+    for ib in ibs:
+        ib = np.asarray(ib, dtype=np.int64)
+        keep = np.concatenate([[True], ib[1:] != ib[:-1]])
+        ib = ib[keep]
+        if len(ib) > 1 and ib[-1] == ib[0]:
+            ib = ib[:-1]
+        cleaned.append(ib)
+    multi = [j for j, ib in enumerate(cleaned) if len(ib) > 1]
+    out = [ib.copy() for ib in cleaned]
+    if not multi:
+        return out
+    a = np.concatenate([cleaned[j] for j in multi])
+    joined, offsets = hop_walk(mesh, a, np.concatenate([_next(cleaned[j]) for j in multi]))
+    at = 0
+    for j in multi:
+        n = len(cleaned[j])
+        out[j] = _drop_spurs(joined[offsets[at]:offsets[at + n]])
+        at += n
+    return out
+
+
+def _next(cycle: np.ndarray) -> np.ndarray:
+    """The cycle shifted by one (np.roll(cycle, -1) without its overhead)."""
+    return np.concatenate((cycle[1:], cycle[:1]))
+
+
+def _drop_spurs(walk: np.ndarray) -> np.ndarray:
+    """Drop immediate back-and-forth spurs (a -> b -> a), which enclose nothing, and close the walk."""
+    if len(walk) >= 3 and not (walk == _next(walk)).any() and not (walk[:-2] == walk[2:]).any() \
+            and walk[-2] != walk[0] and walk[-1] != walk[1]:
+        return walk.astype(np.int64)  # no repeat and no a -> b -> a, also across the closing join
     out: list[int] = []
     for v in walk.tolist():
         if len(out) >= 2 and out[-2] == v:
@@ -566,51 +625,137 @@ def enclosed_vertices(mesh: ObjectMesh, walk: np.ndarray, root: int) -> np.ndarr
     Visited marks live in a per-mesh, per-thread scratch array that is reset only where it was
     written, so a frame's patches cost their own size (issue 11: no O(V) array per patch per frame).
     """
+    return _enclosed_many(mesh, [walk], [root])[0]
+
+
+#: Padded neighbour tables are used up to this vertex degree (beyond it, CSR expansion).
+_PAD_MAX_DEGREE = 32
+
+
+def _neighbour_table(mesh: ObjectMesh) -> np.ndarray | None:
+    """(V + 1, D) int64 neighbours of each vertex padded with V (a dummy, always blocked), cached; or None."""
     store = mesh_cache(mesh)
-    local = store.setdefault("fill_scratch", threading.local())
+    if "neighbour_table" not in store:
+        adj = graph.vertex_adjacency(mesh)
+        n = len(mesh.vertices)
+        deg = np.diff(adj.indptr)
+        d = int(deg.max()) if n else 0
+        table = None
+        if d <= _PAD_MAX_DEGREE:
+            table = np.full((n + 1, max(d, 1)), n, dtype=np.int64)
+            rows = np.repeat(np.arange(n), deg)
+            cols = np.arange(len(adj.indices)) - np.repeat(adj.indptr[:-1], deg)
+            table[rows, cols] = adj.indices
+        store["neighbour_table"] = table
+    return store["neighbour_table"]
+
+
+def _fill_scratch(mesh: ObjectMesh, slots: int) -> tuple[np.ndarray, np.ndarray]:
+    """Per-thread (mark, stamp) scratch of `slots` x (V + 1) entries; mark is 0 except the dummies (-1)."""
+    stride = len(mesh.vertices) + 1
+    local = mesh_cache(mesh).setdefault("fill_scratch", threading.local())
     mark = getattr(local, "mark", None)
-    if mark is None:
-        mark = local.mark = np.zeros(len(mesh.vertices), dtype=np.int32)  # 0 free, -1 walk, k region
-    walk = np.asarray(walk, dtype=np.int64)
-    mark[walk] = -1
-    he = half_edges(mesh)
-    nxt = np.roll(walk, -1)
-    _, left = he.lookup(walk, nxt)
-    _, right = he.lookup(nxt, walk)
-    left = left[left >= 0]
-    right = right[right >= 0]
-    left = left[mark[left] != -1]
-    right = right[mark[right] != -1]
+    if mark is None or len(mark) < slots * stride:
+        mark = local.mark = np.zeros(slots * stride, dtype=np.int32)  # 0 free, -1 walk, k region
+        mark[stride - 1::stride] = -1  # the padding vertex of every slot: never entered
+        local.stamp = np.zeros(slots * stride, dtype=np.int64)
+    return mark, local.stamp
+
+
+def _enclosed_many(mesh: ObjectMesh, walks: list[np.ndarray], roots: list[int]) -> list[np.ndarray]:
+    """enclosed_vertices of several (walk, root) pairs at once, each in its own scratch slot.
+
+    Same rule as one at a time: the root's region first, then each not yet reached left-of-walk
+    vertex in walk order starts a new region; a region is kept if it meets the walk's left side at
+    least as often as its right. The root regions of all patches grow in one vectorised BFS; the
+    rare left seeds outside them are grown one by one afterwards.
+    """
+    count = len(walks)
+    if count == 0:
+        return []
+    n = len(mesh.vertices)
+    stride = n + 1
+    mark, stamp = _fill_scratch(mesh, count)
+    table = _neighbour_table(mesh)
     adj = graph.vertex_adjacency(mesh)
-    touched = [walk]
-    kept: list[np.ndarray] = []
-    region_id = 0
+    he = half_edges(mesh)
+    base = np.arange(count, dtype=np.int64) * stride
+    walks = [np.asarray(w, dtype=np.int64) for w in walks]
+    sizes = np.array([len(w) for w in walks])
+    owner = np.repeat(np.arange(count), sizes)
+    walk_all = np.concatenate(walks)
+    nxt_all = np.concatenate([_next(w) for w in walks])
+    walk_g = walk_all + base[owner]
+    touched = [walk_g]
+
+    def expand(front: np.ndarray) -> np.ndarray:
+        """Flat neighbour indices of flat vertices `front` (same slot), unvisited, deduplicated."""
+        off = (front // stride) * stride
+        v = front - off
+        if table is not None:
+            nb = (table[v] + off[:, None]).ravel()
+        else:
+            starts = adj.indptr[v]
+            cnt = adj.indptr[v + 1] - starts
+            offs = np.repeat(starts - (np.cumsum(cnt) - cnt), cnt) + np.arange(int(cnt.sum()))
+            nb = adj.indices[offs].astype(np.int64) + np.repeat(off, cnt)
+        nb = nb[mark[nb] == 0]
+        stamp[nb] = np.arange(len(nb))
+        return nb[stamp[nb] == np.arange(len(nb))]
+
+    kept: list[list[np.ndarray]] = [[] for _ in range(count)]
     try:
-        seeds = ([int(root)] if mark[root] != -1 else []) + left.tolist()
-        for s in seeds:
+        mark[walk_g] = -1
+        _, left = he.lookup(walk_all, nxt_all)
+        _, right = he.lookup(nxt_all, walk_all)
+        lo, ro = owner[left >= 0], owner[right >= 0]
+        left_g = left[left >= 0] + base[lo]
+        right_g = right[right >= 0] + base[ro]
+        free_l, free_r = mark[left_g] != -1, mark[right_g] != -1
+        left_g, lo = left_g[free_l], lo[free_l]
+        right_g, ro = right_g[free_r], ro[free_r]
+        # The root regions (id 1) of every patch together.
+        root_g = np.asarray(roots, dtype=np.int64) + base
+        front = root_g[mark[root_g] != -1]
+        mark[front] = 1
+        parts = [front]
+        while front.size:
+            front = expand(front)
+            mark[front] = 1
+            parts.append(front)
+        grown = np.sort(np.concatenate(parts))
+        touched.append(grown)
+        region_owner = grown // stride
+        n_left = np.bincount(lo[mark[left_g] == 1], minlength=count)
+        n_right = np.bincount(ro[mark[right_g] == 1], minlength=count)
+        bounds = np.searchsorted(region_owner, np.arange(count + 1))
+        for j in range(count):
+            if bounds[j + 1] > bounds[j] and n_left[j] >= n_right[j]:
+                kept[j].append(grown[bounds[j]:bounds[j + 1]] - base[j])
+        # Left seeds outside every root region, in walk order, one region each (rare).
+        pending = left_g[mark[left_g] == 0]
+        region_id = 1
+        for s in pending.tolist():
             if mark[s] != 0:
                 continue
+            j = s // stride
             region_id += 1
             front = np.array([s], dtype=np.int64)
             mark[front] = region_id
             parts = [front]
             while front.size:
-                starts = adj.indptr[front]
-                counts = adj.indptr[front + 1] - starts
-                offs = np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
-                nb = adj.indices[offs].astype(np.int64)
-                nb = np.unique(nb[mark[nb] == 0])
-                mark[nb] = region_id
-                parts.append(nb)
-                front = nb
+                front = expand(front)
+                mark[front] = region_id
+                parts.append(front)
             region = np.concatenate(parts)
             touched.append(region)
-            if int((mark[left] == region_id).sum()) >= int((mark[right] == region_id).sum()):
-                kept.append(region)
+            mine_l, mine_r = left_g[lo == j], right_g[ro == j]
+            if int((mark[mine_l] == region_id).sum()) >= int((mark[mine_r] == region_id).sum()):
+                kept[j].append(np.sort(region) - base[j])
     finally:
         for t in touched:
             mark[t] = 0
-    return np.sort(np.concatenate(kept)) if kept else np.zeros(0, dtype=np.int64)
+    return [np.sort(np.concatenate(k)) if k else np.zeros(0, dtype=np.int64) for k in kept]
 
 
 def _total_area(mesh: ObjectMesh) -> float:

@@ -128,16 +128,40 @@ def vertex_faces(mesh: ObjectMesh) -> tuple[np.ndarray, np.ndarray]:
 
 def closest_point_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarray, int]:
     """Closest point to p on a stack of triangles (K,3,3); returns (point, triangle index)."""
-    p = np.asarray(p, dtype=np.float64)
+    tri = np.asarray(tri, dtype=np.float64)
+    points, index = closest_points_on_triangle_groups(
+        np.asarray(p, dtype=np.float64)[None], tri, np.zeros(len(tri), dtype=np.int64))
+    return points[0], int(index[0])
+
+
+def _cross(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Row-wise cross product of (K,3) arrays, the same arithmetic as np.cross without its overhead."""
+    out = np.empty_like(u)
+    out[:, 0] = u[:, 1] * v[:, 2] - u[:, 2] * v[:, 1]
+    out[:, 1] = u[:, 2] * v[:, 0] - u[:, 0] * v[:, 2]
+    out[:, 2] = u[:, 0] * v[:, 1] - u[:, 1] * v[:, 0]
+    return out
+
+
+def closest_points_on_triangle_groups(points: np.ndarray, tri: np.ndarray,
+                                      group: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each point g (G,3), the closest point on its triangles tri[group == g] (K,3,3), all at once.
+
+    `group` (K,) is sorted and names every g at least once. Returns (closest points (G,3), index of
+    the triangle within its group (G,)); ties go to the first triangle and candidate, as one
+    closest_point_on_triangles call per group would.
+    """
+    group = np.asarray(group, dtype=np.int64)
+    p = points[group]
     a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
     ab, ac = b - a, c - a
-    n = np.cross(ab, ac)
+    n = _cross(ab, ac)
     nn = np.einsum("ij,ij->i", n, n)
     safe = np.where(nn > 0, nn, 1.0)
     # Candidate 1: the projection into each plane, valid where its barycentrics are inside.
     q = p - (np.einsum("ij,ij->i", p - a, n) / safe)[:, None] * n
-    v = np.einsum("ij,ij->i", np.cross(q - a, ac), n) / safe
-    w = np.einsum("ij,ij->i", np.cross(ab, q - a), n) / safe
+    v = np.einsum("ij,ij->i", _cross(q - a, ac), n) / safe
+    w = np.einsum("ij,ij->i", _cross(ab, q - a), n) / safe
     inside = (nn > 0) & (v >= 0) & (w >= 0) & (v + w <= 1)
     cands = [np.where(inside[:, None], q, np.inf)]
     # Candidates 2-4: the nearest point of each edge.
@@ -147,9 +171,15 @@ def closest_point_on_triangles(p: np.ndarray, tri: np.ndarray) -> tuple[np.ndarr
         t = np.clip(np.einsum("ij,ij->i", p - s0, se) / np.where(ll > 0, ll, 1.0), 0.0, 1.0)
         cands.append(s0 + t[:, None] * se)
     allc = np.stack(cands, axis=1)  # (K, 4, 3)
-    d = np.linalg.norm(allc - p, axis=2)
-    k, j = np.unravel_index(int(np.argmin(d)), d.shape)
-    return allc[k, j].copy(), int(k)
+    d = np.linalg.norm(allc - p[:, None, :], axis=2).ravel()
+    # First minimum of each group in row-major (triangle, candidate) order.
+    flat = np.arange(len(d))
+    order = np.lexsort((flat, d, np.repeat(group, 4)))
+    starts = np.searchsorted(np.repeat(group, 4)[order], np.arange(len(points)))
+    best = order[starts]
+    k = best // 4
+    first = np.searchsorted(group, np.arange(len(points)))
+    return allc[k, best % 4].copy(), k - first
 
 
 def hop_paths(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 24) -> list[np.ndarray]:
@@ -159,50 +189,95 @@ def hop_paths(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 
     apart; one ct_mesh.graph.shortest_vertex_path call each costs O(V) set-up, this costs O(path
     neighbourhood). Pairs not joined within `max_levels` hops fall back to shortest_vertex_path.
     """
-    from .graph import vertex_adjacency
-
     a = np.asarray(a, dtype=np.int64)
     b = np.asarray(b, dtype=np.int64)
-    # Dense IB points are mostly one or two hops apart: answer those directly (an edge lookup, a
-    # common neighbour nearest the chord's midpoint) and search only the rest (halves the cost).
+    if not len(a):
+        return _hop_search(mesh, a, b, max_levels)
+    hops, mid, far = _short_hops(mesh, a, b, max_levels)
+    out: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * len(a)
+    for j in np.flatnonzero(hops == 0).tolist():
+        out[j] = np.array([a[j]], dtype=np.int64)
+    for j in np.flatnonzero(hops == 1).tolist():
+        out[j] = np.array([a[j], b[j]], dtype=np.int64)
+    for j in np.flatnonzero(hops == 2).tolist():
+        out[j] = np.array([a[j], mid[j], b[j]], dtype=np.int64)
+    for j, p in far.items():
+        out[j] = p
+    return out
+
+
+def hop_walk(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    """hop_paths joined head to tail without each path's last vertex: (walk, where each pair's piece starts).
+
+    The same vertices as np.concatenate([p[:-1] for p in hop_paths(mesh, a, b)]), built without a
+    Python step per pair (frame reconstruction joins a few hundred pairs per frame). The second
+    array (len(a) + 1,) holds the offsets of the pieces.
+    """
+    a = np.asarray(a, dtype=np.int64)
+    b = np.asarray(b, dtype=np.int64)
+    if not len(a):
+        return np.zeros(0, dtype=np.int64), np.zeros(1, dtype=np.int64)
+    hops, mid, far = _short_hops(mesh, a, b, max_levels)
+    lengths = hops.copy()
+    for j, p in far.items():
+        lengths[j] = max(len(p) - 1, 0)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    walk = np.empty(int(offsets[-1]), dtype=np.int64)
+    starts = offsets[:-1]
+    short = (hops == 1) | (hops == 2)
+    walk[starts[short]] = a[short]
+    two = hops == 2
+    walk[starts[two] + 1] = mid[two]
+    for j, p in far.items():
+        walk[offsets[j]:offsets[j + 1]] = p[:-1]
+    return walk, offsets
+
+
+def _short_hops(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray,
+                max_levels: int) -> tuple[np.ndarray, np.ndarray, dict[int, np.ndarray]]:
+    """Per pair: hops (0 same, 1 an edge, 2 one common neighbour, -1 farther), that neighbour, far paths.
+
+    Dense IB points are mostly one or two hops apart: those are answered directly (an edge lookup,
+    the common neighbour nearest the chord's midpoint) and only the rest is searched (halves the cost).
+    """
+    from .graph import vertex_adjacency
+
     he = half_edges(mesh)
-    if len(a):
-        out: list[np.ndarray] = [np.zeros(0, dtype=np.int64)] * len(a)
-        same = a == b
-        adjacent = (he.lookup(a, b)[0] >= 0) & ~same
-        for j in np.flatnonzero(same).tolist():
-            out[j] = np.array([a[j]], dtype=np.int64)
-        for j in np.flatnonzero(adjacent).tolist():
-            out[j] = np.array([a[j], b[j]], dtype=np.int64)
-        rest = np.flatnonzero(~same & ~adjacent)
-        if rest.size:
-            adj = vertex_adjacency(mesh)
-            ra, rb = a[rest], b[rest]
-            starts = adj.indptr[ra]
-            counts = adj.indptr[ra + 1] - starts
-            offs = np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
-            mid = adj.indices[offs].astype(np.int64)
-            owner = np.repeat(np.arange(len(rest)), counts)
-            ok = he.lookup(mid, rb[owner])[0] >= 0
-            # Among common neighbours keep the one nearest the chord's midpoint.
-            x = mesh.vertices
-            dist = np.linalg.norm(x[mid] - 0.5 * (x[ra[owner]] + x[rb[owner]]), axis=1)
-            dist[~ok] = np.inf
-            order = np.lexsort((dist, owner))
-            first = order[np.concatenate([[True], owner[order][1:] != owner[order][:-1]])]
-            two = np.zeros(len(rest), dtype=bool)
-            best = np.full(len(rest), -1, dtype=np.int64)
-            hit = np.isfinite(dist[first])
-            two[owner[first][hit]] = True
-            best[owner[first][hit]] = mid[first][hit]
-            for k in np.flatnonzero(two).tolist():
-                out[rest[k]] = np.array([ra[k], best[k], rb[k]], dtype=np.int64)
-            far = rest[~two]
-            if far.size:
-                for j, p in zip(far.tolist(), _hop_search(mesh, a[far], b[far], max_levels)):
-                    out[j] = p
-        return out
-    return _hop_search(mesh, a, b, max_levels)
+    hops = np.full(len(a), -1, dtype=np.int64)
+    mid_of = np.full(len(a), -1, dtype=np.int64)
+    same = a == b
+    adjacent = (he.lookup(a, b)[0] >= 0) & ~same
+    hops[same] = 0
+    hops[adjacent] = 1
+    far: dict[int, np.ndarray] = {}
+    rest = np.flatnonzero(~same & ~adjacent)
+    if rest.size:
+        adj = vertex_adjacency(mesh)
+        ra, rb = a[rest], b[rest]
+        starts = adj.indptr[ra]
+        counts = adj.indptr[ra + 1] - starts
+        offs = np.repeat(starts - (np.cumsum(counts) - counts), counts) + np.arange(int(counts.sum()))
+        mid = adj.indices[offs].astype(np.int64)
+        owner = np.repeat(np.arange(len(rest)), counts)
+        ok = he.lookup(mid, rb[owner])[0] >= 0
+        # Among common neighbours keep the one nearest the chord's midpoint.
+        x = mesh.vertices
+        dist = np.linalg.norm(x[mid] - 0.5 * (x[ra[owner]] + x[rb[owner]]), axis=1)
+        dist[~ok] = np.inf
+        order = np.lexsort((dist, owner))
+        first = order[np.concatenate([[True], owner[order][1:] != owner[order][:-1]])]
+        two = np.zeros(len(rest), dtype=bool)
+        best = np.full(len(rest), -1, dtype=np.int64)
+        hit = np.isfinite(dist[first])
+        two[owner[first][hit]] = True
+        best[owner[first][hit]] = mid[first][hit]
+        hops[rest[two]] = 2
+        mid_of[rest[two]] = best[two]
+        far_idx = rest[~two]
+        if far_idx.size:
+            for j, p in zip(far_idx.tolist(), _hop_search(mesh, a[far_idx], b[far_idx], max_levels)):
+                far[j] = p
+    return hops, mid_of, far
 
 
 def _hop_search(mesh: ObjectMesh, a: np.ndarray, b: np.ndarray, max_levels: int) -> list[np.ndarray]:
