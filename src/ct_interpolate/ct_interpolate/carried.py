@@ -21,12 +21,14 @@ import time
 import numpy as np
 
 from ct_mesh.mesh import ObjectMesh
-from ct_mesh.topology import closest_point_on_triangles, geodesic_tracer, vertex_faces
+from ct_mesh.topology import closest_points_on_triangle_groups, geodesic_tracer, vertex_faces
 
 from .geodesics import PathTracer, resample_polyline
 from .interpolation_boundary import OFFSET_SUBSTEPS, _is_reversed, orient_cycle, sample_cycle
 from .patches import Patch
 
+#: potpourri3d's own default: no iteration limit on a traced geodesic.
+_MAX_ITER = 2**63 - 1
 #: A root path shorter than this many mean edges counts as "in place" (no direction of travel).
 STILL_EDGES = 0.5
 
@@ -45,6 +47,115 @@ def _tangent(mesh: ObjectMesh, vertex: int, direction: np.ndarray) -> np.ndarray
     return _unit(d)
 
 
+#: The local surface around a patch's motion reaches this factor beyond every path it must hold
+#: (edge-graph distances exceed geodesic ones by up to ~15 % on regular triangulations).
+LOCAL_SLACK = 1.3
+#: ... plus this many mean edge lengths (the triangles a path crosses, the flips beside it).
+LOCAL_MARGIN_EDGES = 4.0
+
+
+class LocalSurface:
+    """The part of the mesh a carried patch can reach in one keyframe interval, with its own solvers.
+
+    The carried motion traces geodesics from the patch centres to their boundaries, the centre
+    path and the exp-map geodesics of every frame; all stay within the patch's reach of the centre
+    path. On the whole mesh each flip geodesic costs O(V) set-up and both solvers O(V) to build
+    (issue 11: 1 ms per short path at 50k vertices); on this submesh (vertices whose edge-graph
+    distances to the two centres sum to at most LOCAL_SLACK x (centre distance + 2 x reach) plus a
+    margin, faces in the mesh's order, so the solvers see the same triangles the same way round)
+    they cost the patch's size. An exp-map geodesic that ends near the submesh's rim may have been
+    stopped by it and is traced again on the whole mesh (`rim`); `None` from `build` means use the
+    whole mesh (the submesh was not a manifold potpourri3d accepts).
+    """
+
+    def __init__(self, vertices: np.ndarray, faces: np.ndarray, sub_v: np.ndarray, sub_f: np.ndarray,
+                 rim: np.ndarray) -> None:
+        import potpourri3d as pp3d
+
+        self.vertices = vertices  # (n,) sorted global vertex ids
+        self.faces = faces  # (m,) sorted global face ids
+        self.rim = rim  # (k,) sorted global ids of the rim vertices and their neighbours
+        self.solver = pp3d.EdgeFlipGeodesicSolver(sub_v, sub_f)
+        self.tracer = pp3d.GeodesicTracer(sub_v, sub_f)
+
+    @classmethod
+    def build(cls, mesh: ObjectMesh, ca: int, cb: int, reach_a: np.ndarray, reach_b: np.ndarray) -> LocalSurface | None:
+        """The submesh around centres ca -> cb holding the vertices `reach_a` / `reach_b` (their PB)."""
+        from scipy.sparse.csgraph import dijkstra
+
+        from ct_mesh.graph import vertex_adjacency
+
+        adj = vertex_adjacency(mesh)
+        x = mesh.vertices
+        edge = float(mesh.mean_edge_length)
+        radius = max(float(np.linalg.norm(x[reach_a] - x[ca], axis=1).max(initial=0.0)),
+                     float(np.linalg.norm(x[reach_b] - x[cb], axis=1).max(initial=0.0)))
+        limit = 3.0 * float(np.linalg.norm(x[cb] - x[ca])) + 6.0 * radius + 10.0 * edge
+        for _ in range(8):
+            da = dijkstra(adj, directed=False, indices=ca, limit=limit)
+            span = float(da[cb])
+            ra = float(da[reach_a].max(initial=0.0))
+            if np.isfinite(span) and np.isfinite(ra):
+                bound = LOCAL_SLACK * (span + 2.0 * max(ra, radius)) + LOCAL_MARGIN_EDGES * edge
+                if bound <= limit:
+                    break
+            limit *= 2.0
+        else:
+            return None
+        db = dijkstra(adj, directed=False, indices=cb, limit=limit)
+        rb = float(db[reach_b].max(initial=0.0))
+        if not np.isfinite(rb):
+            return None
+        bound = LOCAL_SLACK * (span + 2.0 * max(ra, rb, radius)) + LOCAL_MARGIN_EDGES * edge
+        if bound > limit:
+            return None
+        inside = np.flatnonzero(da + db <= bound)
+        keep_v = np.zeros(len(x), dtype=bool)  # precompute only, once per patch and interval
+        keep_v[inside] = True
+        fmask = keep_v[mesh.faces].all(axis=1)
+        faces = np.flatnonzero(fmask)
+        if len(faces) == len(mesh.faces):
+            return None  # the whole mesh: nothing to gain
+        used = np.unique(mesh.faces[faces])
+        if not (np.isin([ca, cb], used).all() and np.isin(reach_a, used).all() and np.isin(reach_b, used).all()):
+            return None
+        remap = np.full(len(x), -1, dtype=np.int64)
+        remap[used] = np.arange(len(used))
+        sub_f = remap[mesh.faces[faces]]
+        # Rim: vertices on a boundary edge of the submesh, and their neighbours.
+        e = np.sort(np.concatenate([sub_f[:, [0, 1]], sub_f[:, [1, 2]], sub_f[:, [2, 0]]]), axis=1)
+        key, count = np.unique(e[:, 0] * len(used) + e[:, 1], return_counts=True)
+        edge_v = np.unique(np.stack([key // len(used), key % len(used)], axis=1)[count == 1])
+        rim_g = used[edge_v]
+        ring = adj[rim_g].indices if len(rim_g) else np.zeros(0, dtype=np.int64)
+        rim = np.union1d(rim_g, ring)
+        try:
+            return cls(used, faces, np.ascontiguousarray(x[used]), sub_f, rim)
+        except (RuntimeError, ValueError):
+            return None
+
+    def local_vertex(self, v: int) -> int:
+        """Submesh index of global vertex v."""
+        return int(np.searchsorted(self.vertices, v))
+
+    def local_face(self, f: int) -> int:
+        """Submesh index of global face f, or -1 if it is not in the submesh."""
+        i = int(np.searchsorted(self.faces, f))
+        return i if i < len(self.faces) and self.faces[i] == f else -1
+
+    def polyline(self, tracer: PathTracer, a: int, b: int) -> np.ndarray:
+        """The flip geodesic a -> b (global vertices) traced on the submesh; the whole mesh's if that fails."""
+        if a != b:
+            try:
+                p = np.asarray(self.solver.find_geodesic_path(self.local_vertex(a), self.local_vertex(b),
+                                                              max_iterations=100000))
+                if len(p) >= 2 and np.isfinite(p).all():
+                    return p
+            except RuntimeError:
+                pass
+        return tracer.polyline(a, b)
+
+
 def centre_vertex(mesh: ObjectMesh, patch: Patch) -> int:
     """The patch vertex nearest the patch's area-weighted centroid (its centre on the surface)."""
     v = patch.vertices
@@ -54,10 +165,11 @@ def centre_vertex(mesh: ObjectMesh, patch: Patch) -> int:
 
 
 def polar_coordinates(mesh: ObjectMesh, tracer: PathTracer, root: int, vertices: np.ndarray,
-                      reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                      reference: np.ndarray, local: LocalSurface | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(r, phi) of each vertex about `root`: geodesic length and first direction's angle from `reference`.
 
     `reference` is a unit tangent at the root; phi is counter-clockwise about the outward normal.
+    Paths are traced on `local` when given (same geodesics, cost of the patch's size).
     """
     n = mesh.vertex_normals[root]
     side = np.cross(n, reference)
@@ -66,7 +178,7 @@ def polar_coordinates(mesh: ObjectMesh, tracer: PathTracer, root: int, vertices:
     for j, v in enumerate(np.asarray(vertices, dtype=np.int64).tolist()):
         if v == root:
             continue
-        line = tracer.polyline(root, v)
+        line = local.polyline(tracer, root, v) if local is not None else tracer.polyline(root, v)
         tracer.paths += 1
         seg = np.diff(line, axis=0)
         lengths = np.linalg.norm(seg, axis=1)
@@ -139,7 +251,8 @@ def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, coun
     # The carried frame sits at the patch's centre, not at PR: PR (the deepest vertex) is ill-defined
     # along an ellipse's major axis and may sit off-centre differently in the two keyframes.
     ca, cb = centre_vertex(mesh, pa), centre_vertex(mesh, pb)
-    line = tracer.polyline(ca, cb)
+    local = LocalSurface.build(mesh, ca, cb, pa.boundary, pb.boundary) if tracer.method == "flip" else None
+    line = local.polyline(tracer, ca, cb) if local is not None else tracer.polyline(ca, cb)
     tracer.paths += 1
     samples = resample_polyline(line, frames)
     root_track = np.asarray(mesh.kdtree.query(samples)[1], dtype=np.int64)
@@ -158,8 +271,8 @@ def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, coun
         ref_a = _tangent(mesh, ca, travel[0])
         ref_b = _tangent(mesh, cb, travel[-1])
     # Polar coordinates of every PB vertex of both keyframes (the IB samples are PB vertices).
-    ra, pha = polar_coordinates(mesh, tracer, ca, ci, ref_a)
-    rb, phb = polar_coordinates(mesh, tracer, cb, cf, ref_b)
+    ra, pha = polar_coordinates(mesh, tracer, ca, ci, ref_a, local)
+    rb, phb = polar_coordinates(mesh, tracer, cb, cf, ref_b, local)
     polar_a = {int(v): (r, p) for v, r, p in zip(ci.tolist(), ra, pha)}
     polar_b = {int(v): (r, p) for v, r, p in zip(cf.tolist(), rb, phb)}
     if start_a is not None and start_b is not None:
@@ -182,34 +295,57 @@ def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, coun
     dp = np.array([polar_b[int(v)][1] for v in ib_b.tolist()]) - p0
     dp = (dp + np.pi) % (2 * np.pi) - np.pi  # the short way round
     t_mid = time.perf_counter()
-    ib = np.empty((count, frames), dtype=np.int64)
-    ib[:, 0], ib[:, -1] = ib_a, ib_b
-    exp_map = geodesic_tracer(mesh)
+    steps = np.arange(1, frames - 1) / (frames - 1)
+    r_all = (1 - steps)[:, None] * r0[None, :] + steps[:, None] * r1[None, :]  # (inner frames, B)
+    # The exact point on the root's geodesic at every inner frame (not its nearest vertex, which
+    # would shift the whole patch by up to half an edge): its face, barycentrics and face normal.
+    inner = np.arange(1, frames - 1)
     indptr, vf = vertex_faces(mesh)
-    for c in range(1, frames - 1):
+    fans = [vf[indptr[v]:indptr[v + 1]] for v in root_track[inner].tolist()]
+    if len(inner):
+        fids_all = np.concatenate(fans)
+        group = np.repeat(np.arange(len(inner)), [len(f) for f in fans])
+        points, which = closest_points_on_triangle_groups(samples[inner], x[mesh.faces[fids_all]], group)
+    # Each (frame, IB point) exp-map geodesic: on the local surface when there is one; those ending
+    # near its rim (maybe stopped by it) and every one without it on the whole mesh.
+    ends = np.empty((len(inner), count, 3))
+    starts: list[tuple[int, np.ndarray, np.ndarray]] = []
+    for row, c in enumerate(inner.tolist()):
         s = c / (frames - 1)
-        # From the exact point on the root's geodesic (not its nearest vertex, which would shift
-        # the whole patch by up to half an edge): its face, barycentrics and face normal.
-        near = int(root_track[c])
-        fids = vf[indptr[near]:indptr[near + 1]]
-        point, which = closest_point_on_triangles(samples[c], x[mesh.faces[fids]])
-        face = int(fids[which])
+        point = points[row]
+        face = int(fans[row][which[row]])
         bary = _barycentric(point, x[mesh.faces[face]])
         n = mesh.face_normals[face]
         t = travel[c] - np.dot(travel[c], n) * n
-        t = _unit(t) if np.linalg.norm(t) > 1e-15 else _tangent(mesh, near, travel[c])
+        t = _unit(t) if np.linalg.norm(t) > 1e-15 else _tangent(mesh, int(root_track[c]), travel[c])
         side = np.cross(n, t)
         r = (1 - s) * r0 + s * r1
         phi = p0 + s * dp
-        ends = np.empty((count, 3))
-        for j in range(count):
-            if r[j] <= 0:
-                ends[j] = point
+        d = r[:, None] * (np.cos(phi)[:, None] * t + np.sin(phi)[:, None] * side)
+        starts.append((face, bary, d))
+        ends[row] = point
+    retrace = np.ones((len(inner), count), dtype=bool)
+    if local is not None:
+        trace = local.tracer.bound_tracer.trace_geodesic_from_face
+        for row, (face, bary, d) in enumerate(starts):
+            lf = local.local_face(face)
+            if lf < 0:
                 continue
-            d = r[j] * (np.cos(phi[j]) * t + np.sin(phi[j]) * side)
-            path = exp_map.trace_geodesic_from_face(face, bary, d)
-            ends[j] = np.asarray(path)[-1]
-        ib[:, c] = np.asarray(mesh.kdtree.query(ends)[1], dtype=np.int64)
+            for j in np.flatnonzero(r_all[row] > 0).tolist():
+                ends[row, j] = trace(lf, bary, d[j], _MAX_ITER)[-1]
+            retrace[row] = False
+        snapped = np.asarray(mesh.kdtree.query(ends.reshape(-1, 3))[1], dtype=np.int64).reshape(len(inner), count)
+        retrace |= np.isin(snapped, local.rim) & (r_all > 0)
+    if retrace.any():
+        trace = geodesic_tracer(mesh).bound_tracer.trace_geodesic_from_face
+        for row, (face, bary, d) in enumerate(starts):
+            for j in np.flatnonzero(retrace[row] & (r_all[row] > 0)).tolist():
+                ends[row, j] = trace(face, bary, d[j], _MAX_ITER)[-1]
+    ib = np.empty((count, frames), dtype=np.int64)
+    ib[:, 0], ib[:, -1] = ib_a, ib_b
+    if len(inner):
+        ib[:, 1:-1] = np.asarray(mesh.kdtree.query(ends.reshape(-1, 3))[1], dtype=np.int64).reshape(
+            len(inner), count).T
     twist = float(np.degrees(np.mean(np.abs(dp))))
     return ib, root_track, {"twist_deg": twist, "root_path_m": length, "exp_traces": count * max(frames - 2, 0),
                             "correspondence_s": t_mid - t_start, "paths_s": time.perf_counter() - t_mid}

@@ -22,7 +22,7 @@ import numpy as np
 
 from ct_mesh import graph
 from ct_mesh.keyframe import Keyframe, KeyframeError, PatchEvent
-from ct_mesh.mesh import ObjectMesh
+from ct_mesh.mesh import ObjectMesh, is_known_valid
 from ct_mesh.topology import (
     closest_points_on_triangle_groups,
     geodesic_tracer,
@@ -148,13 +148,18 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
     timings["boundary_counts"] = _time.perf_counter() - t
 
     t = _time.perf_counter()
+    tracer = PathTracer(mesh, options.path_method)
+    # A mesh that validate_mesh found clean (load_mesh checks every file) is accepted by both
+    # potpourri3d solvers; they are then built only if needed (the carried motion traces on
+    # submeshes around each patch). Any other mesh is tried now, so a bad one is refused by name.
     try:
-        tracer = PathTracer(mesh, options.path_method)
+        if not is_known_valid(mesh):
+            _ = tracer.solver
     except (RuntimeError, ValueError) as e:
         raise InterpolationError(
             f"mesh {mesh.uri or '(in memory)'}: the edge-flip geodesic solver rejected it ({e}); it needs a "
             "manifold, oriented mesh: repair it (ct_mesh.repair_mesh) or use path_method='dijkstra'") from e
-    if options.boundary_motion == "carried":
+    if options.boundary_motion == "carried" and not is_known_valid(mesh):
         try:
             geodesic_tracer(mesh)  # the exp map of the carried motion: needs a manifold mesh too
         except (RuntimeError, ValueError) as e:

@@ -15,11 +15,16 @@ that fails or comes out longer than the neighbour bound allows is traced from sc
 """
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from ct_mesh.graph import dijkstra_path
 from ct_mesh.mesh import ObjectMesh
 from ct_mesh.topology import flip_solver
+
+if TYPE_CHECKING:
+    from potpourri3d import EdgeFlipGeodesicSolver
 
 PATH_METHODS = ("flip", "dijkstra", "euclidean")
 # Warm starts only pay off for paths longer than this many mean edge lengths.
@@ -41,16 +46,23 @@ class PathTracer:
         self.warm_paths = 0  # flip paths started from their neighbour's geodesic
         self.warm_rejected = 0  # warm starts that failed their checks and were traced from scratch
         self.exp_traces = 0  # exp-map geodesics traced by the carried boundary motion
-        self._solver = flip_solver(mesh) if method == "flip" else None
+        self._solver: EdgeFlipGeodesicSolver | None = None  # built on first use (O(V); cached per mesh)
+
+    @property
+    def solver(self) -> EdgeFlipGeodesicSolver | None:
+        """The mesh's edge-flip geodesic solver for method "flip" (built on first use), else None."""
+        if self._solver is None and self.method == "flip":
+            self._solver = flip_solver(self.mesh)
+        return self._solver
 
     def polyline(self, a: int, b: int) -> np.ndarray:
         """(K,3) path from vertex a to vertex b, K >= 2 (a == b gives the point twice)."""
         va, vb = self.mesh.vertices[a], self.mesh.vertices[b]
         if a == b or self.method == "euclidean":
             return np.stack([va, vb])
-        if self.method == "flip" and self._solver is not None:
+        if self.method == "flip" and self.solver is not None:
             try:
-                p = np.asarray(self._solver.find_geodesic_path(int(a), int(b), max_iterations=100000))
+                p = np.asarray(self.solver.find_geodesic_path(int(a), int(b), max_iterations=100000))
                 if len(p) >= 2 and np.isfinite(p).all():
                     return p
             except RuntimeError:
@@ -75,7 +87,7 @@ class PathTracer:
 
     def _warm(self, a: int, b: int, neighbour: np.ndarray) -> np.ndarray | None:
         """The flip geodesic a -> b started from waypoints on a neighbouring geodesic, or None."""
-        if self.method != "flip" or self._solver is None or a == b:
+        if self.method != "flip" or self.solver is None or a == b:
             return None
         edge = float(self.mesh.mean_edge_length)
         length = float(np.linalg.norm(np.diff(neighbour, axis=0), axis=1).sum())
@@ -90,7 +102,7 @@ class PathTracer:
         wp = [int(v) for v in np.asarray(wp)[far]]
         verts = [int(a)] + [v for i, v in enumerate(wp) if i == 0 or v != wp[i - 1]] + [int(b)]
         try:
-            p = np.asarray(self._solver.find_geodesic_path_poly(verts, max_iterations=100000))
+            p = np.asarray(self.solver.find_geodesic_path_poly(verts, max_iterations=100000))
         except RuntimeError:
             self.warm_rejected += 1
             return None

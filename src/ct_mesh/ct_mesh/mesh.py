@@ -368,6 +368,14 @@ def _duplicate_faces(faces: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------- validation
 
 
+_VALID_KEY = "_ct_validated_clean"
+
+
+def is_known_valid(mesh: ObjectMesh) -> bool:
+    """True if validate_mesh (or load_mesh, check_mesh) found this mesh closed, manifold and oriented."""
+    return bool(mesh.__dict__.get(_VALID_KEY, False))
+
+
 def validate_mesh(mesh: ObjectMesh) -> list[str]:
     """Every problem that makes the mesh unusable as a closed, oriented, metric object surface."""
     problems: list[str] = []
@@ -433,6 +441,8 @@ def validate_mesh(mesh: ObjectMesh) -> list[str]:
     elif diag < MIN_DIAGONAL_M:
         problems.append(f"scale: bounding-box diagonal is {diag:.4g} m (< {MIN_DIAGONAL_M} m); "
                         f"coordinates must be in metres")
+    # Read-only arrays: a clean result stays true, so solvers may trust it (is_known_valid).
+    mesh.__dict__[_VALID_KEY] = not problems
     return problems
 
 
