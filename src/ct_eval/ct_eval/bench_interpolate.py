@@ -319,10 +319,22 @@ def per_scenario_summary(rows: Sequence[AccuracyRow], methods: Sequence[str]) ->
 # --------------------------------------------------------------------------------------------
 # Speed
 # --------------------------------------------------------------------------------------------
+#: make_object's finest edge length (metres); finer meshes are made by midpoint subdivision.
+_FINEST_EDGE = 0.0002
+
+
 def mesh_with_vertices(name: str, target: int) -> ObjectMesh:
-    """make_object(name) with the edge length chosen so that V is close to `target`."""
+    """make_object(name) with the edge length chosen so that V is close to `target`.
+
+    Beyond make_object's finest edge (about 700k vertices on the box) the mesh is built for a
+    quarter of the target and midpoint-subdivided (same surface, each triangle split in four).
+    """
     probe = synthetic.scenario_mesh(name, 0.004)
     edge = 0.004 * math.sqrt(len(probe.vertices) / target)
+    if edge < _FINEST_EDGE:
+        from ct_mesh.mesh import subdivide_midpoint
+
+        return subdivide_midpoint(mesh_with_vertices(name, (target + 2) // 4))
     mesh = synthetic.scenario_mesh(name, edge)
     # One correction step: vertex count scales with 1 / edge^2 closely enough after that.
     if abs(len(mesh.vertices) - target) > 0.1 * target:
