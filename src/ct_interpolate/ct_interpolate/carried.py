@@ -273,36 +273,29 @@ def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, coun
         travel = np.gradient(samples, axis=0)
         ref_a = _tangent(mesh, ca, travel[0])
         ref_b = _tangent(mesh, cb, travel[-1])
-    # Polar coordinates of the PB vertices (the IB samples are PB vertices): every vertex of the
-    # side whose start is searched, only the IB samples of the side that is fixed.
-    polar_a: dict[int, tuple[float, float]] = {}
-    polar_b: dict[int, tuple[float, float]] = {}
-
-    def polar(store: dict[int, tuple[float, float]], centre: int, ref: np.ndarray,
-              verts: np.ndarray) -> np.ndarray:
-        todo = np.array([v for v in dict.fromkeys(verts.tolist()) if v not in store], dtype=np.int64)
-        if len(todo):
-            r, ph = polar_coordinates(mesh, tracer, centre, todo, ref, local)
-            store.update({int(v): (a, b) for v, a, b in zip(todo.tolist(), r, ph)})
-        return np.array([store[int(v)] for v in verts.tolist()]).reshape(-1, 2)
-
+    # Polar coordinates of every PB vertex of both keyframes (the IB samples are PB vertices).
+    ra, pha = polar_coordinates(mesh, tracer, ca, ci, ref_a, local)
+    rb, phb = polar_coordinates(mesh, tracer, cb, cf, ref_b, local)
+    polar_a = {int(v): (r, p) for v, r, p in zip(ci.tolist(), ra, pha)}
+    polar_b = {int(v): (r, p) for v, r, p in zip(cf.tolist(), rb, phb)}
     if start_a is not None and start_b is not None:
         ib_a, ib_b = sample_cycle(mesh, ci, count), sample_cycle(mesh, cf, count)
     elif start_b is not None:
         if _is_reversed(pb.boundary, cf):
-            ci = ci[::-1]
+            ci, ra, pha = ci[::-1], ra[::-1], pha[::-1]
         ib_b = sample_cycle(mesh, cf, count)
-        fixed = _polar_xy(*polar(polar_b, cb, ref_b, ib_b).T)
-        ib_a = _best_cyclic_offset(mesh, ci, _polar_xy(*polar(polar_a, ca, ref_a, ci).T), fixed, count)
+        fixed = _polar_xy(*np.array([polar_b[int(v)] for v in ib_b.tolist()]).T)
+        ib_a = _best_cyclic_offset(mesh, ci, _polar_xy(ra, pha), fixed, count)
     else:
         if start_a is not None and _is_reversed(pa.boundary, ci):
-            cf = cf[::-1]
+            cf, rb, phb = cf[::-1], rb[::-1], phb[::-1]
         ib_a = sample_cycle(mesh, ci, count)
-        fixed = _polar_xy(*polar(polar_a, ca, ref_a, ib_a).T)
-        ib_b = _best_cyclic_offset(mesh, cf, _polar_xy(*polar(polar_b, cb, ref_b, cf).T), fixed, count)
-    r0, p0 = polar(polar_a, ca, ref_a, ib_a).T
-    r1, p1 = polar(polar_b, cb, ref_b, ib_b).T
-    dp = p1 - p0
+        fixed = _polar_xy(*np.array([polar_a[int(v)] for v in ib_a.tolist()]).T)
+        ib_b = _best_cyclic_offset(mesh, cf, _polar_xy(rb, phb), fixed, count)
+    r0 = np.array([polar_a[int(v)][0] for v in ib_a.tolist()])
+    p0 = np.array([polar_a[int(v)][1] for v in ib_a.tolist()])
+    r1 = np.array([polar_b[int(v)][0] for v in ib_b.tolist()])
+    dp = np.array([polar_b[int(v)][1] for v in ib_b.tolist()]) - p0
     dp = (dp + np.pi) % (2 * np.pi) - np.pi  # the short way round
     t_mid = time.perf_counter()
     steps = np.arange(1, frames - 1) / (frames - 1)
