@@ -155,10 +155,31 @@ def patch_boundary(mesh: ObjectMesh, region: np.ndarray) -> np.ndarray:
             w = he.third(w, v)
         return w
 
+    loops: list[list[int]] = []
+    order = np.argsort(a, kind="stable")
+    tails = a[order]
+    if len(tails) < 2 or bool((tails[1:] != tails[:-1]).all()):
+        # No pinch vertex (one outgoing boundary half-edge per vertex): the turn of next_vertex
+        # ends at that half-edge, so the successor is found by lookup (same loops, same starts).
+        j = np.minimum(np.searchsorted(tails, b), len(tails) - 1)
+        succ = np.where(tails[j] == b, order[j], -1).tolist()
+        tail_list = a.tolist()
+        done = [False] * len(tail_list)
+        for i in range(len(tail_list)):
+            if done[i]:
+                continue
+            loop = []
+            e = i
+            while e >= 0 and not done[e]:
+                done[e] = True
+                loop.append(tail_list[e])
+                e = succ[e]
+            loops.append(loop)
+        lengths = [cycle_length(mesh, np.asarray(lp)) for lp in loops]
+        return np.asarray(loops[int(np.argmax(lengths))], dtype=np.int64)
     successor: dict[tuple[int, int], tuple[int, int]] = {}
     for u, v in zip(a.tolist(), b.tolist()):
         successor[(u, v)] = (v, next_vertex(u, v))
-    loops: list[list[int]] = []
     seen: set[tuple[int, int]] = set()
     for start in successor:
         if start in seen:
