@@ -379,3 +379,44 @@ def test_frame_reconstruction_allocates_in_proportion_to_the_patch_not_the_mesh(
     tracemalloc.stop()
     assert len(big.vertices) > 30_000
     assert peak < len(big.vertices), peak  # less than one (V,) bool mask (the old fill took 5 V bytes)
+
+
+def test_a_frame_rebuilt_in_one_pass_matches_each_patch_rebuilt_alone(sphere):
+    """reconstruct_patches (all patches of a frame at once) gives what reconstruct_patch gives."""
+    from ct_interpolate.core import reconstruct_patches
+
+    pa = extract_patch(sphere, "a", disk(sphere, [1, 0, 0], 0.008))
+    pb = extract_patch(sphere, "b", disk(sphere, [1, 0.3, 0], 0.008))  # overlaps a
+    pc = extract_patch(sphere, "c", disk(sphere, [0, 0, 1], 0.005))
+    far = int(np.argmin(sphere.vertices @ sphere.vertices[pc.root]))
+    ibs = [pa.boundary[::2], pb.boundary[::3], pc.boundary[::-1], np.array([pc.root] * 3)]
+    roots = [pa.root, pb.root, far, pc.root]
+    areas = [float(sphere.vertex_areas[p.vertices].sum()) for p in (pa, pb, pc, pc)]
+    together = reconstruct_patches(sphere, ibs, roots, areas)
+    for (v, w), ib, root, area in zip(together, ibs, roots, areas):
+        alone_v, alone_w = reconstruct_patch(sphere, ib, root, area)
+        assert np.array_equal(v, alone_v) and np.array_equal(w, alone_w)
+
+
+def test_the_carried_motion_on_its_local_surface_traces_what_the_whole_mesh_traces(sphere, monkeypatch):
+    """Issue 11 speed: the submesh around a patch's motion gives the same tracks as the whole mesh."""
+    from ct_interpolate import carried
+    from ct_mesh.mesh import is_known_valid, validate_mesh
+
+    assert not validate_mesh(sphere) and is_known_valid(sphere)
+    kfs = [keyframe(sphere, 0.0, index=disk(sphere, [1, 0, 0.2], 0.007), thumb=disk(sphere, [-1, 0, 0], 0.006)),
+           keyframe(sphere, 1.5, index=disk(sphere, [0.6, 0.8, 0.3], 0.007), thumb=disk(sphere, [-1, 0, -0.5], 0.006))]
+    built = []
+    real = carried.LocalSurface.build
+
+    def spy(*args, **kwargs):
+        built.append(real(*args, **kwargs))
+        return built[-1]
+
+    monkeypatch.setattr(carried.LocalSurface, "build", spy)
+    local = interpolate(sphere, kfs)
+    assert built and all(b is not None and len(b.vertices) < len(sphere.vertices) for b in built)
+    monkeypatch.setattr(carried.LocalSurface, "build", lambda *a, **k: None)
+    whole = interpolate(sphere, kfs)
+    for a, b in zip(local.tracks, whole.tracks):
+        assert np.array_equal(a.ib, b.ib) and np.array_equal(a.root, b.root)

@@ -53,3 +53,23 @@ def test_half_edges_and_closest_point(sphere):
         best = np.min(np.linalg.norm(pts - p, axis=1))
         assert np.linalg.norm(q - p) <= best + 1e-9
         assert np.linalg.norm(q - p) > best - 0.05
+
+
+def test_hop_walk_joins_the_hop_paths_and_grouped_closest_points_match_one_by_one(sphere):
+    from ct_mesh.topology import closest_points_on_triangle_groups, hop_walk
+
+    rng = np.random.default_rng(5)
+    a = rng.integers(0, len(sphere.vertices), 30)
+    b = np.roll(a, -1)
+    b[:10] = a[:10]  # identical pairs give empty pieces
+    walk, offsets = hop_walk(sphere, a, b)
+    pieces = hop_paths(sphere, a, b)
+    assert np.array_equal(walk, np.concatenate([p[:-1] for p in pieces]))
+    assert np.array_equal(np.diff(offsets), [len(p) - 1 for p in pieces])
+    tri = rng.normal(size=(12, 3, 3))
+    group = np.repeat([0, 1, 2], [3, 5, 4])
+    points = rng.normal(size=(3, 3)) * 2
+    got, which = closest_points_on_triangle_groups(points, tri, group)
+    for g in range(3):
+        q, k = closest_point_on_triangles(points[g], tri[group == g])
+        assert np.array_equal(got[g], q) and which[g] == k
