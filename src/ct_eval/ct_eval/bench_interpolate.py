@@ -51,6 +51,14 @@ TARGET_PRECOMPUTE_S = 5.0
 TARGET_FRAME_S = 0.020
 TARGET_MEMORY_B = 1 << 30
 TARGET_SLIDING_IOU = 0.9
+# Issue 11's speed targets, judged on process CPU time (wall time follows it on a quiet machine):
+# one frame <= 2 ms mean and <= 5 ms worst at ~44k vertices, precompute <= 1 s there and <= 10 s
+# at 1M vertices, peak memory <= 1 GB at 1M.
+ISSUE11_FRAME_MEAN_S = 0.002
+ISSUE11_FRAME_MAX_S = 0.005
+ISSUE11_PRECOMPUTE_S = 1.0
+ISSUE11_PRECOMPUTE_1M_S = 10.0
+ISSUE11_LARGE_VERTICES = 1_000_000
 REFERENCE_VERTICES = 40_000
 FULL_SIZES = (10_000, 40_000, 160_000)
 QUICK_SIZES = (10_000, 40_000)
@@ -563,6 +571,30 @@ def speed_targets(rows: Sequence[dict]) -> list[tuple[str, str, str, bool]]:
     ]
 
 
+def issue11_speed_targets(rows: Sequence[dict]) -> list[tuple[str, str, str, bool]]:
+    """Issue 11's speed lines (CPU time): frame and precompute at ~44k vertices, precompute and memory at 1M."""
+    ref = min(rows, key=lambda r: abs(r["vertices"] - REFERENCE_VERTICES))
+    v = ref["vertices"]
+    out = [
+        (f"issue 11: one frame, mean CPU (V={v})", f"{ref['frame_cpu_mean_s'] * 1e3:.1f} ms",
+         f"<= {ISSUE11_FRAME_MEAN_S * 1e3:.0f} ms", ref["frame_cpu_mean_s"] <= ISSUE11_FRAME_MEAN_S),
+        (f"issue 11: one frame, worst CPU (V={v})", f"{ref['frame_cpu_max_s'] * 1e3:.1f} ms",
+         f"<= {ISSUE11_FRAME_MAX_S * 1e3:.0f} ms", ref["frame_cpu_max_s"] <= ISSUE11_FRAME_MAX_S),
+        (f"issue 11: precompute CPU (V={v})", f"{ref['precompute_cpu_s']:.2f} s",
+         f"<= {ISSUE11_PRECOMPUTE_S:.0f} s", ref["precompute_cpu_s"] <= ISSUE11_PRECOMPUTE_S),
+    ]
+    big = [r for r in rows if r["vertices"] >= 0.8 * ISSUE11_LARGE_VERTICES]
+    if big:
+        b = max(big, key=lambda r: r["vertices"])
+        out += [
+            (f"issue 11: precompute CPU (V={b['vertices']})", f"{b['precompute_cpu_s']:.2f} s",
+             f"<= {ISSUE11_PRECOMPUTE_1M_S:.0f} s", b["precompute_cpu_s"] <= ISSUE11_PRECOMPUTE_1M_S),
+            (f"issue 11: peak memory (V={b['vertices']})", f"{b['peak_rss_delta_bytes'] / 2**20:.0f} MB",
+             "<= 1024 MB", b["peak_rss_delta_bytes"] <= TARGET_MEMORY_B),
+        ]
+    return out
+
+
 def targets_table(targets: Sequence[tuple[str, str, str, bool]]) -> str:
     """Aligned target table with MET / NOT MET."""
     return _table(["target", "measured", "required", "status"],
@@ -705,7 +737,7 @@ def main(argv: list[str] | None = None) -> int:
         print(speed_tables(speed, example))
         report["speed"] = speed
         if speed:
-            targets += speed_targets(speed)
+            targets += speed_targets(speed) + issue11_speed_targets(speed)
     if targets:
         print("\n" + machine_line() + " (at the end)")
         print("\nTARGETS")
