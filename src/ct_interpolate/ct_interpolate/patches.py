@@ -168,13 +168,13 @@ def patch_boundary(mesh: ObjectMesh, region: np.ndarray) -> np.ndarray:
         for i in range(len(tail_list)):
             if done[i]:
                 continue
-            loop = []
-            e = i
-            while e >= 0 and not done[e]:
-                done[e] = True
-                loop.append(tail_list[e])
-                e = succ[e]
-            loops.append(loop)
+            found: list[int] = []
+            k = i
+            while k >= 0 and not done[k]:
+                done[k] = True
+                found.append(tail_list[k])
+                k = succ[k]
+            loops.append(found)
         lengths = [cycle_length(mesh, np.asarray(lp)) for lp in loops]
         return np.asarray(loops[int(np.argmax(lengths))], dtype=np.int64)
     successor: dict[tuple[int, int], tuple[int, int]] = {}
