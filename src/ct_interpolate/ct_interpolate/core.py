@@ -217,6 +217,8 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
     # Warm the per-mesh lookups used by frame reconstruction so the first frame is not slower.
     half_edges(mesh)
     vertex_faces(mesh)
+    _neighbour_table(mesh)
+    _fill_scratch(mesh, max((len(ks) for ks in _tracks_by_interval(tracks).values()), default=1))
     timings["lookups"] = _time.perf_counter() - t
     timings["total"] = _time.perf_counter() - t_start
     return Interpolation(mesh=mesh, keyframes=keyframes, options=options, patches=patches,
@@ -226,6 +228,14 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
                          path_stats={"paths": tracer.paths, "warm_started": tracer.warm_paths,
                                      "warm_rejected": tracer.warm_rejected, "dijkstra_fallbacks": tracer.fallbacks,
                                      "exp_traces": tracer.exp_traces})
+
+
+def _tracks_by_interval(tracks: list[PatchTrack]) -> dict[int, list[PatchTrack]]:
+    """Tracks grouped by keyframe interval (a frame rebuilds at most one group's patches)."""
+    out: dict[int, list[PatchTrack]] = {}
+    for tr in tracks:
+        out.setdefault(tr.interval, []).append(tr)
+    return out
 
 
 def subdivide_keyframes(keyframes: list[Keyframe], frame_rate: float) -> list[int]:
@@ -354,9 +364,7 @@ class Interpolation:
         self.times = self.keyframe_times[0] + np.arange(self.frame_count) / self.frame_rate
         self._cache: OrderedDict[int, ContactFrame] = OrderedDict()
         self._lock = threading.Lock()  # frames may be asked for from several executor threads
-        self._by_interval: dict[int, list[PatchTrack]] = {}
-        for tr in tracks:
-            self._by_interval.setdefault(tr.interval, []).append(tr)
+        self._by_interval = _tracks_by_interval(tracks)
 
     def __repr__(self) -> str:
         return (f"Interpolation(frames={self.frame_count}, fps={self.frame_rate:g}, "
@@ -663,7 +671,7 @@ def _fill_scratch(mesh: ObjectMesh, slots: int) -> tuple[np.ndarray, np.ndarray]
     if mark is None or len(mark) < slots * stride:
         mark = local.mark = np.zeros(slots * stride, dtype=np.int32)  # 0 free, -1 walk, k region
         mark[stride - 1::stride] = -1  # the padding vertex of every slot: never entered
-        local.stamp = np.zeros(slots * stride, dtype=np.int64)
+        local.stamp = np.zeros(slots * stride, dtype=np.int32)
     return mark, local.stamp
 
 
