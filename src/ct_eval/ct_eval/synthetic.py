@@ -186,6 +186,27 @@ def ellipses(mesh: ObjectMesh, name: str = "ellipses") -> Scenario:
                     description="ellipses sliding, one turning 45 deg")
 
 
+def deforming(mesh: ObjectMesh, name: str = "deforming") -> Scenario:
+    """Patches deforming non-uniformly (issue 11): one axis stretches while the other shrinks, 2 s.
+
+    A round 8 mm pad slides 15 mm while it becomes a 13 x 4 mm ellipse turned 45 degrees; a
+    12 x 5 mm ellipse stays in place while it becomes a 6 x 10 mm one (its long axis shrinks and
+    its short axis grows: a non-rigid change no rotation or scale describes).
+    """
+    f = surface_fields(mesh)
+    a0 = f.vertex_at((1.0, 0.0, 0.0))
+    a1 = f.trace(a0, (0.0, 0.015, 0.0))
+    b0 = f.vertex_at((-1.0, 0.0, 0.0))
+    pads = [
+        PadTrajectory("index", [_wp(0.0, a0, 0.008, 0.008, (0, 0, 1)),
+                                _wp(2.0, a1, 0.013, 0.004, (0, 1, 1))]),
+        PadTrajectory("thumb", [_wp(0.0, b0, 0.012, 0.005, (0, 0, 1)),
+                                _wp(2.0, b0, 0.006, 0.010, (0, 0, 1))]),
+    ]
+    return Scenario(name, mesh, pads, 2.0, [0.0, 2.0],
+                    description="non-uniform deformation: stretch one axis, shrink the other")
+
+
 def created_patch(mesh: ObjectMesh, name: str = "created_patch") -> Scenario:
     """A finger sliding 20 mm while a 14 mm palm pad is created at 1.0 s and grows until 2 s."""
     f = surface_fields(mesh)
@@ -287,6 +308,7 @@ SCENARIO_SPECS: list[tuple[Callable[[ObjectMesh, str], Scenario], str]] = [
     (crossing_edge, "box"),
     (ellipses, "ellipsoid"),
     (ellipses, "cylinder"),
+    (deforming, "ellipsoid"),
     (created_patch, "cylinder"),
     (deleted_patch, "sphere"),
     (multi_keyframe, "lemon"),

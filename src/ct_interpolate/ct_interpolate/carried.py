@@ -205,9 +205,12 @@ def _polar_xy(r: np.ndarray, phi: np.ndarray) -> np.ndarray:
     return np.stack([r * np.cos(phi), r * np.sin(phi)], axis=-1)
 
 
-#: Weight of the turn in the correspondence cost (relative to the shapes' squared size): small, so a
-#: turning ellipse matches its turned self, and a round patch (any turn fits) does not turn.
-TURN_WEIGHT = 0.05
+#: Weight of the turn in the correspondence cost (relative to the shapes' squared size): a turn is
+#: read into a shape change only where it explains the change clearly better than none, so a
+#: turning ellipse matches its turned self, a round patch (any turn fits) does not turn, and an
+#: ellipse stretching along one axis while shrinking along the other is not taken for a 90 deg
+#: turn (at 0.05, `deforming/ellipsoid`'s in-place pad scored 0.73 IoU against the paper's 0.92).
+TURN_WEIGHT = 0.5
 
 
 def _shape_costs(a: np.ndarray, b: np.ndarray) -> np.ndarray:
