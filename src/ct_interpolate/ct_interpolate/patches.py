@@ -18,7 +18,7 @@ from scipy.sparse.csgraph import dijkstra
 from ct_mesh.graph import connected_components, flood_fill, vertex_adjacency
 from ct_mesh.keyframe import Keyframe
 from ct_mesh.mesh import ObjectMesh
-from ct_mesh.topology import half_edges
+from ct_mesh.topology import HalfEdges, half_edges
 
 
 class PatchError(ValueError):
@@ -131,18 +131,61 @@ def patch_boundary(mesh: ObjectMesh, region: np.ndarray) -> np.ndarray:
     returned; empty when no triangle lies fully inside the region.
     """
     he = half_edges(mesh)
+    inside, a, b = boundary_half_edges(mesh, region)
+    if len(a) == 0:
+        return np.zeros(0, dtype=np.int64)
+    loops = _loops_by_lookup(a, b)
+    if loops is None:
+        loops = _loops_by_turning(he, inside, a, b)
+    lengths = [cycle_length(mesh, np.asarray(lp)) for lp in loops]
+    return np.asarray(loops[int(np.argmax(lengths))], dtype=np.int64)
+
+
+def boundary_half_edges(mesh: ObjectMesh, region: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(inside face mask, tails, heads) of the half-edges of region's inside triangles on its boundary."""
+    he = half_edges(mesh)
     f = np.asarray(mesh.faces)
     inside = region[f].all(axis=1)
-    if not inside.any():
-        return np.zeros(0, dtype=np.int64)
     fin = f[inside]
     a = np.concatenate([fin[:, 0], fin[:, 1], fin[:, 2]])
     b = np.concatenate([fin[:, 1], fin[:, 2], fin[:, 0]])
+    if len(a) == 0:
+        return inside, a, b
     twin_face, _ = he.lookup(b, a)
     on_boundary = (twin_face < 0) | ~inside[np.maximum(twin_face, 0)]
-    a, b = a[on_boundary], b[on_boundary]
-    if len(a) == 0:
-        return np.zeros(0, dtype=np.int64)
+    return inside, a[on_boundary], b[on_boundary]
+
+
+def _loops_by_lookup(a: np.ndarray, b: np.ndarray) -> list[list[int]] | None:
+    """Boundary loops of half-edges a->b when no vertex has two outgoing ones, else None.
+
+    Without a pinch vertex the turn of `_loops_by_turning` always ends at the one boundary
+    half-edge leaving b, so the successor is found by lookup (same loops, same starts, same order).
+    """
+    order = np.argsort(a, kind="stable")
+    tails = a[order]
+    if len(tails) >= 2 and bool((tails[1:] == tails[:-1]).any()):
+        return None
+    j = np.minimum(np.searchsorted(tails, b), len(tails) - 1)
+    succ = np.where(tails[j] == b, order[j], -1).tolist()
+    tail_list = a.tolist()
+    done = [False] * len(tail_list)
+    loops: list[list[int]] = []
+    for i in range(len(tail_list)):
+        if done[i]:
+            continue
+        found: list[int] = []
+        k = i
+        while k >= 0 and not done[k]:
+            done[k] = True
+            found.append(tail_list[k])
+            k = succ[k]
+        loops.append(found)
+    return loops
+
+
+def _loops_by_turning(he: HalfEdges, inside: np.ndarray, a: np.ndarray, b: np.ndarray) -> list[list[int]]:
+    """Boundary loops of half-edges a->b, each successor found by turning through the inside faces."""
 
     def next_vertex(u: int, v: int) -> int:
         # Turn around v through the inside triangles (the wedge left of u->v) until the outgoing
@@ -155,31 +198,10 @@ def patch_boundary(mesh: ObjectMesh, region: np.ndarray) -> np.ndarray:
             w = he.third(w, v)
         return w
 
-    loops: list[list[int]] = []
-    order = np.argsort(a, kind="stable")
-    tails = a[order]
-    if len(tails) < 2 or bool((tails[1:] != tails[:-1]).all()):
-        # No pinch vertex (one outgoing boundary half-edge per vertex): the turn of next_vertex
-        # ends at that half-edge, so the successor is found by lookup (same loops, same starts).
-        j = np.minimum(np.searchsorted(tails, b), len(tails) - 1)
-        succ = np.where(tails[j] == b, order[j], -1).tolist()
-        tail_list = a.tolist()
-        done = [False] * len(tail_list)
-        for i in range(len(tail_list)):
-            if done[i]:
-                continue
-            found: list[int] = []
-            k = i
-            while k >= 0 and not done[k]:
-                done[k] = True
-                found.append(tail_list[k])
-                k = succ[k]
-            loops.append(found)
-        lengths = [cycle_length(mesh, np.asarray(lp)) for lp in loops]
-        return np.asarray(loops[int(np.argmax(lengths))], dtype=np.int64)
     successor: dict[tuple[int, int], tuple[int, int]] = {}
     for u, v in zip(a.tolist(), b.tolist()):
         successor[(u, v)] = (v, next_vertex(u, v))
+    loops: list[list[int]] = []
     seen: set[tuple[int, int]] = set()
     for start in successor:
         if start in seen:
@@ -191,9 +213,7 @@ def patch_boundary(mesh: ObjectMesh, region: np.ndarray) -> np.ndarray:
             loop.append(e[0])
             e = successor[e]
         loops.append(loop)
-    lengths = [cycle_length(mesh, np.asarray(lp)) for lp in loops]
-    best = np.asarray(loops[int(np.argmax(lengths))], dtype=np.int64)
-    return best
+    return loops
 
 
 def enclosed_vertices(mesh: ObjectMesh, cycle: np.ndarray) -> np.ndarray:

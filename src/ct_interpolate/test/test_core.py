@@ -420,3 +420,42 @@ def test_the_carried_motion_on_its_local_surface_traces_what_the_whole_mesh_trac
     whole = interpolate(sphere, kfs)
     for a, b in zip(local.tracks, whole.tracks):
         assert np.array_equal(a.ib, b.ib) and np.array_equal(a.root, b.root)
+
+
+def test_whole_mesh_solvers_are_built_up_front_only_for_meshes_not_known_valid():
+    """A mesh validate_mesh found clean gets no whole-mesh solver it does not need (O(V) at 1M)."""
+    from ct_mesh.mesh import is_known_valid, validate_mesh
+    from ct_mesh.topology import mesh_cache
+
+    fresh, checked = (make_object("sphere", edge_length=0.003) for _ in range(2))
+    assert not validate_mesh(checked) and is_known_valid(checked) and not is_known_valid(fresh)
+    tracks = {}
+    for name, m in (("fresh", fresh), ("checked", checked)):
+        kfs = [keyframe(m, 0.0, index=disk(m, [1, 0, 0], 0.008)),
+               keyframe(m, 1.0, index=disk(m, [0.8, 0.6, 0], 0.008))]
+        tracks[name] = interpolate(m, kfs).tracks[0]
+    assert {"flip_solver", "geodesic_tracer"} <= set(mesh_cache(fresh))  # tried at once: refused by name
+    assert "flip_solver" not in mesh_cache(checked)  # every path traced on the local surface
+    assert np.array_equal(tracks["fresh"].ib, tracks["checked"].ib)
+
+
+def _ellipse(mesh, centre_direction, semi_y, semi_z):
+    """Vertices inside the ellipse of semi-axes (y, z) about the surface point on +x (tangent-plane coordinates)."""
+    p = surface_point(mesh, centre_direction)
+    d = mesh.vertices - p
+    return (d[:, 0] > -0.01) & ((d[:, 1] / semi_y) ** 2 + (d[:, 2] / semi_z) ** 2 < 1.0)
+
+
+@pytest.mark.parametrize("weight, turned", [(0.05, True), (None, False)])
+def test_an_ellipse_stretching_one_axis_and_shrinking_the_other_is_not_read_as_a_turn(sphere, monkeypatch,
+                                                                                    weight, turned):
+    """Issue 11 (non-uniform deformation): at the default TURN_WEIGHT the axes swap lengths in place,
+    no 90 deg turn; at the old 0.05 the correspondence took it for one (this pins why it changed)."""
+    from ct_interpolate import carried
+
+    if weight is not None:
+        monkeypatch.setattr(carried, "TURN_WEIGHT", weight)
+    kfs = [keyframe(sphere, 0.0, index=_ellipse(sphere, [1, 0, 0], 0.012, 0.005)),
+           keyframe(sphere, 1.0, index=_ellipse(sphere, [1, 0, 0], 0.006, 0.010))]
+    twist = interpolate(sphere, kfs).tracks[0].twist_deg
+    assert (twist > 60) if turned else (twist < 30), twist

@@ -167,3 +167,44 @@ def test_manual_start_and_direction(sphere):
     # Aligned to the reversed manual cycle, IB_f still pairs each point with itself.
     assert np.linalg.norm(sphere.vertices[ib_i] - sphere.vertices[ib_f], axis=1).max() < 1.5 * sphere.mean_edge_length
     assert len(connected_components(sphere, mask)) == 1
+
+
+def test_boundary_loops_by_lookup_equal_the_turning_walk_and_defer_to_it_at_pinch_vertices(sphere):
+    """The fast boundary walk (issue 11 speed) gives the turning walk's loops, starts and order."""
+    from ct_interpolate.patches import _loops_by_lookup, _loops_by_turning, boundary_half_edges
+    from ct_mesh.topology import half_edges
+
+    he = half_edges(sphere)
+    rng = np.random.default_rng(3)
+    regions = [surface_disk(sphere, [1, 0, 0], 0.008),
+               surface_disk(sphere, [0, 1, 0], 0.012) & ~surface_disk(sphere, [0, 1, 0], 0.005),  # annulus
+               surface_disk(sphere, [0, 0, 1], 0.006) | surface_disk(sphere, [0, 0.3, 1], 0.006)]
+    for _ in range(4):  # ragged blobs with pockets and islands
+        blob = surface_disk(sphere, rng.normal(size=3), 0.01) & (rng.random(len(sphere.vertices)) > 0.15)
+        regions.append(blob)
+    compared = 0
+    for region in regions:
+        inside, a, b = boundary_half_edges(sphere, region)
+        fast = _loops_by_lookup(a, b)
+        slow = _loops_by_turning(he, inside, a, b)
+        assert sum(len(lp) for lp in slow) == len(a)
+        if fast is not None:
+            assert fast == slow
+            compared += 1
+    assert compared >= 3
+    # Two triangles of one vertex's fan that share only that vertex: a pinch, left to the turning walk.
+    def pinched(v):
+        fan = np.flatnonzero((sphere.faces == v).any(axis=1))
+        for f in fan[1:]:
+            if len(set(sphere.faces[fan[0]].tolist()) & set(sphere.faces[f].tolist())) == 1:
+                mask = np.zeros(len(sphere.vertices), dtype=bool)
+                mask[sphere.faces[[fan[0], f]].ravel()] = True
+                if boundary_half_edges(sphere, mask)[0].sum() == 2:  # no third face among the five
+                    return mask
+        return None
+
+    pinch = next(m for m in map(pinched, range(100, 200)) if m is not None)
+    inside, a, b = boundary_half_edges(sphere, pinch)
+    assert _loops_by_lookup(a, b) is None
+    assert sorted(len(lp) for lp in _loops_by_turning(he, inside, a, b)) == [3, 3]
+    assert len(patch_boundary(sphere, pinch)) == 3
