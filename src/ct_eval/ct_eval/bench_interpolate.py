@@ -407,8 +407,50 @@ def machine_line() -> str:
         a /= np.abs(a).max()
     np.sort(rng.standard_normal(1_000_000))
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    pp_wall, pp_cpu = pp3d_yardstick()
     return (f"machine: {model}, {os.cpu_count()} cores, load avg {os.getloadavg()[0]:.1f}; "
-            f"yardstick {wall * 1e3:.0f} ms wall / {cpu * 1e3:.0f} ms CPU")
+            f"yardstick {wall * 1e3:.0f} ms wall / {cpu * 1e3:.0f} ms CPU; "
+            f"potpourri3d yardstick {pp_wall * 1e3:.0f} ms wall / {pp_cpu * 1e3:.0f} ms CPU")
+
+
+#: The potpourri3d yardstick's mesh: a 30 mm sphere at 1.2 mm edges (about 9k vertices).
+_YARDSTICK_EDGE = 0.0012
+
+
+def pp3d_yardstick() -> tuple[float, float]:
+    """(wall s, CPU s) of a fixed potpourri3d job like the interpolation's: solvers, geodesics, exp-map traces.
+
+    On a fixed ~9k-vertex sphere: build an edge-flip geodesic solver and a geodesic tracer, trace 40
+    flip geodesics between fixed vertex pairs and 400 exp-map geodesics of 10 mm. Its time moves
+    with the machine and its load the way the interpolation's does (same library, same kinds of
+    work), so the speed targets are also given as multiples of it.
+    """
+    import potpourri3d as pp3d
+
+    from ct_mesh.objects import sphere
+
+    mesh = sphere(0.03, _YARDSTICK_EDGE)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    rng = np.random.default_rng(1)
+    pairs = rng.integers(0, len(v), (40, 2))
+    starts = rng.integers(0, len(f), 400)
+    angles = rng.uniform(0.0, 2 * np.pi, 400)
+    t0, c0 = time.perf_counter(), time.process_time()
+    solver = pp3d.EdgeFlipGeodesicSolver(v, f)
+    tracer = pp3d.GeodesicTracer(v, f)
+    for a, b in pairs.tolist():
+        if a != b:
+            solver.find_geodesic_path(a, b)
+    x = v[f[starts]]
+    e1 = x[:, 1] - x[:, 0]
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    n = np.cross(x[:, 1] - x[:, 0], x[:, 2] - x[:, 0])
+    e2 = np.cross(n / np.linalg.norm(n, axis=1, keepdims=True), e1)
+    d = 0.010 * (np.cos(angles)[:, None] * e1 + np.sin(angles)[:, None] * e2)
+    third = np.full(3, 1.0 / 3.0)
+    for face, direction in zip(starts.tolist(), d):
+        tracer.trace_geodesic_from_face(face, third, direction)
+    return time.perf_counter() - t0, time.process_time() - c0
 
 
 def _rss_bytes() -> int:
@@ -484,6 +526,8 @@ def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict
         patches = max(patches, len(frame.patches))
     peak_after = _peak_rss_bytes()
     ft = np.array(frame_times)
+    # In this process, right after the trial: the load it ran under, in potpourri3d's own units.
+    yard_wall, yard_cpu = pp3d_yardstick()
     return {
         "vertices": len(mesh.vertices),
         "patches": patches,
@@ -508,6 +552,8 @@ def _speed_worker(folder: Path, boundary_points: int, frame_rate: float) -> dict
         "peak_rss_exceeded_before": bool(reset or peak_after > peak_before),
         "rss_before_bytes": int(rss_before),
         "peak_rss_bytes": int(peak_after),
+        "yardstick_wall_s": yard_wall,
+        "yardstick_cpu_s": yard_cpu,
     }
 
 
@@ -527,7 +573,7 @@ def speed_tables(rows: Sequence[dict], example: dict | None = None) -> str:
         lines.append("frame = all patches of one frame, on demand; memory = the process's peak RSS")
         lines.append("(kernel VmHWM, reset just before) minus its RSS then, over precompute + all frames;")
         lines.append(f"cpu = process CPU time; load avg = 1-minute load before the run, on "
-                     f"{os.cpu_count()} cores)")
+                     f"{os.cpu_count()} cores; pp3d yardstick = pp3d_yardstick() in that process after it)")
         lines.append(_table(_SPEED_HEADER, [_speed_cells(r, str(r["vertices"])) for r in rows]))
         lines.append("")
         lines.append("Precompute stages by mesh size, seconds")
@@ -543,7 +589,7 @@ def speed_tables(rows: Sequence[dict], example: dict | None = None) -> str:
 
 
 _SPEED_HEADER = ["V", "precompute s", "(cpu s)", "frame mean ms", "(cpu ms)", "frame p95 ms",
-                 "frame max ms", "(cpu ms)", "peak RSS delta MB", "load avg"]
+                 "frame max ms", "(cpu ms)", "peak RSS delta MB", "load avg", "pp3d yardstick cpu ms"]
 
 
 def _speed_cells(r: dict, first: str) -> list[str]:
@@ -552,7 +598,8 @@ def _speed_cells(r: dict, first: str) -> list[str]:
             f"{r['frame_p95_s'] * 1e3:.1f}", f"{r['frame_max_s'] * 1e3:.1f}",
             f"{r['frame_cpu_max_s'] * 1e3:.1f}",
             ("" if r["peak_rss_exceeded_before"] else "<= ")
-            + f"{r['peak_rss_delta_bytes'] / 2**20:.0f}", f"{r['load_average_1min']:.1f}"]
+            + f"{r['peak_rss_delta_bytes'] / 2**20:.0f}", f"{r['load_average_1min']:.1f}",
+            f"{r['yardstick_cpu_s'] * 1e3:.0f}" if "yardstick_cpu_s" in r else "nan"]
 
 
 def speed_targets(rows: Sequence[dict]) -> list[tuple[str, str, str, bool]]:
@@ -571,24 +618,36 @@ def speed_targets(rows: Sequence[dict]) -> list[tuple[str, str, str, bool]]:
     ]
 
 
+def _in_yardsticks(row: dict, seconds: float) -> str:
+    """`seconds` of CPU as a multiple of the row's potpourri3d yardstick CPU time ("" if not measured)."""
+    y = row.get("yardstick_cpu_s")
+    return f" = {seconds / y:.3g} yardsticks" if y else ""
+
+
 def issue11_speed_targets(rows: Sequence[dict]) -> list[tuple[str, str, str, bool]]:
-    """Issue 11's speed lines (CPU time): frame and precompute at ~44k vertices, precompute and memory at 1M."""
+    """Issue 11's speed lines (CPU time): frame and precompute at ~44k vertices, precompute and memory at 1M.
+
+    Times are also given as multiples of the potpourri3d yardstick measured in the same process
+    right after the trial, so a figure from a loaded machine can be read against the targets.
+    """
     ref = min(rows, key=lambda r: abs(r["vertices"] - REFERENCE_VERTICES))
-    v = ref["vertices"]
+
+    def line(what: str, r: dict, key: str, limit: float, unit: float, fmt: str) -> tuple[str, str, str, bool]:
+        name = "ms" if unit == 1e3 else "s"
+        return (f"issue 11: {what} (V={r['vertices']})",
+                f"{r[key] * unit:{fmt}} {name}{_in_yardsticks(r, r[key])}",
+                f"<= {limit * unit:.0f} {name}{_in_yardsticks(r, limit)}", r[key] <= limit)
+
     out = [
-        (f"issue 11: one frame, mean CPU (V={v})", f"{ref['frame_cpu_mean_s'] * 1e3:.1f} ms",
-         f"<= {ISSUE11_FRAME_MEAN_S * 1e3:.0f} ms", ref["frame_cpu_mean_s"] <= ISSUE11_FRAME_MEAN_S),
-        (f"issue 11: one frame, worst CPU (V={v})", f"{ref['frame_cpu_max_s'] * 1e3:.1f} ms",
-         f"<= {ISSUE11_FRAME_MAX_S * 1e3:.0f} ms", ref["frame_cpu_max_s"] <= ISSUE11_FRAME_MAX_S),
-        (f"issue 11: precompute CPU (V={v})", f"{ref['precompute_cpu_s']:.2f} s",
-         f"<= {ISSUE11_PRECOMPUTE_S:.0f} s", ref["precompute_cpu_s"] <= ISSUE11_PRECOMPUTE_S),
+        line("one frame, mean CPU", ref, "frame_cpu_mean_s", ISSUE11_FRAME_MEAN_S, 1e3, ".1f"),
+        line("one frame, worst CPU", ref, "frame_cpu_max_s", ISSUE11_FRAME_MAX_S, 1e3, ".1f"),
+        line("precompute CPU", ref, "precompute_cpu_s", ISSUE11_PRECOMPUTE_S, 1.0, ".2f"),
     ]
     big = [r for r in rows if r["vertices"] >= 0.8 * ISSUE11_LARGE_VERTICES]
     if big:
         b = max(big, key=lambda r: r["vertices"])
         out += [
-            (f"issue 11: precompute CPU (V={b['vertices']})", f"{b['precompute_cpu_s']:.2f} s",
-             f"<= {ISSUE11_PRECOMPUTE_1M_S:.0f} s", b["precompute_cpu_s"] <= ISSUE11_PRECOMPUTE_1M_S),
+            line("precompute CPU", b, "precompute_cpu_s", ISSUE11_PRECOMPUTE_1M_S, 1.0, ".2f"),
             (f"issue 11: peak memory (V={b['vertices']})", f"{b['peak_rss_delta_bytes'] / 2**20:.0f} MB",
              "<= 1024 MB", b["peak_rss_delta_bytes"] <= TARGET_MEMORY_B),
         ]

@@ -105,3 +105,40 @@ def test_geodesic_paths_beat_straight_lines_over_a_sharp_edge():
     assert ours.mean_iou > row.scores["euclidean"].mean_iou + 0.1
     assert ours.mean_iou > row.scores["nearest"].mean_iou + 0.3
     assert ours.centroid_mean_mm < row.scores["euclidean"].centroid_mean_mm
+
+
+def test_speed_meshes_beyond_the_finest_edge_are_midpoint_subdivided(monkeypatch):
+    """The 1M-vertex row: below make_object's finest edge the mesh is a subdivided coarser one."""
+    from ct_mesh.mesh import validate_mesh
+
+    direct = bench.mesh_with_vertices(bench.SPEED_OBJECT, 4000)
+    monkeypatch.setattr(bench, "_FINEST_EDGE", 0.008)  # so that 4000 vertices lie beyond it
+    fine = bench.mesh_with_vertices(bench.SPEED_OBJECT, 4000)
+    assert not validate_mesh(fine)
+    assert abs(len(fine.vertices) - 4000) < 0.3 * 4000
+    assert fine.mean_edge_length < 0.6 * 0.008  # subdivided at least once
+    assert np.allclose(fine.bounds, direct.bounds, atol=1e-3)
+
+
+def _speed_row(vertices, frame_ms, frame_max_ms, precompute_s, memory_mb, yardstick_s=0.2):
+    return {"vertices": vertices, "frame_cpu_mean_s": frame_ms / 1e3, "frame_cpu_max_s": frame_max_ms / 1e3,
+            "precompute_cpu_s": precompute_s, "peak_rss_delta_bytes": int(memory_mb * 2**20),
+            "yardstick_cpu_s": yardstick_s}
+
+
+def test_issue11_speed_targets_judge_cpu_time_and_give_it_in_yardsticks():
+    rows = [_speed_row(41_000, 1.5, 6.0, 0.9, 100), _speed_row(10_000, 9.0, 9.0, 9.0, 10)]
+    lines = bench.issue11_speed_targets(rows)
+    assert [ok for *_, ok in lines] == [True, False, True]  # the row nearest 40k is judged
+    assert "(V=41000)" in lines[0][0] and "1.5 ms = 0.0075 yardsticks" in lines[0][1]
+    assert "<= 2 ms = 0.01 yardsticks" in lines[0][2]
+    big = bench.issue11_speed_targets(rows + [_speed_row(1_000_000, 5, 9, 12.0, 900, 0.4)])
+    assert [(t.split("(")[1], ok) for t, _, _, ok in big[3:]] == [("V=1000000)", False), ("V=1000000)", True)]
+    assert "30 yardsticks" in big[3][1] and "25 yardsticks" in big[3][2]
+    no_yardstick = {k: v for k, v in rows[0].items() if k != "yardstick_cpu_s"}
+    assert bench.issue11_speed_targets([no_yardstick])[0][1] == "1.5 ms"
+
+
+def test_pp3d_yardstick_times_a_fixed_potpourri3d_job():
+    wall, cpu = bench.pp3d_yardstick()
+    assert 0 < cpu < 30 and wall > 0
