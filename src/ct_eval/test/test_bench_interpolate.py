@@ -46,7 +46,10 @@ def test_quick_benchmark_prints_tables_and_writes_json(tmp_path):
     speed = figures["speed"][0]
     assert speed["patches"] == 5 and speed["frames"] == 50 and speed["boundary_points"] == 64
     assert speed["precompute_s"] > 0 and set(speed["stages_s"]) >= {"paths", "patches"}
-    assert len(figures["targets"]) == 7
+    # 3 accuracy, 4 speed targets, issue 11's 3 at ~40k (no 1M row here); yardstick in every worker.
+    assert len(figures["targets"]) == 10
+    assert [t["target"].startswith("issue 11:") for t in figures["targets"]].count(True) == 3
+    assert speed["yardstick_cpu_s"] > 0 and "potpourri3d yardstick" in text
     example = figures["example_trial_speed"]
     assert example["keyframes"] == 3 and example["patches"] == 5 and example["frames"] == 31
     assert "Example trial" in text and "Precompute stages by mesh size" in text
