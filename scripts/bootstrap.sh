@@ -80,7 +80,7 @@ if [ "$(cat "$VENV/.ct-interfaces" 2>/dev/null)" != "$if_stamp" ]; then
 fi
 
 # --- The Python packages, editable, so the tree is what runs.
-pkgs=(src/ct_ros src/ct_mesh src/ct_capture src/ct_reconstruct src/ct_interpolate src/ct_robot src/ct_eval launch)
+pkgs=(src/ct_ros src/ct_mesh src/ct_capture src/ct_reconstruct src/ct_interpolate src/ct_robot src/ct_dataset src/ct_eval launch)
 py_stamp=$( (echo "pip==$PIP_VERSION"; cat $(for p in "${pkgs[@]}"; do ls "$p"/setup.py "$p"/setup.cfg "$p"/package.xml; done)) | sha256sum | cut -c1-16)
 if [ "$(cat "$VENV/.ct-packages" 2>/dev/null)" != "$py_stamp" ]; then
   say "installing the suite's Python packages (editable)"

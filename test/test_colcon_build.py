@@ -14,7 +14,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ["ct_interfaces", "ct_ros", "ct_mesh", "ct_capture", "ct_reconstruct", "ct_interpolate", "ct_robot",
-            "ct_eval", "ct"]
+            "ct_dataset", "ct_eval", "ct"]
 
 pytestmark = pytest.mark.slow
 
@@ -78,7 +78,7 @@ def test_every_package_is_built_and_indexed(colcon_install):
 def test_node_executables_are_where_ros2_run_looks(colcon_install):
     for pkg, src in [("ct_capture", "src/ct_capture"), ("ct_reconstruct", "src/ct_reconstruct"),
                      ("ct_interpolate", "src/ct_interpolate"), ("ct_mesh", "src/ct_mesh"), ("ct_eval", "src/ct_eval"),
-                     ("ct_robot", "src/ct_robot"),
+                     ("ct_robot", "src/ct_robot"), ("ct_dataset", "src/ct_dataset"),
                      ("ct", "launch")]:
         for exe in console_scripts(ROOT / src / "setup.py"):
             assert (colcon_install / pkg / "lib" / pkg / exe).exists(), f"{pkg}/{exe} not installed"

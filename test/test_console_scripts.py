@@ -41,6 +41,7 @@ def bad_inputs(tmp: Path) -> dict[str, list[list[str]]]:
         "ct-make-objects": [[str(tmp / "a_file" / "objects")], [str(tmp / "objs"), "--edge-length", "-1"]],
         "ct-demo": [["--out", str(tmp / "full"), "--quick"]],
         "ct-scan-rig": [["--params-file", missing]],
+        "ct-dataset": [["build", missing], ["init", str(tmp / "full")]],
     }
 # Benchmarks (being moved to ct_eval) are only checked for argparse's own error line; their prog
 # names are theirs: ct-bench-interpolation-node calls itself "python -m ct_interpolate.bench_node".

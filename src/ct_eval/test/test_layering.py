@@ -1,5 +1,5 @@
 """Evaluation stays out of the product: no stage holds or imports benchmarks, truth or metrics, and
-every `ct-bench*` command is ct_eval's."""
+every `ct-bench*` command is ct_eval's. The dataset package sits on the stages and under ct_eval."""
 from __future__ import annotations
 
 import ast
@@ -15,6 +15,7 @@ BENCH_SCRIPTS = {
     "ct-bench-interpolate": "ct_eval.bench_interpolate",
     "ct-bench-interpolation-node": "ct_eval.bench_interpolation_node",
     "ct-bench-capture": "ct_eval.bench_capture", "ct-bench-reconstruct": "ct_eval.bench_reconstruct",
+    "ct-bench-dataset": "ct_eval.bench_dataset",
 }
 
 
@@ -57,3 +58,15 @@ def test_every_bench_command_is_ct_evals_and_installed():
         assert target in path.read_text(), (exe, path.read_text())
     for package in STAGES:
         assert "ct-bench" not in (SRC / package / "setup.py").read_text(), package
+
+
+@pytest.mark.parametrize("package", [*STAGES, "ct_ros", "ct_robot"])
+def test_nothing_below_the_dataset_package_imports_it(package):
+    for path in modules(package):
+        assert "ct_dataset" not in imported(path), f"{path} imports ct_dataset: it sits on top of the stages"
+
+
+def test_the_dataset_package_uses_the_stages_not_evaluation_or_ros():
+    for path in modules("ct_dataset"):
+        assert not imported(path) & {"ct_eval", "ct_robot", "ct", "rclpy"}, path
+        assert not path.stem.startswith("bench") and path.stem not in ("synthetic", "metrics"), path
