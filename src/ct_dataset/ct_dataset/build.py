@@ -271,7 +271,9 @@ def _run(ds: Dataset, todo: list[TrialPlan], counts: dict, address: str | None, 
     from ct_mesh.commands import describe
     from ct_mesh.mesh import load_mesh
 
+    t0 = time.perf_counter()
     info = init_ray(address, num_cpus, ray_temp_dir)
+    info["start_s"] = round(time.perf_counter() - t0, 3)  # starting or joining the cluster
     recon_task = ray.remote(num_cpus=RECONSTRUCT_CPUS, memory=RECONSTRUCT_MEMORY,
                             max_retries=MAX_RETRIES)(reconstruct_keyframe)
     interp_task = ray.remote(num_cpus=INTERPOLATE_CPUS, memory=INTERPOLATE_MEMORY,

@@ -121,16 +121,18 @@ def cmd_set(a: argparse.Namespace) -> int:
 
 def cmd_build(a: argparse.Namespace) -> int:
     """Build the dataset; exit 1 if any trial failed (the rest are built)."""
-    import ray
-
     from .build import build
 
-    ours = not ray.is_initialized()  # a caller's session (tests, notebooks) is left running
+    def session() -> bool:  # without importing ray (a second or two) when nothing needs it
+        ray = sys.modules.get("ray")
+        return ray is not None and ray.is_initialized()
+
+    ours = not session()  # a caller's session (tests, notebooks) is left running
     try:
         result = build(a.dataset, address=a.address, num_cpus=a.cpus, quiet=a.quiet, ray_temp_dir=a.temp_dir)
     finally:
-        if ours and ray.is_initialized():
-            ray.shutdown()
+        if ours and session():
+            sys.modules["ray"].shutdown()
     print(open_report_text(result.markdown_path, a.quiet))
     print(f"report: {result.json_path} and {result.markdown_path}")
     return 1 if result.failed else 0

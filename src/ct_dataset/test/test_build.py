@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -90,6 +91,60 @@ def test_a_changed_input_or_option_recomputes_only_what_depends_on_it(template, 
     assert r["counts"]["built"] == 6 and r["counts"]["cached"] == 0
     frames = {t: row["frames"] for t, row in r["trials"].items()}
     assert frames["example_0"] == 13 and frames["first_half_0"] == 7  # 3.0 s and 1.5 s at 4 fps
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+
+
+def test_the_reader_returns_exactly_what_ct_interpolate_writes(reference, tmp_path):
+    import ct_dataset
+    from ct_interpolate import cli as interpolate_cli
+    from ct_interpolate.export import load_series
+
+    root = reference[0]
+    ds = Dataset(root)
+    trial = ds.trial("example_0")
+    events = tmp_path / "events.json"
+    events.write_text(json.dumps(trial.events))
+    out = tmp_path / "cli"
+    assert interpolate_cli.main([str(ds.mesh_path("box")), *[str(trial.folder / str(k.keyframe)) for k in trial.keyframes],
+                                 "--out", str(out), "--events", str(events), "--quiet"]) == 0
+    ref = load_series(out)
+    a = ref.arrays
+    series = ct_dataset.open(root)["example_0"]
+    assert series.labels == ref.labels and _same(series.times, ref.times) and series.frame_count == ref.frame_count
+    assert series.mesh_hash == ref.metadata["mesh"]["content_hash"]
+    vertices = series.mesh().vertices
+    for i in range(ref.frame_count):
+        frame = series.frame(i)
+        for j, label in enumerate(ref.labels):
+            assert (label in frame.patches) == bool(a["present"][i, j])
+            if label not in frame.patches:
+                continue
+            p = frame.patches[label]
+            assert np.array_equal(p.vertices, ref.vertices(i, label))
+            assert np.array_equal(p.boundary_vertices, ref.boundary(i, label))
+            assert np.array_equal(p.boundary_points, vertices[p.boundary_vertices])
+            assert (p.root_vertex, p.root_only, p.area) == (a["root_vertex"][i, j], a["root_only"][i, j], a["area"][i, j])
+            assert np.array_equal(p.centroid, a["centroid"][i, j]) and np.array_equal(p.normal, a["normal"][i, j])
+    palm = series.trajectory("palm")
+    j = ref.labels.index("palm")
+    assert _same(palm.area, a["area"][:, j]) and _same(palm.centroid, a["centroid"][:, j])
+    assert not palm.present[0] and palm.present[-1]  # created at 2.0 s
+    assert series.frame_at(1.04).index == 10 and series.frame_at(99).index == ref.frame_count - 1
+    # The export is ct-interpolate's own writer: the same arrays, metadata and frame PLYs.
+    exported = tmp_path / "export"
+    assert cli.main(["export", str(root), "example_0", str(exported)]) == 0
+    got = load_series(exported)
+    assert set(got.arrays) == set(a) and all(_same(got.arrays[k], a[k]) for k in a)
+    for doc in (got.metadata, ref.metadata):
+        doc.pop("stage_timings_s")  # run to run
+        doc["mesh"].pop("uri")  # the store names the mesh inside the dataset (objects/box/mesh.ply)
+    assert got.metadata == ref.metadata
+    plys = sorted((out / "frames").iterdir())
+    assert len(plys) == ref.frame_count
+    assert all((exported / "frames" / p.name).read_bytes() == p.read_bytes() for p in plys)
 
 
 def _corrupt_bag(folder: Path) -> None:

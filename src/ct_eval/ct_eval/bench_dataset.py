@@ -103,9 +103,14 @@ def _store_files(root: Path) -> dict[str, bytes]:
 
 def _row(name: str, n: int, run: dict) -> dict:
     c = run["report"]["counts"]
+    ray_info = run["report"]["ray"]
+    # the tasks' share: the build less planning and starting (or joining) the Ray cluster
+    tasks_s = run["report"]["wall_s"] - run["report"]["plan_s"] - ray_info.get("start_s", 0.0)
     return {"build": name, "trials": n, "built": c["built"], "cached": c["cached"], "failed": c["failed"],
-            "wall_s": round(run["wall_s"], 2), "trials_per_s": round(c["built"] / run["wall_s"], 2) if c["built"] else 0,
-            "nodes": run["report"]["ray"].get("nodes", 0), "cpus": run["report"]["ray"].get("cpus", 0)}
+            "wall_s": round(run["wall_s"], 2), "ray_start_s": ray_info.get("start_s", 0.0),
+            "trials_per_s": round(c["built"] / run["wall_s"], 2) if c["built"] else 0,
+            "task_trials_per_s": round(c["built"] / tasks_s, 2) if c["built"] else 0,
+            "nodes": ray_info.get("nodes", 0), "cpus": ray_info.get("cpus", 0)}
 
 
 def bench_builds(template: Path, work: Path, n: int, cluster: bool) -> tuple[list[dict], dict]:
@@ -128,7 +133,8 @@ def bench_builds(template: Path, work: Path, n: int, cluster: bool) -> tuple[lis
     rows.append(_row("rerun of the finished build", n, rerun))
     extra = {"rerun_wall_s": rerun["wall_s"], "rerun_report_s": rerun["report"]["wall_s"],
              "rerun_recomputed": rerun["report"]["counts"]["built"],
-             "scaling_2_over_1": rows[1]["trials_per_s"] / max(rows[0]["trials_per_s"], 1e-9)}
+             "scaling_2_over_1": rows[1]["trials_per_s"] / max(rows[0]["trials_per_s"], 1e-9),
+             "task_scaling_2_over_1": rows[1]["task_trials_per_s"] / max(rows[0]["task_trials_per_s"], 1e-9)}
     if cluster:
         root = work / "cluster"
         shutil.copytree(template, root)
@@ -136,6 +142,8 @@ def bench_builds(template: Path, work: Path, n: int, cluster: bool) -> tuple[lis
         rows.append(_row("2-node loopback cluster, 1 CPU each", n, run))
         extra["cluster_identical_to_local"] = identical and _store_files(root) == _store_files(work / "local2")
         extra["cluster_scaling_over_1"] = rows[-1]["trials_per_s"] / max(rows[0]["trials_per_s"], 1e-9)
+        extra["cluster_task_scaling_over_1"] = (rows[-1]["task_trials_per_s"]
+                                                / max(rows[0]["task_trials_per_s"], 1e-9))
     return rows, extra
 
 
@@ -375,9 +383,12 @@ def main(argv: list[str] | None = None) -> int:
     rows, extra = bench_builds(work / "template", work, n, cluster=not (a.quick or a.skip_cluster))
     print("\n" + _md_table(rows, [("build", "build"), ("trials", "trials"), ("built", "built"), ("cached", "cached"),
                                   ("failed", "failed"), ("nodes", "nodes"), ("cpus", "CPUs"),
-                                  ("wall_s", "wall s"), ("trials_per_s", "trials/s")]))
-    print(f"\nscaling 2 CPUs / 1 CPU: {extra['scaling_2_over_1']:.2f}x (target >= {TARGET_SCALING})"
-          + (f"; 2-node cluster / 1 CPU: {extra['cluster_scaling_over_1']:.2f}x, same bytes as one node: "
+                                  ("wall_s", "wall s"), ("ray_start_s", "Ray start s"), ("trials_per_s", "trials/s"),
+                                  ("task_trials_per_s", "trials/s after Ray start")]))
+    print(f"\nscaling 2 CPUs / 1 CPU: {extra['scaling_2_over_1']:.2f}x whole command, "
+          f"{extra['task_scaling_2_over_1']:.2f}x after Ray start (target >= {TARGET_SCALING})"
+          + (f"; 2-node cluster / 1 CPU: {extra['cluster_scaling_over_1']:.2f}x, "
+             f"{extra['cluster_task_scaling_over_1']:.2f}x after start; same bytes as one node: "
              f"{extra['cluster_identical_to_local']}" if "cluster_scaling_over_1" in extra else ""))
     print(f"rerun: {extra['rerun_wall_s']:.2f} s wall for the command ({extra['rerun_report_s']:.2f} s in the build), "
           f"{extra['rerun_recomputed']} recomputed (target <= {TARGET_RERUN_S:g} s, nothing recomputed)")
