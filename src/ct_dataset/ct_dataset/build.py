@@ -241,7 +241,7 @@ def _progress_bar(total: int, quiet: bool) -> Any:
                 dynamic_ncols=True, bar_format="{desc} {bar} {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]")
 
 
-def build(root: str | os.PathLike, address: str | None = None, num_cpus: int | None = None, quiet: bool = False,
+def build(root: str | Path, address: str | None = None, num_cpus: int | None = None, quiet: bool = False,
           ray_temp_dir: str | None = None, on_submitted: Callable[[int], None] | None = None) -> BuildResult:
     """Build every trial of the dataset at `root` that is not built yet; returns the report."""
     started = datetime.now(UTC)

@@ -180,7 +180,8 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("add", help="file scan bags, a folder of them, or annotated keyframe files")
     s.add_argument("dataset")
     s.add_argument("sources", nargs="+", metavar="SOURCE",
-                   help="scan bag folder, folder of scan bags (a day's scan.launch.py recordings), or .npz/.ply keyframes")
+                   help="scan bag folder, folder of scan bags (a day's scan.launch.py recordings), "
+                        "or .npz/.ply keyframes")
     s.add_argument("--object", required=True, help="the object's name in the dataset")
     s.add_argument("--mesh", help="the object's CAD mesh (PLY/OBJ/STL, metres), filed if the object is new")
     s.add_argument("--trial", help="trial id (default: the bag's trial_id; required for keyframe files)")

@@ -332,7 +332,8 @@ class TrialSeries:
                                     boundary_point_spacing=opts["boundary_point_spacing"],
                                     path_method=opts["path_method"]),
             events=[PatchEvent(e["label"], e["kind"], float(e["time"])) for e in meta["events"]],
-            tracks=[SimpleNamespace(label=k, ib=np.zeros((int(n), 0))) for k, n in meta["boundary_point_counts"].items()],
+            tracks=[SimpleNamespace(label=k, ib=np.zeros((int(n), 0)))
+                    for k, n in meta["boundary_point_counts"].items()],
             stage_timings={})
         return export_series(cast(Interpolation, series), out_dir, frame_ply=frame_ply)
 

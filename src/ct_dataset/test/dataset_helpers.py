@@ -15,6 +15,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 from ct_dataset.layout import Dataset, init_dataset
+
 from ct_mesh.example_trial import write_example_trial
 
 #: The example box at this edge length (m): 1.3k vertices, each trial interpolated in about 0.2 s.
@@ -104,7 +105,6 @@ def ray_cluster() -> Iterator[SimpleNamespace]:
     os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
     env = env_without_ray_address()
     import ray  # after the environment is set: Ray reads its auth settings once, at import
-
     from ct_dataset.build import init_ray
 
     common = ["--num-cpus=1", "--node-ip-address=127.0.0.1", f"--temp-dir={temp}", "--disable-usage-stats"]

@@ -19,11 +19,11 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
+from ct_dataset.build import build  # noqa: E402
+from ct_dataset.layout import Dataset, KeyframeSpec, Trial  # noqa: E402
 from dataset_helpers import env_without_ray_address, ray_cluster, store_bytes, tiny_dataset  # noqa: E402
 
 from ct_dataset import cli  # noqa: E402
-from ct_dataset.build import build  # noqa: E402
-from ct_dataset.layout import Dataset, KeyframeSpec, Trial  # noqa: E402
 
 
 @pytest.fixture(scope="module")
@@ -108,8 +108,9 @@ def test_the_reader_returns_exactly_what_ct_interpolate_writes(reference, tmp_pa
     events = tmp_path / "events.json"
     events.write_text(json.dumps(trial.events))
     out = tmp_path / "cli"
-    assert interpolate_cli.main([str(ds.mesh_path("box")), *[str(trial.folder / str(k.keyframe)) for k in trial.keyframes],
-                                 "--out", str(out), "--events", str(events), "--quiet"]) == 0
+    keyframes = [str(trial.folder / str(k.keyframe)) for k in trial.keyframes]
+    assert interpolate_cli.main([str(ds.mesh_path("box")), *keyframes, "--out", str(out), "--events", str(events),
+                                 "--quiet"]) == 0
     ref = load_series(out)
     a = ref.arrays
     series = ct_dataset.open(root)["example_0"]
@@ -126,7 +127,8 @@ def test_the_reader_returns_exactly_what_ct_interpolate_writes(reference, tmp_pa
             assert np.array_equal(p.vertices, ref.vertices(i, label))
             assert np.array_equal(p.boundary_vertices, ref.boundary(i, label))
             assert np.array_equal(p.boundary_points, vertices[p.boundary_vertices])
-            assert (p.root_vertex, p.root_only, p.area) == (a["root_vertex"][i, j], a["root_only"][i, j], a["area"][i, j])
+            assert (p.root_vertex, p.root_only) == (a["root_vertex"][i, j], a["root_only"][i, j])
+            assert p.area == a["area"][i, j]
             assert np.array_equal(p.centroid, a["centroid"][i, j]) and np.array_equal(p.normal, a["normal"][i, j])
     palm = series.trajectory("palm")
     j = ref.labels.index("palm")

@@ -245,8 +245,9 @@ def _shard_arrays(path: Path) -> dict[str, np.ndarray]:
 
 def bench_formats(root: Path, work: Path, count: int, reads: int = 200, seed: int = 0) -> list[dict]:
     """The same series in each candidate storage: size per trial, cold random-frame read time."""
-    import ct_dataset
     from ct_dataset.store import npz_bytes
+
+    import ct_dataset
 
     store = ct_dataset.open(root)
     ids = store.trial_ids[:count]
@@ -397,7 +398,8 @@ def main(argv: list[str] | None = None) -> int:
         k = bench_kill(work / "template", work, n)
         figures["kill"] = k
         print(f"\nkilled at {k['series_at_kill']}/{n} series ({k['series_3s_after_kill']} 3 s later); restart built "
-              f"{k['restart_built']}, kept {k['restart_cached']}, failed {k['restart_failed']} in {k['restart_wall_s']} s; "
+              f"{k['restart_built']}, kept {k['restart_cached']}, failed {k['restart_failed']} in "
+              f"{k['restart_wall_s']} s; "
               f"same bytes as uninterrupted: {k['identical_to_uninterrupted']}; Ray processes still up 20 s after "
               f"the kill: {k['ray_processes_left_20s_after_kill']}")
     s = bench_store(work / "local2")

@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-
 from ct_dataset.layout import Dataset, init_dataset
+
 from ct_mesh.keyframe import save_keyframe
 from ct_mesh.mesh import ObjectMesh, save_mesh
 from ct_mesh.pads import PadTrajectory, surface_fields, waypoint
