@@ -59,9 +59,10 @@ def random_manipulation(mesh: ObjectMesh, rng: np.random.Generator, name: str) -
     return Scenario(name, mesh, pads, duration, keyframe_times, description="random manipulation")
 
 
-def dataset_objects(edge_length: float, real_cache: Path | None) -> tuple[dict[str, ObjectMesh], str]:
+def dataset_objects(edge_length: float, real_cache: Path | None,
+                    bundled: Sequence[str] = BUNDLED_OBJECTS) -> tuple[dict[str, ObjectMesh], str]:
     """The objects (name -> mesh) and a note on the real meshes (used, or why skipped)."""
-    objects = {name: scenario_mesh(name, edge_length) for name in BUNDLED_OBJECTS}
+    objects = {name: scenario_mesh(name, edge_length) for name in bundled}
     if real_cache is None:
         return objects, "real meshes skipped: no cache given (--real-meshes CACHE)"
     from .real_meshes import load_real_meshes
@@ -79,11 +80,9 @@ def dataset_objects(edge_length: float, real_cache: Path | None) -> tuple[dict[s
 
 def write_synthetic_dataset(root: str | Path, trials: int, seed: int = 0, edge_length: float = QUICK_EDGE_LENGTH,
                             bag_trials: int = 0, real_cache: Path | None = None, bag_size: tuple[int, int] = (320, 180),
-                            bag_views: int = 12, objects: Sequence[str] | None = None) -> tuple[Dataset, str]:
+                            bag_views: int = 12, bundled: Sequence[str] = BUNDLED_OBJECTS) -> tuple[Dataset, str]:
     """Write a new dataset of `trials` random manipulations; returns it and the real-mesh note."""
-    meshes, note = dataset_objects(edge_length, real_cache)
-    if objects is not None:
-        meshes = {k: v for k, v in meshes.items() if k in objects}
+    meshes, note = dataset_objects(edge_length, real_cache, bundled)
     ds = init_dataset(root)
     with tempfile.TemporaryDirectory() as tmp:
         for name, mesh in meshes.items():
