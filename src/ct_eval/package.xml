@@ -12,6 +12,7 @@
   <exec_depend>ct_reconstruct</exec_depend>
   <exec_depend>ct_interpolate</exec_depend>
   <exec_depend>ct_robot</exec_depend>
+  <exec_depend>ct_dataset</exec_depend>
   <exec_depend>ct_interfaces</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_srvs</exec_depend>
