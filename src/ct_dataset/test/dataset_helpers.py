@@ -2,19 +2,14 @@
 from __future__ import annotations
 
 import os
-import shutil
-import socket
-import subprocess
 import sys
 import tempfile
-import time
-import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from types import SimpleNamespace
 
 from ct_dataset.layout import Dataset, init_dataset
+from ct_dataset.local_cluster import AUTH_VARIABLES, LocalCluster, session_processes
 
 from ct_mesh.example_trial import write_example_trial
 
@@ -43,94 +38,29 @@ def store_bytes(root: Path) -> dict[str, bytes]:
     return {p.relative_to(store).as_posix(): p.read_bytes() for p in sorted(store.rglob("*")) if p.is_file()}
 
 
-def ray_processes(marker: str) -> list:
-    """Live processes whose command line mentions `marker` (a Ray session's temp folder)."""
-    import psutil
-
-    out = []
-    for p in psutil.process_iter(["pid", "cmdline"]):
-        try:
-            if any(marker in part for part in (p.info["cmdline"] or [])):
-                out.append(p)
-        except (psutil.NoSuchProcess, psutil.AccessDenied):
-            continue
-    return out
-
-
-def stop_processes(marker: str, wait: float = 10.0, terminate: bool = False) -> list[str]:
-    """End the processes mentioning `marker`: SIGTERM them first if `terminate`, wait up to `wait`
-    seconds for them to exit, SIGKILL the rest; returns those that were running at the start."""
-    found = ray_processes(marker)
-    names = []
-    for p in found:
-        try:
-            names.append(" ".join(p.cmdline()[:2]))
-            if terminate:
-                p.terminate()
-        except Exception:
-            continue
-    deadline = time.monotonic() + wait
-    while time.monotonic() < deadline and ray_processes(marker):
-        time.sleep(0.2)
-    for p in ray_processes(marker):
-        try:
-            p.kill()
-        except Exception:
-            continue
-    return names
-
-
-_AUTH = ("RAY_AUTH_MODE", "RAY_AUTH_TOKEN", "RAY_AUTH_TOKEN_PATH")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 @contextmanager
-def ray_cluster() -> Iterator[SimpleNamespace]:
-    """A quiet local Ray cluster on loopback, started like a user's (`ray start --head`, 1 CPU, its own
-    temp folder), this process connected; `add_node()` starts a second node (`ray start --address`).
-    Afterwards its processes are stopped (only its own: `ray stop` would stop every Ray on the machine)
-    and none may be left."""
-    temp = tempfile.mkdtemp(prefix="ctray-")
-    address = f"127.0.0.1:{_free_port()}"
-    ray_bin = str(Path(sys.executable).parent / "ray")
-    # Token authentication (Ray's default) with a token of this cluster's own, given to every process
-    # through the environment: nothing is read from or written to ~/.ray.
-    saved = {k: os.environ.get(k) for k in _AUTH}
-    os.environ.update({"RAY_AUTH_MODE": "token", "RAY_AUTH_TOKEN": uuid.uuid4().hex})
-    os.environ.pop("RAY_AUTH_TOKEN_PATH", None)
-    env = env_without_ray_address()
-    import ray  # after the environment is set: Ray reads its auth settings once, at import
-    from ct_dataset.build import init_ray
-
-    common = ["--num-cpus=1", "--node-ip-address=127.0.0.1", f"--temp-dir={temp}", "--disable-usage-stats"]
-
-    def start(*args: str) -> None:
-        subprocess.run([ray_bin, "start", *args, *common], env=env, check=True, capture_output=True, timeout=120)
-
+def ray_cluster() -> Iterator[LocalCluster]:
+    """A quiet local Ray cluster on loopback (ct_dataset.local_cluster: `ray start --head`, 1 CPU, a
+    session folder and a token of its own) with this process connected; afterwards none of its
+    processes may be left."""
+    cluster = LocalCluster(cpus_per_node=1)
+    saved = {k: os.environ.get(k) for k in AUTH_VARIABLES}
     try:
-        start("--head", f"--port={address.split(':')[1]}", "--include-dashboard=false")
-        init_ray(address=address)
-        yield SimpleNamespace(address=address, temp_dir=temp, add_node=lambda: start(f"--address={address}"))
+        # The token goes into the environment before ray is imported (init_ray imports it): Ray reads
+        # its auth settings once, at import.
+        os.environ.update({k: cluster.env[k] for k in AUTH_VARIABLES if k in cluster.env})
+        from ct_dataset.build import init_ray
+
+        init_ray(address=cluster.address)
+        yield cluster
     finally:
-        ray.shutdown()
-        stop_processes(temp, wait=5, terminate=True)
-        left = [" ".join(p.cmdline()[:2]) for p in ray_processes(temp)]
-        shutil.rmtree(temp, ignore_errors=True)
+        if "ray" in sys.modules:
+            sys.modules["ray"].shutdown()
+        cluster.stop(wait=5)
+        left = [" ".join(p.cmdline()[:2]) for p in session_processes(cluster.session_dir)]
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
         assert not left, f"Ray processes left running: {left}"
-
-
-def env_without_ray_address() -> dict[str, str]:
-    """This process's environment without RAY_ADDRESS (a child driver starts or joins what it is told)."""
-    env = dict(os.environ)
-    env.pop("RAY_ADDRESS", None)
-    return env

@@ -21,7 +21,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).parent))
 from ct_dataset.build import build  # noqa: E402
 from ct_dataset.layout import Dataset, KeyframeSpec, Trial  # noqa: E402
-from dataset_helpers import env_without_ray_address, ray_cluster, store_bytes, tiny_dataset  # noqa: E402
+from dataset_helpers import ray_cluster, store_bytes, tiny_dataset  # noqa: E402
 
 from ct_dataset import cli  # noqa: E402
 
@@ -188,7 +188,7 @@ def test_driver_killed_mid_build_resumes_to_the_same_bytes(template, reference, 
     shards = root / "store" / "shards"
     # The driver joins the module's cluster, so the test pays for no second cluster start.
     driver = subprocess.Popen([sys.executable, "-m", "ct_dataset.cli", "build", str(root), "--quiet",
-                               "--address", ray_local.address], env=env_without_ray_address(),
+                               "--address", ray_local.address], env=ray_local.env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
     try:
         deadline = time.monotonic() + 60

@@ -16,7 +16,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -24,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from ct_dataset.local_cluster import LocalCluster, session_processes, stop_session
 
 from .bench_interpolate import machine_line
 
@@ -37,50 +37,15 @@ def _ct_dataset() -> list[str]:
     return [sys.executable, "-m", "ct_dataset.cli"]
 
 
-def _env(address: str | None = None) -> dict[str, str]:
+def _env() -> dict[str, str]:
+    """This environment without RAY_ADDRESS: the build starts its own local cluster."""
     env = dict(os.environ)
     env.pop("RAY_ADDRESS", None)
-    if address:
-        env["RAY_ADDRESS"] = address
     return env
 
 
-def _processes(marker: str) -> list:
-    import psutil
-
-    out = []
-    for p in psutil.process_iter(["cmdline"]):
-        try:
-            if any(marker in part for part in (p.info["cmdline"] or [])):
-                out.append(p)
-        except (psutil.NoSuchProcess, psutil.AccessDenied):
-            continue
-    return out
-
-
-def stop_cluster(temp_dir: str, wait: float = 15.0) -> int:
-    """Stop the Ray processes of the cluster whose session folder is `temp_dir` (SIGTERM, then SIGKILL).
-
-    `ray stop` would stop every Ray process on the machine, other users' clusters included.
-    """
-    procs = _processes(temp_dir)
-    for p in procs:
-        try:
-            p.terminate()
-        except Exception:
-            pass
-    deadline = time.monotonic() + wait
-    while time.monotonic() < deadline and _processes(temp_dir):
-        time.sleep(0.2)
-    for p in _processes(temp_dir):
-        try:
-            p.kill()
-        except Exception:
-            pass
-    return len(procs)
-
-
-def run_build(root: Path, cpus: int | None = None, address: str | None = None, temp_dir: str | None = None) -> dict:
+def run_build(root: Path, cpus: int | None = None, env: dict[str, str] | None = None,
+              temp_dir: str | None = None) -> dict:
     """`ct-dataset build` in a process of its own; its wall time and report."""
     cmd = [*_ct_dataset(), "build", str(root), "--quiet"]
     if cpus is not None:
@@ -88,7 +53,7 @@ def run_build(root: Path, cpus: int | None = None, address: str | None = None, t
     if temp_dir is not None:
         cmd += ["--temp-dir", temp_dir]
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, env=_env(address), capture_output=True, text=True)
+    proc = subprocess.run(cmd, env=env or _env(), capture_output=True, text=True)
     wall = time.perf_counter() - t0
     if proc.returncode not in (0, 1):
         raise RuntimeError(f"ct-dataset build {root} failed ({proc.returncode}): {proc.stderr[-2000:]}")
@@ -124,10 +89,10 @@ def bench_builds(template: Path, work: Path, n: int, cluster: bool) -> tuple[lis
         try:
             runs[cpus] = run_build(root, cpus=cpus, temp_dir=temp)
         finally:
-            left = stop_cluster(temp, wait=5)
+            left = stop_session(temp, wait=5)
             shutil.rmtree(temp, ignore_errors=True)
         rows.append(_row(f"local Ray, {cpus} CPU", n, runs[cpus]))
-        print(f"[dataset] local {cpus} CPU: {rows[-1]} (Ray processes left after the driver: {left})",
+        print(f"[dataset] local {cpus} CPU: {rows[-1]} (Ray processes left after the driver: {len(left)})",
               file=sys.stderr, flush=True)
     rerun = run_build(work / "local2")
     rows.append(_row("rerun of the finished build", n, rerun))
@@ -147,29 +112,13 @@ def bench_builds(template: Path, work: Path, n: int, cluster: bool) -> tuple[lis
     return rows, extra
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def bench_cluster(root: Path) -> tuple[dict, bool]:
     """Start `ray start --head` and a second node on loopback (1 CPU each), build on it, stop it."""
-    ray_bin = str(Path(sys.executable).parent / "ray")
-    temp = tempfile.mkdtemp(prefix="ctrayc-")
-    port = _free_port()
-    common = ["--num-cpus=1", "--disable-usage-stats", f"--temp-dir={temp}", "--node-ip-address=127.0.0.1"]
-    try:
-        t0 = time.perf_counter()
-        subprocess.run([ray_bin, "start", "--head", f"--port={port}", "--include-dashboard=false", *common],
-                       env=_env(), check=True, capture_output=True)
-        subprocess.run([ray_bin, "start", f"--address=127.0.0.1:{port}", *common], env=_env(), check=True,
-                       capture_output=True)
+    t0 = time.perf_counter()
+    with LocalCluster(cpus_per_node=1) as cluster:
+        cluster.add_node()
         print(f"[dataset] 2-node cluster up in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
-        run = run_build(root, address=f"127.0.0.1:{port}")
-    finally:
-        stop_cluster(temp)
-        shutil.rmtree(temp, ignore_errors=True)
+        run = run_build(root, env=cluster.driver_env())
     return run, run["report"]["ray"].get("nodes") == 2
 
 
@@ -189,9 +138,9 @@ def bench_kill(template: Path, work: Path, n: int) -> dict:
     time.sleep(3)
     after = len(list(shards.glob("*.npz")))
     deadline = time.monotonic() + 20
-    while time.monotonic() < deadline and _processes(temp):
+    while time.monotonic() < deadline and session_processes(temp):
         time.sleep(0.2)
-    left = stop_cluster(temp, wait=2)
+    left = len(stop_session(temp, wait=2))
     shutil.rmtree(temp, ignore_errors=True)
     restart = run_build(root, cpus=2)
     c = restart["report"]["counts"]
