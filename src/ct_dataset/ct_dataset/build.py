@@ -126,8 +126,9 @@ class TrialPlan:
     reconstruct: list[dict] = field(default_factory=list)   # jobs (existing outputs have done=True)
     keyframes: list[str | int] = field(default_factory=list)  # keyframe file, or index into reconstruct
     interpolate: dict = field(default_factory=dict)
-    error: str = ""          # planning failed (missing keyframe, malformed trial, ...)
+    error: str = ""          # planning failed (missing keyframe, malformed trial, ...) or a known failure
     stage: str = ""          # where it failed
+    known_failure: bool = False  # these inputs failed before (a failure record): not run again
 
     @property
     def done(self) -> bool:
@@ -144,8 +145,18 @@ def _reconstruct_options(ds: Dataset, hashes: HashCache) -> dict:
     return o
 
 
-def plan_trial(ds: Dataset, trial_id: str, hashes: HashCache, recon_opts: dict) -> TrialPlan:
-    """Hash one trial's inputs and options into its jobs and output names (no stage runs)."""
+def failure_record(ds: Dataset, trial_id: str, key: str) -> Path:
+    """outputs/failed/ID-HASH.json: these inputs failed with a deterministic error (stage, message)."""
+    return ds.outputs_dir / "failed" / f"{trial_id}-{short(key)}.json"
+
+
+def plan_trial(ds: Dataset, trial_id: str, hashes: HashCache, recon_opts: dict,
+               retry_failed: bool = False) -> TrialPlan:
+    """Hash one trial's inputs and options into its jobs and output names (no stage runs).
+
+    Inputs that failed before with an error of the input (a failure record) are not run again
+    unless `retry_failed`: they would fail the same way.
+    """
     plan = TrialPlan(trial_id)
     try:
         trial: Trial = ds.trial(trial_id)
@@ -187,6 +198,10 @@ def plan_trial(ds: Dataset, trial_id: str, hashes: HashCache, recon_opts: dict) 
         plan.interpolate = {"trial": trial_id, "object": trial.object, "times": [k.time for k in trial.keyframes],
                             "events": trial.events, "options": iopts, "mesh_key": plan.mesh_key,
                             "out": str(ds.store_dir / "shards" / f"{trial_id}-{short(key)}.npz"), "key": key}
+        record = failure_record(ds, trial_id, key)
+        if not retry_failed and record.exists() and not plan.done:
+            failed = json.loads(record.read_text())
+            plan.error, plan.stage, plan.known_failure = failed["error"], failed["stage"], True
     except (DatasetError, OSError, ValueError, KeyError) as exc:
         from ct_mesh.commands import describe
 
@@ -242,14 +257,18 @@ def _progress_bar(total: int, quiet: bool) -> Any:
 
 
 def build(root: str | Path, address: str | None = None, num_cpus: int | None = None, quiet: bool = False,
-          ray_temp_dir: str | None = None, on_submitted: Callable[[int], None] | None = None) -> BuildResult:
-    """Build every trial of the dataset at `root` that is not built yet; returns the report."""
+          ray_temp_dir: str | None = None, on_submitted: Callable[[int], None] | None = None,
+          retry_failed: bool = False) -> BuildResult:
+    """Build every trial of the dataset at `root` that is not built yet; returns the report.
+
+    A trial whose unchanged inputs failed before is reported again, not rerun, unless `retry_failed`.
+    """
     started = datetime.now(UTC)
     t_start = time.perf_counter()
     ds = Dataset(root)
     hashes = HashCache(ds.root / ".cache" / "hashes.json")
     recon_opts = _reconstruct_options(ds, hashes)
-    plans = [plan_trial(ds, tid, hashes, recon_opts) for tid in ds.trial_ids()]
+    plans = [plan_trial(ds, tid, hashes, recon_opts, retry_failed) for tid in ds.trial_ids()]
     hashes.save()
     t_plan = time.perf_counter() - t_start
     todo = [p for p in plans if not p.error and not p.done]
@@ -268,7 +287,7 @@ def _run(ds: Dataset, todo: list[TrialPlan], counts: dict, address: str | None, 
     import ray
     from ray.exceptions import RayError, RayTaskError
 
-    from ct_mesh.commands import describe
+    from ct_mesh.commands import EXPECTED_FAILURES, describe
     from ct_mesh.mesh import load_mesh
 
     t0 = time.perf_counter()
@@ -323,7 +342,9 @@ def _run(ds: Dataset, todo: list[TrialPlan], counts: dict, address: str | None, 
             except (RayTaskError, RayError) as exc:
                 cause = getattr(exc, "cause", None) or exc
                 if entry["status"] != "failed":  # the first failure is the cause; dependants repeat it
-                    entry.update(status="failed", stage=stage, error=describe(cause))
+                    # an error of the input fails again with the same input; a dead worker may not
+                    entry.update(status="failed", stage=stage, error=describe(cause),
+                                 deterministic=isinstance(cause, EXPECTED_FAILURES))
                     counts["failed"] += 1
                 if stage == "reconstruct":
                     counts["reconstruct"][0] += 1
@@ -367,8 +388,13 @@ def _finish(ds: Dataset, plans: list[TrialPlan], summaries: dict[str, dict], sta
         row: dict[str, Any] = {"object": p.object}
         if p.error:
             row.update(status="failed", stage=p.stage, error=p.error)
+            if p.known_failure:
+                row["known"] = True  # failed before with these inputs; not run again
         elif s is not None and s["status"] == "failed":
             row.update(status="failed", stage=s["stage"], error=s["error"])
+            if s.get("deterministic"):
+                atomic_write_json(failure_record(ds, p.trial, p.interpolate["key"]),
+                                  {"stage": s["stage"], "error": s["error"], "key": p.interpolate["key"]})
         elif p.done:
             shard = str(Path(p.interpolate["out"]).relative_to(ds.store_dir))
             old = previous.get(p.trial, {})
@@ -394,13 +420,13 @@ def _finish(ds: Dataset, plans: list[TrialPlan], summaries: dict[str, dict], sta
     st.write_index(ds.store_dir, index)
     pruned = _prune(ds, plans)
     status = [r["status"] for r in trials.values()]
-    failures = [{"trial": t, "stage": r["stage"], "error": r["error"]} for t, r in trials.items()
-                if r["status"] == "failed"]
+    failures = [{"trial": t, "stage": r["stage"], "error": r["error"], "known": bool(r.get("known"))}
+                for t, r in trials.items() if r["status"] == "failed"]
     report = {
         "dataset": str(ds.root), "started_utc": started.isoformat(timespec="seconds"),
         "wall_s": round(wall, 3), "plan_s": round(t_plan, 3), "ray": ray_info, "options": ds.options,
         "counts": {"trials": len(trials), "built": status.count("built"), "cached": status.count("cached"),
-                   "failed": status.count("failed"),
+                   "failed": status.count("failed"), "known_failures": sum(f["known"] for f in failures),
                    "reconstructions_run": counts["reconstruct"][0], "pruned": pruned},
         "trials": trials, "failures": failures}
     stamp = started.strftime("%Y%m%dT%H%M%S")
@@ -426,6 +452,7 @@ def _prune(ds: Dataset, plans: list[TrialPlan]) -> int:
     import shutil
 
     keep = {Path(p.interpolate["out"]).name for p in plans if p.interpolate}
+    records = {failure_record(ds, p.trial, p.interpolate["key"]).name for p in plans if p.interpolate and not p.done}
     keep_recon = {Path(j["out"]) for p in plans for j in p.reconstruct}
     planned = {p.trial for p in plans if not p.error}  # a trial that failed to plan keeps its outputs
     removed = 0
@@ -436,6 +463,10 @@ def _prune(ds: Dataset, plans: list[TrialPlan]) -> int:
         if shard.name not in keep and (trial in planned or trial not in {p.trial for p in plans}):
             shard.unlink(missing_ok=True)
             removed += 1
+    for record in (ds.outputs_dir / "failed").glob("*.json"):  # inputs changed since, or now built
+        trial = record.stem.rsplit("-", 1)[0]
+        if record.name not in records and (trial in planned or trial not in {p.trial for p in plans}):
+            record.unlink(missing_ok=True)
     for folder in (ds.outputs_dir / "reconstruct").glob("*/*"):
         if folder.name.startswith("."):
             if ".tmp-" in folder.name:  # a reconstruction killed while writing
@@ -454,10 +485,10 @@ def summary_markdown(report: dict) -> str:
              f"started {report['started_utc']}, {report['wall_s']:.1f} s wall (planning {report['plan_s']:.1f} s); "
              f"Ray: {report['ray'].get('address')} ({report['ray'].get('nodes', 0)} node(s), "
              f"{report['ray'].get('cpus', 0):g} CPUs)", "",
-             "| trials | built | cached | failed | reconstructions run | stale outputs pruned |",
+             "| trials | built | cached | failed (known before) | reconstructions run | stale outputs pruned |",
              "|---:|---:|---:|---:|---:|---:|",
-             f"| {c['trials']} | {c['built']} | {c['cached']} | {c['failed']} | {c['reconstructions_run']} | "
-             f"{c['pruned']} |", ""]
+             f"| {c['trials']} | {c['built']} | {c['cached']} | {c['failed']} ({c['known_failures']}) | "
+             f"{c['reconstructions_run']} | {c['pruned']} |", ""]
     built = [r for r in report["trials"].values() if r["status"] == "built"]
     if built:
         import numpy as np
@@ -465,8 +496,11 @@ def summary_markdown(report: dict) -> str:
         t = np.array([r["interpolate_s"] for r in built])
         lines += [f"interpolation per trial: median {np.median(t):.2f} s, max {t.max():.2f} s over {len(t)} trials", ""]
     if report["failures"]:
-        lines += ["## Failures", "", "| trial | stage | error |", "|---|---|---|"]
-        lines += [f"| {f['trial']} | {f['stage']} | {f['error'].replace('|', '/')} |" for f in report["failures"]]
+        lines += ["## Failures", "", "known: failed before with the same inputs and options, not run again "
+                  "(`ct-dataset build --retry-failed` runs them)", "",
+                  "| trial | stage | error | known |", "|---|---|---|---|"]
+        lines += [f"| {f['trial']} | {f['stage']} | {f['error'].replace('|', '/')} | {'yes' if f['known'] else ''} |"
+                  for f in report["failures"]]
         lines.append("")
     lines += ["## Trials", "", "| trial | object | status | frames | patches | patch-frames | reconstruction |",
               "|---|---|---|---:|---:|---:|---|"]

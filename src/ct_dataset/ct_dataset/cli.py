@@ -129,7 +129,8 @@ def cmd_build(a: argparse.Namespace) -> int:
 
     ours = not session()  # a caller's session (tests, notebooks) is left running
     try:
-        result = build(a.dataset, address=a.address, num_cpus=a.cpus, quiet=a.quiet, ray_temp_dir=a.temp_dir)
+        result = build(a.dataset, address=a.address, num_cpus=a.cpus, quiet=a.quiet, ray_temp_dir=a.temp_dir,
+                       retry_failed=a.retry_failed)
     finally:
         if ours and session():
             sys.modules["ray"].shutdown()
@@ -201,6 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--address", help="an existing Ray cluster (e.g. ray://HOST:10001; default RAY_ADDRESS, "
                                      "else a local one); the dataset must be at the same path on every node")
     s.add_argument("--cpus", type=int, help="CPUs of the local Ray cluster (default: all)")
+    s.add_argument("--retry-failed", action="store_true",
+                   help="run again trials that failed before with the same inputs (default: report them)")
     s.add_argument("--temp-dir", help="the local Ray cluster's session folder (default Ray's, /tmp/ray)")
     s.add_argument("--quiet", action="store_true", help="no progress bar, summary only")
     s.set_defaults(func=cmd_build)

@@ -70,7 +70,7 @@ def test_build_then_a_rerun_recomputes_nothing(reference):
     assert {p: p.stat().st_mtime_ns for p in mtimes} == mtimes  # not even rewritten
     assert elapsed < 5, elapsed
     md = again.markdown_path.read_text()
-    assert "| 6 | 0 | 6 | 0 | 0 | 0 |" in md and "## Failures" not in md
+    assert "| 6 | 0 | 6 | 0 (0) | 0 | 0 |" in md and "## Failures" not in md
 
 
 def test_a_changed_input_or_option_recomputes_only_what_depends_on_it(template, tmp_path, ray_local):
@@ -172,8 +172,8 @@ def test_a_corrupt_bag_and_a_missing_keyframe_are_reported_and_skipped(template,
     out = capsys.readouterr().out
     assert code == 1  # some trials failed; the rest are built
     report = json.loads((root / "reports" / "latest.json").read_text())
-    assert report["counts"] == {"trials": 7, "built": 5, "cached": 0, "failed": 2, "reconstructions_run": 1,
-                                "pruned": 0}
+    assert report["counts"] == {"trials": 7, "built": 5, "cached": 0, "failed": 2, "known_failures": 0,
+                                "reconstructions_run": 1, "pruned": 0}
     failures = {f["trial"]: f for f in report["failures"]}
     assert failures["corrupt_bag"]["stage"] == "reconstruct" and "scan bag" in failures["corrupt_bag"]["error"]
     assert failures["first_half_1"]["stage"] == "plan" and "is missing" in failures["first_half_1"]["error"]
@@ -181,6 +181,14 @@ def test_a_corrupt_bag_and_a_missing_keyframe_are_reported_and_skipped(template,
     import ct_dataset
 
     assert sorted(ct_dataset.open(root).trial_ids) == sorted(t for t in report["trials"] if t not in failures)
+    # A rerun reports the bag's failure again without running it (same inputs, same error) and
+    # starts no Ray at all; --retry-failed runs it.
+    again = build(root, quiet=True).report
+    assert again["ray"]["address"].startswith("not started")
+    assert {f["trial"]: f["known"] for f in again["failures"]} == {"corrupt_bag": True, "first_half_1": False}
+    assert "scan bag" in again["trials"]["corrupt_bag"]["error"]
+    retried = build(root, quiet=True, retry_failed=True).report
+    assert retried["counts"]["reconstructions_run"] == 1 and retried["counts"]["failed"] == 2
 
 
 def test_driver_killed_mid_build_resumes_to_the_same_bytes(template, reference, tmp_path, ray_local):

@@ -30,18 +30,23 @@ from .synthetic import QUICK_EDGE_LENGTH, Scenario, scenario_mesh
 #: The bundled objects every synthetic dataset uses.
 BUNDLED_OBJECTS = ("box", "sphere", "ellipsoid", "cylinder", "lemon", "flashlight")
 LABELS = ("thumb", "index", "middle", "ring", "palm")
-#: Pad starts: the bounding-box directions, far enough apart that 1-3 pads never touch.
+#: Pad starts: the bounding-box directions, far enough apart that 1-3 pads never touch. The last is
+#: on the bottom, which the turntable hides from the camera: scanned trials do not use it.
 _STARTS = np.array([(1, 0, 0.2), (-1, 0, -0.2), (0, 1, 0.3), (0, -1, -0.3), (0.2, 0, 1), (-0.2, 0, -1)], float)
 
 
-def random_manipulation(mesh: ObjectMesh, rng: np.random.Generator, name: str) -> Scenario:
-    """1-3 pads (5-10 mm radius) sliding 5-20 mm and changing size by up to 20 %, 2-3 keyframes, 1-3 s."""
+def random_manipulation(mesh: ObjectMesh, rng: np.random.Generator, name: str, scanned: bool = False) -> Scenario:
+    """1-3 pads (5-10 mm radius) sliding 5-20 mm and changing size by up to 20 %, 2-3 keyframes, 1-3 s.
+
+    Some trials have a pad created or deleted mid-way, unless `scanned` (a scanned trial names its
+    patches with one labels file, so every pad is in every scan; and none starts on the bottom).
+    """
     f = surface_fields(mesh)
     count = int(rng.integers(1, 4))
     duration = round(float(rng.uniform(1.0, 3.0)), 1)
     keyframe_times = [round(float(t), 1) for t in np.linspace(0.0, duration, int(rng.integers(2, 4)))]
     pads = []
-    for k, start in enumerate(rng.choice(len(_STARTS), size=count, replace=False)):
+    for k, start in enumerate(rng.choice(len(_STARTS) - int(scanned), size=count, replace=False)):
         v0 = f.vertex_at(_STARTS[start] + rng.uniform(-0.15, 0.15, 3))
         normal = mesh.vertex_normals[v0]
         d = rng.normal(size=3)
@@ -50,7 +55,7 @@ def random_manipulation(mesh: ObjectMesh, rng: np.random.Generator, name: str) -
         r0 = float(rng.uniform(0.005, 0.010))
         r1 = r0 * float(rng.uniform(0.8, 1.2))
         pad = PadTrajectory(LABELS[k], [waypoint(0.0, v0, r0), waypoint(duration, f.trace(v0, d), r1)])
-        if k == 1 and count > 1 and len(keyframe_times) == 2 and rng.random() < 0.3:
+        if not scanned and k == 1 and count > 1 and len(keyframe_times) == 2 and rng.random() < 0.3:
             # a pad created (or deleted) mid-way, present in one keyframe only (paper III.C)
             mid = round(duration / 2, 1)
             pad = (PadTrajectory(pad.label, [pad.waypoints[-1]], create_time=mid) if rng.random() < 0.5
@@ -94,11 +99,11 @@ def write_synthetic_dataset(root: str | Path, trials: int, seed: int = 0, edge_l
     for i in range(trials):
         obj = names[i % len(names)]
         trial_id = f"t{i:05d}_{obj}"
-        scenario = random_manipulation(meshes[obj], rng, trial_id)
+        scenario = random_manipulation(meshes[obj], rng, trial_id, scanned=i < bag_trials)
         keyframes = scenario.keyframes()
         events = [{"label": lab, "kind": kind, "time": t} for lab, kind, t in scenario.events()]
         if i < bag_trials:
-            _file_bags(ds, trial_id, obj, meshes[obj], keyframes, events, bag_size, bag_views)
+            _file_bags(ds, trial_id, obj, scenario, bag_size, bag_views)
             continue
         with tempfile.TemporaryDirectory() as tmp:
             files = []
@@ -109,9 +114,9 @@ def write_synthetic_dataset(root: str | Path, trials: int, seed: int = 0, edge_l
     return ds, note
 
 
-def _file_bags(ds: Dataset, trial_id: str, obj: str, mesh: ObjectMesh, keyframes: list, events: list[dict],
-               size: tuple[int, int], views: int) -> None:
-    """Scan each keyframe on the simulated rig into a bag and file the bags as the trial's keyframes."""
+def _file_bags(ds: Dataset, trial_id: str, obj: str, scenario: Scenario, size: tuple[int, int], views: int) -> None:
+    """Scan each keyframe on the simulated rig into a bag and file the bags as the trial's keyframes,
+    with a labels file naming each patch by its pad's centre half-way through (object frame, m)."""
     import yaml
 
     from ct_capture.sim_rig import SimRig, default_rig_file
@@ -123,14 +128,19 @@ def _file_bags(ds: Dataset, trial_id: str, obj: str, mesh: ObjectMesh, keyframes
         from ct_dataset.cli import main as dataset_cli
 
         dataset_cli(["set", str(ds.root), "reconstruct.rig=rig.yaml"])
+    mesh = scenario.mesh
+    middle = scenario.truth_labels(scenario.duration / 2)
+    labels = {}
+    for i, name in enumerate(scenario.names):
+        x = mesh.vertices[middle == i]
+        labels[name] = [round(float(c), 6) for c in mesh.vertices[mesh.closest_vertices(x.mean(axis=0)[None])[0]]]
     with tempfile.TemporaryDirectory() as tmp:
-        for k, kf in enumerate(keyframes):
+        labels_file = Path(tmp) / "labels.yaml"
+        labels_file.write_text(yaml.safe_dump(labels))
+        for k, kf in enumerate(scenario.keyframes()):
             rig = SimRig.from_yaml(None, object_mesh=mesh, keyframe=kf, width=size[0], height=size[1])
             bag = write_sim_scan(rig, Path(tmp) / f"k{k}", views, 1, trial_id=trial_id, keyframe_name=f"k{k}")
-            ds.add_bag(bag, obj, time=kf.time)
-    trial = ds.trial(trial_id)
-    trial.events = events
-    ds.write_trial(trial)
+            ds.add_bag(bag, obj, time=kf.time, labels=labels_file)
 
 
 def main(argv: list[str] | None = None) -> int:
