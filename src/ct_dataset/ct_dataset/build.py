@@ -226,7 +226,15 @@ def init_ray(address: str | None = None, num_cpus: int | None = None, temp_dir: 
         if address or os.environ.get("RAY_ADDRESS"):
             ray.init(address=address, **kwargs)
         else:
-            ray.init(num_cpus=num_cpus, _temp_dir=temp_dir, **kwargs)
+            try:
+                ray.init(num_cpus=num_cpus, _temp_dir=temp_dir, **kwargs)
+            except Exception as exc:  # Ray raises a bare Exception when its node misses its fixed 30 s
+                if "timed out during startup" not in str(exc):
+                    raise
+                load = os.getloadavg()[0]
+                raise RuntimeError(f"the local Ray cluster did not start within Ray's 30 s (load average "
+                                   f"{load:.1f} on {os.cpu_count()} cores); try again when the machine is "
+                                   f"less loaded, or start one with `ray start --head` and pass --address") from None
     nodes = [n for n in ray.nodes() if n.get("Alive")]
     return {"address": address or os.environ.get("RAY_ADDRESS") or "local", "nodes": len(nodes),
             "cpus": float(ray.cluster_resources().get("CPU", 0))}

@@ -10,7 +10,6 @@ from pathlib import Path
 
 from ct_dataset.layout import Dataset, init_dataset
 from ct_dataset.local_cluster import AUTH_VARIABLES, LocalCluster, session_processes
-
 from ct_mesh.example_trial import write_example_trial
 
 #: The example box at this edge length (m): 1.3k vertices, each trial interpolated in about 0.2 s.

@@ -19,11 +19,14 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from ct_dataset.build import build  # noqa: E402
-from ct_dataset.layout import Dataset, KeyframeSpec, Trial  # noqa: E402
 from dataset_helpers import ray_cluster, store_bytes, tiny_dataset  # noqa: E402
 
 from ct_dataset import cli  # noqa: E402
+from ct_dataset.build import build  # noqa: E402
+from ct_dataset.layout import Dataset, KeyframeSpec, Trial  # noqa: E402
+
+#: Ray workers start and import the stages: the module takes minutes on a loaded machine.
+pytestmark = pytest.mark.slow
 
 
 @pytest.fixture(scope="module")

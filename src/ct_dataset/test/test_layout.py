@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).parent))
-from ct_dataset.files import HashCache, atomic_folder, atomic_write_bytes  # noqa: E402
-from ct_dataset.layout import Dataset, DatasetError, bag_folders  # noqa: E402
-from ct_dataset.store import npz_bytes  # noqa: E402
 from dataset_helpers import EDGE, tiny_dataset  # noqa: E402
 
 from ct_dataset import cli  # noqa: E402
+from ct_dataset.files import HashCache, atomic_folder, atomic_write_bytes  # noqa: E402
+from ct_dataset.layout import Dataset, DatasetError, bag_folders  # noqa: E402
+from ct_dataset.store import npz_bytes  # noqa: E402
 from ct_mesh.example_trial import write_example_trial  # noqa: E402
 
 

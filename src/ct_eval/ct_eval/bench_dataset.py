@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+
 from ct_dataset.local_cluster import LocalCluster, session_processes, stop_session
 
 from .bench_interpolate import machine_line
@@ -52,12 +53,15 @@ def run_build(root: Path, cpus: int | None = None, env: dict[str, str] | None = 
         cmd += ["--cpus", str(cpus)]
     if temp_dir is not None:
         cmd += ["--temp-dir", temp_dir]
+    report_path = root / "reports" / "latest.json"
+    report_path.unlink(missing_ok=True)  # the run's own report, not an earlier build's (each has a stamped copy)
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env or _env(), capture_output=True, text=True)
     wall = time.perf_counter() - t0
-    if proc.returncode not in (0, 1):
+    # exit 1 is "some trial failed" (a report is written); anything else, or no report, is the build failing
+    if proc.returncode not in (0, 1) or not report_path.exists():
         raise RuntimeError(f"ct-dataset build {root} failed ({proc.returncode}): {proc.stderr[-2000:]}")
-    report = json.loads((root / "reports" / "latest.json").read_text())
+    report = json.loads(report_path.read_text())
     return {"wall_s": wall, "report": report}
 
 
@@ -194,9 +198,8 @@ def _shard_arrays(path: Path) -> dict[str, np.ndarray]:
 
 def bench_formats(root: Path, work: Path, count: int, reads: int = 200, seed: int = 0) -> list[dict]:
     """The same series in each candidate storage: size per trial, cold random-frame read time."""
-    from ct_dataset.store import npz_bytes
-
     import ct_dataset
+    from ct_dataset.store import npz_bytes
 
     store = ct_dataset.open(root)
     ids = store.trial_ids[:count]

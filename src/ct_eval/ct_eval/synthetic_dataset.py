@@ -19,8 +19,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
-from ct_dataset.layout import Dataset, init_dataset
 
+from ct_dataset.layout import Dataset, init_dataset
 from ct_mesh.keyframe import save_keyframe
 from ct_mesh.mesh import ObjectMesh, save_mesh
 from ct_mesh.pads import PadTrajectory, surface_fields, waypoint
@@ -111,7 +111,7 @@ def write_synthetic_dataset(root: str | Path, trials: int, seed: int = 0, edge_l
                 files.append(Path(tmp) / f"keyframe_{k}.npz")
                 save_keyframe(kf, files[-1])
             ds.add_keyframes(trial_id, obj, files, events)
-    return ds, note
+    return Dataset(ds.root), note  # read again: filing bags set reconstruct.rig in dataset.json
 
 
 def _file_bags(ds: Dataset, trial_id: str, obj: str, scenario: Scenario, size: tuple[int, int], views: int) -> None:

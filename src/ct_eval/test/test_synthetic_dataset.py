@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
+import yaml
 
 from ct_dataset.layout import Dataset
 from ct_eval.synthetic_dataset import BUNDLED_OBJECTS, random_manipulation, write_synthetic_dataset
@@ -36,3 +38,19 @@ def test_manipulations_are_seeded_and_vary(tmp_path):
 def test_a_missing_real_mesh_cache_is_said_not_fatal(tmp_path):
     _, note = write_synthetic_dataset(tmp_path / "ds", trials=1, real_cache=tmp_path / "no_cache", bundled=("box",))
     assert "real meshes skipped" in note and "no_cache" in note
+
+
+@pytest.mark.slow
+def test_bag_trials_are_simulated_rig_scans_with_a_labels_file(tmp_path):
+    ds, _ = write_synthetic_dataset(tmp_path / "ds", trials=2, seed=4, bag_trials=1, bag_size=(64, 36),
+                                    bag_views=2, bundled=("box",))
+    assert ds.options["reconstruct"]["rig"] == "rig.yaml" and (ds.root / "rig.yaml").is_file()
+    scanned, given = ds.trial("t00000_box"), ds.trial("t00001_box")
+    assert all(k.bag is not None and k.keyframe is None for k in scanned.keyframes)
+    assert all(k.keyframe is not None for k in given.keyframes)
+    labels = yaml.safe_load((scanned.folder / str(scanned.labels)).read_text())
+    assert 1 <= len(labels) <= 3 and all(len(p) == 3 for p in labels.values())
+    for k in scanned.keyframes:
+        bag = scanned.folder / str(k.bag)
+        meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+        assert meta["message_count"] > 0
