@@ -335,7 +335,7 @@ class TrialSeries:
             tracks=[SimpleNamespace(label=k, ib=np.zeros((int(n), 0)))
                     for k, n in meta["boundary_point_counts"].items()],
             stage_timings={})
-        return export_series(cast(Interpolation, series), out_dir, frame_ply=frame_ply)
+        return export_series(cast(Interpolation, series), Path(out_dir), frame_ply=frame_ply)
 
 
 class Store:

@@ -54,7 +54,7 @@ def random_manipulation(mesh: ObjectMesh, rng: np.random.Generator, name: str, s
         d *= float(rng.uniform(0.005, 0.020)) / max(float(np.linalg.norm(d)), 1e-12)
         r0 = float(rng.uniform(0.005, 0.010))
         r1 = r0 * float(rng.uniform(0.8, 1.2))
-        pad = PadTrajectory(LABELS[k], [waypoint(0.0, v0, r0), waypoint(duration, f.trace(v0, d), r1)])
+        pad = PadTrajectory(LABELS[k], [waypoint(0.0, v0, r0), waypoint(duration, f.trace(v0, d.tolist()), r1)])
         if not scanned and k == 1 and count > 1 and len(keyframe_times) == 2 and rng.random() < 0.3:
             # a pad created (or deleted) mid-way, present in one keyframe only (paper III.C)
             mid = round(duration / 2, 1)
