@@ -80,7 +80,7 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     u0 = np.clip(np.floor(u).astype(np.int64), 0, w - 2)
     v0 = np.clip(np.floor(v).astype(np.int64), 0, h - 2)
     a, b = (u - u0)[:, None], (v - v0)[:, None]
-    im = img.reshape(h, w, -1).astype(np.float64)
+    im = img.reshape(h, w, -1)  # gather first, convert the samples only: the colour-shift search calls this ~400 times
     return ((1 - a) * (1 - b) * im[v0, u0] + a * (1 - b) * im[v0, u0 + 1]
             + (1 - a) * b * im[v0 + 1, u0] + a * b * im[v0 + 1, u0 + 1])
 

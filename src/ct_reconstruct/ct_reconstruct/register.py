@@ -433,6 +433,32 @@ def fit_shape(mesh: ObjectMesh, clouds: list[np.ndarray], angles: list[float], p
         ans = scene.compute_closest_points(o3d.core.Tensor(z.astype(np.float32)))
         return ans["points"].numpy().astype(np.float64), ans["primitive_normals"].numpy().astype(np.float64)
 
+    unit_rays = [q / np.linalg.norm(q, axis=1)[:, None] for q in pts]  # camera frame, from the optical centre
+
+    def along_rays(Ts: list[np.ndarray], s: np.ndarray, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Each point's correspondence on its own pixel ray (CAD frame): where the ray first hits a CAD face
+        turned to the camera, else the closest point.
+
+        Stereo depth error lies along the pixel's ray, so a point's true surface point is on that ray; the
+        closest point is not where the surface curves (a point pushed along a grazing ray snaps sideways),
+        and on a surface of revolution that error trades the x/y scale against the camera distance
+        (lemon, flashlight: 1 % small with the rig's noise, 0.1 % with ray correspondences).
+        """
+        p, n = closest(z)
+        origins, dirs = [], []
+        for T, u in zip(Ts, unit_rays):
+            eye = centre + (-T[:3, :3].T @ T[:3, 3] - centre) / s  # the camera centre in the CAD frame
+            d = (u @ T[:3, :3]) / s                                 # a line stays a line under the scale
+            origins.append(np.broadcast_to(eye, d.shape))
+            dirs.append(d / np.linalg.norm(d, axis=1)[:, None])
+        rays = np.hstack([np.vstack(origins), np.vstack(dirs)]).astype(np.float32)
+        ans = scene.cast_rays(o3d.core.Tensor(rays))
+        t_hit = ans["t_hit"].numpy()
+        nh = ans["primitive_normals"].numpy().astype(np.float64)
+        front = np.isfinite(t_hit) & (np.einsum("ij,ij->i", nh, rays[:, 3:]) < 0)
+        hit = rays[:, :3] + rays[:, 3:] * np.where(front, t_hit, 0)[:, None]
+        return np.where(front[:, None], hit, p), np.where(front[:, None], nh, n)
+
     n_par = 15 if per_axis else 13
     x = np.zeros(n_par)
     rest_weight = np.sqrt(points_per_view)  # the resting contact counts like a view's worth of points
@@ -465,7 +491,7 @@ def fit_shape(mesh: ObjectMesh, clouds: list[np.ndarray], angles: list[float], p
         done += 1
         Ts, s = compose(x)
         z = object_points(Ts, s)
-        p, n = closest(z)
+        p, n = along_rays(Ts, s, z)
         r = _true_distance(z, p, n, s)
         mad = float(np.median(np.abs(r - np.median(r)))) * 1.4826
         seen_n = np.vstack([m @ T[:3, :3] for m, T in zip(obs_normals, Ts)])  # object frame
