@@ -21,7 +21,7 @@ import numpy as np
 import open3d as o3d
 
 from ct_mesh.mesh import ObjectMesh
-from ct_mesh.render import raycast
+from ct_mesh.render import PinholeCamera, raycast
 
 from .register import invert, scaled_camera
 from .segment import Intrinsics, ReconstructionError
@@ -46,7 +46,7 @@ class ColorOptions:
     normalize_views: bool = True
     # Colour-depth misalignment (a depth-to-colour extrinsic error): the colour pixel of each vertex
     # is searched within this many pixels of its projection, one shift for the whole scan, the one
-    # that makes the views' colours of shared vertices agree best (0: off).
+    # that puts the colour images' strongest edges on the registered mesh's outline (0: off).
     max_pixel_shift: int = 4
 
 
@@ -120,42 +120,66 @@ def vertex_visibility(mesh: ObjectMesh, depth_m: np.ndarray, intr: Intrinsics, c
     return ok, u, v, cos
 
 
-def _disagreement(seen: list, vertex_count: int, du: float, dv: float) -> float:
-    """Weighted variance of the views' colours about each vertex's mean, over vertices seen twice or more."""
-    acc, acc2, wsum, n = (np.zeros((vertex_count, 3)), np.zeros((vertex_count, 3)), np.zeros(vertex_count),
-                          np.zeros(vertex_count))
-    for img, idx, w, u, v in seen:
-        c = _bilinear(img, u + du, v + dv) / 255.0
-        acc[idx] += w[:, None] * c
-        acc2[idx] += w[:, None] * c * c
-        wsum[idx] += w
-        n[idx] += 1
-    m = n >= 2
-    mean = acc[m] / wsum[m, None]
-    return float(np.sum(acc2[m] - wsum[m, None] * mean ** 2) / max(wsum[m].sum(), 1e-12))
+def _outline_band(mesh: ObjectMesh, intr: Intrinsics, camera_from_object: np.ndarray, margin: int
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Pixels (rows, cols) of a 2 px band straddling the registered mesh's outline in one view (full resolution)."""
+    from scipy.ndimage import binary_dilation, binary_erosion
+
+    pc = mesh.vertices @ camera_from_object[:3, :3].T + camera_from_object[:3, 3]
+    if not np.all(pc[:, 2] > 0.05):
+        return None
+    u = intr.fx * pc[:, 0] / pc[:, 2] + intr.cx
+    v = intr.fy * pc[:, 1] / pc[:, 2] + intr.cy
+    c0, c1 = int(np.floor(u.min())) - margin, int(np.ceil(u.max())) + margin + 1
+    r0, r1 = int(np.floor(v.min())) - margin, int(np.ceil(v.max())) + margin + 1
+    if c0 < 0 or r0 < 0 or c1 > intr.width or r1 > intr.height:
+        return None  # the outline leaves the image: its edge there is the image border, not the object's
+    crop = PinholeCamera(c1 - c0, r1 - r0, intr.fx, intr.fy, intr.cx - c0, intr.cy - r0,
+                         invert(camera_from_object))
+    mask = np.asarray(raycast(mesh, crop).hit)
+    band = binary_dilation(mask) & ~binary_erosion(mask)
+    rows, cols = np.nonzero(band)
+    return rows + r0, cols + c0
 
 
-def color_shift(seen: list, vertex_count: int, radius: int) -> tuple[int, int]:
-    """The pixel shift (du, dv), |du|, |dv| <= radius, that makes the views' colours agree best.
+def color_shift(mesh: ObjectMesh, colors_rgb: list[np.ndarray], intr: Intrinsics, extrinsics: list[np.ndarray],
+                radius: int) -> tuple[float, float]:
+    """The colour-depth misalignment (du, dv) in pixels, |du|, |dv| <= radius: colour of a vertex is at its
+    depth-registered projection + (du, dv).
 
-    A colour-depth misalignment puts every view's colour of a vertex a few pixels off, in the image
-    frame; as the object turns, those pixels land on different parts of the surface, so the views
-    disagree about the vertices near colour edges unless the shift is undone.
+    The registered mesh's outline follows the depth; the object's outline in the colour image is where
+    the colour changes most (black paint against table, disk or wall). The shift that puts the most
+    colour gradient on the outline, summed over the views (integer search, then a parabola per axis
+    for the sub-pixel part). The views' colour agreement cannot tell it on a surface of revolution
+    about the turntable axis: there a sideways shift looks like a turn, the same in every view.
     """
-    best, best_cost = (0, 0), _disagreement(seen, vertex_count, 0, 0)
-    centre = (0, 0)
-    for step in (2, 1):  # a coarse grid, then its best point's neighbours (33 of the 81 shifts at radius 4)
-        grid = range(-radius, radius + 1, step) if step > 1 else range(-1, 2)
-        for a in grid:
-            for b in grid:
-                du, dv = (a, b) if step > 1 else (centre[0] + a, centre[1] + b)
-                if (du, dv) == (0, 0) or max(abs(du), abs(dv)) > radius:
-                    continue
-                cost = _disagreement(seen, vertex_count, du, dv)
-                if cost < best_cost * 0.98:  # a clear improvement only: noise must not move a good alignment
-                    best, best_cost = (du, dv), cost
-        centre = best
-    return best
+    from scipy.ndimage import sobel
+
+    k = np.arange(-radius, radius + 1)
+    score = np.zeros((len(k), len(k)))  # [dv, du]
+    for img, T in zip(colors_rgb, extrinsics):
+        band = _outline_band(mesh, intr, T, radius + 2)
+        if band is None or len(band[0]) == 0:
+            continue
+        rows, cols = band
+        r0, r1 = rows.min() - radius - 1, rows.max() + radius + 2
+        c0, c1 = cols.min() - radius - 1, cols.max() + radius + 2
+        grey = img[r0:r1, c0:c1].astype(np.float32).mean(axis=2)
+        grad = np.hypot(sobel(grey, axis=0), sobel(grey, axis=1))
+        for i, dv in enumerate(k):
+            for j, du in enumerate(k):
+                score[i, j] += float(grad[rows - r0 + dv, cols - c0 + du].mean())
+    if not score.any():
+        return 0.0, 0.0
+    i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+
+    def vertex(a: float, b: float, c: float) -> float:  # offset of a parabola's peak through 3 samples
+        d = a - 2 * b + c
+        return float(np.clip(0.5 * (a - c) / d, -0.5, 0.5)) if d < 0 else 0.0
+
+    du = float(k[j]) + (vertex(score[i, j - 1], score[i, j], score[i, j + 1]) if 0 < j < len(k) - 1 else 0.0)
+    dv = float(k[i]) + (vertex(score[i - 1, j], score[i, j], score[i + 1, j]) if 0 < i < len(k) - 1 else 0.0)
+    return du, dv
 
 
 def view_gains(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_count: int,
@@ -179,7 +203,7 @@ def view_gains(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_
 
 def projection_colors(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray],
                       intr: Intrinsics, extrinsics: list[np.ndarray], opts: ColorOptions
-                      ) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
+                      ) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
     """Visibility-weighted projection average: colours (V,3) 0..1, per-vertex view counts, colour pixel shift."""
     V = len(mesh.vertices)
     looks = []
@@ -187,7 +211,8 @@ def projection_colors(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: 
         ok, u, v, cos = vertex_visibility(mesh, dep, intr, T, opts)
         idx = np.flatnonzero(ok)
         looks.append((img, idx, cos[idx] ** 2, u[idx], v[idx]))
-    shift = color_shift(looks, V, opts.max_pixel_shift) if opts.max_pixel_shift > 0 and len(looks) > 1 else (0, 0)
+    shift = color_shift(mesh, colors_rgb, intr, extrinsics, opts.max_pixel_shift) if opts.max_pixel_shift > 0 \
+        else (0.0, 0.0)
     samples = [(idx, w, _bilinear(img, u + shift[0], v + shift[1]) / 255.0) for img, idx, w, u, v in looks]
     gains = view_gains(samples, V) if opts.normalize_views and len(samples) > 1 else np.ones((len(samples), 3))
     acc = np.zeros((V, 3))
@@ -246,9 +271,9 @@ def color_mesh(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np
     if not colored.any():
         raise ReconstructionError("no mesh vertex is visible in any view: the registration is wrong")
     notes: list[str] = []
-    if shift != (0, 0):
-        notes.append(f"colour taken {shift[0]:+d} / {shift[1]:+d} px (u / v) from the depth projection: the views' "
-                     "colours agree best there (colour-depth misalignment)")
+    if max(abs(shift[0]), abs(shift[1])) >= 0.25:
+        notes.append(f"colour taken {shift[0]:+.1f} / {shift[1]:+.1f} px (u / v) from the depth projection: the "
+                     "object's outline in the colour images lies there (colour-depth misalignment)")
     if opts.method == "projection":
         return ColoredMesh(proj, colored, counts, "projection", notes)
     try:

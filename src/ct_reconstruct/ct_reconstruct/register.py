@@ -355,7 +355,8 @@ def fit_shape(mesh: ObjectMesh, clouds: list[np.ndarray], angles: list[float], p
     Each view's pose is camera_from_object = C Rz(angle_sign * angle) P (C: camera_from_turntable,
     P: turntable_from_object), so opposite faces seen in different views fix the object's size;
     a single view cannot (its translation absorbs a scale). Gauss-Newton on point-to-plane residuals
-    of every view's cloud (camera frame, metres) against the CAD, with re-found closest points.
+    of every view's cloud (camera frame, metres) against the CAD, each point's correspondence re-found
+    on its own pixel ray (`along_rays` below).
     `supports` (per view: table normal, offset in the camera frame, disk height) add that the object
     rests on the turntable: its lowest point is on the disk (the bottom is never seen, so without it
     the height is a scale-translation ambiguity).

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -109,7 +110,7 @@ def test_keyframe_stores_per_vertex_confidence_and_old_files_still_read(scan_bag
     assert load_keyframe(tmp_path / "old.ply").confidence is None
 
 
-def test_colour_depth_misalignment_is_found_from_the_views_agreement(box, prior, tmp_path):
+def test_colour_depth_misalignment_is_found_from_the_outline(box, prior, tmp_path):
     rig, bag = _scan(box, tmp_path, "shift", depth_color_shift=[12.0, 0.0])  # 3 px at 320 wide
     iou = {}
     for radius in (0, 4):
@@ -118,4 +119,7 @@ def test_colour_depth_misalignment_is_found_from_the_views_agreement(box, prior,
         res = reconstruct(bag, box, options=o)
         iou[radius] = _iou(box, rig, res)
     assert iou[4] > 0.85 and iou[4] > iou[0] + 0.15, iou
-    assert any("-3 / +0 px" in n or "+3 / +0 px" in n for n in res.notes), res.notes
+    found = [n for n in res.notes if "colour-depth misalignment" in n]
+    assert found, res.notes
+    du, dv = (float(x) for x in re.findall(r"([+-][0-9.]+) / ([+-][0-9.]+) px", found[0])[0])
+    assert abs(du + 3) < 0.6 and abs(dv) < 0.6, found  # the depth moved +3 px: colour is 3 px left of it
