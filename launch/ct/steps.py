@@ -27,7 +27,7 @@ import subprocess
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -424,6 +424,7 @@ class ReconstructStep:
     icp_fitness: list[float]
     icp_rmse: list[float]
     seconds: float
+    warnings: list[str] = field(default_factory=list)  # the reconstruction's quality warnings
 
 
 def _stage_printer(name: str, t0: float) -> Callable[[str, float, str], None]:
@@ -470,8 +471,8 @@ def reconstruct_scan(ros: RosClient, children: Children, node: subprocess.Popen,
                            Path(r.report_path) if r.report_path else None,
                            Path(r.patches_image_path) if r.patches_image_path else None, Path(r.quality_path),
                            list(q.patch_names), len(q.view_indices), q.colored_vertex_fraction, q.activated_fraction,
-                           list(q.icp_fitness), list(q.icp_rmse), time.monotonic() - t)
-    log.info(f"reconstruct {name}: {len(step.patch_names)} patches in {step.seconds:.1f} s")
+                           list(q.icp_fitness), list(q.icp_rmse), time.monotonic() - t, list(r.warnings))
+    _log_step(step)
     return step
 
 
@@ -493,9 +494,16 @@ def reconstruct_scan_core(name: str, bag: Path, mesh_path: Path, labels: Path, o
     step = ReconstructStep(name, "core", paths.keyframe, paths.keyframe_ply, paths.colored_mesh, paths.report,
                            paths.patches_image, paths.quality, list(q["patch_names"]), len(q["view_indices"]),
                            q["colored_vertex_fraction"], q["activated_fraction"], list(q["icp_fitness"]),
-                           list(q["icp_rmse"]), time.monotonic() - t)
-    log.info(f"reconstruct {name}: {len(step.patch_names)} patches in {step.seconds:.1f} s")
+                           list(q["icp_rmse"]), time.monotonic() - t, list(result.warnings))
+    _log_step(step)
     return step
+
+
+def _log_step(step: ReconstructStep) -> None:
+    """The reconstruction's outcome line, then each of its quality warnings (docs/reconstruction.md)."""
+    log.info(f"reconstruct {step.name}: {len(step.patch_names)} patches in {step.seconds:.1f} s")
+    for w in step.warnings:
+        log.warning(f"reconstruct {step.name}: WARNING: {w}")
 
 
 # ---------------------------------------------------------------------------------------------

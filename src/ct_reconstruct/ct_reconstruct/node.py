@@ -243,6 +243,7 @@ class ReconstructNode(CtNode):
             result.patches_image_path = str(paths.patches_image) if values["write_report"] else ""
             result.quality_path = str(paths.quality)
             result.quality = quality_message(quality)
+            result.warnings = list(res.warnings)
             result.success = True
             outcome = Outcome.SUCCEEDED
             result.message = (
