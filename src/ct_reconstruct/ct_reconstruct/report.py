@@ -1,19 +1,63 @@
-"""Report images: selected views, registration overlay, coloured mesh, numbered patches (no GL)."""
+"""Report images: selected views, registration overlay, coloured mesh, numbered patches (no GL).
+
+Composed as image mosaics with Pillow: the Reconstruct action's 5 s budget includes the report,
+and matplotlib (import, 30 axes, tight layout) took 6-8 s CPU of it at 720p.
+"""
 from __future__ import annotations
 
 import os
 
-import matplotlib
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
 
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+from ct_mesh.keyframe import label_colors
+from ct_mesh.mesh import ObjectMesh
+from ct_mesh.render import PinholeCamera, orbit_camera, raycast, shade
 
-from ct_mesh.keyframe import label_colors  # noqa: E402
-from ct_mesh.mesh import ObjectMesh  # noqa: E402
-from ct_mesh.render import PinholeCamera, orbit_camera, raycast, shade  # noqa: E402
+from .register import invert, scaled_camera
 
-from .register import invert, scaled_camera  # noqa: E402
+_CAPTION = 14  # pixels of caption above each tile
+
+
+def _font(size: int) -> ImageFont.FreeTypeFont | ImageFont.ImageFont:
+    return ImageFont.load_default(size=size)
+
+
+def _tile(image: np.ndarray, width: int) -> Image.Image:
+    """The image (H,W,3 uint8) scaled to `width` pixels wide."""
+    im = Image.fromarray(np.ascontiguousarray(image))
+    return im.resize((width, max(1, round(im.height * width / im.width))), Image.Resampling.BILINEAR)
+
+
+def _text(draw: ImageDraw.ImageDraw, xy: tuple[float, float], text: str, size: int, fill: str = "black",
+          anchor: str = "la", box: bool = False) -> None:
+    font = _font(size)
+    if box:
+        x0, y0, x1, y1 = draw.textbbox(xy, text, font=font, anchor=anchor)
+        draw.rectangle((x0 - 2, y0 - 1, x1 + 2, y1 + 1), fill=(0, 0, 0))
+    draw.text(xy, text, fill=fill, font=font, anchor=anchor)
+
+
+def _mosaic(tiles: list[tuple[Image.Image, str]], cols: int, title: list[tuple[str, str]], gap: int = 4
+            ) -> Image.Image:
+    """Tiles (image, caption) in rows of `cols`, under title lines (text, colour)."""
+    w = max(t.width for t, _ in tiles)
+    row_h = []
+    for r in range(0, len(tiles), cols):
+        row_h.append(max(t.height for t, _ in tiles[r:r + cols]) + _CAPTION + gap)
+    top = 8 + 16 * len(title)
+    out = Image.new("RGB", (cols * (w + gap) + gap, top + sum(row_h)), "white")
+    draw = ImageDraw.Draw(out)
+    for k, (line, colour) in enumerate(title):
+        _text(draw, (gap, 4 + 16 * k), line, 13, colour)
+    y = top
+    for r, h in enumerate(row_h):
+        for c, (t, caption) in enumerate(tiles[r * cols:(r + 1) * cols]):
+            x = gap + c * (w + gap)
+            _text(draw, (x, y), caption, 11)
+            out.paste(t, (x, y + _CAPTION))
+        y += h
+    return out
 
 
 def orbit_cameras(mesh: ObjectMesh, count: int = 4, size: int = 320, elevation: float = 0.5) -> list[PinholeCamera]:
@@ -59,19 +103,16 @@ def draw_patch_image(mesh: ObjectMesh, components: list[np.ndarray], names: list
     labels = np.full(len(mesh.vertices), -1)
     for i, c in enumerate(components):
         labels[c] = i
-    cams = orbit_cameras(mesh, 4, size)
-    fig, axes = plt.subplots(1, 4, figsize=(16, 4.4))
-    for ax, cam in zip(axes, cams):
-        ax.imshow(render_colored(mesh, label_colors(labels, names), cam, flat=True))
+    tiles = []
+    for cam in orbit_cameras(mesh, 4, size):
+        im = _tile(render_colored(mesh, label_colors(labels, names), cam, flat=True), size)
+        draw = ImageDraw.Draw(im)
         for i, u, v in patch_labels_2d(mesh, components, cam):
-            ax.text(u, v, f"{i}:{names[i]}" if names[i] != f"patch_{i}" else str(i), color="white",
-                    fontsize=9, ha="center", va="center", weight="bold",
-                    bbox=dict(facecolor="black", alpha=0.6, pad=1.5, edgecolor="none"))
-        ax.axis("off")
-    fig.suptitle("patches (number: patch_<n> in the keyframe; name them with a labels file)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=80)
-    plt.close(fig)
+            _text(draw, (u, v), f"{i}:{names[i]}" if names[i] != f"patch_{i}" else str(i), 12, "white", "mm",
+                  box=True)
+        tiles.append((im, ""))
+    _mosaic(tiles, 4, [("patches (number: patch_<n> in the keyframe; name them with a labels file)", "black")]
+            ).save(path, format="png")
 
 
 def _overlay(image: np.ndarray, mesh: ObjectMesh, intr, camera_from_object: np.ndarray) -> np.ndarray:
@@ -87,49 +128,38 @@ def _overlay(image: np.ndarray, mesh: ObjectMesh, intr, camera_from_object: np.n
     return img.astype(np.uint8)
 
 
-def draw_report(result, path: str | os.PathLike, max_views: int = 12) -> None:
+def draw_report(result, path: str | os.PathLike, max_views: int = 12, tile: int = 240) -> None:
     """One PNG: views used, registration overlays, coloured mesh renders, segmented patches, figures."""
     views = result.views[:max_views]
     mesh = result.mesh
     cols = 6
-    view_rows = int(np.ceil(len(views) / cols))
-    rows = 2 * view_rows + 2
-    fig = plt.figure(figsize=(cols * 3.0, rows * 2.0 + 0.6))
-    gs = fig.add_gridspec(rows, cols)
-    for k, v in enumerate(views):
-        ax = fig.add_subplot(gs[k // cols, k % cols])
-        ax.imshow(v.frame.color[::2, ::2])
-        ax.set_title(f"view {v.index}  {np.degrees(v.frame.record.angle):.0f} deg", fontsize=8)
-        ax.axis("off")
-        ax = fig.add_subplot(gs[view_rows + k // cols, k % cols])
-        ax.imshow(_overlay(v.frame.color, mesh, result.intrinsics, v.registration.camera_from_object))
-        ax.set_title(f"ICP fit {v.registration.fitness:.2f} rmse {v.registration.inlier_rmse * 1000:.1f} mm",
-                     fontsize=8)
-        ax.axis("off")
-    cams = orbit_cameras(mesh, 3, 300)
+    blank = Image.new("RGB", (1, 1), "white")  # fills a short last row of views
+    tiles: list[tuple[Image.Image, str]] = []
+    for k in range(0, len(views), cols):  # a row of views, then the same views' registration overlays
+        row = views[k:k + cols]
+        tiles += [(_tile(v.frame.color[::2, ::2], tile), f"view {v.index}  {np.degrees(v.frame.record.angle):.0f} deg")
+                  for v in row]
+        tiles += [(blank, "")] * (cols - len(row))
+        tiles += [(_tile(_overlay(v.frame.color, mesh, result.intrinsics, v.registration.camera_from_object), tile),
+                   f"ICP fit {v.registration.fitness:.2f} rmse {v.registration.inlier_rmse * 1000:.1f} mm")
+                  for v in row]
+        tiles += [(blank, "")] * (cols - len(row))
+    cams = orbit_cameras(mesh, 3, tile)
     colors = result.colored.colors.copy()
     colors[~result.colored.colored] = [0.2, 0.35, 0.8]  # never seen: blue
-    for k, cam in enumerate(cams):
-        ax = fig.add_subplot(gs[rows - 2:, k])
-        ax.imshow(render_colored(mesh, colors, cam))
-        ax.set_title("coloured mesh (blue: unseen)" if k == 0 else "", fontsize=8)
-        ax.axis("off")
+    tiles += [(_tile(render_colored(mesh, colors, cam), tile), "coloured mesh (blue: unseen)" if k == 0 else "")
+              for k, cam in enumerate(cams)]
     labels = result.patches.labels
     for k, cam in enumerate(cams):
-        ax = fig.add_subplot(gs[rows - 2:, 3 + k])
-        ax.imshow(render_colored(mesh, label_colors(labels, result.patches.names), cam, flat=True))
+        im = _tile(render_colored(mesh, label_colors(labels, result.patches.names), cam, flat=True), tile)
+        draw = ImageDraw.Draw(im)
         for i, u, v in patch_labels_2d(mesh, [np.flatnonzero(labels == j) for j in range(len(result.patches.names))],
                                        cam):
-            ax.text(u, v, result.patches.names[i], color="white", fontsize=7, ha="center", va="center",
-                    bbox=dict(facecolor="black", alpha=0.6, pad=1, edgecolor="none"))
-        ax.set_title("patches" if k == 0 else "", fontsize=8)
-        ax.axis("off")
+            _text(draw, (u, v), result.patches.names[i], 11, "white", "mm", box=True)
+        tiles.append((im, "patches" if k == 0 else ""))
     q = result.quality()
-    fig.suptitle(f"{result.trial_id} {result.keyframe_name}: {len(views)} views, coloured "
-                 f"{q['colored_vertex_fraction']:.0%} ({q['color_method']}), activated {q['activated_fraction']:.1%}, "
-                 f"{q['patch_count']} patches, {result.timings.get('total', 0):.1f} s"
-                 + "".join(f"\nWARNING: {w}" for w in q["warnings"]),
-                 fontsize=10, color="darkred" if q["warnings"] else "black")
-    fig.tight_layout()
-    fig.savefig(path, dpi=70, format="png")
-    plt.close(fig)
+    title = [(f"{result.trial_id} {result.keyframe_name}: {len(views)} views, coloured "
+              f"{q['colored_vertex_fraction']:.0%} ({q['color_method']}), activated {q['activated_fraction']:.1%}, "
+              f"{q['patch_count']} patches, {result.timings.get('total', 0):.1f} s", "black")]
+    title += [(f"WARNING: {w}", "darkred") for w in q["warnings"]]
+    _mosaic(tiles, cols, title).save(path, format="png")
