@@ -34,7 +34,7 @@ from .register import (
     register_view,
     residual_stats,
 )
-from .segment import Intrinsics, ReconstructionError, SegmentedView, SegmentOptions, segment_view
+from .segment import Intrinsics, ReconstructionError, SegmentedView, SegmentOptions, TablePlane, segment_view
 
 Progress = Callable[[str, float, str], None]
 
@@ -154,9 +154,9 @@ class ReconstructionResult:
 
 def laplacian_variance(color: np.ndarray) -> float:
     """Variance of the 4-neighbour Laplacian of the grey image: low means blurred."""
-    g = color.astype(np.float32).mean(axis=2)
+    g = color.sum(axis=2, dtype=np.int16)  # 3 x grey: exact in int16, and 4x cheaper than a float mean
     lap = g[1:-1, :-2] + g[1:-1, 2:] + g[:-2, 1:-1] + g[2:, 1:-1] - 4 * g[1:-1, 1:-1]
-    return float(lap.var())
+    return float(lap.var(dtype=np.float64)) / 9.0
 
 
 def select_views(records: list[ScanViewRecord], count: int) -> list[ScanViewRecord]:
@@ -256,10 +256,11 @@ def _segment_options(opts: ReconstructOptions) -> SegmentOptions:
     return s
 
 
-def process_view(frame: ViewFrame, intr: Intrinsics, opts: ReconstructOptions) -> tuple[SegmentedView, float]:
-    """Segment one view; returns the segmented view and the seconds it took."""
+def process_view(frame: ViewFrame, intr: Intrinsics, opts: ReconstructOptions,
+                 table: TablePlane | None = None) -> tuple[SegmentedView, float]:
+    """Segment one view (`table`: another view's table plane, to reuse); the segmented view and its seconds."""
     t0 = time.perf_counter()
-    seg = segment_view(frame.color, frame.depth_m, intr, _segment_options(opts), frame.record.view_index)
+    seg = segment_view(frame.color, frame.depth_m, intr, _segment_options(opts), frame.record.view_index, table)
     return seg, time.perf_counter() - t0
 
 
@@ -306,7 +307,7 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
     for k, r in enumerate(chosen):
         _emit(progress, "segmenting", k / len(chosen), f"view {r.view_index}")
         try:
-            seg, dt = process_view(frames[r.view_index], intr, opts)
+            seg, dt = process_view(frames[r.view_index], intr, opts, segs[0][1].table if segs else None)
         except ReconstructionError as exc:
             if opts.max_failed_views == 0:
                 raise
@@ -448,7 +449,7 @@ def _extra_views(mesh: ObjectMesh, processed: list[ProcessedView], spare: list[S
     cands = []
     for r in spare:
         try:
-            seg, _ = process_view(frames[r.view_index], intr, opts)
+            seg, _ = process_view(frames[r.view_index], intr, opts, processed[0].segmented.table if processed else None)
             reg = register_view(mesh, seg, intr, r.angle, prior, opts.register, yaw=yaw)
         except ReconstructionError:
             continue

@@ -112,7 +112,7 @@ def draw_patch_image(mesh: ObjectMesh, components: list[np.ndarray], names: list
                   box=True)
         tiles.append((im, ""))
     _mosaic(tiles, 4, [("patches (number: patch_<n> in the keyframe; name them with a labels file)", "black")]
-            ).save(path, format="png")
+            ).save(path, format="png", compress_level=1)
 
 
 def _overlay(image: np.ndarray, mesh: ObjectMesh, intr, camera_from_object: np.ndarray) -> np.ndarray:
@@ -162,4 +162,4 @@ def draw_report(result, path: str | os.PathLike, max_views: int = 12, tile: int 
               f"{q['colored_vertex_fraction']:.0%} ({q['color_method']}), activated {q['activated_fraction']:.1%}, "
               f"{q['patch_count']} patches, {result.timings.get('total', 0):.1f} s", "black")]
     title += [(f"WARNING: {w}", "darkred") for w in q["warnings"]]
-    _mosaic(tiles, cols, title).save(path, format="png")
+    _mosaic(tiles, cols, title).save(path, format="png", compress_level=1)  # zlib level 6 took 0.3 s

@@ -158,8 +158,14 @@ def _fit_disk(points: np.ndarray, heights: np.ndarray, table_n: np.ndarray, opts
 
 
 def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
-                 opts: SegmentOptions | None = None, view_index: int = 0) -> SegmentedView:
-    """Object points of one aligned RGB-D view (colour RGB uint8, depth metres) above the table."""
+                 opts: SegmentOptions | None = None, view_index: int = 0,
+                 table: TablePlane | None = None) -> SegmentedView:
+    """Object points of one aligned RGB-D view (colour RGB uint8, depth metres) above the table.
+
+    `table`: the plane found in another view of the same scan. The camera and the table do not move
+    while the turntable turns, so it is reused when at least half as many points lie on it here
+    (RANSAC and the hull were a third of the segmentation's time); otherwise the plane is fitted.
+    """
     opts = opts or SegmentOptions()
     if depth_m.shape != color.shape[:2]:
         raise ReconstructionError(
@@ -176,20 +182,34 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
         raise ReconstructionError(
             f"view {view_index}: only {counts['depth_culled']} points between {opts.near} m and {opts.far} m "
             "(depth culling); is the depth image empty or in the wrong unit?")
-    n, d, inliers = _fit_table(p, opts, view_index)
+    inliers = None
+    if table is not None:
+        n, d = table.normal, table.offset
+        inliers = np.flatnonzero(np.abs(p @ n + d) <= opts.plane_distance)
+        if len(inliers) < 0.5 * table.inlier_count:
+            inliers = None  # the view does not show that table: fit its own
+    if inliers is None:
+        n, d, inliers = _fit_table(p, opts, view_index)
     counts["table_inliers"] = int(len(inliers))
     # convex hull of the table inliers in plane coordinates
     u_ax, v_ax = _plane_basis(n)
     uv = np.stack([p @ u_ax, p @ v_ax], axis=1)
-    hull = ConvexHull(uv[inliers])
     heights = p @ n + d
-    hull_points = p[inliers][hull.vertices] - np.outer(heights[inliers][hull.vertices], n)
+    if table is not None and n is table.normal:
+        hull_points = table.hull_points
+        hull = ConvexHull(np.stack([hull_points @ u_ax, hull_points @ v_ax], axis=1))
+    else:
+        hull = ConvexHull(uv[inliers])
+        hull_points = p[inliers][hull.vertices] - np.outer(heights[inliers][hull.vertices], n)
     # inside the hull shrunk by hull_margin: the table's rim touches walls and clutter
     eq = hull.equations  # rows (a, b, c): a*u + b*v + c <= 0 inside, (a, b) unit
-    inside = np.ones(len(uv), dtype=bool)
+    # only points above the table can be the object: the hull test on those (the table is most of the image)
+    cand = np.flatnonzero((heights > opts.height_margin) & (heights <= opts.max_height))
+    inside = np.ones(len(cand), dtype=bool)
     for a, b, c in eq:  # per facet: elementwise is ~10x faster than a (N,2)x(2,K) BLAS product here
-        inside &= uv[:, 0] * a + uv[:, 1] * b + c <= -opts.hull_margin
-    in_box = inside & (heights > opts.height_margin) & (heights <= opts.max_height)
+        inside &= uv[cand, 0] * a + uv[cand, 1] * b + c <= -opts.hull_margin
+    in_box = np.zeros(len(uv), dtype=bool)
+    in_box[cand[inside]] = True
     counts["in_box"] = int(in_box.sum())
     disk = opts.disk_height if opts.disk_height is not None else _fit_disk(p[in_box], heights[in_box], n, opts)
     floor = (disk if disk is not None else 0.0) + opts.height_margin
