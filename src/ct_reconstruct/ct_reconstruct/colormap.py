@@ -48,6 +48,14 @@ class ColorOptions:
     # is searched within this many pixels of its projection, one shift for the whole scan, the one
     # that puts the colour images' strongest edges on the registered mesh's outline (0: off).
     max_pixel_shift: int = 4
+    # A view whose colours of shared vertices differ from the consensus by more than this many times the
+    # views' median difference (and by at least outlier_view_min, colour 0..1) is left out.
+    outlier_view_ratio: float = 3.0
+    outlier_view_min: float = 0.05
+    # ... and so is a view whose brightness gain to agree with the others is beyond this factor either way:
+    # auto exposure moves a few tens of percent (exposure_sigma 0.1-0.3), a gain of 3 is a failed frame
+    # (and a large gain would hide it: an inverted or washed-out view divided by 10 matches black paint)
+    max_view_gain: float = 3.0
 
 
 @dataclass
@@ -59,6 +67,9 @@ class ColoredMesh:
     view_counts: np.ndarray              # (V,) int: views that saw each vertex
     method: str                          # what produced the colours
     notes: list[str] = field(default_factory=list)
+    # per input view: (vertex indices it coloured, their colours after its gains); empty for a rejected view
+    view_colors: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    rejected_views: dict[int, str] = field(default_factory=dict)  # position in the input views -> why
 
     @property
     def colored_fraction(self) -> float:
@@ -203,8 +214,10 @@ def view_gains(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_
 
 def projection_colors(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray],
                       intr: Intrinsics, extrinsics: list[np.ndarray], opts: ColorOptions
-                      ) -> tuple[np.ndarray, np.ndarray, tuple[float, float]]:
-    """Visibility-weighted projection average: colours (V,3) 0..1, per-vertex view counts, colour pixel shift."""
+                      ) -> tuple[np.ndarray, np.ndarray, tuple[float, float], list[tuple[np.ndarray, np.ndarray]],
+                                 dict[int, str]]:
+    """Visibility-weighted projection average: colours (V,3) 0..1, per-vertex view counts, colour pixel shift,
+    per view (vertex indices, gain-corrected colours) and the views rejected as outliers (position -> why)."""
     V = len(mesh.vertices)
     looks = []
     for img, dep, T in zip(colors_rgb, depths_m, extrinsics):
@@ -215,17 +228,64 @@ def projection_colors(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: 
         else (0.0, 0.0)
     samples = [(idx, w, _bilinear(img, u + shift[0], v + shift[1]) / 255.0) for img, idx, w, u, v in looks]
     gains = view_gains(samples, V) if opts.normalize_views and len(samples) > 1 else np.ones((len(samples), 3))
-    acc = np.zeros((V, 3))
-    wsum = np.zeros(V)
-    counts = np.zeros(V, dtype=np.int64)
-    for (idx, w, c), g in zip(samples, gains):
-        acc[idx] += w[:, None] * c / g
+    corrected = [(idx, w, c / g) for (idx, w, c), g in zip(samples, gains)]
+    cols, counts = _average(corrected, V)
+    rejected = _outlier_views(corrected, cols, counts, opts, gains)
+    if rejected:
+        cols, counts = _average([x for k, x in enumerate(corrected) if k not in rejected], V)
+    views = [(idx, c) if k not in rejected else (np.zeros(0, np.int64), np.zeros((0, 3)))
+             for k, (idx, _, c) in enumerate(corrected)]
+    return cols, counts, shift, views, rejected
+
+
+def _average(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_count: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean colour per vertex over the views' (indices, weights, colours), and the view counts."""
+    acc = np.zeros((vertex_count, 3))
+    wsum = np.zeros(vertex_count)
+    counts = np.zeros(vertex_count, dtype=np.int64)
+    for idx, w, c in samples:
+        acc[idx] += w[:, None] * c
         wsum[idx] += w
         counts[idx] += 1
-    cols = np.zeros((V, 3))
+    cols = np.zeros((vertex_count, 3))
     seen = wsum > 0
     cols[seen] = acc[seen] / wsum[seen, None]
-    return cols, counts, shift
+    return cols, counts
+
+
+def _outlier_views(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], consensus: np.ndarray,
+                   counts: np.ndarray, opts: ColorOptions, gains: np.ndarray | None = None) -> dict[int, str]:
+    """Views whose colours of shared vertices differ from the consensus far more than the other views' do,
+    or that needed an implausible brightness gain to agree (`gains`: (views, 3) from `view_gains`).
+
+    A view registered wrongly, or with a glare, a shadow or an occluder the others lack, would paint its
+    error onto every vertex it sees; it is left out (at most a quarter of the views, worst first).
+    """
+    if len(samples) < 4:
+        return {}
+    brightness = np.zeros(len(samples))
+    if gains is not None:  # each view's mean log gain against the other views' median
+        lg = np.mean(np.log(np.maximum(gains, 1e-9)), axis=1)
+        brightness = np.array([lg[k] - np.median(np.delete(lg, k)) for k in range(len(lg))])
+    err = np.full(len(samples), np.nan)
+    for k, (idx, _, c) in enumerate(samples):
+        shared = counts[idx] >= 2
+        if shared.sum() >= 50:
+            err[k] = float(np.median(np.max(np.abs(c[shared] - consensus[idx[shared]]), axis=1)))
+    typical = float(np.nanmedian(err)) if np.isfinite(err).any() else 0.0
+    limit = max(opts.outlier_view_ratio * typical, opts.outlier_view_min)
+    over_gain = np.abs(brightness) - np.log(opts.max_view_gain)
+    badness = np.maximum(np.nan_to_num(err / max(limit, 1e-9), nan=0.0) - 1, over_gain)
+    out: dict[int, str] = {}
+    for k in np.argsort(-badness)[: len(samples) // 4]:
+        if over_gain[k] > 0:
+            out[int(k)] = (f"its brightness is {np.exp(brightness[k]):.2g} x the other views' (more than the "
+                           f"{opts.max_view_gain:g} x auto exposure could explain: a failed or washed-out frame)")
+        elif np.isfinite(err[k]) and err[k] > limit:
+            out[int(k)] = (f"its colours differ from the other views' by a median of {err[k]:.3f} "
+                           f"({err[k] / max(typical, 1e-9):.1f} x the views' median {typical:.3f})")
+    return out
 
 
 def _run_optimizer(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray], intr: Intrinsics,
@@ -266,7 +326,7 @@ def color_mesh(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np
     opts = opts or ColorOptions()
     if not colors_rgb:
         raise ReconstructionError("no views to colour the mesh from")
-    proj, counts, shift = projection_colors(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
+    proj, counts, shift, views, rejected = projection_colors(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
     colored = counts > 0
     if not colored.any():
         raise ReconstructionError("no mesh vertex is visible in any view: the registration is wrong")
@@ -275,21 +335,21 @@ def color_mesh(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np
         notes.append(f"colour taken {shift[0]:+.1f} / {shift[1]:+.1f} px (u / v) from the depth projection: the "
                      "object's outline in the colour images lies there (colour-depth misalignment)")
     if opts.method == "projection":
-        return ColoredMesh(proj, colored, counts, "projection", notes)
+        return ColoredMesh(proj, colored, counts, "projection", notes, views, rejected)
     try:
         opt = _run_optimizer(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
     except Exception as exc:  # the optimizer is a C++ black box: any failure means use the fallback
         notes.append(f"Open3D colour map optimizer failed ({exc}); used the visibility-weighted projection average")
-        return ColoredMesh(proj, colored, counts, "projection", notes)
+        return ColoredMesh(proj, colored, counts, "projection", notes, views, rejected)
     if not np.all(np.isfinite(opt)):
         notes.append("Open3D colour map optimizer returned non-finite colours; used the projection average")
-        return ColoredMesh(proj, colored, counts, "projection", notes)
+        return ColoredMesh(proj, colored, counts, "projection", notes, views, rejected)
     diff = float(np.median(np.abs(opt[colored] - proj[colored])))
     if diff > opts.max_disagreement:
         notes.append(f"Open3D colour map optimizer colours disagree with the views (median difference {diff:.2f});"
                      " used the projection average")
-        return ColoredMesh(proj, colored, counts, "projection", notes)
+        return ColoredMesh(proj, colored, counts, "projection", notes, views, rejected)
     # the optimizer colours where it saw the vertex; our visibility decides what counts as coloured
     opt_seen = np.any(opt > 0, axis=1)
     cols = np.where((colored & opt_seen)[:, None], opt, proj)
-    return ColoredMesh(cols, colored, counts, f"open3d_{opts.method}", notes)
+    return ColoredMesh(cols, colored, counts, f"open3d_{opts.method}", notes, views, rejected)

@@ -22,7 +22,7 @@ from ct_mesh.keyframe import Keyframe, save_keyframe
 from ct_mesh.mesh import MeshError, ObjectMesh, load_mesh, save_mesh
 
 from .colormap import ColoredMesh, ColorOptions, color_mesh, vertex_visibility
-from .patches import PatchOptions, PatchSegmentation, label_confidence, segment_patches
+from .patches import PatchOptions, PatchSegmentation, activation_score, label_confidence, segment_patches
 from .register import (
     RegisterOptions,
     RigPrior,
@@ -58,6 +58,9 @@ class ReconstructOptions:
     # warn when the fitted object differs from its CAD by more (per axis): 0.7 %, so that a true 1 % is
     # caught with the fit's error of about 0.3 % (ct-bench-reconstruct --stress; matched CADs fit within 0.2 %)
     warn_cad_mismatch: float = 0.007
+    # warn when a view that sees a patch calls less than this fraction of it activated (its colour
+    # disagrees with the consensus that made the patch)
+    min_patch_agreement: float = 0.5
     keyframe_time: float = 0.0         # stored in the keyframe, seconds
     labels_file: str | None = None
     override_file: str | None = None
@@ -387,6 +390,9 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
             processed = sorted(processed + added, key=lambda v: v.frame.record.angle)
             colored = _color(seen_mesh, processed, intr, opts)
     notes += colored.notes
+    for k, why in colored.rejected_views.items():
+        notes.append(f"view {processed[k].index}: colours left out ({why}); its geometry was used")
+        skipped[processed[k].index] = f"colours left out: {why}"
     timings["coloring"] = time.perf_counter() - t0
     _emit(progress, "coloring", 1.0, f"{colored.colored_fraction:.0%} of vertices coloured ({colored.method})")
 
@@ -400,7 +406,7 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
     keyframe.confidence = label_confidence(patches.score, patches.threshold, colored.view_counts)
     keyframe.validate()
     timings["labelling"] = time.perf_counter() - t0
-    warnings = quality_warnings(shape, patches, colored, opts)
+    warnings = quality_warnings(shape, patches, colored, opts, [v.index for v in processed])
     timings["total"] = time.perf_counter() - t_all
     _emit(progress, "done", 1.0, f"{len(patches.names)} patches: {', '.join(patches.names)}")
     return ReconstructionResult(mesh=mesh, intrinsics=intr, views=processed, colored=colored, patches=patches,
@@ -409,8 +415,9 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
 
 
 def quality_warnings(shape: ShapeFit | None, patches: PatchSegmentation, colored: ColoredMesh,
-                     opts: ReconstructOptions) -> list[str]:
-    """What the user must check: the CAD not matching the object, patches seen by fewer than 2 views."""
+                     opts: ReconstructOptions, view_indices: list[int] | None = None) -> list[str]:
+    """What the user must check: the CAD not matching the object, patches seen by fewer than 2 views,
+    patches whose colour disagrees across views (`view_indices`: the scan's index of each coloured view)."""
     out = []
     if shape is not None and shape.mismatch > opts.warn_cad_mismatch:
         axes = " / ".join(f"{(x - 1) * 100:+.1f} %" for x in shape.scale)
@@ -422,6 +429,28 @@ def quality_warnings(shape: ShapeFit | None, patches: PatchSegmentation, colored
         if len(seen) and float(np.median(seen)) < 2:
             out.append(f"patch {name} is seen by fewer than 2 views (median {float(np.median(seen)):.0f}): "
                        f"its boundary rests on one view's colour")
+    for i, name in enumerate(patches.names):
+        agree = patch_view_agreement(patches.labels == i, patches.threshold, colored)
+        low = {k: a for k, a in agree.items() if a < opts.min_patch_agreement}
+        if low and len(agree) >= 2:
+            others = [a for k, a in agree.items() if k not in low]
+            out.append(f"patch {name}'s colour disagrees across views: "
+                       + ", ".join(f"view {view_indices[k] if view_indices else k} sees {a:.0%}" for k, a in low.items())
+                       + f" of it activated (the other views {np.median(others) if others else 0:.0%}): a glare, "
+                       "shadow, occluder or registration error there; check the patch in the report")
+    return out
+
+
+def patch_view_agreement(patch: np.ndarray, threshold: float, colored: ColoredMesh,
+                         min_share: float = 0.2) -> dict[int, float]:
+    """Per view that sees at least `min_share` of a patch's vertices (and 10): the fraction of them its own
+    colours call activated (the patch's cross-view colour consistency)."""
+    size = int(patch.sum())
+    out = {}
+    for k, (idx, c) in enumerate(colored.view_colors):
+        mine = patch[idx]
+        if mine.sum() >= max(10, min_share * size):
+            out[k] = float(np.mean(activation_score(c[mine]) >= threshold))
     return out
 
 

@@ -59,8 +59,11 @@ def test_the_scale_fit_is_what_recovers_the_patches(larger, box, prior):
     rig, bag = larger
     without = reconstruct(bag, box, options=_opts(prior, "none"))
     with_fit = reconstruct(bag, box, options=_opts(prior))
-    assert without.shape is None and not without.warnings
+    assert without.shape is None and not [w for w in without.warnings if "CAD" in w], without.warnings
     assert _iou(box, rig, with_fit) > _iou(box, rig, without) + 0.05
+    # without the fit the registration is off by the scale: the views disagree about the patches' colour
+    assert any("disagrees across views" in w for w in without.warnings), without.warnings
+    assert not any("disagrees across views" in w for w in with_fit.warnings), with_fit.warnings
 
 
 def test_a_matched_cad_gets_no_warning(scan_bag, box, prior):
@@ -123,3 +126,39 @@ def test_colour_depth_misalignment_is_found_from_the_outline(box, prior, tmp_pat
     assert found, res.notes
     du, dv = (float(x) for x in re.findall(r"([+-][0-9.]+) / ([+-][0-9.]+) px", found[0])[0])
     assert abs(du + 3) < 0.6 and abs(dv) < 0.6, found  # the depth moved +3 px: colour is 3 px left of it
+
+
+def _recolour(res, images):
+    from ct_reconstruct.colormap import ColorOptions, color_mesh
+
+    return color_mesh(res.mesh, images, [v.frame.depth_m for v in res.views], res.intrinsics,
+                      [v.registration.camera_from_object for v in res.views], ColorOptions(max_pixel_shift=0))
+
+
+def test_an_outlier_view_is_left_out_and_a_patch_seen_otherwise_by_one_view_is_warned_about(box, prior, scan_bag):
+    from ct_reconstruct.pipeline import patch_view_agreement, quality_warnings
+
+    res = reconstruct(scan_bag, box, options=_opts(prior))
+    assert not res.colored.rejected_views and not any("disagrees" in w for w in res.warnings), res.warnings
+    images = [v.frame.color.copy() for v in res.views]
+    # a view with a wrong colour everywhere (as from a wrong registration or a lamp switched on): left out
+    images[2] = 255 - images[2]
+    out = _recolour(res, images)
+    assert list(out.rejected_views) == [2], out.rejected_views
+    assert np.median(np.abs(out.colors - res.colored.colors)[out.colored]) < 0.02
+    # one view that sees patch 0 shows it black there (a shadow, an occluder): the patch disagrees
+    images = [v.frame.color.copy() for v in res.views]
+    patch = res.patches.labels == 0
+    agree = patch_view_agreement(patch, res.patches.threshold, res.colored)
+    k = max(agree, key=lambda j: len(np.intersect1d(np.flatnonzero(patch), res.colored.view_colors[j][0])))
+    T, i = res.views[k].registration.camera_from_object, res.intrinsics
+    p = box.vertices[patch] @ T[:3, :3].T + T[:3, 3]
+    u = np.rint(i.fx * p[:, 0] / p[:, 2] + i.cx).astype(int)
+    v = np.rint(i.fy * p[:, 1] / p[:, 2] + i.cy).astype(int)
+    for du in (-1, 0, 1):
+        for dv in (-1, 0, 1):
+            images[k][v + dv, u + du] = (20, 20, 22)
+    out = _recolour(res, images)
+    warned = quality_warnings(None, res.patches, out, _opts(prior), [v.index for v in res.views])
+    assert any(f"patch {res.patches.names[0]}'s colour disagrees" in w and f"view {res.views[k].index} " in w
+               for w in warned), warned
