@@ -104,7 +104,9 @@ class RegisterOptions:
     iterations: int = 30                       # per stage
     min_fitness: float = 0.5                   # below: did not converge (fraction of cloud points matched)
     max_rmse: float = 0.004                    # above: did not converge
-    mesh_samples: int = 20000                  # points sampled on the visible faces
+    # points sampled on the visible faces (the ICP target; point-to-plane needs the planes, not density:
+    # 8000 gave the same poses as 20000 within 0.01 mm on the 720p box, at half the registration CPU)
+    mesh_samples: int = 8000
     visibility_scale: float = 0.25             # resolution of the visibility raycast (fraction of the image)
     yaw_candidates: int = 12                   # azimuth starts tried when the camera pose is not known
     # a rotation counts as unobservable when the surface's sensitivity to it is below this fraction of
