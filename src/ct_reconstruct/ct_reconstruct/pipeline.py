@@ -434,8 +434,8 @@ def quality_warnings(shape: ShapeFit | None, patches: PatchSegmentation, colored
         low = {k: a for k, a in agree.items() if a < opts.min_patch_agreement}
         if low and len(agree) >= 2:
             others = [a for k, a in agree.items() if k not in low]
-            out.append(f"patch {name}'s colour disagrees across views: "
-                       + ", ".join(f"view {view_indices[k] if view_indices else k} sees {a:.0%}" for k, a in low.items())
+            seen_as = [f"view {view_indices[k] if view_indices else k} sees {a:.0%}" for k, a in low.items()]
+            out.append(f"patch {name}'s colour disagrees across views: " + ", ".join(seen_as)
                        + f" of it activated (the other views {np.median(others) if others else 0:.0%}): a glare, "
                        "shadow, occluder or registration error there; check the patch in the report")
     return out

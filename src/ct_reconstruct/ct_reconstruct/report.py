@@ -6,6 +6,7 @@ and matplotlib (import, 30 axes, tight layout) took 6-8 s CPU of it at 720p.
 from __future__ import annotations
 
 import os
+import textwrap
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
@@ -29,13 +30,29 @@ def _tile(image: np.ndarray, width: int) -> Image.Image:
     return im.resize((width, max(1, round(im.height * width / im.width))), Image.Resampling.BILINEAR)
 
 
-def _text(draw: ImageDraw.ImageDraw, xy: tuple[float, float], text: str, size: int, fill: str = "black",
-          anchor: str = "la", box: bool = False) -> None:
+def _text(draw: ImageDraw.ImageDraw, xy: tuple[float, float], text: str, size: int, fill: str = "black") -> None:
+    draw.text(xy, text, fill=fill, font=_font(size))
+
+
+def _labels(draw: ImageDraw.ImageDraw, items: list[tuple[str, float, float]], size: int, width: int) -> None:
+    """Names (text, u, v) beside their points with a leader line, moved down until they do not overlap:
+    on the patches' centres they covered the small patches and each other (the box's three pads)."""
     font = _font(size)
-    if box:
-        x0, y0, x1, y1 = draw.textbbox(xy, text, font=font, anchor=anchor)
-        draw.rectangle((x0 - 2, y0 - 1, x1 + 2, y1 + 1), fill=(0, 0, 0))
-    draw.text(xy, text, fill=fill, font=font, anchor=anchor)
+    placed: list[tuple[float, float, float, float]] = []
+    for text, u, v in sorted(items, key=lambda t: t[2]):
+        tw = draw.textlength(text, font=font)
+        x = u + 10 if u + 10 + tw + 4 <= width else u - 10 - tw  # to the right, else to the left
+        y = v - size / 2
+        for _ in range(20):
+            box = (x - 2, y - 1, x + tw + 2, y + size + 1)
+            if not any(box[0] < b[2] and b[0] < box[2] and box[1] < b[3] and b[1] < box[3] for b in placed):
+                break
+            y += size + 3
+        placed.append(box)
+        draw.line((u, v, x if x > u else x + tw, y + size / 2), fill="black", width=1)
+        draw.ellipse((u - 2, v - 2, u + 2, v + 2), fill="black")
+        draw.rectangle(box, fill=(0, 0, 0))
+        draw.text((x, y), text, fill="white", font=font)
 
 
 def _mosaic(tiles: list[tuple[Image.Image, str]], cols: int, title: list[tuple[str, str]], gap: int = 4
@@ -45,8 +62,13 @@ def _mosaic(tiles: list[tuple[Image.Image, str]], cols: int, title: list[tuple[s
     row_h = []
     for r in range(0, len(tiles), cols):
         row_h.append(max(t.height for t, _ in tiles[r:r + cols]) + _CAPTION + gap)
+    width = cols * (w + gap) + gap
+    # long lines (the warnings) wrapped to the image's width: cut off they lost their advice
+    per_line = max(20, int((width - 2 * gap) / _font(13).getlength("n")))
+    title = [(part, colour) for line, colour in title
+             for part in textwrap.wrap(line, per_line, subsequent_indent="    ") or [""]]
     top = 8 + 16 * len(title)
-    out = Image.new("RGB", (cols * (w + gap) + gap, top + sum(row_h)), "white")
+    out = Image.new("RGB", (width, top + sum(row_h)), "white")
     draw = ImageDraw.Draw(out)
     for k, (line, colour) in enumerate(title):
         _text(draw, (gap, 4 + 16 * k), line, 13, colour)
@@ -107,19 +129,21 @@ def draw_patch_image(mesh: ObjectMesh, components: list[np.ndarray], names: list
     for cam in orbit_cameras(mesh, 4, size):
         im = _tile(render_colored(mesh, label_colors(labels, names), cam, flat=True), size)
         draw = ImageDraw.Draw(im)
-        for i, u, v in patch_labels_2d(mesh, components, cam):
-            _text(draw, (u, v), f"{i}:{names[i]}" if names[i] != f"patch_{i}" else str(i), 12, "white", "mm",
-                  box=True)
+        _labels(draw, [(f"{i}:{names[i]}" if names[i] != f"patch_{i}" else str(i), u, v)
+                       for i, u, v in patch_labels_2d(mesh, components, cam)], 12, im.width)
         tiles.append((im, ""))
     _mosaic(tiles, 4, [("patches (number: patch_<n> in the keyframe; name them with a labels file)", "black")]
             ).save(path, format="png", compress_level=1)
 
 
-def _overlay(image: np.ndarray, mesh: ObjectMesh, intr, camera_from_object: np.ndarray) -> np.ndarray:
-    """The colour image with the registered mesh's silhouette tinted green and its outline drawn."""
-    cam = scaled_camera(intr, invert(camera_from_object), 0.5)
+def _overlay(image: np.ndarray, mesh: ObjectMesh, intr, camera_from_object: np.ndarray,
+             width: int) -> np.ndarray:
+    """The colour image with the registered mesh's silhouette tinted green and its outline drawn, about
+    `width` pixels wide (raycast at the tile's resolution: at half the image it was 40 % of the report's time)."""
+    step = max(1, image.shape[1] // width)
+    cam = scaled_camera(intr, invert(camera_from_object), 1.0 / step)
     hit = np.asarray(raycast(mesh, cam).hit)
-    img = image[::2, ::2][: hit.shape[0], : hit.shape[1]].astype(np.float64)
+    img = image[::step, ::step][: hit.shape[0], : hit.shape[1]].astype(np.float64)
     h, w = min(img.shape[0], hit.shape[0]), min(img.shape[1], hit.shape[1])
     img, hit = img[:h, :w], hit[:h, :w]
     edge = hit & ~(np.roll(hit, 1, 0) & np.roll(hit, -1, 0) & np.roll(hit, 1, 1) & np.roll(hit, -1, 1))
@@ -140,7 +164,8 @@ def draw_report(result, path: str | os.PathLike, max_views: int = 12, tile: int 
         tiles += [(_tile(v.frame.color[::2, ::2], tile), f"view {v.index}  {np.degrees(v.frame.record.angle):.0f} deg")
                   for v in row]
         tiles += [(blank, "")] * (cols - len(row))
-        tiles += [(_tile(_overlay(v.frame.color, mesh, result.intrinsics, v.registration.camera_from_object), tile),
+        tiles += [(_tile(_overlay(v.frame.color, mesh, result.intrinsics, v.registration.camera_from_object, tile),
+                          tile),
                    f"ICP fit {v.registration.fitness:.2f} rmse {v.registration.inlier_rmse * 1000:.1f} mm")
                   for v in row]
         tiles += [(blank, "")] * (cols - len(row))
@@ -153,9 +178,8 @@ def draw_report(result, path: str | os.PathLike, max_views: int = 12, tile: int 
     for k, cam in enumerate(cams):
         im = _tile(render_colored(mesh, label_colors(labels, result.patches.names), cam, flat=True), tile)
         draw = ImageDraw.Draw(im)
-        for i, u, v in patch_labels_2d(mesh, [np.flatnonzero(labels == j) for j in range(len(result.patches.names))],
-                                       cam):
-            _text(draw, (u, v), result.patches.names[i], 11, "white", "mm", box=True)
+        _labels(draw, [(result.patches.names[i], u, v) for i, u, v in patch_labels_2d(
+            mesh, [np.flatnonzero(labels == j) for j in range(len(result.patches.names))], cam)], 11, im.width)
         tiles.append((im, "patches" if k == 0 else ""))
     q = result.quality()
     title = [(f"{result.trial_id} {result.keyframe_name}: {len(views)} views, coloured "
