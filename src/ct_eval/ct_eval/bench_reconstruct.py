@@ -9,7 +9,8 @@ annotated keyframe. Targets: patch IoU >= 0.9; 12 views at 720p in <= 60 s (this
 `--stress` instead sweeps each realism factor of the sim rig (ct_capture.sim_rig.REALISM_DEFAULTS)
 and the `realistic` preset on three objects (the box, the curved lemon, the thin-handled
 flashlight): patch IoU, area error, boundary error, pose error and the CAD-mismatch warning per
-level, and each factor's breaking point (the first level with mean patch IoU < 0.9).
+level (`warn`), how many other warnings the report gave (`other`: patches seen by one view, colour
+disagreeing across views), and each factor's breaking point (the first level with mean patch IoU < 0.9).
 """
 from __future__ import annotations
 
@@ -251,7 +252,7 @@ def _warned(r: dict) -> bool:
 def _print_stress_row(r: dict, header: bool) -> None:
     if header:
         print(f"{'object':<11}{'factor':<20}{'level':>14}{'IoU mean':>9}{'min':>6}{'area err':>9}{'bnd mm':>7}"
-              f"{'pose mm':>8}{'deg':>6}{'fitted scale':>20}{'warn':>5}{'wall s':>7}{'cpu s':>6}")
+              f"{'pose mm':>8}{'deg':>6}{'fitted scale':>20}{'warn':>5}{'other':>6}{'wall s':>7}{'cpu s':>6}")
     if r.get("error"):
         print(f"{r['object']:<11}{r['factor']:<20}{r['level']:>14}  FAILED: {r['error'][:150]}", flush=True)
         return
@@ -260,6 +261,7 @@ def _print_stress_row(r: dict, header: bool) -> None:
           f"{min(r['patch_ious']):6.3f}{np.mean(r['area_err']):9.1%}{np.nanmean(r['boundary_mm']):7.2f}"
           f"{np.mean(r['t_mm']):8.2f}{np.mean(r['r_deg']):6.2f}"
           f"{'/'.join(f'{x:.3f}' for x in sc) if sc else '-':>20}{'yes' if _warned(r) else 'no':>5}"
+          f"{len(r['warnings']) - sum('CAD' in w for w in r['warnings']):6d}"
           f"{r['total_s']:7.1f}{r['cpu_s']:6.1f}", flush=True)
 
 
