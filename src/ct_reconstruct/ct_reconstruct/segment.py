@@ -185,30 +185,39 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
     inliers = None
     if table is not None:
         n, d = table.normal, table.offset
-        inliers = np.flatnonzero(np.abs(p @ n + d) <= opts.plane_distance)
+        heights = p @ n + d
+        inliers = np.flatnonzero(np.abs(heights) <= opts.plane_distance)
         if len(inliers) < 0.5 * table.inlier_count:
             inliers = None  # the view does not show that table: fit its own
     if inliers is None:
         n, d, inliers = _fit_table(p, opts, view_index)
+        heights = p @ n + d
     counts["table_inliers"] = int(len(inliers))
     # convex hull of the table inliers in plane coordinates
     u_ax, v_ax = _plane_basis(n)
-    uv = np.stack([p @ u_ax, p @ v_ax], axis=1)
-    heights = p @ n + d
     if table is not None and n is table.normal:
         hull_points = table.hull_points
         hull = ConvexHull(np.stack([hull_points @ u_ax, hull_points @ v_ax], axis=1))
     else:
-        hull = ConvexHull(uv[inliers])
+        hull = ConvexHull(np.stack([p[inliers] @ u_ax, p[inliers] @ v_ax], axis=1))
         hull_points = p[inliers][hull.vertices] - np.outer(heights[inliers][hull.vertices], n)
     # inside the hull shrunk by hull_margin: the table's rim touches walls and clutter
     eq = hull.equations  # rows (a, b, c): a*u + b*v + c <= 0 inside, (a, b) unit
     # only points above the table can be the object: the hull test on those (the table is most of the image)
     cand = np.flatnonzero((heights > opts.height_margin) & (heights <= opts.max_height))
-    inside = np.ones(len(cand), dtype=bool)
+    cu, cv = p[cand] @ u_ax, p[cand] @ v_ax
+    # A point nearer the hull's centre than every shrunk facet is inside them all: only the others are
+    # tested facet by facet (the same result; the loop over the facets was a fifth of the segmentation).
+    centre = hull.points[hull.vertices].mean(axis=0)
+    r_in = float(np.min(-(eq[:, :2] @ centre + eq[:, 2]))) - opts.hull_margin
+    rest = np.flatnonzero((cu - centre[0]) ** 2 + (cv - centre[1]) ** 2 >= r_in ** 2) if r_in > 0 \
+        else np.arange(len(cand))
+    ok = np.ones(len(rest), dtype=bool)
     for a, b, c in eq:  # per facet: elementwise is ~10x faster than a (N,2)x(2,K) BLAS product here
-        inside &= uv[cand, 0] * a + uv[cand, 1] * b + c <= -opts.hull_margin
-    in_box = np.zeros(len(uv), dtype=bool)
+        ok &= cu[rest] * a + cv[rest] * b + c <= -opts.hull_margin
+    inside = np.ones(len(cand), dtype=bool)
+    inside[rest] = ok
+    in_box = np.zeros(len(p), dtype=bool)
     in_box[cand[inside]] = True
     counts["in_box"] = int(in_box.sum())
     disk = opts.disk_height if opts.disk_height is not None else _fit_disk(p[in_box], heights[in_box], n, opts)
