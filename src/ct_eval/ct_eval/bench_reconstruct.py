@@ -89,8 +89,9 @@ def patch_ious(mesh: ObjectMesh, true_labels: np.ndarray, found_labels: np.ndarr
 
 
 def run_case(name: str, cfg: dict, mesh: ObjectMesh, keyframe: Keyframe, width: int, height: int, views: int,
-             workdir: Path, color_method: str, angle_noise: float = 0.0, estimate_scale: str = "per_axis") -> dict:
-    """Scan, reconstruct and score one case; returns the figures."""
+             workdir: Path, color_method: str, angle_noise: float = 0.0, estimate_scale: str = "per_axis",
+             report: bool = False) -> dict:
+    """Scan, reconstruct and score one case (`report`: the report images timed too); returns the figures."""
     rig = SimRig(cfg, mesh, keyframe, width=width, height=height, source=f"bench:{name}")
     t0 = time.perf_counter()
     bag = write_sim_scan(rig, workdir / f"bag_{name}", views, 1, angle_noise=angle_noise)
@@ -102,7 +103,7 @@ def run_case(name: str, cfg: dict, mesh: ObjectMesh, keyframe: Keyframe, width: 
     opts.register.estimate_scale = estimate_scale
     t0, c0 = time.perf_counter(), time.process_time()
     res = reconstruct(bag, mesh, options=opts)
-    write_outputs(res, workdir / f"out_{name}", report=False)
+    write_outputs(res, workdir / f"out_{name}", report=report)
     t_total, cpu_total = time.perf_counter() - t0, time.process_time() - c0
     w2c = invert(np.asarray(rig.world_from_camera))
     errs = [pose_error(v.registration.camera_from_object, w2c @ rig.object_pose(v.frame.record.angle), mesh.vertices)
@@ -213,7 +214,7 @@ def stress(args: argparse.Namespace, width: int, height: int) -> int:
                 name = f"{obj}_{factor}_{level}".replace("/", "-")
                 try:
                     r = run_case(name, cfg, mesh, keyframe, width, height, args.views, work, args.color_method,
-                                 estimate_scale=args.estimate_scale)
+                                 estimate_scale=args.estimate_scale, report=args.report)
                 except Exception as exc:  # a case that fails outright is a result too
                     r = {"name": name, "error": f"{type(exc).__name__}: {exc}"}
                 r.update(object=obj, factor=factor, level=level)
@@ -286,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--objects", default=",".join(STRESS_OBJECTS), help="--stress: comma-separated ct_mesh objects")
     p.add_argument("--factors", default="", help="--stress: comma-separated subset of " + ", ".join(STRESS_FACTORS))
     p.add_argument("--size", default="", help="WIDTHxHEIGHT of the rendered scan (default 1280x720, --quick 320x180)")
+    p.add_argument("--report", action="store_true",
+                   help="--stress: time the report images too (the Reconstruct action's whole work)")
     p.add_argument("--estimate-scale", default="per_axis", choices=("per_axis", "uniform", "none"),
                    help="the reconstruction's CAD-object scale fit (none: the CAD as it is)")
     args = p.parse_args(argv)
