@@ -9,7 +9,8 @@ annotated keyframe. Targets: patch IoU >= 0.9; 12 views at 720p in <= 60 s (this
 `--stress` instead sweeps each realism factor of the sim rig (ct_capture.sim_rig.REALISM_DEFAULTS)
 and the `realistic` preset on three objects (the box, the curved lemon, the thin-handled
 flashlight): patch IoU, area error, boundary error, pose error and the CAD-mismatch warning per
-level, and each factor's breaking point (the first level with mean patch IoU < 0.9).
+level (`warn`), how many other warnings the report gave (`other`: patches seen by one view, colour
+disagreeing across views), and each factor's breaking point (the first level with mean patch IoU < 0.9).
 """
 from __future__ import annotations
 
@@ -88,8 +89,9 @@ def patch_ious(mesh: ObjectMesh, true_labels: np.ndarray, found_labels: np.ndarr
 
 
 def run_case(name: str, cfg: dict, mesh: ObjectMesh, keyframe: Keyframe, width: int, height: int, views: int,
-             workdir: Path, color_method: str, angle_noise: float = 0.0, estimate_scale: str = "per_axis") -> dict:
-    """Scan, reconstruct and score one case; returns the figures."""
+             workdir: Path, color_method: str, angle_noise: float = 0.0, estimate_scale: str = "per_axis",
+             report: bool = False) -> dict:
+    """Scan, reconstruct and score one case (`report`: the report images timed too); returns the figures."""
     rig = SimRig(cfg, mesh, keyframe, width=width, height=height, source=f"bench:{name}")
     t0 = time.perf_counter()
     bag = write_sim_scan(rig, workdir / f"bag_{name}", views, 1, angle_noise=angle_noise)
@@ -101,7 +103,7 @@ def run_case(name: str, cfg: dict, mesh: ObjectMesh, keyframe: Keyframe, width: 
     opts.register.estimate_scale = estimate_scale
     t0, c0 = time.perf_counter(), time.process_time()
     res = reconstruct(bag, mesh, options=opts)
-    write_outputs(res, workdir / f"out_{name}", report=False)
+    write_outputs(res, workdir / f"out_{name}", report=report)
     t_total, cpu_total = time.perf_counter() - t0, time.process_time() - c0
     w2c = invert(np.asarray(rig.world_from_camera))
     errs = [pose_error(v.registration.camera_from_object, w2c @ rig.object_pose(v.frame.record.angle), mesh.vertices)
@@ -212,7 +214,7 @@ def stress(args: argparse.Namespace, width: int, height: int) -> int:
                 name = f"{obj}_{factor}_{level}".replace("/", "-")
                 try:
                     r = run_case(name, cfg, mesh, keyframe, width, height, args.views, work, args.color_method,
-                                 estimate_scale=args.estimate_scale)
+                                 estimate_scale=args.estimate_scale, report=args.report)
                 except Exception as exc:  # a case that fails outright is a result too
                     r = {"name": name, "error": f"{type(exc).__name__}: {exc}"}
                 r.update(object=obj, factor=factor, level=level)
@@ -251,7 +253,7 @@ def _warned(r: dict) -> bool:
 def _print_stress_row(r: dict, header: bool) -> None:
     if header:
         print(f"{'object':<11}{'factor':<20}{'level':>14}{'IoU mean':>9}{'min':>6}{'area err':>9}{'bnd mm':>7}"
-              f"{'pose mm':>8}{'deg':>6}{'fitted scale':>20}{'warn':>5}{'wall s':>7}{'cpu s':>6}")
+              f"{'pose mm':>8}{'deg':>6}{'fitted scale':>20}{'warn':>5}{'other':>6}{'wall s':>7}{'cpu s':>6}")
     if r.get("error"):
         print(f"{r['object']:<11}{r['factor']:<20}{r['level']:>14}  FAILED: {r['error'][:150]}", flush=True)
         return
@@ -260,6 +262,7 @@ def _print_stress_row(r: dict, header: bool) -> None:
           f"{min(r['patch_ious']):6.3f}{np.mean(r['area_err']):9.1%}{np.nanmean(r['boundary_mm']):7.2f}"
           f"{np.mean(r['t_mm']):8.2f}{np.mean(r['r_deg']):6.2f}"
           f"{'/'.join(f'{x:.3f}' for x in sc) if sc else '-':>20}{'yes' if _warned(r) else 'no':>5}"
+          f"{len(r['warnings']) - sum('CAD' in w for w in r['warnings']):6d}"
           f"{r['total_s']:7.1f}{r['cpu_s']:6.1f}", flush=True)
 
 
@@ -284,6 +287,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--objects", default=",".join(STRESS_OBJECTS), help="--stress: comma-separated ct_mesh objects")
     p.add_argument("--factors", default="", help="--stress: comma-separated subset of " + ", ".join(STRESS_FACTORS))
     p.add_argument("--size", default="", help="WIDTHxHEIGHT of the rendered scan (default 1280x720, --quick 320x180)")
+    p.add_argument("--report", action="store_true",
+                   help="--stress: time the report images too (the Reconstruct action's whole work)")
     p.add_argument("--estimate-scale", default="per_axis", choices=("per_axis", "uniform", "none"),
                    help="the reconstruction's CAD-object scale fit (none: the CAD as it is)")
     args = p.parse_args(argv)

@@ -21,7 +21,7 @@ import numpy as np
 import open3d as o3d
 
 from ct_mesh.mesh import ObjectMesh
-from ct_mesh.render import raycast
+from ct_mesh.render import PinholeCamera, raycast
 
 from .register import invert, scaled_camera
 from .segment import Intrinsics, ReconstructionError
@@ -46,8 +46,16 @@ class ColorOptions:
     normalize_views: bool = True
     # Colour-depth misalignment (a depth-to-colour extrinsic error): the colour pixel of each vertex
     # is searched within this many pixels of its projection, one shift for the whole scan, the one
-    # that makes the views' colours of shared vertices agree best (0: off).
+    # that puts the colour images' strongest edges on the registered mesh's outline (0: off).
     max_pixel_shift: int = 4
+    # A view whose colours of shared vertices differ from the consensus by more than this many times the
+    # views' median difference (and by at least outlier_view_min, colour 0..1) is left out.
+    outlier_view_ratio: float = 3.0
+    outlier_view_min: float = 0.05
+    # ... and so is a view whose brightness gain to agree with the others is beyond this factor either way:
+    # auto exposure moves a few tens of percent (exposure_sigma 0.1-0.3), a gain of 3 is a failed frame
+    # (and a large gain would hide it: an inverted or washed-out view divided by 10 matches black paint)
+    max_view_gain: float = 3.0
 
 
 @dataclass
@@ -59,6 +67,9 @@ class ColoredMesh:
     view_counts: np.ndarray              # (V,) int: views that saw each vertex
     method: str                          # what produced the colours
     notes: list[str] = field(default_factory=list)
+    # per input view: (vertex indices it coloured, their colours after its gains); empty for a rejected view
+    view_colors: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    rejected_views: dict[int, str] = field(default_factory=dict)  # position in the input views -> why
 
     @property
     def colored_fraction(self) -> float:
@@ -80,7 +91,7 @@ def _bilinear(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     u0 = np.clip(np.floor(u).astype(np.int64), 0, w - 2)
     v0 = np.clip(np.floor(v).astype(np.int64), 0, h - 2)
     a, b = (u - u0)[:, None], (v - v0)[:, None]
-    im = img.reshape(h, w, -1).astype(np.float64)
+    im = img.reshape(h, w, -1)  # gather first, convert the samples only: the colour-shift search calls this ~400 times
     return ((1 - a) * (1 - b) * im[v0, u0] + a * (1 - b) * im[v0, u0 + 1]
             + (1 - a) * b * im[v0 + 1, u0] + a * b * im[v0 + 1, u0 + 1])
 
@@ -120,42 +131,66 @@ def vertex_visibility(mesh: ObjectMesh, depth_m: np.ndarray, intr: Intrinsics, c
     return ok, u, v, cos
 
 
-def _disagreement(seen: list, vertex_count: int, du: float, dv: float) -> float:
-    """Weighted variance of the views' colours about each vertex's mean, over vertices seen twice or more."""
-    acc, acc2, wsum, n = (np.zeros((vertex_count, 3)), np.zeros((vertex_count, 3)), np.zeros(vertex_count),
-                          np.zeros(vertex_count))
-    for img, idx, w, u, v in seen:
-        c = _bilinear(img, u + du, v + dv) / 255.0
-        acc[idx] += w[:, None] * c
-        acc2[idx] += w[:, None] * c * c
-        wsum[idx] += w
-        n[idx] += 1
-    m = n >= 2
-    mean = acc[m] / wsum[m, None]
-    return float(np.sum(acc2[m] - wsum[m, None] * mean ** 2) / max(wsum[m].sum(), 1e-12))
+def _outline_band(mesh: ObjectMesh, intr: Intrinsics, camera_from_object: np.ndarray, margin: int
+                  ) -> tuple[np.ndarray, np.ndarray] | None:
+    """Pixels (rows, cols) of a 2 px band straddling the registered mesh's outline in one view (full resolution)."""
+    from scipy.ndimage import binary_dilation, binary_erosion
+
+    pc = mesh.vertices @ camera_from_object[:3, :3].T + camera_from_object[:3, 3]
+    if not np.all(pc[:, 2] > 0.05):
+        return None
+    u = intr.fx * pc[:, 0] / pc[:, 2] + intr.cx
+    v = intr.fy * pc[:, 1] / pc[:, 2] + intr.cy
+    c0, c1 = int(np.floor(u.min())) - margin, int(np.ceil(u.max())) + margin + 1
+    r0, r1 = int(np.floor(v.min())) - margin, int(np.ceil(v.max())) + margin + 1
+    if c0 < 0 or r0 < 0 or c1 > intr.width or r1 > intr.height:
+        return None  # the outline leaves the image: its edge there is the image border, not the object's
+    crop = PinholeCamera(c1 - c0, r1 - r0, intr.fx, intr.fy, intr.cx - c0, intr.cy - r0,
+                         invert(camera_from_object))
+    mask = np.asarray(raycast(mesh, crop).hit)
+    band = binary_dilation(mask) & ~binary_erosion(mask)
+    rows, cols = np.nonzero(band)
+    return rows + r0, cols + c0
 
 
-def color_shift(seen: list, vertex_count: int, radius: int) -> tuple[int, int]:
-    """The pixel shift (du, dv), |du|, |dv| <= radius, that makes the views' colours agree best.
+def color_shift(mesh: ObjectMesh, colors_rgb: list[np.ndarray], intr: Intrinsics, extrinsics: list[np.ndarray],
+                radius: int) -> tuple[float, float]:
+    """The colour-depth misalignment (du, dv) in pixels, |du|, |dv| <= radius: colour of a vertex is at its
+    depth-registered projection + (du, dv).
 
-    A colour-depth misalignment puts every view's colour of a vertex a few pixels off, in the image
-    frame; as the object turns, those pixels land on different parts of the surface, so the views
-    disagree about the vertices near colour edges unless the shift is undone.
+    The registered mesh's outline follows the depth; the object's outline in the colour image is where
+    the colour changes most (black paint against table, disk or wall). The shift that puts the most
+    colour gradient on the outline, summed over the views (integer search, then a parabola per axis
+    for the sub-pixel part). The views' colour agreement cannot tell it on a surface of revolution
+    about the turntable axis: there a sideways shift looks like a turn, the same in every view.
     """
-    best, best_cost = (0, 0), _disagreement(seen, vertex_count, 0, 0)
-    centre = (0, 0)
-    for step in (2, 1):  # a coarse grid, then its best point's neighbours (33 of the 81 shifts at radius 4)
-        grid = range(-radius, radius + 1, step) if step > 1 else range(-1, 2)
-        for a in grid:
-            for b in grid:
-                du, dv = (a, b) if step > 1 else (centre[0] + a, centre[1] + b)
-                if (du, dv) == (0, 0) or max(abs(du), abs(dv)) > radius:
-                    continue
-                cost = _disagreement(seen, vertex_count, du, dv)
-                if cost < best_cost * 0.98:  # a clear improvement only: noise must not move a good alignment
-                    best, best_cost = (du, dv), cost
-        centre = best
-    return best
+    from scipy.ndimage import sobel
+
+    k = np.arange(-radius, radius + 1)
+    score = np.zeros((len(k), len(k)))  # [dv, du]
+    for img, T in zip(colors_rgb, extrinsics):
+        band = _outline_band(mesh, intr, T, radius + 2)
+        if band is None or len(band[0]) == 0:
+            continue
+        rows, cols = band
+        r0, r1 = rows.min() - radius - 1, rows.max() + radius + 2
+        c0, c1 = cols.min() - radius - 1, cols.max() + radius + 2
+        grey = img[r0:r1, c0:c1].astype(np.float32).mean(axis=2)
+        grad = np.hypot(sobel(grey, axis=0), sobel(grey, axis=1))
+        for i, dv in enumerate(k):
+            for j, du in enumerate(k):
+                score[i, j] += float(grad[rows - r0 + dv, cols - c0 + du].mean())
+    if not score.any():
+        return 0.0, 0.0
+    i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+
+    def vertex(a: float, b: float, c: float) -> float:  # offset of a parabola's peak through 3 samples
+        d = a - 2 * b + c
+        return float(np.clip(0.5 * (a - c) / d, -0.5, 0.5)) if d < 0 else 0.0
+
+    du = float(k[j]) + (vertex(score[i, j - 1], score[i, j], score[i, j + 1]) if 0 < j < len(k) - 1 else 0.0)
+    dv = float(k[i]) + (vertex(score[i - 1, j], score[i, j], score[i + 1, j]) if 0 < i < len(k) - 1 else 0.0)
+    return du, dv
 
 
 def view_gains(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_count: int,
@@ -179,28 +214,78 @@ def view_gains(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_
 
 def projection_colors(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray],
                       intr: Intrinsics, extrinsics: list[np.ndarray], opts: ColorOptions
-                      ) -> tuple[np.ndarray, np.ndarray, tuple[int, int]]:
-    """Visibility-weighted projection average: colours (V,3) 0..1, per-vertex view counts, colour pixel shift."""
+                      ) -> tuple[np.ndarray, np.ndarray, tuple[float, float], list[tuple[np.ndarray, np.ndarray]],
+                                 dict[int, str]]:
+    """Visibility-weighted projection average: colours (V,3) 0..1, per-vertex view counts, colour pixel shift,
+    per view (vertex indices, gain-corrected colours) and the views rejected as outliers (position -> why)."""
     V = len(mesh.vertices)
     looks = []
     for img, dep, T in zip(colors_rgb, depths_m, extrinsics):
         ok, u, v, cos = vertex_visibility(mesh, dep, intr, T, opts)
         idx = np.flatnonzero(ok)
         looks.append((img, idx, cos[idx] ** 2, u[idx], v[idx]))
-    shift = color_shift(looks, V, opts.max_pixel_shift) if opts.max_pixel_shift > 0 and len(looks) > 1 else (0, 0)
+    shift = color_shift(mesh, colors_rgb, intr, extrinsics, opts.max_pixel_shift) if opts.max_pixel_shift > 0 \
+        else (0.0, 0.0)
     samples = [(idx, w, _bilinear(img, u + shift[0], v + shift[1]) / 255.0) for img, idx, w, u, v in looks]
     gains = view_gains(samples, V) if opts.normalize_views and len(samples) > 1 else np.ones((len(samples), 3))
-    acc = np.zeros((V, 3))
-    wsum = np.zeros(V)
-    counts = np.zeros(V, dtype=np.int64)
-    for (idx, w, c), g in zip(samples, gains):
-        acc[idx] += w[:, None] * c / g
+    corrected = [(idx, w, c / g) for (idx, w, c), g in zip(samples, gains)]
+    cols, counts = _average(corrected, V)
+    rejected = _outlier_views(corrected, cols, counts, opts, gains)
+    if rejected:
+        cols, counts = _average([x for k, x in enumerate(corrected) if k not in rejected], V)
+    views = [(idx, c) if k not in rejected else (np.zeros(0, np.int64), np.zeros((0, 3)))
+             for k, (idx, _, c) in enumerate(corrected)]
+    return cols, counts, shift, views, rejected
+
+
+def _average(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], vertex_count: int
+             ) -> tuple[np.ndarray, np.ndarray]:
+    """Weighted mean colour per vertex over the views' (indices, weights, colours), and the view counts."""
+    acc = np.zeros((vertex_count, 3))
+    wsum = np.zeros(vertex_count)
+    counts = np.zeros(vertex_count, dtype=np.int64)
+    for idx, w, c in samples:
+        acc[idx] += w[:, None] * c
         wsum[idx] += w
         counts[idx] += 1
-    cols = np.zeros((V, 3))
+    cols = np.zeros((vertex_count, 3))
     seen = wsum > 0
     cols[seen] = acc[seen] / wsum[seen, None]
-    return cols, counts, shift
+    return cols, counts
+
+
+def _outlier_views(samples: list[tuple[np.ndarray, np.ndarray, np.ndarray]], consensus: np.ndarray,
+                   counts: np.ndarray, opts: ColorOptions, gains: np.ndarray | None = None) -> dict[int, str]:
+    """Views whose colours of shared vertices differ from the consensus far more than the other views' do,
+    or that needed an implausible brightness gain to agree (`gains`: (views, 3) from `view_gains`).
+
+    A view registered wrongly, or with a glare, a shadow or an occluder the others lack, would paint its
+    error onto every vertex it sees; it is left out (at most a quarter of the views, worst first).
+    """
+    if len(samples) < 4:
+        return {}
+    brightness = np.zeros(len(samples))
+    if gains is not None:  # each view's mean log gain against the other views' median
+        lg = np.mean(np.log(np.maximum(gains, 1e-9)), axis=1)
+        brightness = np.array([lg[k] - np.median(np.delete(lg, k)) for k in range(len(lg))])
+    err = np.full(len(samples), np.nan)
+    for k, (idx, _, c) in enumerate(samples):
+        shared = counts[idx] >= 2
+        if shared.sum() >= 50:
+            err[k] = float(np.median(np.max(np.abs(c[shared] - consensus[idx[shared]]), axis=1)))
+    typical = float(np.nanmedian(err)) if np.isfinite(err).any() else 0.0
+    limit = max(opts.outlier_view_ratio * typical, opts.outlier_view_min)
+    over_gain = np.abs(brightness) - np.log(opts.max_view_gain)
+    badness = np.maximum(np.nan_to_num(err / max(limit, 1e-9), nan=0.0) - 1, over_gain)
+    out: dict[int, str] = {}
+    for k in np.argsort(-badness)[: len(samples) // 4]:
+        if over_gain[k] > 0:
+            out[int(k)] = (f"its brightness is {np.exp(brightness[k]):.2g} x the other views' (more than the "
+                           f"{opts.max_view_gain:g} x auto exposure could explain: a failed or washed-out frame)")
+        elif np.isfinite(err[k]) and err[k] > limit:
+            out[int(k)] = (f"its colours differ from the other views' by a median of {err[k]:.3f} "
+                           f"({err[k] / max(typical, 1e-9):.1f} x the views' median {typical:.3f})")
+    return out
 
 
 def _run_optimizer(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np.ndarray], intr: Intrinsics,
@@ -241,30 +326,30 @@ def color_mesh(mesh: ObjectMesh, colors_rgb: list[np.ndarray], depths_m: list[np
     opts = opts or ColorOptions()
     if not colors_rgb:
         raise ReconstructionError("no views to colour the mesh from")
-    proj, counts, shift = projection_colors(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
+    proj, counts, shift, views, rejected = projection_colors(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
     colored = counts > 0
     if not colored.any():
         raise ReconstructionError("no mesh vertex is visible in any view: the registration is wrong")
     notes: list[str] = []
-    if shift != (0, 0):
-        notes.append(f"colour taken {shift[0]:+d} / {shift[1]:+d} px (u / v) from the depth projection: the views' "
-                     "colours agree best there (colour-depth misalignment)")
+    if max(abs(shift[0]), abs(shift[1])) >= 0.25:
+        notes.append(f"colour taken {shift[0]:+.1f} / {shift[1]:+.1f} px (u / v) from the depth projection: the "
+                     "object's outline in the colour images lies there (colour-depth misalignment)")
     if opts.method == "projection":
-        return ColoredMesh(proj, colored, counts, "projection", notes)
+        return ColoredMesh(proj, colored, counts, "projection", notes, views, rejected)
     try:
         opt = _run_optimizer(mesh, colors_rgb, depths_m, intr, extrinsics, opts)
     except Exception as exc:  # the optimizer is a C++ black box: any failure means use the fallback
         notes.append(f"Open3D colour map optimizer failed ({exc}); used the visibility-weighted projection average")
-        return ColoredMesh(proj, colored, counts, "projection", notes)
+        return ColoredMesh(proj, colored, counts, "projection", notes, views, rejected)
     if not np.all(np.isfinite(opt)):
         notes.append("Open3D colour map optimizer returned non-finite colours; used the projection average")
-        return ColoredMesh(proj, colored, counts, "projection", notes)
+        return ColoredMesh(proj, colored, counts, "projection", notes, views, rejected)
     diff = float(np.median(np.abs(opt[colored] - proj[colored])))
     if diff > opts.max_disagreement:
         notes.append(f"Open3D colour map optimizer colours disagree with the views (median difference {diff:.2f});"
                      " used the projection average")
-        return ColoredMesh(proj, colored, counts, "projection", notes)
+        return ColoredMesh(proj, colored, counts, "projection", notes, views, rejected)
     # the optimizer colours where it saw the vertex; our visibility decides what counts as coloured
     opt_seen = np.any(opt > 0, axis=1)
     cols = np.where((colored & opt_seen)[:, None], opt, proj)
-    return ColoredMesh(cols, colored, counts, f"open3d_{opts.method}", notes)
+    return ColoredMesh(cols, colored, counts, f"open3d_{opts.method}", notes, views, rejected)

@@ -22,7 +22,7 @@ from ct_mesh.keyframe import Keyframe, save_keyframe
 from ct_mesh.mesh import MeshError, ObjectMesh, load_mesh, save_mesh
 
 from .colormap import ColoredMesh, ColorOptions, color_mesh, vertex_visibility
-from .patches import PatchOptions, PatchSegmentation, label_confidence, segment_patches
+from .patches import PatchOptions, PatchSegmentation, activation_score, label_confidence, segment_patches
 from .register import (
     RegisterOptions,
     RigPrior,
@@ -34,7 +34,7 @@ from .register import (
     register_view,
     residual_stats,
 )
-from .segment import Intrinsics, ReconstructionError, SegmentedView, SegmentOptions, segment_view
+from .segment import Intrinsics, ReconstructionError, SegmentedView, SegmentOptions, TablePlane, segment_view
 
 Progress = Callable[[str, float, str], None]
 
@@ -58,6 +58,9 @@ class ReconstructOptions:
     # warn when the fitted object differs from its CAD by more (per axis): 0.7 %, so that a true 1 % is
     # caught with the fit's error of about 0.3 % (ct-bench-reconstruct --stress; matched CADs fit within 0.2 %)
     warn_cad_mismatch: float = 0.007
+    # warn when a view that sees a patch calls less than this fraction of it activated (its colour
+    # disagrees with the consensus that made the patch)
+    min_patch_agreement: float = 0.5
     keyframe_time: float = 0.0         # stored in the keyframe, seconds
     labels_file: str | None = None
     override_file: str | None = None
@@ -154,9 +157,9 @@ class ReconstructionResult:
 
 def laplacian_variance(color: np.ndarray) -> float:
     """Variance of the 4-neighbour Laplacian of the grey image: low means blurred."""
-    g = color.astype(np.float32).mean(axis=2)
+    g = color.sum(axis=2, dtype=np.int16)  # 3 x grey: exact in int16, and 4x cheaper than a float mean
     lap = g[1:-1, :-2] + g[1:-1, 2:] + g[:-2, 1:-1] + g[2:, 1:-1] - 4 * g[1:-1, 1:-1]
-    return float(lap.var())
+    return float(lap.var(dtype=np.float64)) / 9.0
 
 
 def select_views(records: list[ScanViewRecord], count: int) -> list[ScanViewRecord]:
@@ -256,10 +259,11 @@ def _segment_options(opts: ReconstructOptions) -> SegmentOptions:
     return s
 
 
-def process_view(frame: ViewFrame, intr: Intrinsics, opts: ReconstructOptions) -> tuple[SegmentedView, float]:
-    """Segment one view; returns the segmented view and the seconds it took."""
+def process_view(frame: ViewFrame, intr: Intrinsics, opts: ReconstructOptions,
+                 table: TablePlane | None = None) -> tuple[SegmentedView, float]:
+    """Segment one view (`table`: another view's table plane, to reuse); the segmented view and its seconds."""
     t0 = time.perf_counter()
-    seg = segment_view(frame.color, frame.depth_m, intr, _segment_options(opts), frame.record.view_index)
+    seg = segment_view(frame.color, frame.depth_m, intr, _segment_options(opts), frame.record.view_index, table)
     return seg, time.perf_counter() - t0
 
 
@@ -306,7 +310,7 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
     for k, r in enumerate(chosen):
         _emit(progress, "segmenting", k / len(chosen), f"view {r.view_index}")
         try:
-            seg, dt = process_view(frames[r.view_index], intr, opts)
+            seg, dt = process_view(frames[r.view_index], intr, opts, segs[0][1].table if segs else None)
         except ReconstructionError as exc:
             if opts.max_failed_views == 0:
                 raise
@@ -386,6 +390,9 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
             processed = sorted(processed + added, key=lambda v: v.frame.record.angle)
             colored = _color(seen_mesh, processed, intr, opts)
     notes += colored.notes
+    for k, why in colored.rejected_views.items():
+        notes.append(f"view {processed[k].index}: colours left out ({why}); its geometry was used")
+        skipped[processed[k].index] = f"colours left out: {why}"
     timings["coloring"] = time.perf_counter() - t0
     _emit(progress, "coloring", 1.0, f"{colored.colored_fraction:.0%} of vertices coloured ({colored.method})")
 
@@ -399,7 +406,7 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
     keyframe.confidence = label_confidence(patches.score, patches.threshold, colored.view_counts)
     keyframe.validate()
     timings["labelling"] = time.perf_counter() - t0
-    warnings = quality_warnings(shape, patches, colored, opts)
+    warnings = quality_warnings(shape, patches, colored, opts, [v.index for v in processed])
     timings["total"] = time.perf_counter() - t_all
     _emit(progress, "done", 1.0, f"{len(patches.names)} patches: {', '.join(patches.names)}")
     return ReconstructionResult(mesh=mesh, intrinsics=intr, views=processed, colored=colored, patches=patches,
@@ -408,8 +415,9 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
 
 
 def quality_warnings(shape: ShapeFit | None, patches: PatchSegmentation, colored: ColoredMesh,
-                     opts: ReconstructOptions) -> list[str]:
-    """What the user must check: the CAD not matching the object, patches seen by fewer than 2 views."""
+                     opts: ReconstructOptions, view_indices: list[int] | None = None) -> list[str]:
+    """What the user must check: the CAD not matching the object, patches seen by fewer than 2 views,
+    patches whose colour disagrees across views (`view_indices`: the scan's index of each coloured view)."""
     out = []
     if shape is not None and shape.mismatch > opts.warn_cad_mismatch:
         axes = " / ".join(f"{(x - 1) * 100:+.1f} %" for x in shape.scale)
@@ -421,6 +429,28 @@ def quality_warnings(shape: ShapeFit | None, patches: PatchSegmentation, colored
         if len(seen) and float(np.median(seen)) < 2:
             out.append(f"patch {name} is seen by fewer than 2 views (median {float(np.median(seen)):.0f}): "
                        f"its boundary rests on one view's colour")
+    for i, name in enumerate(patches.names):
+        agree = patch_view_agreement(patches.labels == i, patches.threshold, colored)
+        low = {k: a for k, a in agree.items() if a < opts.min_patch_agreement}
+        if low and len(agree) >= 2:
+            others = [a for k, a in agree.items() if k not in low]
+            seen_as = [f"view {view_indices[k] if view_indices else k} sees {a:.0%}" for k, a in low.items()]
+            out.append(f"patch {name}'s colour disagrees across views: " + ", ".join(seen_as)
+                       + f" of it activated (the other views {np.median(others) if others else 0:.0%}): a glare, "
+                       "shadow, occluder or registration error there; check the patch in the report")
+    return out
+
+
+def patch_view_agreement(patch: np.ndarray, threshold: float, colored: ColoredMesh,
+                         min_share: float = 0.2) -> dict[int, float]:
+    """Per view that sees at least `min_share` of a patch's vertices (and 10): the fraction of them its own
+    colours call activated (the patch's cross-view colour consistency)."""
+    size = int(patch.sum())
+    out = {}
+    for k, (idx, c) in enumerate(colored.view_colors):
+        mine = patch[idx]
+        if mine.sum() >= max(10, min_share * size):
+            out[k] = float(np.mean(activation_score(c[mine]) >= threshold))
     return out
 
 
@@ -448,7 +478,7 @@ def _extra_views(mesh: ObjectMesh, processed: list[ProcessedView], spare: list[S
     cands = []
     for r in spare:
         try:
-            seg, _ = process_view(frames[r.view_index], intr, opts)
+            seg, _ = process_view(frames[r.view_index], intr, opts, processed[0].segmented.table if processed else None)
             reg = register_view(mesh, seg, intr, r.angle, prior, opts.register, yaw=yaw)
         except ReconstructionError:
             continue
