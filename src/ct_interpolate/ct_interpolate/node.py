@@ -5,11 +5,14 @@ parameters into core calls, the core's results into ct_interfaces messages, and 
 into `success=false` answers naming the input. Every request is checked before any work
 (`check_interpolate_request`: paths under the data roots, `ct_interpolate.limits`), then runs on
 the node's one core worker thread; at most `max_queued` requests wait for it, more are answered
-"busy". GetContactFrame, play/stop and the stream have callback groups of their own, so they
-keep their latency while series are prepared. See docs/ros-graph-interpolation.md ("Limits").
+"busy". The Interpolate callback is a coroutine that awaits its job's rclpy Future (completed by
+the worker), so running and queued requests hold no executor thread: GetContactFrame, play/stop
+and the stream (callback groups of their own) keep their latency while series are prepared.
+See docs/ros-graph-interpolation.md ("Limits").
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import os
@@ -25,6 +28,8 @@ from typing import Any
 import numpy as np
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.parameter import Parameter
+from rclpy.qos import QoSProfile, qos_profile_services_default
+from rclpy.task import Future
 from std_srvs.srv import Trigger
 from visualization_msgs.msg import MarkerArray
 
@@ -45,6 +50,17 @@ from ct_ros.runtime import CtNode, run_node
 
 NODE_NAME = "interpolator"
 DEFAULT_SERIES_ID = "default"
+# Requests the Interpolate service's reader keeps before it takes them (the default, 10, drops
+# the oldest of a burst: 16 requests sent at once got 10 answers). Above any max_queued: a burst
+# beyond the queue is answered "busy", not lost.
+INTERPOLATE_REQUEST_DEPTH = 100
+
+
+def _deeper(qos: QoSProfile, depth: int) -> QoSProfile:
+    """`qos` with a history of `depth` (services: requests kept until the executor takes them)."""
+    out = copy.copy(qos)
+    out.depth = depth
+    return out
 
 
 class RequestError(ValueError):
@@ -94,8 +110,8 @@ PARAMETERS = [
     Param("memory_budget_mb", Limits.memory_budget_bytes // 2**20, "an Interpolate whose series is estimated to "
           "take more memory than this (MiB; from frames, patch sizes and boundary points) is refused",
           in_range(1, 1 << 20), read_only=True),
-    Param("max_queued", 1, "Interpolate requests that may wait while one runs; more are answered busy (each "
-          "waiting request holds one executor thread: keep it below the node's threads - 2)", in_range(0, 16),
+    Param("max_queued", 8, "Interpolate requests that may wait while one runs; more are answered busy (a "
+          "waiting request holds no executor thread, only its checked request)", in_range(0, 64),
           read_only=True),
     Param("max_meshes", 8, "meshes kept loaded (least recently used dropped beyond this)", in_range(1, 1000),
           read_only=True),
@@ -180,14 +196,32 @@ def frame_index_for(request: GetContactFrame.Request, times: np.ndarray, series_
 
 
 class _Job:
-    """One admitted Interpolate: the checked request, then its outcome (set by the core worker)."""
+    """One admitted Interpolate: the checked request, then its outcome in `future` (set once).
+
+    The service callback awaits `future` (an rclpy Future: the executor resumes the coroutine once
+    it is done), so a waiting request holds no executor thread. The future's result is the pair
+    (prepared series and summary, None) or (None, error): an error stored as a result, because
+    rclpy's Future prints exceptions nobody fetched (the startup series has no caller).
+    """
 
     def __init__(self, checked: CheckedRequest | None, request: Interpolate.Request | None = None) -> None:
         self.checked = checked
         self.request = request
-        self.done = threading.Event()
-        self.result: tuple[PreparedSeries, str] | None = None
-        self.error: BaseException | None = None
+        self.future = Future()
+        self._finish_lock = threading.Lock()
+
+    def finish(self, result: tuple[PreparedSeries, str] | None = None, error: BaseException | None = None) -> bool:
+        """Complete the job once (the worker's outcome or shutdown's interruption); False if already done."""
+        with self._finish_lock:
+            if self.future.done():
+                return False
+            self.future.set_result((result, error))
+        return True
+
+    @property
+    def error(self) -> BaseException | None:
+        """The error the job ended with (None while running or after success)."""
+        return self.future.result()[1] if self.future.done() else None
 
 
 class _Interrupted(Exception):
@@ -230,7 +264,7 @@ class InterpolatorNode(CtNode):
         self._jobs_ready = threading.Condition(self._jobs_lock)
         self._worker = threading.Thread(target=self._work_loop, name="interpolate-core", daemon=True)
 
-        self._work_group = ReentrantCallbackGroup()  # Interpolate: waits for the core worker
+        self._work_group = ReentrantCallbackGroup()  # Interpolate: awaits the core worker (a coroutine)
         self._serve_group = ReentrantCallbackGroup()  # GetContactFrame: quick
         self._control_group = MutuallyExclusiveCallbackGroup()  # play/stop: quick, one at a time
         self._timer_group = MutuallyExclusiveCallbackGroup()  # the stream: one tick at a time
@@ -239,7 +273,8 @@ class InterpolatorNode(CtNode):
         self._markers_pub = self.create_publisher(MarkerArray, convert.MARKERS_TOPIC, convert.LATCHED_QOS)
         self._series_pub = self.create_publisher(ContactTimeSeriesMsg, convert.SERIES_TOPIC, convert.LATCHED_QOS)
         self._markers = convert.MarkerWorker(self._markers_pub, self.get_clock(), self.get_logger())
-        self.create_service(Interpolate, "~/interpolate", self._on_interpolate, callback_group=self._work_group)
+        self.create_service(Interpolate, "~/interpolate", self._on_interpolate, callback_group=self._work_group,
+                            qos_profile=_deeper(qos_profile_services_default, INTERPOLATE_REQUEST_DEPTH))
         self.create_service(GetContactFrame, "~/get_contact_frame", self._on_get_contact_frame,
                             callback_group=self._serve_group)
         self.create_service(Trigger, "~/play", self._on_play, callback_group=self._control_group)
@@ -292,38 +327,56 @@ class InterpolatorNode(CtNode):
                 while not self._jobs and not self.stopping:
                     self._jobs_ready.wait(0.5)
                 if self.stopping:
-                    for job in self._jobs:
-                        job.error = RequestError("interrupted: the interpolator is shutting down")
-                        job.done.set()
-                    self._jobs.clear()
+                    self._interrupt_jobs()
                     return
                 job = self._jobs[0]
+            result, error = None, None
             try:
                 if job.checked is None:  # the startup series: checked here, like any request
                     job.checked = check_interpolate_request(job.request, self.request_settings())
-                job.result = self._prepare(job.checked)
+                result = self._prepare(job.checked)
             except BaseException as e:  # noqa: BLE001 - handed to the waiting request, which answers
-                job.error = e
+                error = e
             with self._jobs_lock:
                 if self._jobs and self._jobs[0] is job:
                     self._jobs.pop(0)
-            job.done.set()
+            job.finish(result, error)
+            self._wake_executor()
             if job.request is not None:  # the startup series: nobody waits for its answer
                 self._log_startup(job)
 
+    def _interrupt_jobs(self) -> None:
+        """Answer every admitted job as interrupted (the caller holds _jobs_lock)."""
+        for job in self._jobs:
+            job.finish(error=RequestError("interrupted: the interpolator is shutting down"))
+        self._jobs.clear()
+        self._wake_executor()
+
+    def _wake_executor(self) -> None:
+        # rclpy 7.1 resumes a coroutine whose future is done only when its executor wakes up:
+        # without this the answer would wait for the next event or the spin timeout.
+        executor = self.executor
+        if executor is not None:
+            try:
+                executor.wake()
+            except Exception:  # noqa: BLE001 - the executor is already gone: nobody to answer
+                pass
+
     def _log_startup(self, job: _Job) -> None:
-        if job.error is not None:
-            self.get_logger().error(f"startup series '{job.request.series_id}' failed: {job.error}")
+        result, error = job.future.result()
+        if error is not None:
+            self.get_logger().error(f"startup series '{job.request.series_id}' failed: {error}")
         else:
-            self.get_logger().info(f"startup {job.result[1]}")
+            self.get_logger().info(f"startup {result[1]}")
 
     def begin_shutdown(self, reason: str) -> None:
-        """Stop taking Interpolates; queued ones are answered as interrupted, the running core stops."""
+        """Stop taking Interpolates; running and queued ones are answered as interrupted, the core stops."""
         super().begin_shutdown(reason)
         with self._jobs_lock:
+            self._interrupt_jobs()
             self._jobs_ready.notify_all()
 
-    def _on_interpolate(self, request: Interpolate.Request, response: Interpolate.Response):
+    async def _on_interpolate(self, request: Interpolate.Request, response: Interpolate.Response):
         started = time.perf_counter()
         series_id = request.series_id or DEFAULT_SERIES_ID
         try:
@@ -331,12 +384,10 @@ class InterpolatorNode(CtNode):
             refused = self._admit(job)
             if refused:
                 raise RequestError(refused)
-            while not job.done.wait(0.05):
-                if self.stopping:
-                    raise RequestError("interrupted: the interpolator is shutting down")
-            if job.error is not None:
-                raise job.error
-            prepared, summary = job.result
+            result, error = await job.future  # no executor thread held while queued or running
+            if error is not None:
+                raise error
+            prepared, summary = result
         except RequestError as e:
             response.success, response.message = False, str(e)
             self.get_logger().error(f"Interpolate '{series_id[:MAX_SERIES_ID_CHARS]}' refused: {e}")

@@ -1,4 +1,9 @@
-"""One request cannot wedge the interpolator: serving goes on, the queue is bounded, SIGINT/SIGTERM stop it in 2 s."""
+"""One request cannot wedge the interpolator: serving goes on, the queue is bounded, SIGINT/SIGTERM stop it in 2 s.
+
+More Interpolates run or wait than the node has executor threads (4): each waits as a coroutine,
+holding no thread, so GetContactFrame and play/stop keep answering (before, each waiting request
+held a thread and four of them stalled GetContactFrame for seconds).
+"""
 from __future__ import annotations
 
 import signal
@@ -9,6 +14,7 @@ from pathlib import Path
 import pytest
 from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
+from std_srvs.srv import Trigger
 
 from ct_interfaces.srv import GetContactFrame
 
@@ -25,7 +31,8 @@ def case(tmp_path_factory) -> Case:
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_a_stop_signal(processes, ros, case, tmp_path, stop):
-    proc = start_node(processes, "publish_markers:=false", "autostart:=false", "max_queued:=1")
+    queued_count = 6  # with the running one: 7 Interpolates waiting, more than the node's 4 executor threads
+    proc = start_node(processes, "publish_markers:=false", "autostart:=false", f"max_queued:={queued_count}")
     interp, get = clients(ros)
     assert call(ros, interp, case.request(series_id="small")).success
 
@@ -42,21 +49,26 @@ def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_a_stop_signal(pr
     # ~10,000 frames: allowed by the limits, and long (tens of seconds) on this machine.
     huge = interp.call_async(case.request(series_id="huge", keyframe_times=[0.0, 999.0]))
     time.sleep(1.0)
-    queued = interp.call_async(case.request(series_id="queued", frame_rate=5.0))
-    time.sleep(0.5)
-    busy = call(ros, interp, case.request(series_id="third"), timeout=10.0)
-    assert not busy.success and busy.message.startswith("busy: 2 Interpolate requests running or queued (limit 2")
+    queued = [interp.call_async(case.request(series_id=f"queued{i}", frame_rate=5.0)) for i in range(queued_count)]
+    time.sleep(1.0)
+    busy = call(ros, interp, case.request(series_id="one_too_many"), timeout=10.0)
+    limit = queued_count + 1
+    assert not busy.success and busy.message.startswith(
+        f"busy: {limit} Interpolate requests running or queued (limit {limit}"), busy.message
 
+    play_client, stop_client = (ros.node.create_client(Trigger, f"/interpolator/{name}") for name in ("play", "stop"))
     latencies = []
-    for _ in range(40):
+    for i in range(40):
         t0 = time.monotonic()
         r = call(ros, get, GetContactFrame.Request(series_id="small", by_index=True, frame_index=3), timeout=10.0)
         latencies.append(time.monotonic() - t0)
         assert r.success and r.frame.frame_index == 3, r.message
+        if i % 10 == 0:  # the control services too
+            assert call(ros, play_client if i % 20 == 0 else stop_client, Trigger.Request(), timeout=10.0).success
         time.sleep(0.02)
-    assert not huge.done(), "the huge Interpolate finished too soon to show anything"
+    assert not huge.done() and not any(q.done() for q in queued), "the Interpolates finished too soon to show anything"
     latencies.sort()
-    print(f"GetContactFrame during a huge Interpolate: median {latencies[20] * 1000:.1f} ms, "
+    print(f"GetContactFrame with {limit} Interpolates running or queued: median {latencies[20] * 1000:.1f} ms, "
           f"max {latencies[-1] * 1000:.1f} ms")
     assert latencies[-1] < 0.5, latencies
 
@@ -67,4 +79,4 @@ def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_a_stop_signal(pr
     print(f"stopped {stopped:.2f} s after {stop.name} with exit code {code}")
     assert stopped <= 2.0, processes.output(proc)
     assert code == 0, processes.output(proc)
-    assert not queued.done() or not queued.result().success
+    assert all(not q.done() or not q.result().success for q in queued)
