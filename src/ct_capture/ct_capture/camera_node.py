@@ -3,7 +3,9 @@
 Topic names are realsense-ros 4.x's, from ct_capture.topics.camera_topics(camera_namespace, camera_name)
 (default `/camera/camera/color/image_raw`, ...). The camera itself is a backend from
 ct_capture.camera: `realsense` (live D415), `playback` (a RealSense recording) or `sim` (the
-simulated rig, rendered at the angle `/turntable/joint_states` reports).
+simulated rig, rendered at the angle `/turntable/joint_states` reports). Every file the playback
+and sim backends read (recording, rig file, object mesh and keyframe, also those the rig file
+names) must lie under the node's `data_roots` (ct_ros.paths), like every other node's files.
 """
 from __future__ import annotations
 
@@ -30,6 +32,8 @@ from ct_capture.camera import (
     SimBackend,
 )
 from ct_capture.topics import CAMERA_FRAME_ID, JOINT_STATES_TOPIC, TURNTABLE_JOINT, camera_topics
+from ct_ros.params import ParameterError, ParameterTable
+from ct_ros.paths import DATA_ROOTS, PathRefused, data_roots_param, resolve_under
 from ct_ros.runtime import CtNode, run_node
 
 BACKENDS = ("realsense", "playback", "sim")
@@ -79,6 +83,7 @@ class CameraNode(CtNode):
                 descriptor = ParameterDescriptor(description=text + " (integer values are accepted)",
                                                  dynamic_typing=True, read_only=True)
             self.declare_parameter(name, default, descriptor)
+        self._roots = ParameterTable(self, [data_roots_param()])  # read-only; checked like every node's
         p = {name: self.get_parameter(name).value for name in params}
         p["serial_number"] = "" if p["serial_number"] is None else str(p["serial_number"])
         self._params = p
@@ -124,13 +129,20 @@ class CameraNode(CtNode):
         if p["backend"] == "playback":
             if not p["playback_file"]:
                 raise CameraError("backend=playback needs the playback_file parameter")
-            return PlaybackBackend(p["playback_file"], real_time=p["playback_real_time"])
+            try:
+                recording = resolve_under(p["playback_file"], self._roots[DATA_ROOTS], "playback_file")
+            except PathRefused as exc:
+                raise ParameterError(f"parameter {exc}") from None
+            return PlaybackBackend(recording, real_time=p["playback_real_time"])
         from ct_capture.sim_rig import SimRig  # the sim pulls in ct_mesh/open3d: only when used
 
         try:
             rig = SimRig.from_yaml(p["rig_file"] or None, object_mesh=p["object_mesh"] or None,
                                    keyframe=p["object_keyframe"] or None, width=p["width"], height=p["height"],
-                                   color_fade=p["color_fade"] if p["color_fade"] >= 0 else None)
+                                   color_fade=p["color_fade"] if p["color_fade"] >= 0 else None,
+                                   roots=self._roots[DATA_ROOTS])
+        except PathRefused as exc:  # a file parameter (or a file the rig file names) outside the roots
+            raise ParameterError(f"parameter {exc}") from None
         except (ValueError, OSError) as exc:  # RigError, MeshError, KeyframeError name the file and problem
             raise CameraError(f"sim camera: {exc}") from exc
         # The sim's frame times are ROS clock seconds: frames are stamped with when their angle was read.

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import sys
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -35,6 +35,7 @@ from ct_mesh.mesh import ObjectMesh, load_mesh
 
 # Names, not the module: ct_mesh/__init__ exports a function `render` that shadows the submodule.
 from ct_mesh.render import PinholeCamera, camera_rays, look_at, raycast, shade
+from ct_ros.paths import resolve_under
 from ct_ros.resources import ResourceError, share_file
 
 RIG_FILE_NAME = "rig_sim.yaml"
@@ -348,9 +349,17 @@ class SimRig:
     @classmethod
     def from_yaml(cls, path: str | Path | None = None, object_mesh: ObjectMesh | str | Path | None = None,
                   keyframe: Keyframe | str | Path | None = None, width: int | None = None,
-                  height: int | None = None, color_fade: float | None = None) -> SimRig:
-        """A rig from a yaml file (None = the packaged rig_sim.yaml); mesh/keyframe override the file's."""
-        path = Path(path) if path else default_rig_file()
+                  height: int | None = None, color_fade: float | None = None,
+                  roots: Sequence[str] | None = None) -> SimRig:
+        """A rig from a yaml file (None = the packaged rig_sim.yaml); mesh/keyframe override the file's.
+
+        With `roots` (a node's data roots) the rig file and every mesh or keyframe file it or the
+        arguments name must lie under them (ct_ros.paths.resolve_under: PathRefused names which).
+        """
+        def checked(p: Path, what: str) -> Path:
+            return p if roots is None else resolve_under(p, roots, what)
+
+        path = checked(Path(path) if path else default_rig_file(), "rig_file")
         try:
             config = yaml.safe_load(path.read_text())
         except OSError as exc:
@@ -361,13 +370,15 @@ class SimRig:
             raise RigError(f"rig file {path}: expected a mapping at the top level")
         source = str(path)
         mesh_spec = object_mesh if object_mesh is not None else _get(config, "object.mesh", source)
-        mesh = _resolve_mesh(mesh_spec, path)
+        mesh_what = "object_mesh" if object_mesh is not None else f"rig file {path}: object.mesh"
+        mesh = _resolve_mesh(mesh_spec, path, lambda p: checked(p, mesh_what))
         kf_spec = keyframe if keyframe is not None else _get(config, "object", source).get("keyframe")
         if isinstance(kf_spec, (str, Path)) and str(kf_spec):
             kf_path = Path(kf_spec)
             if not kf_path.is_absolute() and not kf_path.exists():
                 kf_path = path.parent / kf_path
-            kf = load_keyframe(kf_path)
+            kf_what = "object_keyframe" if keyframe is not None else f"rig file {path}: object.keyframe"
+            kf = load_keyframe(checked(kf_path, kf_what))
         else:
             kf = kf_spec if isinstance(kf_spec, Keyframe) else None
         return cls(config, mesh, kf, width, height, color_fade, source)
@@ -640,8 +651,9 @@ class SimRig:
         return frames
 
 
-def _resolve_mesh(spec: ObjectMesh | str | Path, rig_path: Path) -> ObjectMesh:
-    """An ObjectMesh from a mesh, a ct_mesh object name or a mesh file path (relative to the rig file)."""
+def _resolve_mesh(spec: ObjectMesh | str | Path, rig_path: Path,
+                  check: Callable[[Path], Path] = lambda p: p) -> ObjectMesh:
+    """An ObjectMesh from a mesh, a ct_mesh object name or a mesh file path (relative to the rig file; `check`ed)."""
     if isinstance(spec, ObjectMesh):
         return spec
     text = str(spec)
@@ -650,6 +662,7 @@ def _resolve_mesh(spec: ObjectMesh | str | Path, rig_path: Path) -> ObjectMesh:
     path = Path(text)
     if not path.is_absolute() and not path.exists():
         path = rig_path.parent / path
+    path = check(path)  # before it is looked at: a refusal must not tell whether it exists
     if not path.exists():
         raise RigError(f"object mesh {text!r} is neither a ct_mesh object ({list(objects.OBJECT_NAMES)}) nor a file")
     return load_mesh(path)

@@ -3,7 +3,9 @@ from __future__ import annotations
 
 import math
 import sys
+import tempfile
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -17,6 +19,7 @@ from ct_capture.topics import JOINT_STATES_TOPIC, TURNTABLE_JOINT, CameraTopics,
 pytestmark = pytest.mark.ros
 
 W, H = 160, 90
+MISSING = Path(tempfile.gettempdir()) / "ct-no-such-folder"  # under the default data roots, never created
 T = camera_topics()  # realsense-ros 4.x defaults: /camera/camera/...
 
 
@@ -139,11 +142,11 @@ def test_playback_backend_publishes_the_recorded_frames(processes, ros, tmp_path
 @pytest.mark.parametrize("params, message", [
     (["backend:=realsense"], r"no RealSense connected"),
     (["backend:=realsense", "serial_number:=123456789012"], r"no RealSense connected"),
-    (["backend:=playback", "playback_file:=/nonexistent/rec.db3"],
-     r"playback file /nonexistent/rec.db3 does not exist"),
+    (["backend:=playback", f"playback_file:={MISSING}/rec.db3"],
+     rf"playback file {MISSING}/rec.db3 does not exist"),
     (["backend:=kinect"], r"backend='kinect' is not one of \['realsense', 'playback', 'sim'\]"),
     (["backend:=sim", "camera_name:=3d"], r"parameter camera_name '3d' is not a valid ROS name"),
-    (["backend:=sim", "object_mesh:=/nonexistent/teapot.ply"], r"sim camera: object mesh '/nonexistent/teapot.ply'"),
+    (["backend:=sim", f"object_mesh:={MISSING}/teapot.ply"], rf"sim camera: object mesh '{MISSING}/teapot.ply'"),
 ])
 def test_missing_camera_is_a_clear_error_and_exit_code(processes, params, message):
     proc = _node(processes, *params)
@@ -175,3 +178,18 @@ def test_camera_namespace_and_name_set_the_topics_with_realsense_ros_qos(process
         assert info.qos_profile.durability == DurabilityPolicy.VOLATILE, topic
     assert ros.node.get_publishers_info_by_topic(T.color) == []
     assert processes.stop(proc) == 0, processes.output(proc)
+
+
+# object_mesh and object_keyframe go through the same check (SimRig.from_yaml's roots): test_sim_rig.py.
+@pytest.mark.parametrize("param", ["playback_file", "rig_file"])
+def test_file_parameters_outside_the_data_roots_are_refused_without_looking(processes, param):
+    # /etc/hostname exists, /etc/ct-no-such-file does not: the refusal must read the same for both.
+    backend = "playback" if param == "playback_file" else "sim"
+    outputs = []
+    for target in ("/etc/hostname", "/etc/ct-no-such-file"):
+        proc = _node(processes, f"backend:={backend}", f"{param}:={target}")  # default roots: home, temp, ct share
+        assert proc.wait(timeout=30.0) == 2, processes.output(proc)  # invalid parameters
+        out = processes.output(proc)
+        assert f"parameter {param} '{target}': outside the node's data roots (data_roots: " in out, out
+        outputs.append(out.replace(target, "PATH").split("invalid parameters: ")[1].splitlines()[0])
+    assert outputs[0] == outputs[1]

@@ -273,3 +273,24 @@ def test_sim_recording_plays_back_bit_exactly(rig, tmp_path):
         assert have.frame_number == want.frame_number
         assert np.array_equal(have.color, want.color)
         assert np.array_equal(have.depth, want.depth)
+
+
+def test_files_a_rig_file_names_lie_under_the_roots(tmp_path, config):
+    """With data roots, the rig file and the mesh and keyframe files it names are checked before any is read."""
+    from ct_ros.paths import PathRefused
+
+    roots = [str(tmp_path), str(default_rig_file().parent)]
+    for key, target in (("mesh", "/etc/hostname"), ("keyframe", "/etc/ct-no-such-file.npz")):
+        edited = yaml.safe_load(yaml.safe_dump(config))
+        edited["object"][key] = target
+        (tmp_path / f"rig_{key}.yaml").write_text(yaml.safe_dump(edited))
+        with pytest.raises(PathRefused, match=rf"rig file .*rig_{key}.yaml: object.{key} '{target}': outside"):
+            SimRig.from_yaml(tmp_path / f"rig_{key}.yaml", width=W, height=H, roots=roots)
+    with pytest.raises(PathRefused, match=r"^rig_file '/etc/hostname': outside the node's data roots"):
+        SimRig.from_yaml("/etc/hostname", roots=roots)
+    with pytest.raises(PathRefused, match=r"^object_mesh '/etc/hostname': outside"):
+        SimRig.from_yaml(None, object_mesh="/etc/hostname", roots=roots)
+    with pytest.raises(PathRefused, match=r"^object_keyframe '/etc/hostname': outside"):
+        SimRig.from_yaml(None, keyframe="/etc/hostname", roots=roots)
+    # the packaged rig file (under the ct share folder) and object names still work
+    assert SimRig.from_yaml(None, object_mesh="box", width=W, height=H, roots=roots).intrinsics.width == W

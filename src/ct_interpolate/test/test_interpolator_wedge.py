@@ -80,3 +80,17 @@ def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_a_stop_signal(pr
     assert stopped <= 2.0, processes.output(proc)
     assert code == 0, processes.output(proc)
     assert all(not q.done() or not q.result().success for q in queued)
+
+
+def test_a_burst_of_interpolates_gets_every_answer(processes, ros, case):
+    # 16 requests sent at once: rclpy's default service history (10) dropped 6 of them unanswered.
+    start_node(processes, "publish_markers:=false", "autostart:=false")
+    interp, _ = clients(ros)
+    assert interp.wait_for_service(timeout_sec=20.0)
+    futures = [interp.call_async(case.request(series_id=f"burst{i}")) for i in range(16)]
+    ros.wait_until(lambda: all(f.done() for f in futures), 90.0, "16 answers")
+    answers = [f.result() for f in futures]
+    ok = [a for a in answers if a.success]
+    busy = [a for a in answers if not a.success]
+    assert len(ok) >= 9, [a.message for a in busy]  # one running + max_queued (8) at least
+    assert all(a.message.startswith("busy: ") for a in busy), [a.message for a in busy]
