@@ -29,6 +29,7 @@ setup(
             "ct-bench-capture = ct_eval.bench_capture:main",
             "ct-bench-reconstruct = ct_eval.bench_reconstruct:main",
             "ct-bench-robot = ct_eval.bench_robot:main",
+            "ct-bench-soak = ct_eval.bench_soak:main",
         ],
     },
 )

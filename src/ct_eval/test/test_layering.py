@@ -15,6 +15,7 @@ BENCH_SCRIPTS = {
     "ct-bench-interpolate": "ct_eval.bench_interpolate",
     "ct-bench-interpolation-node": "ct_eval.bench_interpolation_node",
     "ct-bench-capture": "ct_eval.bench_capture", "ct-bench-reconstruct": "ct_eval.bench_reconstruct",
+    "ct-bench-soak": "ct_eval.bench_soak",
 }
 
 
