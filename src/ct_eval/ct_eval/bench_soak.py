@@ -66,7 +66,9 @@ def _worker_init(name: str):
     from rclpy.executors import SingleThreadedExecutor
 
     rclpy.init()
-    node = rclpy.create_node(name)
+    # No parameter services and no rosout: fewer entities in every wait set, less CPU per call, so
+    # the load generator takes less of the machine from the node it measures.
+    node = rclpy.create_node(name, start_parameter_services=False, enable_rosout=False)
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     return rclpy, node, executor
@@ -94,7 +96,10 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
         request = GetContactFrame.Request(series_id="", by_index=False, time=rng.uniform(0.0, 2.0))
         t0 = time.perf_counter()
         future = client.call_async(request)
-        executor.spin_until_future_complete(future, timeout_sec=timeout)
+        # spin_once, not spin_until_future_complete: in rclpy 7.1 the latter creates hundreds of
+        # tasks per call (7 ms CPU per round trip against 0.5 ms here, measured with a Trigger service).
+        while not future.done() and time.perf_counter() - t0 < timeout:
+            executor.spin_once(timeout_sec=max(0.0, timeout - (time.perf_counter() - t0)))
         dt = time.perf_counter() - t0
         if not future.done():
             unanswered += 1
@@ -203,6 +208,15 @@ def _rss_mb(pid: int) -> float:
     return float("nan")
 
 
+def _cpu_s(pid: int) -> float:
+    """User + system CPU seconds a process has used (/proc/<pid>/stat); nan once it is gone."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
 def _stop(child: Child) -> int | None:
     """SIGINT (a node's normal stop), then SIGTERM, then SIGKILL, each to the child's whole session."""
     for sig, wait in ((signal.SIGINT, 10.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
@@ -246,6 +260,7 @@ class Soak:
         self.calls = {"GetContactFrame": Calls(), "Interpolate": Calls(), "Scan": Calls()}
         self.rss: list[tuple[float, dict[str, float]]] = []
         self.stream: list[dict] = []
+        self.cpu: dict[str, float] = {}  # CPU seconds each child used during the soak
 
     # -- processes ------------------------------------------------------------------------------
     def _start(self, name: str, argv: list[str], group: list[Child], stdout=None) -> Child:
@@ -396,6 +411,8 @@ class Soak:
         pending_interp: list[tuple[float, object]] = []
         scan_state: dict = {}
         max_interps = int(args.duration / args.interpolate_period) + 1
+        cpu0 = {c.name: _cpu_s(c.proc.pid) for c in self.nodes + self.workers}
+        cpu0["driver"] = time.process_time()
         sent = 0
         while time.monotonic() < end:
             now = time.monotonic()
@@ -423,6 +440,8 @@ class Soak:
             executor.spin_once(timeout_sec=0.05)
             self._reap_interpolates(pending_interp, timeout=args.interpolate_timeout)
             scan_state = self._advance_scan(scan_state)
+        self.cpu = {c.name: _cpu_s(c.proc.pid) - cpu0.get(c.name, 0.0) for c in self.nodes + self.workers}
+        self.cpu["driver"] = time.process_time() - cpu0["driver"]
         self.calls["Interpolate"].unanswered += len(pending_interp)
         if scan_state:
             self.calls["Scan"].unanswered += 1
@@ -487,6 +506,9 @@ class Soak:
                   + " ".join(f"{v:9.1f}" for v in p))
             for m in calls.messages[:3]:
                 print(f"    failure: {m[:160]}")
+        answered = len(self.calls["GetContactFrame"].latencies)
+        print(f"GetContactFrame pollers reached {answered / POLLERS / args.duration:.0f} Hz each of {POLL_RATE_HZ:g} "
+              "(one call in flight each: a slow answer delays the next call)")
         received = sum(s["received"] for s in self.stream)
         lost = sum(s["lost"] for s in self.stream)
         print(f"\ncontact_frames: {len(self.stream)} subscribers received {received} frames "
@@ -504,6 +526,9 @@ class Soak:
         print(f"RSS growth after the warm-up ({warmup:.0f} s), last minus lowest: "
               + ", ".join(f"{n} {g:+.1f} MB" for n, g in growth.items()))
         print(f"exit codes at the end (SIGINT; 0 = clean stop): {codes}")
+        busy = sum(v for v in self.cpu.values() if v == v)
+        print(f"CPU seconds used during the soak: {busy:.0f} s in {args.duration:.0f} s ({busy / args.duration:.2f} "
+              "cores of 2): " + ", ".join(f"{n} {v:.0f}" for n, v in self.cpu.items()))
         unanswered = sum(c.unanswered for c in self.calls.values())
         p99 = _percentiles_ms(self.calls["GetContactFrame"].latencies)[2]
         worst = max(growth.values()) if growth else float("nan")
