@@ -86,6 +86,9 @@ def test_scan_records_views_frames_and_survives_bad_goals(tmp_path, processes, r
     # A peer cannot redirect the bags: output_dir is read-only after start.
     result = set_output_dir(ros, tmp_path / "elsewhere")
     assert not result.successful and "read-only" in result.reason, result.reason
+    # A recorder queue too small to hold a view (0 MiB dropped 70 messages and aborted the scan) is refused.
+    result = set_parameter(ros, "queue_size_mb", 0)
+    assert not result.successful and "parameter queue_size_mb 0: expected a number >= 16" in result.reason, result.reason
 
     # Output folder not writable (a file is in the way): clear error naming it, the node keeps serving.
     out.rename(tmp_path / "scans_before")
@@ -100,13 +103,18 @@ def test_scan_records_views_frames_and_survives_bad_goals(tmp_path, processes, r
 
 def set_output_dir(ros, path: Path):
     """Try to set /scanner output_dir; the SetParametersResult."""
+    return set_parameter(ros, "output_dir", str(path))
+
+
+def set_parameter(ros, name: str, value):
+    """Try to set one /scanner parameter; the SetParametersResult."""
     from rclpy.parameter import Parameter
     from rclpy.parameter_client import AsyncParameterClient
 
     params = AsyncParameterClient(ros.node, "/scanner")
     assert params.wait_for_services(timeout_sec=10.0)
-    future = params.set_parameters([Parameter("output_dir", Parameter.Type.STRING, str(path))])
-    ros.wait_until(future.done, 10.0, "set output_dir")
+    future = params.set_parameters([Parameter(name, value=value)])
+    ros.wait_until(future.done, 10.0, f"set {name}")
     return future.result().results[0]
 
 
