@@ -88,7 +88,8 @@ def test_scan_records_views_frames_and_survives_bad_goals(tmp_path, processes, r
     assert not result.successful and "read-only" in result.reason, result.reason
     # A recorder queue too small to hold a view (0 MiB dropped 70 messages and aborted the scan) is refused.
     result = set_parameter(ros, "queue_size_mb", 0)
-    assert not result.successful and "parameter queue_size_mb 0: expected a number >= 16" in result.reason, result.reason
+    assert not result.successful, result.reason
+    assert "parameter queue_size_mb 0: expected a number >= 16" in result.reason, result.reason
 
     # Output folder not writable (a file is in the way): clear error naming it, the node keeps serving.
     out.rename(tmp_path / "scans_before")
