@@ -87,6 +87,8 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
     latencies: list[float] = []
     unanswered = failures = 0
     messages: list[str] = []
+    late: list[tuple[float, object]] = []  # calls unanswered within `timeout`, still awaited
+    late_latencies: list[float] = []
     period = 1.0 / rate
     start = time.monotonic()
     end = start + duration
@@ -103,22 +105,32 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
         dt = time.perf_counter() - t0
         if not future.done():
             unanswered += 1
-            client.remove_pending_request(future)
+            late.append((t0, future))  # still matched if it comes: lost, or only very late?
         elif not future.result().success:
             failures += 1
             if len(messages) < 5:
                 messages.append(future.result().message)
         else:
             latencies.append(dt)
+        for item in [x for x in late if x[1].done()]:
+            late.remove(item)
+            late_latencies.append(time.perf_counter() - item[0])  # noticed after the current call
         next_call += period
         pause = next_call - time.monotonic()
         if pause > 0:
             time.sleep(pause)
         else:
             next_call = time.monotonic()  # late: no burst to catch up
+    deadline = time.perf_counter() + timeout
+    while late and time.perf_counter() < deadline:  # bounded: a last chance for late answers
+        executor.spin_once(timeout_sec=0.05)
+        for item in [x for x in late if x[1].done()]:
+            late.remove(item)
+            late_latencies.append(time.perf_counter() - item[0])
     node.destroy_node()
     rclpy.try_shutdown()
-    return {"latencies": latencies, "unanswered": unanswered, "failures": failures, "messages": messages}
+    return {"latencies": latencies, "unanswered": unanswered, "failures": failures, "messages": messages,
+            "late": late_latencies, "never": len(late)}
 
 
 def _subscriber(duration: float, seed: int) -> dict:
@@ -178,6 +190,8 @@ class Calls:
 
     latencies: list[float] = field(default_factory=list)
     unanswered: int = 0
+    late: list[float] = field(default_factory=list)  # of the unanswered: seconds until a late answer
+    never: int = 0  # of the unanswered: no answer by the end of the run
     failures: int = 0
     messages: list[str] = field(default_factory=list)
 
@@ -337,6 +351,8 @@ class Soak:
                 calls = self.calls["GetContactFrame"]
                 calls.latencies += result["latencies"]
                 calls.unanswered += result["unanswered"]
+                calls.late += result["late"]
+                calls.never += result["never"]
                 calls.failures += result["failures"]
                 calls.messages += result["messages"][: max(0, 5 - len(calls.messages))]
             else:
@@ -504,6 +520,9 @@ class Soak:
             p = _percentiles_ms(calls.latencies)
             print(f"{name:16} {len(calls.latencies):8d} {calls.unanswered:10d} {calls.failures:6d} "
                   + " ".join(f"{v:9.1f}" for v in p))
+            if calls.late or calls.never:
+                print(f"    unanswered within the timeout: {len(calls.late)} answered later "
+                      f"({', '.join(f'{t:.1f} s' for t in sorted(calls.late)[-5:])}), {calls.never} never")
             for m in calls.messages[:3]:
                 print(f"    failure: {m[:160]}")
         answered = len(self.calls["GetContactFrame"].latencies)
