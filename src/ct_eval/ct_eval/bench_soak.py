@@ -297,8 +297,8 @@ class Soak:
             time.sleep(0.1)
         raise SoakError(f"{child.name}: no '{text}' within {timeout:.0f} s; log {child.log}")
 
-    def start_nodes(self) -> None:
-        """The interpolation node and (unless --no-scan) the sim scan rig; returns once all are ready."""
+    def start_nodes(self) -> list[tuple[Child, str]]:
+        """Start the interpolation node and (unless --no-scan) the sim scan rig; (node, its ready line)."""
         py = [sys.executable, "-m"]
         interp = self._start("interpolator", py + [
             "ct_interpolate.node", "--ros-args", "-p", "autostart:=true", "-p", "loop:=true",
@@ -314,17 +314,16 @@ class Soak:
                                                 "-p", f"output_dir:={self.tmp / 'scans'}",
                                                 "-p", "capture_timeout:=30.0"], self.nodes)
             waits += [(tt, "turntable ready"), (cam, "camera sim started"), (scan, "scan action ready")]
-        for child, text in waits:
-            self._wait_for_log(child, text)
+        return waits
 
     def start_workers(self, duration: float) -> None:
         """The pollers and subscribers; returns once each reported ready."""
         base = [sys.executable, "-m", "ct_eval.bench_soak", "--duration", str(duration),
                 "--call-timeout", str(self.args.call_timeout)]
-        for i in range(POLLERS):
+        for i in range(self.args.pollers):
             self._start(f"poller{i}", base + ["--worker", "poller", "--seed", str(i)], self.workers,
                         stdout=subprocess.PIPE)
-        for i in range(SUBSCRIBERS):
+        for i in range(self.args.subscribers):
             self._start(f"subscriber{i}", base + ["--worker", "subscriber", "--seed", str(100 + i)],
                         self.workers, stdout=subprocess.PIPE)
         for child in self.workers:
@@ -379,11 +378,13 @@ class Soak:
         from ct_ros.action_client import ActionClient
 
         args = self.args
-        cases = []
+        waits = self.start_nodes()
+        cases = []  # written while the nodes start
         for name in ("sphere", "example"):
             mesh_path, paths, events, _ = _write_case(name, self.tmp / name)
             cases.append((name, mesh_path, paths, events))
-        self.start_nodes()
+        for child, text in waits:
+            self._wait_for_log(child, text)
         rclpy.init()
         node = rclpy.create_node("ct_soak_driver")
         executor = SingleThreadedExecutor()
@@ -507,8 +508,8 @@ class Soak:
     def report(self, machine_before: str, machine_after: str, codes: dict[str, int | None]) -> bool:
         """Print the tables and the targets; True if every target is met."""
         args = self.args
-        print(f"\nct-bench-soak: {args.duration:.0f} s, {POLLERS} GetContactFrame pollers at {POLL_RATE_HZ:g} Hz, "
-              f"{SUBSCRIBERS} stream subscribers, Interpolate every {args.interpolate_period:g} s"
+        print(f"\nct-bench-soak: {args.duration:.0f} s, {args.pollers} GetContactFrame pollers at {POLL_RATE_HZ:g} Hz, "
+              f"{args.subscribers} stream subscribers, Interpolate every {args.interpolate_period:g} s"
               + (f", Scan every {args.scan_period:g} s" if args.scan else ", no Scan"))
         print(f"before: {machine_before}")
         print(f"after:  {machine_after}")
@@ -526,7 +527,8 @@ class Soak:
             for m in calls.messages[:3]:
                 print(f"    failure: {m[:160]}")
         answered = len(self.calls["GetContactFrame"].latencies)
-        print(f"GetContactFrame pollers reached {answered / POLLERS / args.duration:.0f} Hz each of {POLL_RATE_HZ:g} "
+        rate = answered / args.pollers / args.duration
+        print(f"GetContactFrame pollers reached {rate:.0f} Hz each of {POLL_RATE_HZ:g} "
               "(one call in flight each: a slow answer delays the next call)")
         received = sum(s["received"] for s in self.stream)
         lost = sum(s["lost"] for s in self.stream)
@@ -599,6 +601,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scan-period", type=float, default=SCAN_PERIOD_S, help="seconds between Scan goals")
     p.add_argument("--scan-views", type=int, default=4, help="views per Scan goal (1 frame pair each)")
     p.add_argument("--no-scan", dest="scan", action="store_false", help="no scan rig, no Scan goals")
+    p.add_argument("--pollers", type=int, default=POLLERS, help=f"GetContactFrame pollers (default {POLLERS})")
+    p.add_argument("--subscribers", type=int, default=SUBSCRIBERS,
+                   help=f"contact_frames subscribers (default {SUBSCRIBERS})")
     p.add_argument("--rss-period", type=float, default=5.0, help="seconds between RSS samples")
     p.add_argument("--call-timeout", type=float, default=5.0, help="a GetContactFrame unanswered this long counts")
     p.add_argument("--interpolate-timeout", type=float, default=120.0, help="likewise for Interpolate")
@@ -618,6 +623,8 @@ def main(argv: list[str] | None = None) -> int:
         ("scan_period", args.scan_period), ("rss_period", args.rss_period), ("call_timeout", args.call_timeout),
         ("interpolate_timeout", args.interpolate_timeout), ("scan_timeout", args.scan_timeout))
         if not value > 0 or not np.isfinite(value)]
+    if not 1 <= args.pollers <= 16 or not 1 <= args.subscribers <= 16:
+        problems.append(f"--pollers {args.pollers} / --subscribers {args.subscribers}: expected 1..16 each")
     if not 1 <= args.scan_views <= 360:
         problems.append(f"--scan-views {args.scan_views}: expected 1..360")
     if args.duration > 7200:

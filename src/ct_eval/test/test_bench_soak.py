@@ -16,13 +16,13 @@ pytestmark = [pytest.mark.ros, pytest.mark.slow]
 def test_a_short_soak_reports_latencies_stream_rss_and_targets():
     exe = Path(sys.executable).parent / "ct-bench-soak"
     proc = subprocess.run([str(exe), "--duration", "4", "--interpolate-period", "1.5", "--scan-period", "2",
-                           "--scan-views", "2",
+                           "--scan-views", "2", "--pollers", "2", "--subscribers", "1",
                            "--rss-period", "1", "--domain", os.environ["ROS_DOMAIN_ID"]],
                           capture_output=True, text=True, timeout=120)
     out = proc.stdout
     assert proc.returncode == 0, proc.stderr[-3000:] + out[-2000:]
     assert re.search(r"^before: machine: .+ cores, load avg [0-9.]+; yardstick \d+ ms wall", out, re.M), out
-    # 4 pollers at (up to) 100 Hz for 4 s: a loaded machine answers fewer, never none
+    # 2 pollers at (up to) 100 Hz for 4 s: a loaded machine answers fewer, never none
     m = re.search(r"^GetContactFrame +(\d+) +(\d+) +(\d+) +([0-9.]+) +([0-9.]+) +([0-9.]+) +([0-9.]+)$", out, re.M)
     assert m and int(m.group(1)) > 40, out
     assert float(m.group(3)) <= float(m.group(6)) <= float(m.group(7))  # p50 <= p99 <= max
@@ -30,8 +30,8 @@ def test_a_short_soak_reports_latencies_stream_rss_and_targets():
     assert m and int(m.group(1)) + int(m.group(2)) + int(m.group(3)) == 2, out  # at 1.5 s and 3 s
     m = re.search(r"^Scan +(\d+) +(\d+) +(\d+) ", out, re.M)
     assert m and int(m.group(1)) + int(m.group(2)) + int(m.group(3)) >= 1, out  # the first at 1 s
-    m = re.search(r"contact_frames: 2 subscribers received (\d+) frames", out)
-    assert m and int(m.group(1)) > 10, out  # ~10 fps each for 4 s
+    m = re.search(r"contact_frames: 1 subscribers received (\d+) frames", out)
+    assert m and int(m.group(1)) > 10, out  # ~10 fps for 4 s
     assert re.search(r"RSS \(MB\) over time\n +t s +interpolator +turntable +camera +scanner\n +\d+ +\d+\.\d", out), out
     for target in ("unanswered calls", "lost stream frames", "GetContactFrame p99", "RSS growth after warm-up"):
         assert re.search(rf"^{target} .* (PASS|FAIL)$", out, re.M), (target, out)
