@@ -18,6 +18,9 @@ then SIGKILL). It starts the interpolation node and (for the Scan goals) the sim
   series id each time: the node keeps 4 series, so the series cache is exercised),
 - a Scan goal every 60 s (4 views, 1 frame pair each; the next one once the last has ended),
 
+- a probe without ROS that sleeps 10 ms over and over and records how much longer it slept:
+  the wake-up delay every process of the soak also pays for each message on a loaded machine,
+
 and samples each node's RSS. It prints per call type p50/p95/p99/max latency, unanswered calls and
 failures, the stream's frames and losses, an RSS table over time, and the issue-10 targets with
 pass/fail: 0 unanswered calls, 0 lost frames, GetContactFrame p99 <= 20 ms, RSS growth <= 50 MB
@@ -171,9 +174,24 @@ def _subscriber(duration: float, seed: int) -> dict:
     return {k: v for k, v in state.items() if k in ("received", "lost", "restarts")}
 
 
+def _probe(duration: float, period: float = 0.01) -> dict:
+    """Oversleep of a `period` s sleep, repeated for `duration` s: how long a waking process waits for a CPU."""
+    print("ready", flush=True)
+    delays = []
+    end = time.monotonic() + duration
+    while time.monotonic() < end and len(delays) < int(duration / period) + 1:
+        t0 = time.perf_counter()
+        time.sleep(period)
+        delays.append(time.perf_counter() - t0 - period)
+    return {"delays": delays}
+
+
 def _worker_main(kind: str, duration: float, rate: float, timeout: float, seed: int) -> int:
     try:
-        out = _poller(duration, rate, timeout, seed) if kind == "poller" else _subscriber(duration, seed)
+        if kind == "probe":
+            out = _probe(duration)
+        else:
+            out = _poller(duration, rate, timeout, seed) if kind == "poller" else _subscriber(duration, seed)
     except SoakError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -275,6 +293,7 @@ class Soak:
         self.rss: list[tuple[float, dict[str, float]]] = []
         self.stream: list[dict] = []
         self.cpu: dict[str, float] = {}  # CPU seconds each child used during the soak
+        self.wakeup: list[float] = []  # seconds a sleeping process overslept (10 ms sleeps)
 
     # -- processes ------------------------------------------------------------------------------
     def _start(self, name: str, argv: list[str], group: list[Child], stdout=None) -> Child:
@@ -317,7 +336,7 @@ class Soak:
         return waits
 
     def start_workers(self, duration: float) -> None:
-        """The pollers and subscribers; returns once each reported ready."""
+        """The pollers, the subscribers and the wake-up probe; returns once each reported ready."""
         base = [sys.executable, "-m", "ct_eval.bench_soak", "--duration", str(duration),
                 "--call-timeout", str(self.args.call_timeout)]
         for i in range(self.args.pollers):
@@ -325,6 +344,9 @@ class Soak:
                         stdout=subprocess.PIPE)
         for i in range(self.args.subscribers):
             self._start(f"subscriber{i}", base + ["--worker", "subscriber", "--seed", str(100 + i)],
+                        self.workers, stdout=subprocess.PIPE)
+        # Without ROS: wake-up delays of a sleeping process, the machine's share of the latency.
+        self._start("probe", base + ["--worker", "probe"],
                         self.workers, stdout=subprocess.PIPE)
         for child in self.workers:
             line = child.proc.stdout.readline().strip()  # "ready", or EOF when it failed
@@ -354,6 +376,8 @@ class Soak:
                 calls.never += result["never"]
                 calls.failures += result["failures"]
                 calls.messages += result["messages"][: max(0, 5 - len(calls.messages))]
+            elif child.name == "probe":
+                self.wakeup = result["delays"]
             else:
                 self.stream.append(result)
 
@@ -513,6 +537,9 @@ class Soak:
               + (f", Scan every {args.scan_period:g} s" if args.scan else ", no Scan"))
         print(f"before: {machine_before}")
         print(f"after:  {machine_after}")
+        w = _percentiles_ms(self.wakeup)
+        print(f"wake-up delay of a sleeping process (10 ms sleeps, no ROS, same niceness; {len(self.wakeup)} samples): "
+              f"p50 {w[0]:.1f} ms, p95 {w[1]:.1f} ms, p99 {w[2]:.1f} ms, max {w[3]:.1f} ms")
         print(f"\n{'call':16} {'answered':>8} {'unanswered':>10} {'failed':>6} {'p50 ms':>9} {'p95 ms':>9} "
               f"{'p99 ms':>9} {'max ms':>9}")
         for name, calls in self.calls.items():
@@ -610,7 +637,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scan-timeout", type=float, default=180.0, help="likewise for a Scan goal's result")
     p.add_argument("--domain", type=int, default=None, help="ROS_DOMAIN_ID (default: a free-looking one in 150..229)")
     p.add_argument("--keep", action="store_true", help="keep the temporary folder (logs, bags)")
-    p.add_argument("--worker", choices=("poller", "subscriber"), help=argparse.SUPPRESS)
+    p.add_argument("--worker", choices=("poller", "subscriber", "probe"), help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.worker:

@@ -22,6 +22,8 @@ def test_a_short_soak_reports_latencies_stream_rss_and_targets():
     out = proc.stdout
     assert proc.returncode == 0, proc.stderr[-3000:] + out[-2000:]
     assert re.search(r"^before: machine: .+ cores, load avg [0-9.]+; yardstick \d+ ms wall", out, re.M), out
+    assert re.search(r"^wake-up delay of a sleeping process .*: p50 [0-9.]+ ms, p95 [0-9.]+ ms, p99 [0-9.]+ ms", out,
+                     re.M), out
     # 2 pollers at (up to) 100 Hz for 4 s: a loaded machine answers fewer, never none
     m = re.search(r"^GetContactFrame +(\d+) +(\d+) +(\d+) +([0-9.]+) +([0-9.]+) +([0-9.]+) +([0-9.]+)$", out, re.M)
     assert m and int(m.group(1)) > 40, out

@@ -218,11 +218,6 @@ class _Job:
             self.future.set_result((result, error))
         return True
 
-    @property
-    def error(self) -> BaseException | None:
-        """The error the job ended with (None while running or after success)."""
-        return self.future.result()[1] if self.future.done() else None
-
 
 class _Interrupted(Exception):
     """The node stops: the running core call ends early."""
