@@ -14,8 +14,8 @@ then SIGKILL). It starts the interpolation node and (for the Scan goals) the sim
   a call unanswered within --call-timeout is counted and the poller goes on),
 - 2 subscribers of the looping contact_frames stream (a separate process each), counting frames
   lost as gaps in each series' frame indices,
-- a new Interpolate every 10 s (alternating the coarse sphere and the example trial, a new
-  series id each time: the node keeps 4 series, so the series cache is exercised),
+- a new Interpolate every 10 s (alternating the coarse sphere and the example trial, or the
+  --cases given, a new series id each time: the node keeps 4 series, so the series cache is exercised),
 - a Scan goal every 60 s (4 views, 1 frame pair each; the next one once the last has ended),
 
 - a probe without ROS that sleeps 10 ms over and over and records how much longer it slept:
@@ -23,8 +23,9 @@ then SIGKILL). It starts the interpolation node and (for the Scan goals) the sim
 
 and samples each node's RSS. It prints per call type p50/p95/p99/max latency, unanswered calls and
 failures, the stream's frames and losses, an RSS table over time, and the issue-10 targets with
-pass/fail: 0 unanswered calls, 0 lost frames, GetContactFrame p99 <= 20 ms, RSS growth <= 50 MB
-per node after the warm-up (the first third of the run, at most 120 s). Figures depend on load:
+pass/fail: 0 unanswered calls, 0 lost frames, GetContactFrame p99 <= 20 ms throughout (over the
+whole run and in every 60 s window; a quarter of the run if shorter than 5 minutes), RSS growth
+<= 50 MB per node after the warm-up (the first third of the run, at most 120 s). Figures depend on load:
 the CPU model, the load average and a yardstick (ct_eval.bench_interpolate) are printed with them.
 """
 from __future__ import annotations
@@ -33,6 +34,7 @@ import argparse
 import json
 import os
 import random
+import select
 import shutil
 import signal
 import subprocess
@@ -50,9 +52,11 @@ SUBSCRIBERS = 2
 INTERPOLATE_PERIOD_S = 10.0
 SCAN_PERIOD_S = 60.0
 MAX_SERIES = 4
+CASES = ("sphere", "example")  # ct_eval.bench_interpolation_node's cases a soak may take in turn
 CAMERA_SIZE = (128, 72)  # small sim images: the rig is here for Scan goals, not for image load
 TARGET_GET_P99_MS = 20.0
 TARGET_RSS_GROWTH_MB = 50.0
+P99_WINDOW_S = 60.0  # "p99 <= 20 ms throughout": the p99 of each minute, not only of the whole run
 WARMUP_MAX_S = 120.0
 STARTUP_TIMEOUT_S = 180.0
 
@@ -88,6 +92,7 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
     print("ready", flush=True)
     rng = random.Random(seed)
     latencies: list[float] = []
+    stamps: list[float] = []  # wall-clock time of each answered call (shared with the orchestrator)
     unanswered = failures = 0
     messages: list[str] = []
     late: list[tuple[float, object]] = []  # calls unanswered within `timeout`, still awaited
@@ -115,6 +120,7 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
                 messages.append(future.result().message)
         else:
             latencies.append(dt)
+            stamps.append(round(time.time() - dt, 3))
         for item in [x for x in late if x[1].done()]:
             late.remove(item)
             late_latencies.append(time.perf_counter() - item[0])  # noticed after the current call
@@ -132,8 +138,47 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
             late_latencies.append(time.perf_counter() - item[0])
     node.destroy_node()
     rclpy.try_shutdown()
-    return {"latencies": latencies, "unanswered": unanswered, "failures": failures, "messages": messages,
-            "late": late_latencies, "never": len(late)}
+    return {"latencies": latencies, "stamps": stamps, "unanswered": unanswered, "failures": failures,
+            "messages": messages, "late": late_latencies, "never": len(late)}
+
+
+class FrameGaps:
+    """Frames received and lost on a looping stream: gaps in each series' frame indices.
+
+    A gap inside a pass is lost frames; so are the frames before the first one seen of a new series
+    (except the very first series: the subscriber may join mid-pass), and, when the loop wraps, the
+    ones after the last one seen if a pass of that series went further (the highest index seen is
+    the series' last frame once one pass was complete).
+    """
+
+    def __init__(self) -> None:
+        self.received = self.lost = self.restarts = 0
+        self.series: str | None = None
+        self.last = -1
+        self.highest: dict[str, int] = {}  # series id -> highest frame index seen
+
+    def add(self, series_id: str, index: int) -> None:
+        """Count one received frame (series id, frame index)."""
+        self.received += 1
+        if series_id != self.series:  # a new series starts playing at frame 0
+            # (not the very first series seen: the subscriber may join mid-pass; the old series'
+            # pass ends early by design, a new Interpolate replaces the stream)
+            if self.series is not None:
+                self.lost += index
+            self.series, self.last = series_id, index
+        elif index == 0:  # the loop wrapped (or the same series was played again)
+            self.restarts += 1
+            self.lost += max(0, self.highest[series_id] - self.last)  # the end of the pass before
+            self.last = 0
+        else:
+            if index > self.last + 1:
+                self.lost += index - self.last - 1
+            self.last = index
+        self.highest[series_id] = max(index, self.highest.get(series_id, -1))
+
+    def summary(self) -> dict:
+        """received, lost, restarts."""
+        return {"received": self.received, "lost": self.lost, "restarts": self.restarts}
 
 
 def _subscriber(duration: float, seed: int) -> dict:
@@ -142,24 +187,10 @@ def _subscriber(duration: float, seed: int) -> dict:
     from ct_interpolate.convert import FRAMES_QOS
 
     rclpy, node, executor = _worker_init(f"ct_soak_subscriber_{seed}")
-    state = {"received": 0, "lost": 0, "series": None, "last": -1, "restarts": 0}
+    gaps = FrameGaps()
 
     def on_frame(msg) -> None:
-        state["received"] += 1
-        index = int(msg.frame_index)
-        if msg.series_id != state["series"]:  # a new series starts playing at frame 0
-            if state["series"] is not None:
-                state["lost"] += index
-            state["series"], state["last"] = msg.series_id, index
-            return
-        last = state["last"]
-        if index == last + 1:
-            pass
-        elif index == 0:  # the loop wrapped (or the same series was played again)
-            state["restarts"] += 1
-        elif index > last + 1:
-            state["lost"] += index - last - 1
-        state["last"] = index
+        gaps.add(msg.series_id, int(msg.frame_index))
 
     node.create_subscription(ContactFrame, "/contact_frames", on_frame, FRAMES_QOS)
     deadline = time.monotonic() + 60.0
@@ -171,7 +202,7 @@ def _subscriber(duration: float, seed: int) -> dict:
         executor.spin_once(timeout_sec=min(0.1, max(0.0, end - time.monotonic())))
     node.destroy_node()
     rclpy.try_shutdown()
-    return {k: v for k, v in state.items() if k in ("received", "lost", "restarts")}
+    return gaps.summary()
 
 
 def _probe(duration: float, period: float = 0.01) -> dict:
@@ -207,6 +238,7 @@ class Calls:
     """Latencies (s) and counts of one call type."""
 
     latencies: list[float] = field(default_factory=list)
+    stamps: list[float] = field(default_factory=list)  # wall-clock time of each answered call (GetContactFrame)
     unanswered: int = 0
     late: list[float] = field(default_factory=list)  # of the unanswered: seconds until a late answer
     never: int = 0  # of the unanswered: no answer by the end of the run
@@ -229,6 +261,23 @@ class Child:
     log: Path
 
 
+def _read_line(proc: subprocess.Popen, timeout: float) -> str:
+    """One line of a child's stdout, read unbuffered (a buffered readline could swallow what follows,
+    which communicate() then never sees); "" at EOF or after `timeout` s."""
+    fd = proc.stdout.fileno()
+    data = b""
+    deadline = time.monotonic() + timeout
+    while not data.endswith(b"\n"):
+        left = deadline - time.monotonic()
+        if left <= 0 or not select.select([fd], [], [], left)[0]:
+            return ""
+        byte = os.read(fd, 1)
+        if not byte:
+            return ""
+        data += byte
+    return data.decode(errors="replace").strip()
+
+
 def _rss_mb(pid: int) -> float:
     """Resident set size of a process, MB (VmRSS from /proc); nan once it is gone."""
     try:
@@ -249,24 +298,27 @@ def _cpu_s(pid: int) -> float:
         return float("nan")
 
 
-def _stop(child: Child) -> int | None:
-    """SIGINT (a node's normal stop), then SIGTERM, then SIGKILL, each to the child's whole session."""
+def _stop(children: list[Child]) -> dict[str, int | None]:
+    """SIGINT (a node's normal stop), then SIGTERM, then SIGKILL, each to every child's whole session at once."""
     for sig, wait in ((signal.SIGINT, 10.0), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
-        if child.proc.poll() is not None:
-            break
+        running = [c for c in children if c.proc.poll() is None]
+        for child in running:
+            try:
+                os.killpg(child.proc.pid, sig)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + wait  # together: the nodes stop in parallel, not one after the other
+        for child in running:
+            try:
+                child.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                pass
+    for child in children:
         try:
-            os.killpg(child.proc.pid, sig)
-        except ProcessLookupError:
-            break
-        try:
-            child.proc.wait(wait)
-        except subprocess.TimeoutExpired:
-            continue
-    try:
-        os.killpg(child.proc.pid, signal.SIGKILL)  # anything the child left in its session
-    except (ProcessLookupError, PermissionError):
-        pass
-    return child.proc.poll()
+            os.killpg(child.proc.pid, signal.SIGKILL)  # anything the child left in its session
+        except (ProcessLookupError, PermissionError):
+            pass
+    return {c.name: c.proc.poll() for c in children}
 
 
 def _percentiles_ms(values: list[float]) -> tuple[float, float, float, float]:
@@ -274,6 +326,43 @@ def _percentiles_ms(values: list[float]) -> tuple[float, float, float, float]:
         return (float("nan"),) * 4
     a = np.asarray(values) * 1e3
     return (float(np.percentile(a, 50)), float(np.percentile(a, 95)), float(np.percentile(a, 99)), float(a.max()))
+
+
+def window_p99_ms(stamps: list[float], latencies: list[float], start: float, window: float,
+                  min_calls: int = 20) -> list[tuple[float, float, int]]:
+    """(window start s, p99 ms, calls) per `window` s from `start` (wall clock), windows of >= `min_calls` calls."""
+    if not stamps:
+        return []
+    t = np.asarray(stamps) - start
+    lat = np.asarray(latencies) * 1e3
+    index = np.floor(t / window).astype(int)
+    out = []
+    for k in np.unique(index):
+        sel = lat[index == k]
+        if len(sel) >= min_calls:
+            out.append((float(k * window), float(np.percentile(sel, 99)), len(sel)))
+    return out
+
+
+def rss_growth(rss: list[tuple[float, dict[str, float]]], names: list[str], warmup: float) -> dict[str, float]:
+    """Per node, the last RSS sample minus the lowest one after `warmup` s (MB); nan without samples."""
+    after = [v for t, v in rss if t >= warmup]
+    return {n: (after[-1][n] - min(v[n] for v in after)) if after else float("nan") for n in names}
+
+
+def evaluate_targets(unanswered: int, lost: int, received: int, p99_ms: float, worst_window_p99_ms: float,
+                     growth: dict[str, float]) -> list[tuple[str, str, str, bool]]:
+    """Issue 10's soak targets: (what, measured, target, met); nan (nothing measured) never meets one."""
+    worst = max(growth.values()) if growth else float("nan")
+    p99_throughout = max(p99_ms, worst_window_p99_ms)
+    return [
+        ("unanswered calls", f"{unanswered}", "0", unanswered == 0),
+        ("lost stream frames", f"{lost}", "0", lost == 0 and received > 0),
+        ("GetContactFrame p99", f"{p99_throughout:.1f} ms (worst window)", f"<= {TARGET_GET_P99_MS:g} ms",
+         p99_throughout <= TARGET_GET_P99_MS),
+        ("RSS growth after warm-up", f"{worst:+.1f} MB (worst node)", f"<= {TARGET_RSS_GROWTH_MB:g} MB",
+         worst <= TARGET_RSS_GROWTH_MB),
+    ]
 
 
 class Soak:
@@ -294,6 +383,7 @@ class Soak:
         self.stream: list[dict] = []
         self.cpu: dict[str, float] = {}  # CPU seconds each child used during the soak
         self.wakeup: list[float] = []  # seconds a sleeping process overslept (10 ms sleeps)
+        self.wall_start = time.time()  # when the workers were started (wall clock, as the pollers' stamps)
 
     # -- processes ------------------------------------------------------------------------------
     def _start(self, name: str, argv: list[str], group: list[Child], stdout=None) -> Child:
@@ -345,13 +435,18 @@ class Soak:
         for i in range(self.args.subscribers):
             self._start(f"subscriber{i}", base + ["--worker", "subscriber", "--seed", str(100 + i)],
                         self.workers, stdout=subprocess.PIPE)
-        # Without ROS: wake-up delays of a sleeping process, the machine's share of the latency.
-        self._start("probe", base + ["--worker", "probe"],
-                        self.workers, stdout=subprocess.PIPE)
-        for child in self.workers:
-            line = child.proc.stdout.readline().strip()  # "ready", or EOF when it failed
+        self._wait_ready(self.workers)
+        # Without ROS: wake-up delays of a sleeping process, the machine's share of the latency. Started
+        # last, once the ROS workers run, so that its samples cover the soak, not the start-up.
+        probe = self._start("probe", base + ["--worker", "probe"], self.workers, stdout=subprocess.PIPE)
+        self._wait_ready([probe])
+
+    def _wait_ready(self, children: list[Child], timeout: float = STARTUP_TIMEOUT_S) -> None:
+        deadline = time.monotonic() + timeout
+        for child in children:
+            line = _read_line(child.proc, max(1.0, deadline - time.monotonic()))  # "ready", or "" on failure
             if line != "ready":
-                child.proc.wait(10)
+                _stop([child])
                 raise SoakError(f"{child.name} did not start: {child.log.read_text(errors='replace')[-1000:]}")
 
     def collect_workers(self, timeout: float) -> None:
@@ -361,7 +456,7 @@ class Soak:
             try:
                 out, _ = child.proc.communicate(timeout=max(1.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
-                _stop(child)
+                _stop([child])
                 raise SoakError(f"{child.name} did not finish in time; log {child.log}") from None
             lines = [ln for ln in out.splitlines() if ln.startswith("{")]
             if child.proc.returncode != 0 or not lines:
@@ -371,6 +466,7 @@ class Soak:
             if child.name.startswith("poller"):
                 calls = self.calls["GetContactFrame"]
                 calls.latencies += result["latencies"]
+                calls.stamps += result["stamps"]
                 calls.unanswered += result["unanswered"]
                 calls.late += result["late"]
                 calls.never += result["never"]
@@ -382,10 +478,10 @@ class Soak:
                 self.stream.append(result)
 
     def stop_all(self) -> dict[str, int | None]:
-        """Stop workers, then nodes (scanner first, turntable last); their exit codes."""
-        codes = {}
-        for child in self.workers + list(reversed(self.nodes)):
-            codes[child.name] = _stop(child)
+        """Stop the workers, then the scanner (its bag closed while the rig still runs), then the other nodes."""
+        codes = _stop(self.workers)
+        codes.update(_stop([c for c in self.nodes if c.name == "scanner"]))
+        codes.update(_stop([c for c in self.nodes if c.name != "scanner"]))
         return codes
 
     # -- the timeline -----------------------------------------------------------------------------
@@ -404,7 +500,7 @@ class Soak:
         args = self.args
         waits = self.start_nodes()
         cases = []  # written while the nodes start
-        for name in ("sphere", "example"):
+        for name in args.cases:
             mesh_path, paths, events, _ = _write_case(name, self.tmp / name)
             cases.append((name, mesh_path, paths, events))
         for child, text in waits:
@@ -435,6 +531,7 @@ class Soak:
                 raise SoakError(f"the first Interpolate failed: {why}")
             if scan_client is not None and not scan_client.wait_for_server(timeout_sec=60.0):
                 raise SoakError("no /scan action server within 60 s")
+            self.wall_start = time.time()  # the pollers call from their start, before the timeline's
             self.start_workers(args.duration)
             self._timeline(node, executor, interp, scan_client, request, Scan)
             self.collect_workers(timeout=60.0 + args.call_timeout)
@@ -569,8 +666,7 @@ class Soak:
         for t, values in rows:
             print(f"{t:6.0f} " + " ".join(f"{values.get(n, float('nan')):12.1f}" for n in names))
         warmup = min(WARMUP_MAX_S, args.duration / 3.0)
-        after = [v for t, v in self.rss if t >= warmup]
-        growth = {n: (after[-1][n] - min(v[n] for v in after)) if after else float("nan") for n in names}
+        growth = rss_growth(self.rss, names, warmup)
         print(f"RSS growth after the warm-up ({warmup:.0f} s), last minus lowest: "
               + ", ".join(f"{n} {g:+.1f} MB" for n, g in growth.items()))
         print(f"exit codes at the end (SIGINT; 0 = clean stop): {codes}")
@@ -578,15 +674,19 @@ class Soak:
         print(f"CPU seconds used during the soak: {busy:.0f} s in {args.duration:.0f} s ({busy / args.duration:.2f} "
               "cores of 2): " + ", ".join(f"{n} {v:.0f}" for n, v in self.cpu.items()))
         unanswered = sum(c.unanswered for c in self.calls.values())
-        p99 = _percentiles_ms(self.calls["GetContactFrame"].latencies)[2]
-        worst = max(growth.values()) if growth else float("nan")
-        targets = [
-            ("unanswered calls", f"{unanswered}", "0", unanswered == 0),
-            ("lost stream frames", f"{lost}", "0", lost == 0 and received > 0),
-            ("GetContactFrame p99", f"{p99:.1f} ms", f"<= {TARGET_GET_P99_MS:g} ms", p99 <= TARGET_GET_P99_MS),
-            ("RSS growth after warm-up", f"{worst:+.1f} MB (worst node)", f"<= {TARGET_RSS_GROWTH_MB:g} MB",
-             worst <= TARGET_RSS_GROWTH_MB),
-        ]
+        get = self.calls["GetContactFrame"]
+        p99 = _percentiles_ms(get.latencies)[2]
+        window = P99_WINDOW_S if args.duration >= 5 * P99_WINDOW_S else args.duration / 4.0
+        windows = window_p99_ms(get.stamps, get.latencies, self.wall_start, window)
+        if windows:
+            w99 = [w[1] for w in windows]
+            t_worst = windows[int(np.argmax(w99))][0]
+            print(f"GetContactFrame p99 per {window:g} s window ({len(windows)} windows): "
+                  f"median {np.median(w99):.1f} ms, best {min(w99):.1f} ms, worst {max(w99):.1f} ms "
+                  f"(from {t_worst:.0f} s after the workers' start); windows over {TARGET_GET_P99_MS:g} ms: "
+                  f"{sum(v > TARGET_GET_P99_MS for v in w99)}")
+        worst_window = max((w[1] for w in windows), default=float("nan"))
+        targets = evaluate_targets(unanswered, lost, received, p99, worst_window, growth)
         print(f"\n{'target':26} {'measured':>24} {'target':>12}  result")
         for what, measured, target, ok in targets:
             print(f"{what:26} {measured:>24} {target:>12}  {'PASS' if ok else 'FAIL'}")
@@ -628,6 +728,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scan-period", type=float, default=SCAN_PERIOD_S, help="seconds between Scan goals")
     p.add_argument("--scan-views", type=int, default=4, help="views per Scan goal (1 frame pair each)")
     p.add_argument("--no-scan", dest="scan", action="store_false", help="no scan rig, no Scan goals")
+    p.add_argument("--cases", default="sphere,example",
+                   help="Interpolate cases, taken in turn: sphere (361 vertices), example (14,314); default both")
     p.add_argument("--pollers", type=int, default=POLLERS, help=f"GetContactFrame pollers (default {POLLERS})")
     p.add_argument("--subscribers", type=int, default=SUBSCRIBERS,
                    help=f"contact_frames subscribers (default {SUBSCRIBERS})")
@@ -652,6 +754,9 @@ def main(argv: list[str] | None = None) -> int:
         if not value > 0 or not np.isfinite(value)]
     if not 1 <= args.pollers <= 16 or not 1 <= args.subscribers <= 16:
         problems.append(f"--pollers {args.pollers} / --subscribers {args.subscribers}: expected 1..16 each")
+    args.cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    if not args.cases or any(c not in CASES for c in args.cases):
+        problems.append(f"--cases {','.join(args.cases)}: expected one or more of {', '.join(CASES)}")
     if not 1 <= args.scan_views <= 360:
         problems.append(f"--scan-views {args.scan_views}: expected 1..360")
     if args.duration > 7200:
