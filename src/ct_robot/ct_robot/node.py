@@ -12,6 +12,10 @@ A label missing from a frame leaves its finger holding its posture. A frame of a
 starts that series: the scene is rebuilt when its mesh identity differs (the mesh comes from
 mesh_path when that file has the series' content hash, else from the series' recorded URI), and
 the object is placed from that series' first frame.
+
+Every file the node reads must lie under its `data_roots` (ct_ros.paths): the hand mapping file,
+policy_path and mesh_path at start (exit 2 otherwise), and the mesh URI a series message names
+(a peer can publish any series): a series whose mesh is outside the roots is not followed.
 """
 from __future__ import annotations
 
@@ -28,7 +32,8 @@ from ct_interfaces.msg import ContactFrame as ContactFrameMsg
 from ct_interfaces.msg import ContactTimeSeries as ContactTimeSeriesMsg
 from ct_interfaces.msg import TrackingError as TrackingErrorMsg
 from ct_interpolate import convert
-from ct_ros.params import Param, ParameterTable, in_range, not_empty, one_of
+from ct_ros.params import Param, ParameterError, ParameterTable, in_range, not_empty, one_of
+from ct_ros.paths import DATA_ROOTS, PathRefused, data_roots_param, resolve_under
 from ct_ros.runtime import CtNode, run_node
 
 from .contact import achieved_contacts, patch_iou
@@ -56,6 +61,7 @@ PARAMETERS = [
           in_range(0.001, 0.1), read_only=True),
     Param("joint_state_rate", 50.0, "joint_states and hand_markers publications per second (Hz)",
           in_range(1.0, 500.0)),
+    data_roots_param(),
 ]
 
 
@@ -85,6 +91,13 @@ class HandControllerNode(CtNode):
         super().__init__(NODE_NAME, **kwargs)
         self.params = ParameterTable(self, PARAMETERS, _policy_check)
         p = self.params
+        self.roots = tuple(p[DATA_ROOTS])
+        try:  # the file parameters, before any is read
+            for name in ("hand", "policy_path", "mesh_path"):
+                if p[name] and not (name == "hand" and p[name] in HAND_NAMES):
+                    resolve_under(p[name], self.roots, name)
+        except PathRefused as exc:
+            raise ParameterError(f"parameter {exc}") from None
         self.hand = load_hand_spec(p["hand"])
         self.policy = None
         if p["controller"] == "policy":
@@ -192,6 +205,11 @@ class HandControllerNode(CtNode):
                 return load_series_mesh(series, path)
             except SeriesError as e:
                 self.get_logger().warning(f"mesh_path {path!r}: {e}; trying the series' mesh URI")
+        uri = series.mesh_uri[len("file://"):] if series.mesh_uri.startswith("file://") else series.mesh_uri
+        try:  # the URI comes from a message anyone on the domain can publish
+            resolve_under(uri, self.roots, f"series {series.series_id!r}: its mesh URI")
+        except PathRefused as exc:
+            raise SeriesError(str(exc)) from None
         return load_series_mesh(series)
 
     # --- simulation

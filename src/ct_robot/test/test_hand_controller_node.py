@@ -89,3 +89,28 @@ def test_plain_entry_point_runs_replay_and_controller_together(processes, ros, t
     ros.wait_until(lambda: len(got) >= 3, timeout=60, what="tracking errors from ct-robot")
     assert {m.series_id for m in got} == {"plain"}
     assert processes.stop(proc) == 0, processes.output(proc)
+
+
+def test_files_outside_the_data_roots_are_refused_parameters_and_series_alike(processes, ros, tmp_path):
+    # A file parameter outside the roots: exit 2 naming it, before the file is read.
+    proc = processes.start([sys.executable, "-m", "ct_robot.node", "--ros-args", "-p", "controller:=policy",
+                            "-p", "policy_path:=/etc/shadow"], name="hand_controller_bad")
+    assert proc.wait(timeout=60) == 2, processes.output(proc)
+    assert "parameter policy_path '/etc/shadow': outside the node's data roots" in processes.output(proc)
+
+    # A series whose mesh URI lies outside the roots (anyone can publish one) is not followed.
+    roots = tmp_path / "roots"
+    hand = write_hand(roots / "hand")
+    bag = record(tmp_path, "outside", 1.0, index_too=False)  # its mesh: tmp_path/outside.ply
+    got: list[TrackingError] = []
+    ros.node.create_subscription(TrackingError, "/tracking_error", got.append, 100)
+    node = processes.start([sys.executable, "-m", "ct_robot.node", "--ros-args", "-p", f"hand:={hand}",
+                            "-p", f"data_roots:=[{roots}]"], name="hand_controller")
+    processes.wait_for_output(node, r"waiting for contact_frames", timeout=60)
+    replay = processes.start([sys.executable, "-m", "ct_interpolate.replay", str(bag), "--wait-subscribers", "1"],
+                             name="ct-replay")
+    assert replay.wait(timeout=60) == 0, processes.output(replay)
+    processes.wait_for_output(node, r"series 'outside': cannot follow it: series 'outside': its mesh URI "
+                                    r"'.*outside\.ply': outside the node's data roots", timeout=20)
+    assert not got and node.poll() is None
+    assert processes.stop(node) == 0, processes.output(node)
