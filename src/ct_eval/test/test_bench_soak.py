@@ -16,7 +16,7 @@ import pytest
 def test_a_short_soak_reports_latencies_stream_rss_and_targets():
     exe = Path(sys.executable).parent / "ct-bench-soak"
     # Short: 4 s of soak, the small case only (the example trial's Interpolate takes seconds under load)
-    # and no scan rig (three more nodes, open3d's import and the sim camera: about 12 s more CPU). About 9 s of
+    # and no scan rig (three more nodes, open3d's import and the sim camera: about 12 s more CPU). About 10 s of
     # CPU in all, most of it the start-up of 5 processes that import rclpy.
     proc = subprocess.run([str(exe), "--duration", "4", "--interpolate-period", "1.5", "--no-scan",
                            "--pollers", "2", "--subscribers", "1", "--cases", "sphere",
