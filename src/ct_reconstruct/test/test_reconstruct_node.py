@@ -6,7 +6,9 @@ fixture's in-test node. The bag is conftest.py's `scan_bag` (12 views of a coars
 from __future__ import annotations
 
 import json
+import re
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -223,8 +225,18 @@ def test_ctrl_c_mid_run_stops_cleanly_without_output(tmp_path, processes, ros, s
     assert client.send(scan_bag_path=str(scan_bag), cad_mesh_path=str(box_ply), output_dir=str(out),
                        view_count=12).accepted
     ros.wait_until(lambda: any(f.stage == "segmenting" for f in client.feedback), 60.0, "segmenting feedback")
+    t0, sent = time.monotonic(), time.time()
     assert processes.stop(proc) == 0, processes.output(proc)
-    assert "interrupted: the reconstruct node was shut down" in processes.output(proc)
+    exited = time.monotonic() - t0
+    log = processes.output(proc)
+    m = re.search(r"\[ERROR\] \[(\d+\.\d+)\] \[reconstructor\]: reconstruction goal aborted: interrupted: "
+                  r"the reconstruct node was shut down", log)
+    assert m, log
+    interrupted = float(m.group(1)) - sent
+    print(f"SIGINT mid-run: goal interrupted after {interrupted:.2f} s, process exited after {exited:.2f} s")
+    # Issue 10: stopped within 2 s whatever the node is doing. The goal is; the exit after it (executor
+    # drain, thread join, interpreter teardown) took 1.7-1.9 s more at load 22-23 on 2 cores: 4 s allowed.
+    assert interrupted <= 2.0 and exited <= 4.0, log
     assert outputs(out) == []
 
 
