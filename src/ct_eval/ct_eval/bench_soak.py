@@ -93,6 +93,7 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
     rng = random.Random(seed)
     latencies: list[float] = []
     stamps: list[float] = []  # wall-clock time of each answered call (shared with the orchestrator)
+    unanswered_at: list[float] = []  # wall-clock time of each call unanswered within `timeout`
     unanswered = failures = 0
     messages: list[str] = []
     late: list[tuple[float, object]] = []  # calls unanswered within `timeout`, still awaited
@@ -114,6 +115,7 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
         if not future.done():
             unanswered += 1
             late.append((t0, future))  # still matched if it comes: lost, or only very late?
+            unanswered_at.append(round(time.time() - dt, 3))
         elif not future.result().success:
             failures += 1
             if len(messages) < 5:
@@ -139,7 +141,7 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
     node.destroy_node()
     rclpy.try_shutdown()
     return {"latencies": latencies, "stamps": stamps, "unanswered": unanswered, "failures": failures,
-            "messages": messages, "late": late_latencies, "never": len(late)}
+            "messages": messages, "late": late_latencies, "never": len(late), "unanswered_at": unanswered_at}
 
 
 class FrameGaps:
@@ -242,6 +244,7 @@ class Calls:
     unanswered: int = 0
     late: list[float] = field(default_factory=list)  # of the unanswered: seconds until a late answer
     never: int = 0  # of the unanswered: no answer by the end of the run
+    unanswered_at: list[float] = field(default_factory=list)  # wall-clock times of the unanswered calls
     failures: int = 0
     messages: list[str] = field(default_factory=list)
 
@@ -470,6 +473,7 @@ class Soak:
                 calls.unanswered += result["unanswered"]
                 calls.late += result["late"]
                 calls.never += result["never"]
+                calls.unanswered_at += result["unanswered_at"]
                 calls.failures += result["failures"]
                 calls.messages += result["messages"][: max(0, 5 - len(calls.messages))]
             elif child.name == "probe":
@@ -647,7 +651,9 @@ class Soak:
                   + " ".join(f"{v:9.1f}" for v in p))
             if calls.late or calls.never:
                 print(f"    unanswered within the timeout: {len(calls.late)} answered later "
-                      f"({', '.join(f'{t:.1f} s' for t in sorted(calls.late)[-5:])}), {calls.never} never")
+                      f"({', '.join(f'{t:.1f} s' for t in sorted(calls.late)[-5:])}), {calls.never} never; "
+                      "sent at " + ", ".join(f"{t - self.wall_start:.0f} s" for t in sorted(calls.unanswered_at)[:10])
+                      + " after the workers' start")
             for m in calls.messages[:3]:
                 print(f"    failure: {m[:160]}")
         answered = len(self.calls["GetContactFrame"].latencies)
