@@ -1,7 +1,13 @@
 """Scan goals beyond a limit are refused up front by make_plan, naming the field and the limit."""
 from __future__ import annotations
 
+import math
+import tempfile
+from pathlib import Path
+
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ct_capture.scan import MAX_NAME_CHARS, ScanError, bag_folder, make_plan
 
@@ -54,3 +60,28 @@ def test_the_scanner_refuses_an_output_dir_outside_its_data_roots_and_over_long_
     assert not res.result.success
     assert f"parameter output_dir '{tmp_path / 'elsewhere'}': outside the node's data roots" in res.result.message
     assert not (tmp_path / "elsewhere").exists()
+
+
+PLAN_FIELDS = ("trial_id", "keyframe_name", "view_count", "frames_per_view", "settle_time", "start_angle")
+NAMES = st.one_of(st.text(max_size=130), st.text(alphabet="abc_.-19", min_size=95, max_size=105))
+
+
+@settings(max_examples=80, deadline=None)
+@given(trial=NAMES, keyframe=NAMES, views=st.integers(-5, 10**7), frames=st.integers(-5, 10**5),
+       settle=st.floats(allow_nan=True, allow_infinity=True), start=st.floats(allow_nan=True, allow_infinity=True))
+def test_fuzzed_scan_goals_give_a_plan_within_the_limits_or_a_refusal_naming_the_field(
+        trial, keyframe, views, frames, settle, start):
+    try:
+        plan = make_plan(trial, keyframe, views, frames, settle, start)
+    except ScanError as e:
+        first = str(e).split()[0].rstrip(":")
+        assert first in PLAN_FIELDS, str(e)
+        assert len(str(e)) < 300, str(e)  # an over-long name is counted, not quoted
+        return
+    assert len(plan.trial_id) <= MAX_NAME_CHARS and len(plan.keyframe_name) <= MAX_NAME_CHARS
+    assert 1 <= plan.view_count <= 3600 and 1 <= plan.frames_per_view <= 1000
+    assert 0.0 <= plan.settle_time <= 60.0 and math.isfinite(plan.start_angle)
+    with tempfile.TemporaryDirectory() as tmp:  # every accepted pair of names makes a bag folder
+        folder = bag_folder(tmp, plan.trial_id, plan.keyframe_name)
+        folder.mkdir()
+        assert folder.parent == Path(tmp)

@@ -116,3 +116,32 @@ def test_rig_file_with_a_secret_where_a_number_goes(tmp_path):
     with pytest.raises(ReconstructionError, match="not a number where one is expected") as info:
         load_rig_prior(path)
     assert SECRET not in str(info.value)
+
+
+GOAL_FIELDS = ("scan_bag_path", "cad_mesh_path", "labels_path", "output_dir", "view_count", "keyframe_time")
+# (inside the roots?, the rest of the path); text without lone surrogates, as a ROS string decodes
+PATHS = st.tuples(st.booleans(), st.one_of(
+    st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=40),
+    st.sampled_from(["", "/etc/shadow", "../../etc/passwd", "~", "/tmp/../etc", "a/../../..", "x\x00y"])))
+
+
+@FUZZ
+@given(bag=PATHS, cad=PATHS, labels=PATHS, out=PATHS, view_count=st.integers(0, 2**32 - 1),
+       keyframe_time=st.floats(allow_nan=True, allow_infinity=True))
+def test_fuzzed_reconstruct_goals_are_refused_naming_a_field_or_resolved_under_the_roots(
+        tmp_path, values, bag, cad, labels, out, view_count, keyframe_time):
+    def path(spec):
+        inside, rest = spec
+        return str(tmp_path / rest) if inside and rest else rest
+
+    g = Reconstruct.Goal(scan_bag_path=path(bag), cad_mesh_path=path(cad), labels_path=path(labels),
+                         output_dir=path(out), view_count=view_count, keyframe_time=keyframe_time)
+    try:
+        checked = check_goal(g, values)
+    except ReconstructionError as e:
+        assert any(name in str(e) for name in GOAL_FIELDS), str(e)
+        return
+    root = str(tmp_path.resolve())
+    for p in (checked.scan_bag, checked.cad_mesh, checked.labels, checked.output_dir):
+        assert p is None or str(p) == root or str(p).startswith(root + "/"), (p, g)
+    assert 1 <= checked.view_count <= 3600 and 0.0 <= checked.keyframe_time <= 1e6
