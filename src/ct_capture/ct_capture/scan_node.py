@@ -67,7 +67,8 @@ PARAMETERS = [
     Param("frames_per_view", 3, "colour+depth pairs per view when the goal asks for 0", in_range(1, 1000)),
     Param("settle_time", 0.1, "seconds to wait after the turntable reports the motion done (goal value < 0)",
           in_range(0.0, MAX_SETTLE_TIME)),
-    Param("rotate_timeout", 10.0, "seconds one rotation may take before the scan aborts", positive),
+    Param("rotate_timeout", 10.0, "seconds one rotation may take before the scan aborts (the turntable takes up to "
+          "600)", in_range(0.01, 600.0)),
     Param("start_angle", 0.0, "turntable angle of view 0, radians", in_range(-2 * math.pi, 2 * math.pi)),
     Param("record_pointcloud", False, f"also record {POINTS_TOPIC} during captures", read_only=True),
     Param("capture_timeout", 5.0, "seconds without a new frame pair (or, at the start, without any image) before "

@@ -7,6 +7,7 @@ pseudo-terminal and connects to it, so the simulated rig runs the same node and 
 """
 from __future__ import annotations
 
+import math
 import sys
 import time
 
@@ -25,6 +26,7 @@ from ct_ros.runtime import CtNode, run_node
 
 FEEDBACK_PERIOD = 0.05  # seconds between Rotate feedback messages
 HEALTH_PERIOD = 1.0  # seconds between Hardware Error Status polls
+MAX_GOAL_TIMEOUT = 600.0  # seconds: a turn takes about a second; 1e9 would wait until cancelled
 
 # Read-only: the bus and the servo's setup are fixed while the node runs.
 PARAMETERS = [
@@ -98,7 +100,10 @@ class TurntableNode(CtNode):
             self._last_fault = message
 
     def _check_goal(self, goal: Rotate.Goal) -> str | None:
-        """Why a goal cannot run (outside the operating mode's range), else None."""
+        """Why a goal cannot run (outside the operating mode's range, a timeout not finite or too long), else None."""
+        if not math.isfinite(goal.timeout) or goal.timeout > MAX_GOAL_TIMEOUT:
+            return (f"timeout {goal.timeout} s: expected up to {MAX_GOAL_TIMEOUT:g} s (0 or less: parameter "
+                    "rotate_timeout)")
         try:
             self.turntable.check_angle(goal.angle)
         except ValueError as exc:

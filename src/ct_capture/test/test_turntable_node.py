@@ -104,6 +104,9 @@ def test_node_rotates_tracks_cancels_refuses_and_turns_torque_off(processes, ros
     # out of the position mode's range: refused; the node keeps serving
     assert not client.send(7.0).accepted
     assert not client.send(-0.5).accepted
+    # a timeout that would wait until cancelled: refused (issue 10, like Scan's settle_time)
+    for timeout in (1e9, float("nan"), float("inf")):
+        assert not client.send(1.0, timeout=timeout).accepted, timeout
 
     # a second goal while one runs is refused; cancel stops the plate where it is
     handle = client.send(5.5)
