@@ -30,6 +30,7 @@ setup(
             "ct-bench-reconstruct = ct_eval.bench_reconstruct:main",
             "ct-bench-robot = ct_eval.bench_robot:main",
             "ct-bench-dataset = ct_eval.bench_dataset:main",
+            "ct-bench-soak = ct_eval.bench_soak:main",
         ],
     },
 )

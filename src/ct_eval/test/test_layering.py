@@ -16,6 +16,7 @@ BENCH_SCRIPTS = {
     "ct-bench-interpolation-node": "ct_eval.bench_interpolation_node",
     "ct-bench-capture": "ct_eval.bench_capture", "ct-bench-reconstruct": "ct_eval.bench_reconstruct",
     "ct-bench-dataset": "ct_eval.bench_dataset",
+    "ct-bench-soak": "ct_eval.bench_soak",
 }
 
 
