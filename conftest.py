@@ -30,7 +30,7 @@ _ROS_FIXTURES = {"ros", "processes"}
 
 # The longest test files (measured with --durations), run first: with `make test`'s two workers taking
 # whole files in collection order, starting the longest first lets both workers finish together.
-_LONGEST_FIRST = ("test/test_colcon_build.py", "launch/test/test_demo.py")
+_LONGEST_FIRST = ("src/ct_dataset/test/test_build.py", "test/test_colcon_build.py", "launch/test/test_demo.py")
 
 
 def _run_order(item: pytest.Item) -> int:
