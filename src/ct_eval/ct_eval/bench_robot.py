@@ -37,7 +37,7 @@ def yardstick() -> dict[str, float]:
     """CPU seconds of a fixed numpy workload and microseconds per mj_step of the bare Shadow hand."""
     import mujoco
 
-    from .scene import hand_model, load_hand_spec
+    from ct_robot.scene import hand_model, load_hand_spec
 
     rng = np.random.default_rng(0)
     a = rng.normal(size=(200, 200))
@@ -60,8 +60,8 @@ def machine_line(stick: dict[str, float]) -> str:
 
 def bench_tracker(series_dirs: dict[str, Path], hands: list[str]) -> list[dict]:
     """Tracker figures per (trial, hand)."""
-    from .cli import figures_of, prepare
-    from .tracker import DlsTracker, track
+    from ct_robot.cli import figures_of, prepare
+    from ct_robot.tracker import DlsTracker, track
 
     rows = []
     for trial, folder in series_dirs.items():
@@ -134,10 +134,10 @@ def targets_table(rows: list[dict], ppo: dict | None) -> str:
 
 def bench_ppo(folder: Path, hand: str, budget: int, out: Path, seed: int = 0) -> dict:
     """PPO on the series in `folder` within `budget` steps: wall time, rewards, learning curve."""
-    from .cli import prepare
-    from .env import ContactTraceEnv, run_episode, tracker_policy
-    from .figures import plot_learning_curve
-    from .train import random_reward, train_ppo
+    from ct_robot.cli import prepare
+    from ct_robot.env import ContactTraceEnv, run_episode, tracker_policy
+    from ct_robot.figures import plot_learning_curve
+    from ct_robot.train import random_reward, train_ppo
 
     series, scene, _ = prepare(folder, hand)
     _, eval_scene, _ = prepare(folder, hand)

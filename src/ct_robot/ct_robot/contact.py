@@ -1,7 +1,7 @@
 """Closing the loop: what the simulated hand actually touches, as mesh vertices, against the served patch.
 
 For each followed fingertip, the distance from each of its collision geoms to the object
-(mujoco.mj_geomDistance, against the object's convex hull as MuJoCo collides it) counts as touch
+(mj_geomDistance, against the geoms MuJoCo collides the object as: scene.collision_pieces) counts as touch
 below TOUCH_DISTANCE; the nearest point on the object, in the object frame, is that label's
 contact point, and the mesh vertices within FOOTPRINT_RADIUS of it are its achieved contact patch:
 a rigid contact is a point, and the footprint stands for the pad area a soft fingertip (8 mm
@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
 
 FOOTPRINT_RADIUS = 0.006  # m
@@ -29,15 +28,12 @@ class AchievedContact:
 
 def achieved_contacts(scene, footprint: float = FOOTPRINT_RADIUS, touch: float = TOUCH_DISTANCE) -> dict:
     """label -> AchievedContact for every followed fingertip touching the object now."""
-    m, d = scene.model, scene.data
-    obj = scene.object_geom
-    fromto = np.zeros(6)
     out = {}
     tree = scene.mesh.kdtree
     for label, geoms in scene.tip_geoms.items():
         points = []
         for g in geoms[scene.colliding(geoms)]:
-            dist = mujoco.mj_geomDistance(m, d, int(g), obj, touch, fromto)
+            dist, fromto = scene.object_distance(int(g), touch)
             if dist < touch:
                 points.append(fromto[3:].copy())  # the object's side of the nearest pair
         if not points:

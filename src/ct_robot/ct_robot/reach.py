@@ -5,10 +5,15 @@ import mujoco
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .scene import HandSpec, ObjectPose, Scene, hand_model
+from ct_mesh.mesh import ObjectMesh
+
+from .scene import HandSpec, ObjectPose, Scene, actuated_postures, actuator_lengths, hand_model, pad_axes
 from .series import RobotSeries
 
 REACH_TOLERANCE = 0.01  # m: a target this close to a sampled fingertip position counts as reachable
+APPROACH_COST = 0.02  # m per unit of a . n above -APPROACH: a posture reaching a target from inside costs this
+NEIGHBOURS = 8  # sampled postures per target among which the placement picks the one approaching best
+CANDIDATES = 12  # best placements (by sampled workspace) re-ranked by the IK on the whole hand
 
 
 class ReachError(ValueError):
@@ -18,6 +23,12 @@ class ReachError(ValueError):
 def sample_workspace(model: mujoco.MjModel, sites: dict[str, int], samples: int = 4000,
                      seed: int = 0) -> dict[str, np.ndarray]:
     """label -> (samples, 3) world site positions at random postures within the hinge/slide joint ranges."""
+    return sample_postures(model, sites, samples, seed)[0]
+
+
+def sample_postures(model: mujoco.MjModel, sites: dict[str, int], samples: int = 4000,
+                    seed: int = 0) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """(label -> (samples, 3) world site positions, label -> (samples, 3) world pad axes) at random postures."""
     d = mujoco.MjData(model)
     rng = np.random.default_rng(seed)
     kinds = (int(mujoco.mjtJoint.mjJNT_HINGE), int(mujoco.mjtJoint.mjJNT_SLIDE))
@@ -27,13 +38,20 @@ def sample_workspace(model: mujoco.MjModel, sites: dict[str, int], samples: int 
     lo = np.where(limited, model.jnt_range[joints, 0], -np.pi)
     hi = np.where(limited, model.jnt_range[joints, 1], np.pi)
     out = {label: np.zeros((samples, 3)) for label in sites}
+    axes = {label: np.zeros((samples, 3)) for label in sites}
+    pad = pad_axes(model, sites)
+    # An under-actuated compliant hand holds only some postures (scene.actuated_postures): samples
+    # are projected onto them.
+    held = actuated_postures(model, np.asarray(joints), actuator_lengths(model, adr)[0])
     for k in range(samples):
         d.qpos[:] = model.qpos0
-        d.qpos[adr] = rng.uniform(lo, hi)
+        q = rng.uniform(lo, hi)
+        d.qpos[adr] = q if held is None else np.clip(held @ (held.T @ q), lo, hi)
         mujoco.mj_kinematics(model, d)
         for label, sid in sites.items():
             out[label][k] = d.site_xpos[sid]
-    return out
+            axes[label][k] = d.site_xmat[sid].reshape(3, 3) @ pad[label]
+    return out, axes
 
 
 def workspace(scene: Scene, samples: int = 4000, seed: int = 0) -> dict[str, np.ndarray]:
@@ -52,45 +70,106 @@ def _random_rotations(n: int, seed: int) -> np.ndarray:
 
 
 def place_object(hand: HandSpec, series: RobotSeries, labels: list[str], rotations: int = 256,
-                 iterations: int = 6, seed: int = 0) -> ObjectPose:
-    """The object pose that brings the series' targets (every frame) closest to the fingertip workspaces.
+                 iterations: int = 6, seed: int = 0, mesh: ObjectMesh | None = None) -> ObjectPose:
+    """The object pose that brings the series' targets (every frame) within reach of the fingertips.
 
     Best of `rotations` seeded random rotations (and the identity); for each, the translation is
-    refined by closest-point iterations (t = mean of workspace point - rotated target). Score: the
-    mean squared distance of every target to its finger's sampled workspace.
+    refined by closest-point iterations (t = mean of workspace point - rotated target) against the
+    fingertip workspaces sampled at 3000 postures. A target's cost is its squared distance to the
+    best of its NEIGHBOURS nearest sampled postures, where a posture whose pad axis points out of
+    the surface (reaching the target from inside the object) costs APPROACH_COST per unit of
+    a . n above -APPROACH. The sampled workspaces are per finger, but the fingers share the wrist
+    and must reach at once: with `mesh`, the CANDIDATES best placements are re-ranked by the
+    tracker's IK on the whole hand over every third frame (ik_placement_cost).
     """
+    from .tracker import APPROACH
+
     model, sites = hand_model(hand)
-    space = sample_workspace(model, {lab: sites[lab] for lab in labels if lab in sites}, samples=3000, seed=seed)
-    pts, owner = [], []
+    space, axes = sample_postures(model, {lab: sites[lab] for lab in labels if lab in sites}, samples=3000,
+                                  seed=seed)
+    pts, nrm, owner = [], [], []
     for j, label in enumerate(series.labels):
         if label not in space:
             continue
         rows = np.flatnonzero(series.present[:, j])
-        pts.append(series.centroid[rows, j] + hand.tip_radius * series.normal[rows, j])
+        pts.append(series.centroid[rows, j] + hand.radius(label) * series.normal[rows, j])
+        nrm.append(series.normal[rows, j])
         owner += [label] * len(rows)
     if not pts:
         raise ReachError(f"series {series.series_id!r}: no label hand {hand.name} maps has a patch")
-    p = np.concatenate(pts)
+    p, n = np.concatenate(pts), np.concatenate(nrm)
     owner_arr = np.array(owner)
     trees = {lab: cKDTree(space[lab]) for lab in space}
     groups = {lab: np.flatnonzero(owner_arr == lab) for lab in space}
     centre = np.mean(np.concatenate(list(space.values())), axis=0)
-    best = (np.inf, np.eye(3), np.zeros(3))
+    k = min(NEIGHBOURS, min(len(v) for v in space.values()))
+
+    def nearest(q: np.ndarray, nq: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, float]:
+        near, cost = np.zeros_like(q), 0.0
+        for lab, idx in groups.items():
+            dist, ks = trees[lab].query(q[idx] + t, k=k)
+            dist, ks = dist.reshape(len(idx), -1), ks.reshape(len(idx), -1)
+            over = np.maximum(0.0, np.einsum("tkc,tc->tk", axes[lab][ks], nq[idx]) + APPROACH)
+            c = dist ** 2 + (APPROACH_COST * over) ** 2
+            best = np.argmin(c, axis=1)
+            near[idx] = space[lab][ks[np.arange(len(idx)), best]]
+            cost += float(c[np.arange(len(idx)), best].sum())
+        return near, cost / len(q)
+
+    scored = []
     for rot in np.concatenate([np.eye(3)[None], _random_rotations(rotations, seed)]):
-        q = p @ rot.T
+        q, nq = p @ rot.T, n @ rot.T
         t = centre - q.mean(axis=0)
         for _ in range(iterations):
-            near = np.zeros_like(q)
-            for lab, idx in groups.items():
-                _, k = trees[lab].query(q[idx] + t)
-                near[idx] = space[lab][k]
-            t = (near - q).mean(axis=0)
-        err = sum(float(np.sum(trees[lab].query(q[idx] + t)[0] ** 2)) for lab, idx in groups.items()) / len(q)
-        if err < best[0]:
-            best = (err, rot, t)
+            t = (nearest(q, nq, t)[0] - q).mean(axis=0)
+        scored.append((nearest(q, nq, t)[1], rot, t))
+    scored.sort(key=lambda x: x[0])
+    poses = [_pose_of(rot, t) for _, rot, t in scored[:CANDIDATES if mesh is not None else 1]]
+    if mesh is None or len(poses) == 1:
+        return poses[0]
+    scene = Scene(hand, mesh, poses[0], follow=labels)
+    costs = [ik_placement_cost(scene, series, pose) for pose in poses]
+    return poses[int(np.argmin(costs))]
+
+
+def _pose_of(rot: np.ndarray, t: np.ndarray) -> ObjectPose:
     quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, best[1].reshape(-1))
-    return ObjectPose(tuple(best[2]), tuple(quat))  # type: ignore[arg-type]
+    mujoco.mju_mat2Quat(quat, np.asarray(rot, float).reshape(-1))
+    return ObjectPose(tuple(np.asarray(t, float)), tuple(quat))  # type: ignore[arg-type]
+
+
+def ik_placement_cost(scene: Scene, series: RobotSeries, pose: ObjectPose, every: int = 3,
+                      iterations: int = 40) -> float:
+    """Mean over every `every`-th frame and label of (IK residual^2 + penetration^2) (m^2), object at `pose`.
+
+    The tracker's IK (approach rows included) on the whole hand, warm-started frame to frame from
+    the hand's initial posture; penetration: how far the label's pad geoms lie inside the object,
+    and, per frame, the deepest overlap of two hand links (a finger the IK sends through its
+    neighbour is stopped by it: the Shadow hand's index against the middle finger).
+    """
+    from .tracker import DlsTracker
+
+    scene.move_object(pose)
+    tracker = DlsTracker(scene)
+    m, d = scene.model, tracker._scratch
+    total, count = 0.0, 0
+    for i in range(0, series.frame_count, every):
+        targets = scene.targets(series, i)
+        tracker.solve_ik(targets, iterations=iterations, normals=scene.target_normals(series, i))
+        d.qpos[:] = scene.data.qpos
+        d.qpos[scene.qpos_index] = tracker.q_cmd
+        mujoco.mj_kinematics(m, d)
+        for label, c in targets.items():
+            res = float(np.sum((d.site_xpos[scene.site[label]] - c) ** 2))
+            geoms = scene.tip_geoms.get(label, np.zeros(0, int))
+            depth = max([0.0] + [-scene.object_distance(int(g), 0.01, d)[0] for g in geoms[scene.colliding(geoms)]])
+            total += res + depth ** 2
+            count += 1
+        mujoco.mj_collision(m, d)
+        obj = set(scene.object_geoms.tolist())
+        hand = [-c.dist for c in d.contact[:d.ncon] if c.geom1 not in obj and c.geom2 not in obj]
+        total += max([0.0] + hand) ** 2 * len(targets)
+    return total / max(count, 1)
 
 
 def reach_fractions(scene: Scene, series: RobotSeries, tolerance: float = REACH_TOLERANCE,

@@ -32,6 +32,9 @@ HAND_NAMES = ("foam", "shadow")
 OBJECT_BODY = "ct_object"
 OBJECT_FRICTION = 0.05  # sliding friction of fingertip-object contacts
 OBJECT_COLLISION_BIT = 1 << 4  # contype/conaffinity bit shared by the object and the fingertip geoms only
+CONVEX_TOLERANCE = 2e-4  # m: a mesh whose vertices all lie this close to its convex hull collides as that hull
+PIECE_SIZE = 0.02  # m: side of the surface pieces a non-convex mesh collides as
+PIECE_THICKNESS = 0.004  # m: how far each piece reaches inward from the surface
 
 
 class SceneError(ValueError):
@@ -69,8 +72,13 @@ class HandSpec:
     fingertips: dict[str, str]
     tip_radius: float
     object_pose: ObjectPose | None = None
+    tip_radii: dict[str, float] = field(default_factory=dict)  # label -> its own pad radius (m)
     mapping_file: Path | None = None
     extra_sites: dict[str, tuple[str, np.ndarray]] = field(default_factory=dict)  # site -> (body, position)
+
+    def radius(self, label: str) -> float:
+        """Pad radius (m) of a label's fingertip: its own (tip_radii) or the hand's tip_radius."""
+        return self.tip_radii.get(label, self.tip_radius)
 
 
 def _model_path(ref: str, base: Path, mapping: Path) -> Path:
@@ -117,6 +125,12 @@ def load_hand_spec(name_or_path: str | Path) -> HandSpec:
     tip_radius = float(doc.get("tip_radius", 0.0))
     if not tip_radius >= 0.0:
         raise SceneError(f"{path}: tip_radius {tip_radius!r} must be >= 0")
+    try:
+        radii = {str(k): float(v) for k, v in (doc.get("tip_radii") or {}).items()}
+    except (AttributeError, TypeError, ValueError):
+        raise SceneError(f"{path}: tip_radii must map labels to radii in m") from None
+    if not all(r >= 0.0 for r in radii.values()):
+        raise SceneError(f"{path}: tip_radii {radii} must be >= 0")
     pose = _pose(doc["object_pose"], str(path)) if doc.get("object_pose") else None
     extra = {}
     for site, value in (doc.get("extra_sites") or {}).items():
@@ -127,7 +141,7 @@ def load_hand_spec(name_or_path: str | Path) -> HandSpec:
     return HandSpec(extra_sites=extra, name=str(doc.get("name", path.stem)),
                     model_path=_model_path(str(doc["model"]), path.parent, path),
                     fingertips={str(k): str(v) for k, v in doc["fingertips"].items()},
-                    tip_radius=tip_radius, object_pose=pose, mapping_file=path)
+                    tip_radius=tip_radius, tip_radii=radii, object_pose=pose, mapping_file=path)
 
 
 def check_series_mesh(series: RobotSeries, mesh: ObjectMesh) -> None:
@@ -175,6 +189,97 @@ def _site_ids(model: mujoco.MjModel, hand: HandSpec) -> dict[str, int]:
     return out
 
 
+def hull_depth(vertices: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Distance (m) of each point below the convex hull of `vertices` (0 on it, negative outside)."""
+    from scipy.spatial import ConvexHull
+
+    eq = ConvexHull(vertices).equations
+    return -np.max(np.asarray(points, float) @ eq[:, :3].T + eq[:, 3], axis=1)
+
+
+def collision_pieces(mesh: ObjectMesh, size: float = PIECE_SIZE, thickness: float = PIECE_THICKNESS,
+                     seed: int = 0) -> list[np.ndarray]:
+    """Vertex sets (object frame) whose convex hulls the object collides as.
+
+    MuJoCo collides a mesh as its convex hull. A convex mesh is its hull; any other mesh, whose
+    hull would hold a pad off a concave part of the surface (the flashlight's body lies 2 mm below
+    the hull its head spans), is cut into surface pieces of about `size` (k-means over the
+    vertices; each piece takes every face touching it, so neighbours overlap), each thickened
+    `thickness` inward along the vertex normals so its hull is a solid shell under that piece.
+    """
+    v = np.asarray(mesh.vertices, float)
+    if float(hull_depth(v, v).max()) < CONVEX_TOLERANCE:
+        return [v]
+    from scipy.cluster.vq import kmeans2
+
+    k = int(np.clip(round(mesh.surface_area / size ** 2), 2, 200))
+    _, owner = kmeans2(v, k, seed=seed, minit="++")
+    faces = np.asarray(mesh.faces)
+    inner = v - thickness * np.asarray(mesh.vertex_normals, float)
+    pieces = []
+    for c in range(k):
+        touching = faces[np.any(owner[faces] == c, axis=1)]
+        idx = np.unique(touching)
+        if len(idx) >= 3:
+            pieces.append(np.concatenate([v[idx], inner[idx]]))
+    return pieces
+
+
+def actuator_lengths(model: mujoco.MjModel, qpos_index: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(matrix, offset): actuator length = matrix @ q + offset over these joints (joint and fixed-tendon
+    transmissions are linear in q)."""
+    d = mujoco.MjData(model)
+    mujoco.mj_forward(model, d)
+    base = d.actuator_length.copy()
+    cols = []
+    for k in qpos_index:
+        d.qpos[:] = model.qpos0
+        d.qpos[k] += 1.0
+        mujoco.mj_forward(model, d)
+        cols.append(d.actuator_length - base)
+    q0 = model.qpos0[qpos_index]
+    mat = np.array(cols).T if cols else np.zeros((model.nu, 0))
+    return mat, base - mat @ q0
+
+
+def actuated_postures(model: mujoco.MjModel, joints: np.ndarray, matrix: np.ndarray) -> np.ndarray | None:
+    """Orthonormal basis (nq x r) of the postures an under-actuated compliant hand can hold, else None.
+
+    With fewer actuators than joints and a spring on every joint (the foam hand: 2 tendons, 3 hinges
+    per finger), a posture is held where the springs balance the tendon tensions f: K (q - q_ref) =
+    R^T f (R = matrix: the actuators' moment arms), so the postures lie in the span of K^-1 R^T; a
+    posture off it (a free choice over all 3 hinges) is not where the finger stays.
+    """
+    stiffness = model.jnt_stiffness[joints]
+    if not len(matrix) or np.any(stiffness <= 0) or np.linalg.matrix_rank(matrix) >= len(joints):
+        return None
+    u, sv, _ = np.linalg.svd(matrix.T / stiffness[:, None], full_matrices=False)
+    return u[:, sv > 1e-9 * sv.max()]
+
+
+def pad_axes(model: mujoco.MjModel, sites: dict[str, int]) -> dict[str, np.ndarray]:
+    """label -> unit vector (site frame) from the middle of the site body's collision geoms to the site.
+
+    It points out of the pad: along a fingertip capsule toward its end, out of a palm's face
+    (snapped to the box face the site lies on). The tracker turns it into the surface."""
+    d = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, d)
+    out = {}
+    for label, sid in sites.items():
+        geoms = np.flatnonzero(model.geom_bodyid == model.site_bodyid[sid])
+        geoms = geoms[(model.geom_contype[geoms] | model.geom_conaffinity[geoms]) > 0]
+        axis = d.site_xpos[sid] - d.geom_xpos[geoms].mean(axis=0) if len(geoms) else np.zeros(3)
+        near = geoms[np.argmin(np.linalg.norm(d.geom_xpos[geoms] - d.site_xpos[sid], axis=1))] if len(geoms) else -1
+        if near >= 0 and int(model.geom_type[near]) == int(mujoco.mjtGeom.mjGEOM_BOX):
+            grot = d.geom_xmat[near].reshape(3, 3)
+            local = grot.T @ (d.site_xpos[sid] - d.geom_xpos[near]) / model.geom_size[near]
+            k = int(np.argmax(np.abs(local)))  # the face the site lies on
+            axis = grot[:, k] * np.sign(local[k])
+        norm = float(np.linalg.norm(axis))
+        out[label] = d.site_xmat[sid].reshape(3, 3).T @ axis / norm if norm > 1e-9 else np.array([0.0, 0.0, 1.0])
+    return out
+
+
 def hand_model(hand: HandSpec) -> tuple[mujoco.MjModel, dict[str, int]]:
     """The bare hand compiled (no object), and its label -> site id mapping."""
     model = hand_spec_model(hand).compile()
@@ -195,6 +300,13 @@ class Scene:
         # turns the object instead): its friction, which takes precedence (priority), is low.
         body.add_geom(name="ct_object", type=mujoco.mjtGeom.mjGEOM_MESH, meshname="ct_object_mesh",
                       rgba=[0.55, 0.6, 0.7, 1.0], friction=[OBJECT_FRICTION, 0.005, 0.0001], priority=1)
+        pieces = collision_pieces(mesh)
+        if len(pieces) > 1:  # the visual mesh stays whole; these invisible pieces collide instead
+            for k, verts in enumerate(pieces):
+                spec.add_mesh(name=f"ct_object_piece{k}", uservert=verts.astype(np.float32).reshape(-1).tolist())
+                body.add_geom(name=f"ct_object_piece{k}", type=mujoco.mjtGeom.mjGEOM_MESH,
+                              meshname=f"ct_object_piece{k}", rgba=[0, 0, 0, 0], group=3,
+                              friction=[OBJECT_FRICTION, 0.005, 0.0001], priority=1)
         try:
             self.model = spec.compile()
         except Exception as e:  # noqa: BLE001 - MuJoCo's compiler error, re-raised naming the inputs
@@ -202,16 +314,22 @@ class Scene:
                              f"MuJoCo cannot compile the scene ({e})") from None
         self.data = mujoco.MjData(self.model)
         self.object_geom = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_GEOM, "ct_object")
+        # Geoms the object collides as: the mesh itself if convex, else its pieces (collision_pieces).
+        self.object_geoms = np.flatnonzero(self.model.geom_bodyid == self.model.geom_bodyid[self.object_geom])
+        if len(self.object_geoms) > 1:
+            self.object_geoms = self.object_geoms[self.object_geoms != self.object_geom]
         self.site = _site_ids(self.model, hand)
         # Geoms of each followed fingertip's body (all mapped labels unless `follow` names them):
         # their contacts with the object are the achieved contact.
         followed = self.site if follow is None else [lab for lab in follow if lab in self.site]
         self.tip_geoms = {label: np.flatnonzero(self.model.geom_bodyid == self.model.site_bodyid[self.site[label]])
                           for label in followed}
+        self.pad_axis = pad_axes(self.model, self.site)
         # The object collides with the followed fingertips only: the series says where the pads
         # touch, not where the rest of the hand is, so other links pass through instead of blocking.
-        self.model.geom_contype[self.object_geom] = OBJECT_COLLISION_BIT
-        self.model.geom_conaffinity[self.object_geom] = OBJECT_COLLISION_BIT
+        self.model.geom_contype[self.object_geom] = self.model.geom_conaffinity[self.object_geom] = 0
+        self.model.geom_contype[self.object_geoms] = OBJECT_COLLISION_BIT
+        self.model.geom_conaffinity[self.object_geoms] = OBJECT_COLLISION_BIT
         for geoms in self.tip_geoms.values():
             self.model.geom_contype[geoms[self.colliding(geoms)]] |= OBJECT_COLLISION_BIT
             self.model.geom_conaffinity[geoms[self.colliding(geoms)]] |= OBJECT_COLLISION_BIT
@@ -222,9 +340,29 @@ class Scene:
         self.dof_index = self.model.jnt_dofadr[self.joints]
         self.lower = np.where(self.model.jnt_limited[self.joints], self.model.jnt_range[self.joints, 0], -np.inf)
         self.upper = np.where(self.model.jnt_limited[self.joints], self.model.jnt_range[self.joints, 1], np.inf)
-        self.actuator_matrix, self.actuator_offset = self._actuator_lengths()
+        self.actuator_matrix, self.actuator_offset = actuator_lengths(self.model, self.qpos_index)
         self.ctrl_low = self.model.actuator_ctrlrange[:, 0].copy()
         self.ctrl_high = self.model.actuator_ctrlrange[:, 1].copy()
+        self.reset()
+
+    def object_distance(self, geom: int, distmax: float, data: mujoco.MjData | None = None) -> tuple[float, np.ndarray]:
+        """(signed distance (m), fromto (6,)) from a geom to the nearest of the object's collision geoms.
+
+        The distance is `distmax` (and fromto zeros) when every geom is farther than that."""
+        best, out, fromto = distmax, np.zeros(6), np.zeros(6)
+        d = self.data if data is None else data
+        for g in self.object_geoms:
+            dist = mujoco.mj_geomDistance(self.model, d, int(geom), int(g), distmax, fromto)
+            if dist < best:
+                best, out = dist, fromto.copy()
+        return best, out
+
+    def move_object(self, pose: ObjectPose) -> None:
+        """Put the (static) object at another pose; the hand's state is reset."""
+        body = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+        self.model.body_pos[body] = pose.position
+        self.model.body_quat[body] = pose.quaternion
+        self.pose = pose
         self.reset()
 
     def colliding(self, geoms: np.ndarray) -> np.ndarray:
@@ -235,21 +373,6 @@ class Scene:
     def dt(self) -> float:
         """Physics time step (s)."""
         return float(self.model.opt.timestep)
-
-    def _actuator_lengths(self) -> tuple[np.ndarray, np.ndarray]:
-        """Actuator length = matrix @ q + offset (joint and fixed-tendon transmissions are linear in q)."""
-        d = mujoco.MjData(self.model)
-        mujoco.mj_forward(self.model, d)
-        base = d.actuator_length.copy()
-        cols = []
-        for k in self.qpos_index:
-            d.qpos[:] = self.model.qpos0
-            d.qpos[k] += 1.0
-            mujoco.mj_forward(self.model, d)
-            cols.append(d.actuator_length - base)
-        q0 = self.model.qpos0[self.qpos_index]
-        mat = np.array(cols).T if cols else np.zeros((self.model.nu, 0))
-        return mat, base - mat @ q0
 
     def reset(self, qpos: np.ndarray | None = None) -> None:
         """Hand at its rest posture (or at qpos), at rest, controls holding it."""
@@ -263,13 +386,15 @@ class Scene:
         """Controls whose servos are at rest at joint posture q (position-type actuators), clipped."""
         return self.hold_ctrl_lengths(self.actuator_matrix @ q + self.actuator_offset)
 
-    def hold_ctrl_lengths(self, length: np.ndarray) -> np.ndarray:
-        """Controls whose servos are at rest at these actuator lengths, clipped to the control ranges."""
+    def hold_ctrl_lengths(self, length: np.ndarray, force: np.ndarray | None = None) -> np.ndarray:
+        """Controls whose servos are at rest at these actuator lengths (or, with `force`, exert that
+        actuator force there), clipped to the control ranges."""
         m = self.model
         gain = m.actuator_gainprm[:, 0]
         bias0, bias1 = m.actuator_biasprm[:, 0], m.actuator_biasprm[:, 1]
+        f = 0.0 if force is None else force
         with np.errstate(divide="ignore", invalid="ignore"):
-            ctrl = np.where(np.abs(gain) > 1e-12, -(bias0 + bias1 * length) / gain, 0.0)
+            ctrl = np.where(np.abs(gain) > 1e-12, (f - bias0 - bias1 * length) / gain, 0.0)
         return np.clip(ctrl, self.ctrl_low, self.ctrl_high)
 
     def fingertips(self) -> dict[str, np.ndarray]:
@@ -281,8 +406,14 @@ class Scene:
         out = {}
         for j, label in enumerate(series.labels):
             if series.present[i, j] and label in self.site:
-                out[label] = self.pose.apply(series.centroid[i, j] + self.hand.tip_radius * series.normal[i, j])
+                out[label] = self.pose.apply(series.centroid[i, j] + self.hand.radius(label) * series.normal[i, j])
         return out
+
+    def target_normals(self, series: RobotSeries, i: int) -> dict[str, np.ndarray]:
+        """World-frame outward surface normals at the targets of frame i (same labels as targets())."""
+        rot = self.pose.rotation()
+        return {label: rot @ series.normal[i, j] for j, label in enumerate(series.labels)
+                if series.present[i, j] and label in self.site}
 
 
 def check_labels(series: RobotSeries, hand: HandSpec, ignore: tuple[str, ...] = ()) -> list[str]:
@@ -306,5 +437,5 @@ def build_scene(hand: HandSpec | str, series: RobotSeries, mesh: ObjectMesh,
     if pose is None:
         from .reach import place_object
 
-        pose = place_object(spec, series, labels)
+        pose = place_object(spec, series, labels, mesh=mesh)
     return Scene(spec, mesh, pose, follow=labels)

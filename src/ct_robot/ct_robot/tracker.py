@@ -21,7 +21,7 @@ import mujoco
 import numpy as np
 
 from .contact import achieved_contacts, patch_iou
-from .scene import Scene
+from .scene import Scene, actuated_postures
 from .series import RobotSeries
 
 DEFAULT_DAMPING = 0.005  # m: lambda; steps through singular postures stay bounded
@@ -30,6 +30,9 @@ IK_TOLERANCE = 2e-4  # m: stop iterating when every fingertip is this close (kin
 SAG_GAIN = 0.02  # fraction of the length error added to the offset per control step (~50 steps)
 MAX_SAG = 0.3  # rad (or m of tendon): bound of the sag offset
 COUPLING_RANGE = 0.005  # m: a limited fixed tendon whose range is narrower than this couples joints
+COUPLING_FOLLOW = 5e-5  # m of coupling tendon: a measured slack beyond this is taken into the posture
+APPROACH = 0.26  # sin 15 deg: the pad axis must point at least this much into the surface (a . n <= -APPROACH)
+APPROACH_WEIGHT = 0.01  # m per unit of a . n: the approach row's weight next to the position rows (m)
 
 
 def coupling_rows(scene: Scene) -> np.ndarray:
@@ -55,6 +58,9 @@ def free_basis(scene: Scene) -> np.ndarray:
     """N (nq x r): an orthonormal basis of the joint motions that keep the coupling tendons' lengths."""
     c = coupling_rows(scene)
     n = len(scene.joints)
+    held = actuated_postures(scene.model, scene.joints, scene.actuator_matrix)
+    if held is not None:
+        return held
     if not len(c):
         return np.eye(n)
     _, sv, vt = np.linalg.svd(c)
@@ -71,6 +77,8 @@ class DlsTracker:
             raise ValueError(f"tracker: damping {damping} must be > 0 and iterations {iterations} >= 1")
         self.scene, self.damping, self.iterations = scene, damping, iterations
         self.basis = free_basis(scene)
+        self.coupling = coupling_rows(scene)
+        self._coupling_pinv = np.linalg.pinv(self.coupling) if len(self.coupling) else None
         self._scratch = mujoco.MjData(scene.model)
         self._jac = np.zeros((3, scene.model.nv))
         self.reset()
@@ -80,32 +88,91 @@ class DlsTracker:
         sc = self.scene
         self.q_cmd = sc.data.qpos[sc.qpos_index].copy()
         self.sag = np.zeros(sc.model.nu)
+        self._force, self._force_key = np.zeros(sc.model.nu), None
         self._key: tuple | None = None
         self._converged = False
         self.ik_error = 0.0
+        self.settled = False  # the last IK iterate met the tolerance and every approach bound
+
+    def holding_force(self, q: np.ndarray) -> np.ndarray:
+        """Actuator forces (nu,) that hold posture q at rest: they balance the joint springs and gravity.
+
+        Feed-forward for the servos: a tendon of the compliant foam hand must pull against its
+        joints' springs to hold a bent finger (at zero force it would be straight), and a position
+        servo must carry its links' weight. Least squares R^T F = K (q - q_ref) + gravity torques
+        (R: actuator moment arms), then each force clipped to its actuator's force range.
+        """
+        sc = self.scene
+        m, d = sc.model, self._scratch
+        d.qpos[:] = sc.data.qpos
+        d.qpos[sc.qpos_index] = q
+        d.qvel[:] = 0.0
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        bias = np.zeros(m.nv)
+        mujoco.mj_rne(m, d, 0, bias)
+        springs = m.jnt_stiffness[sc.joints] * (q - m.qpos_spring[sc.qpos_index])
+        torque = springs + bias[sc.dof_index]
+        force = np.linalg.lstsq(sc.actuator_matrix.T, torque, rcond=None)[0]
+        limited = m.actuator_forcelimited.astype(bool)
+        lo = np.where(limited, m.actuator_forcerange[:, 0], -np.inf)
+        hi = np.where(limited, m.actuator_forcerange[:, 1], np.inf)
+        return np.clip(force, lo, hi)
+
+    def _approach_row(self, label: str, normal: np.ndarray) -> tuple[np.ndarray, float] | None:
+        """The IK row that turns the pad axis a toward -n while a . n > -APPROACH, else None.
+
+        Position alone leaves the finger free to reach the target from inside the object (the pad
+        capsule then lies in it and the fixed object stops the finger short of its target); a pad
+        axis pointing into the surface keeps the capsule outside a convex surface. d(a . n) =
+        (a x n) . omega, omega = J_rot dq.
+        """
+        sc = self.scene
+        sid = sc.site[label]
+        a = self._scratch.site_xmat[sid].reshape(3, 3) @ sc.pad_axis[label]
+        dot = float(a @ normal)
+        if dot <= -APPROACH:
+            return None
+        jr = np.zeros((3, sc.model.nv))
+        mujoco.mj_jacSite(sc.model, self._scratch, None, jr, sid)
+        row = np.cross(a, normal) @ jr[:, sc.dof_index]
+        return APPROACH_WEIGHT * row, APPROACH_WEIGHT * (-APPROACH - dot)
 
     def _solve(self, jac: np.ndarray, err: np.ndarray, q: np.ndarray) -> np.ndarray:
         sc = self.scene
         lam2 = self.damping ** 2 * np.eye(len(err))
         basis = self.basis
         dq = np.zeros(len(q))
-        for _ in range(2):
+        held = np.zeros(len(q), bool)
+        for _ in range(3):
             jz = jac @ basis
             dq = basis @ (jz.T @ np.linalg.solve(jz @ jz.T + lam2, err))
-            stuck = ((q <= sc.lower + 1e-6) & (dq < 0)) | ((q >= sc.upper - 1e-6) & (dq > 0))
+            stuck = ~held & (((q <= sc.lower + 1e-6) & (dq < 0)) | ((q >= sc.upper - 1e-6) & (dq > 0)))
             if not stuck.any():
                 break
-            basis = basis.copy()
-            basis[stuck] = 0.0  # those joints stay where they are
+            held |= stuck
+            # Those joints stay where they are: the motions left are the basis combinations that do
+            # not move them (zeroing their rows instead would break the coupling tendons the basis
+            # keeps, and the simulated hand cannot follow a posture that violates them).
+            _, sv, vt = np.linalg.svd(self.basis[held])
+            rank = int(np.sum(sv > 1e-9))
+            if rank >= self.basis.shape[1]:
+                return np.zeros(len(q))
+            basis = self.basis @ vt[rank:].T
         return dq
 
-    def solve_ik(self, targets: dict[str, np.ndarray], iterations: int | None = None) -> float:
-        """Iterate the DLS IK from the last posture; the largest remaining fingertip error (m)."""
+    def solve_ik(self, targets: dict[str, np.ndarray], iterations: int | None = None,
+                 normals: dict[str, np.ndarray] | None = None) -> float:
+        """Iterate the DLS IK from the last posture; the largest remaining fingertip error (m).
+
+        With `normals` (world outward surface normal per target) each pad also approaches its target
+        from outside the surface (_approach_row)."""
         sc = self.scene
         m, d = sc.model, self._scratch
         labels = [lab for lab in targets if lab in sc.site]
         q = self.q_cmd.copy()
-        worst = 0.0
+        worst, self.settled = 0.0, True
         for _ in range(self.iterations if iterations is None else iterations):
             d.qpos[:] = sc.data.qpos
             d.qpos[sc.qpos_index] = q
@@ -121,25 +188,40 @@ class DlsTracker:
                 break
             err = np.concatenate(errs)
             worst = float(np.max(np.linalg.norm(err.reshape(-1, 3), axis=1)))
-            if worst < IK_TOLERANCE:
+            extra = [r for r in (self._approach_row(lab, normals[lab]) for lab in labels if lab in normals)
+                     if r is not None] if normals else []
+            self.settled = worst < IK_TOLERANCE and not extra
+            if self.settled:
                 break
-            q = np.clip(q + self._solve(np.vstack(rows), err, q), sc.lower, sc.upper)
+            jac = np.vstack(rows + [r for r, _ in extra])
+            err = np.concatenate([err, [e for _, e in extra]])
+            q = np.clip(q + self._solve(jac, err, q), sc.lower, sc.upper)
         self.q_cmd = q
         return worst
 
-    def step(self, targets: dict[str, np.ndarray]) -> np.ndarray:
-        """One control step: the actuator commands (also written to data.ctrl) for these targets."""
+    def step(self, targets: dict[str, np.ndarray], normals: dict[str, np.ndarray] | None = None) -> np.ndarray:
+        """One control step: the actuator commands (also written to data.ctrl) for these targets (and normals)."""
         sc = self.scene
         key = tuple(sorted((lab, tuple(np.round(p, 9))) for lab, p in targets.items()))
         if key != self._key:
             self._key, self._converged = key, False
+        if self._coupling_pinv is not None:
+            # A coupling tendon has slack (the Shadow hand's J0/J1: +-1 mm, about +-0.14 rad of J0)
+            # that no servo drives: the split the simulation settles at is taken as it is, and
+            # the IK moves the driven joints to put the fingertip on target from there.
+            slack = self.coupling @ (sc.data.qpos[sc.qpos_index] - self.q_cmd)
+            if np.max(np.abs(slack)) > COUPLING_FOLLOW:
+                self.q_cmd = np.clip(self.q_cmd + self._coupling_pinv @ slack, sc.lower, sc.upper)
+                self._converged = False
         if not self._converged:
-            self.ik_error = self.solve_ik(targets)
-            self._converged = self.ik_error < IK_TOLERANCE
+            self.ik_error = self.solve_ik(targets, normals=normals)
+            self._converged = self.settled
         q = sc.data.qpos[sc.qpos_index]
         want = sc.actuator_matrix @ self.q_cmd
         self.sag = np.clip(self.sag + SAG_GAIN * (want - sc.actuator_matrix @ q), -MAX_SAG, MAX_SAG)
-        ctrl = sc.hold_ctrl_lengths(want + sc.actuator_offset + self.sag)
+        if self._force_key is not self.q_cmd:
+            self._force, self._force_key = self.holding_force(self.q_cmd), self.q_cmd
+        ctrl = sc.hold_ctrl_lengths(want + sc.actuator_offset + self.sag, self._force)
         sc.data.ctrl[:] = ctrl
         return ctrl
 
@@ -242,18 +324,18 @@ def track(scene: Scene, series: RobotSeries, tracker: DlsTracker | None = None,
     period = 1.0 / series.frame_rate if series.frame_rate > 0 else 0.1
     per_frame, per_ctrl = control_substeps(scene, period, control_period)
     steps: list[float] = []
-    first = scene.targets(series, 0)
+    first, first_n = scene.targets(series, 0), scene.target_normals(series, 0)
     for _ in range(int(round(settle / (per_ctrl * scene.dt)))):
-        tracker.step(first)
+        tracker.step(first, first_n)
         mujoco.mj_step(m, d, nstep=per_ctrl)
     frames, late = [], 0
     t_run = time.perf_counter()
     for i in range(series.frame_count):
         t_frame = time.perf_counter()
-        targets = scene.targets(series, i)
+        targets, normals = scene.targets(series, i), scene.target_normals(series, i)
         for _ in range(per_frame):
             t0 = time.process_time()
-            tracker.step(targets)
+            tracker.step(targets, normals)
             steps.append(time.process_time() - t0)
             mujoco.mj_step(m, d, nstep=per_ctrl)
         if time.perf_counter() - t_frame > period:

@@ -5,6 +5,7 @@
 #              here is refused (ct-robot-track names it) unless ignored (--ignore-label LABEL).
 # tip_radius:  m, radius of the fingertip pad around the site: the pad touches the surface at the patch
 #              centroid c when its site is at c + tip_radius * n (n: the outward normal at c).
+# tip_radii:   optional label -> its own pad radius (m), overriding tip_radius for that label.
 # object_pose: optional {position: [x, y, z] m, quaternion: [w, x, y, z]} of the object frame in the
 #              world. Without it the object is placed where the series' targets lie closest to the
 #              fingertip workspaces (ct_robot.reach.place_object, docs/robot.md).
@@ -20,3 +21,5 @@ fingertips:
   pinky: little_tip   # ContactPatch.msg's name for the little finger
   palm: palm_pad      # the palm cannot move: only a target that stays on it is reachable
 tip_radius: 0.008
+tip_radii:
+  palm: 0.0       # palm_pad lies on the palm's face
