@@ -30,6 +30,7 @@ IK_TOLERANCE = 2e-4  # m: stop iterating when every fingertip is this close (kin
 SAG_GAIN = 0.02  # fraction of the length error added to the offset per control step (~50 steps)
 MAX_SAG = 0.3  # rad (or m of tendon): bound of the sag offset
 COUPLING_RANGE = 0.005  # m: a limited fixed tendon whose range is narrower than this couples joints
+RELEASE_EVERY = 8  # IK solves between the ones that start with no joint held at its limit
 COUPLING_FOLLOW = 5e-5  # m of coupling tendon: a measured slack beyond this is taken into the posture
 APPROACH = 0.26  # sin 15 deg: the pad axis must point at least this much into the surface (a . n <= -APPROACH)
 APPROACH_WEIGHT = 0.01  # m per unit of a . n: the approach row's weight next to the position rows (m)
@@ -78,6 +79,11 @@ class DlsTracker:
         self.scene, self.damping, self.iterations = scene, damping, iterations
         self.basis = free_basis(scene)
         self.coupling = coupling_rows(scene)
+        self._moment_pinv = np.linalg.pinv(scene.actuator_matrix.T)  # least-squares actuator forces of joint torques
+        self._held_cache: dict[bytes, np.ndarray | None] = {}
+        self._held = np.zeros(len(scene.joints), bool)
+        self._solves = 0
+        self._jacr = np.zeros((3, scene.model.nv))
         self._coupling_pinv = np.linalg.pinv(self.coupling) if len(self.coupling) else None
         self._scratch = mujoco.MjData(scene.model)
         self._jac = np.zeros((3, scene.model.nv))
@@ -114,7 +120,7 @@ class DlsTracker:
         mujoco.mj_rne(m, d, 0, bias)
         springs = m.jnt_stiffness[sc.joints] * (q - m.qpos_spring[sc.qpos_index])
         torque = springs + bias[sc.dof_index]
-        force = np.linalg.lstsq(sc.actuator_matrix.T, torque, rcond=None)[0]
+        force = self._moment_pinv @ torque
         limited = m.actuator_forcelimited.astype(bool)
         lo = np.where(limited, m.actuator_forcerange[:, 0], -np.inf)
         hi = np.where(limited, m.actuator_forcerange[:, 1], np.inf)
@@ -134,9 +140,10 @@ class DlsTracker:
         dot = float(a @ normal)
         if dot <= -APPROACH:
             return None
-        jr = np.zeros((3, sc.model.nv))
-        mujoco.mj_jacSite(sc.model, self._scratch, None, jr, sid)
-        row = np.cross(a, normal) @ jr[:, sc.dof_index]
+        mujoco.mj_jacSite(sc.model, self._scratch, None, self._jacr, sid)
+        axn = np.array([a[1] * normal[2] - a[2] * normal[1], a[2] * normal[0] - a[0] * normal[2],
+                        a[0] * normal[1] - a[1] * normal[0]])  # a x n (np.cross costs ~10x more)
+        row = axn @ self._jacr[:, sc.dof_index]
         return APPROACH_WEIGHT * row, APPROACH_WEIGHT * (-APPROACH - dot)
 
     def _solve(self, jac: np.ndarray, err: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -144,7 +151,16 @@ class DlsTracker:
         lam2 = self.damping ** 2 * np.eye(len(err))
         basis = self.basis
         dq = np.zeros(len(q))
-        held = np.zeros(len(q), bool)
+        # Joints held at a limit by the last solve start held (one solve instead of two, mostly);
+        # every RELEASE_EVERY-th solve starts free, so that a joint the solution pulls back off its
+        # limit is let go.
+        at_limit = (q <= sc.lower + 1e-6) | (q >= sc.upper - 1e-6)
+        self._solves += 1
+        held = self._held & at_limit & (self._solves % RELEASE_EVERY != 0)
+        if held.any():
+            basis = self._held_basis(held)
+            if basis is None:
+                held, basis = np.zeros(len(q), bool), self.basis
         for _ in range(3):
             jz = jac @ basis
             dq = basis @ (jz.T @ np.linalg.solve(jz @ jz.T + lam2, err))
@@ -152,15 +168,23 @@ class DlsTracker:
             if not stuck.any():
                 break
             held |= stuck
-            # Those joints stay where they are: the motions left are the basis combinations that do
-            # not move them (zeroing their rows instead would break the coupling tendons the basis
-            # keeps, and the simulated hand cannot follow a posture that violates them).
+            basis = self._held_basis(held)
+            if basis is None:
+                return np.zeros(len(q))
+        self._held = held
+        return dq
+
+    def _held_basis(self, held: np.ndarray) -> np.ndarray | None:
+        """The basis combinations that leave the `held` joints where they are (None: no motion left).
+
+        Zeroing their rows instead would break the coupling tendons the basis keeps, and the
+        simulated hand cannot follow a posture that violates them. Cached per set of held joints."""
+        key = held.tobytes()
+        if key not in self._held_cache:
             _, sv, vt = np.linalg.svd(self.basis[held])
             rank = int(np.sum(sv > 1e-9))
-            if rank >= self.basis.shape[1]:
-                return np.zeros(len(q))
-            basis = self.basis @ vt[rank:].T
-        return dq
+            self._held_cache[key] = None if rank >= self.basis.shape[1] else self.basis @ vt[rank:].T
+        return self._held_cache[key]
 
     def solve_ik(self, targets: dict[str, np.ndarray], iterations: int | None = None,
                  normals: dict[str, np.ndarray] | None = None) -> float:
