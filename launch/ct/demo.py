@@ -13,14 +13,16 @@ Full pipeline (default; issue 5), on the simulated rig with the bundled box:
    Interpolate service, the ContactFrame stream counted on contact_frames, one GetContactFrame,
    the series recorded as a bag by the node;
 5. exports (series NPZ + JSON, one PLY per frame) and pictures (contact sheet, area plot) are
-   written from the served series; a summary prints where everything is, the timings of each
-   stage and the accuracy against the rig's truth.
+   written from the served series;
+6. the consumer: the foam hand's model-based tracker (ct_robot, MuJoCo) follows the exported
+   series: its fingertip-to-target distances, a time sequence, video and plot. A summary prints
+   where everything is, the timings of each stage and the accuracy against the rig's truth.
 
 The steps themselves are `ct.steps` (a user's script can call them); this module orchestrates them
 and prints. Every path and figure comes from the interfaces' result fields, none from message text.
 
 `--quick` runs only the ROS-graph interpolation of the trial's own (true) keyframes (issue 3's
-first version): steps 1, 4 and 5. Nothing existing is overwritten: every run writes a new
+first version): steps 1, 4, 5 and 6. Nothing existing is overwritten: every run writes a new
 `out/demo-<UTC time>/` (or the empty/new folder given with `--out`).
 
 ROS isolation: unless ROS_DOMAIN_ID is set, a random domain is used (printed, so `ros2 topic echo`
@@ -37,7 +39,6 @@ import signal
 import sys
 import time
 from dataclasses import dataclass, field
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -181,6 +182,18 @@ def interpolate_through_graph(run: Run, ros: RosClient, children: Children, node
         "centroid_mean_mm", "missed", "per_label_iou")}
 
 
+def track_with_robot(run: Run) -> None:
+    """The consumer (issue 12): a simulated hand's tracker follows the exported series; its error and pictures."""
+    tracked = steps.track_with_hand(run.out / "series", run.out / "robot")
+    f = tracked.figures
+    run.timed(f"robot: {f.hand} hand follows the series", tracked.seconds)
+    run.files += [(f"robot {k.replace('_', ' ')}", v) for k, v in f.files.items()]
+    run.accuracy.append(f"robot {f.hand} hand (model-based tracker), fingertip-to-target mean: "
+                        + ", ".join(f"{k} {v:.1f} mm" for k, v in f.mean_distance_mm.items())
+                        + f"; {f.frames_lost}/{f.frames} frames lost, controller step {f.controller_step_us:.0f} us")
+    run.data["robot"] = {k: getattr(f, k) for k in ("hand", "frames", "frames_lost", "mean_distance_mm", "files")}
+
+
 def scan_and_reconstruct(run: Run, ros: RosClient, children: Children, reconstructor, trial: steps.Trial,
                          args: argparse.Namespace, resolution: tuple[int, int]) -> list[Path]:
     """Per keyframe: a scan on the rig painted from it, a labels file, a reconstruction; the keyframes."""
@@ -232,28 +245,11 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def output_folder(requested: Path | None) -> Path:
-    """A new output folder: --out (new or empty) or out/demo-<UTC time> (suffixed, never reused)."""
-    if requested is not None:
-        if requested.exists() and (not requested.is_dir() or any(requested.iterdir())):
-            raise ValueError(f"--out {requested}: exists and is not an empty folder (nothing is overwritten)")
-        requested.mkdir(parents=True, exist_ok=True)
-        return requested.resolve()
-    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
-    for n in range(1, 1000):
-        path = Path("out") / (f"demo-{stamp}" if n == 1 else f"demo-{stamp}_{n}")
-        try:
-            path.mkdir(parents=True)
-            return path.resolve()
-        except FileExistsError:
-            continue
-    raise ValueError(f"no free output folder name out/demo-{stamp}_N")
-
-
 def stage_totals(timings: list[tuple[str, float]]) -> dict[str, float]:
     """Seconds per pipeline stage (trial, scan, reconstruct, interpolate, stream, export), from the step timings."""
     groups = (("trial", ("example trial",)), ("scan", ("scan ",)), ("reconstruct", ("reconstruct ",)),
-              ("interpolate", ("interpolate (",)), ("stream", ("stream ",)), ("export", ("export", "pictures")))
+              ("interpolate", ("interpolate (",)), ("stream", ("stream ",)), ("export", ("export", "pictures")),
+              ("robot", ("robot",)))
     out = {}
     for stage, prefixes in groups:
         values = [v for k, v in timings if k.startswith(prefixes)]
@@ -303,7 +299,7 @@ def main(argv: list[str] | None = None) -> int:
               f"{args.frames_per_view}: expected WxH of at least 160x90 and positive counts", file=sys.stderr)
         return EXIT_USAGE
     try:
-        out = output_folder(args.out)
+        out = steps.new_output_folder(args.out)
     except (ValueError, OSError) as e:
         print(f"ct-demo: error: {e}", file=sys.stderr)
         return EXIT_USAGE
@@ -350,6 +346,7 @@ def main(argv: list[str] | None = None) -> int:
         keyframes = trial.keyframe_paths if args.quick else \
             scan_and_reconstruct(run, ros, children, reconstructor, trial, args, (w, h))
         interpolate_through_graph(run, ros, children, interpolator, trial, keyframes)
+        track_with_robot(run)
         if not args.quick:
             # What the interpolation alone loses: the true keyframes through the same core, in-process.
             t = time.monotonic()

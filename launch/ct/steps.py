@@ -44,6 +44,7 @@ if TYPE_CHECKING:  # the heavy imports stay lazy: a user's script pays only for 
     from ct_interpolate.core import ContactFrame, Interpolation, PatchEvent
     from ct_mesh.keyframe import Keyframe
     from ct_mesh.mesh import ObjectMesh
+    from ct_robot.cli import RobotFigures
 
 log = logging.getLogger("ct.steps")
 TRIAL_ID = "example"
@@ -51,6 +52,7 @@ SERIES_ID = "example_trial"
 INTERPOLATE_SERVICE = "/interpolator/interpolate"
 GET_FRAME_SERVICE = "/interpolator/get_contact_frame"
 RECONSTRUCT_ACTION = "/reconstructor/reconstruct"
+ROBOT_HAND = "foam"  # the demo's robot: the tendon-driven foam hand after the paper's (docs/robot.md)
 
 
 class StepError(RuntimeError):
@@ -100,6 +102,26 @@ class Children:
         """Stop every child still running, the most recent first."""
         for _, proc, _ in reversed(self.procs):
             self.stop(proc, timeout=10.0)
+
+
+def new_output_folder(requested: Path | None, prefix: str = "demo") -> Path:
+    """A new output folder: `requested` (new or empty) or out/<prefix>-<UTC time> (suffixed, never reused)."""
+    from datetime import UTC, datetime
+
+    if requested is not None:
+        if requested.exists() and (not requested.is_dir() or any(requested.iterdir())):
+            raise ValueError(f"--out {requested}: exists and is not an empty folder (nothing is overwritten)")
+        requested.mkdir(parents=True, exist_ok=True)
+        return requested.resolve()
+    stamp = datetime.now(UTC).strftime("%Y%m%dT%H%M%SZ")
+    for n in range(1, 1000):
+        path = Path("out") / (f"{prefix}-{stamp}" if n == 1 else f"{prefix}-{stamp}_{n}")
+        try:
+            path.mkdir(parents=True)
+            return path.resolve()
+        except FileExistsError:
+            continue
+    raise ValueError(f"no free output folder name out/{prefix}-{stamp}_N")
 
 
 def tail(path: Path, lines: int = 12) -> str:
@@ -731,6 +753,28 @@ def export_served_series(served: Served, mesh_path: Path, events: list[PatchEven
     areas = plot_areas(series, series_dir / "areas.png")
     return Exported(series, Path(written["npz"]), Path(written["json"]), Path(written["frames"]), sheet, Path(areas),
                     t_export, time.monotonic() - t)
+
+
+# ---------------------------------------------------------------------------------------------
+# The robot consumer (issue 12)
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class Tracked:
+    """A simulated hand's model-based tracking of an exported series: its figures and files, and the wall time."""
+
+    figures: RobotFigures
+    seconds: float
+
+
+def track_with_hand(series_dir: Path, out_dir: Path, hand: str = ROBOT_HAND, video: bool = False) -> Tracked:
+    """The DLS tracker drives `hand` (MuJoCo) along an exported series: distances, time sequence, tracking plot
+    and figures.json in out_dir (and the GIF with `video`: ~2 s CPU more, so the demo leaves it to ct-robot-track)."""
+    from ct_robot.cli import track_series
+
+    log.info(f"the {hand} hand follows the series (model-based tracker, MuJoCo) ...")
+    t = time.monotonic()
+    figures = track_series(series_dir, hand=hand, out_dir=out_dir, video=video)
+    return Tracked(figures, time.monotonic() - t)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -88,6 +88,27 @@ def check_series_outputs(out: Path, frames: int) -> dict:
     return summary
 
 
+def check_robot_outputs(out: Path, summary: dict, text: str) -> None:
+    """The demo ends with the foam hand following the exported series: its distances, figures and pictures."""
+    robot = summary["robot"]
+    assert robot["hand"] == "foam" and robot["frames"] == 31
+    # The foam hand maps every label of the trial (the palm too) and reports each one's distance.
+    assert set(robot["mean_distance_mm"]) == {"thumb", "index", "middle", "ring", "palm"}
+    m = re.search(r"robot foam hand \(model-based tracker\), fingertip-to-target mean: thumb (\d+\.\d) mm", text)
+    assert m, text
+    assert float(m.group(1)) == pytest.approx(robot["mean_distance_mm"]["thumb"], abs=0.051)
+    figures = json.loads(Path(robot["files"]["figures"]).read_text())
+    assert figures["mean_distance_mm"] == pytest.approx(robot["mean_distance_mm"])
+    for key in ("time_sequence", "tracking_plot"):
+        path = Path(robot["files"][key])
+        assert path.parent == out / "robot"
+        with Image.open(path) as im:
+            im.verify()
+            assert im.format == "PNG" and im.size[0] > 200 and im.size[1] > 200
+    assert "video" not in robot["files"]  # ct-robot-track makes it; the demo keeps its time down
+    assert "robot: foam hand follows the series" in summary["timings_s"]
+
+
 def test_quick_demo_runs_through_the_ros_graph(tmp_path: Path, processes) -> None:
     out = tmp_path / "demo"
     proc = processes.start(demo_argv("--quick", "--out", str(out)), name="ct-demo", env=demo_env())
@@ -110,6 +131,7 @@ def test_quick_demo_runs_through_the_ros_graph(tmp_path: Path, processes) -> Non
     # The interpolation of the true keyframes is good (docs/interpolation.md: about 0.93 on this trial).
     assert acc["mean_iou"] > 0.85 and acc["boundary_mean_mm"] < 1.0
     assert summary["frames_received"] == 31
+    check_robot_outputs(out, summary, text)
     assert (out / "summary.txt").read_text().startswith("=" * 20)
     for key in ("example trial written", "interpolate (service round trip)", "total"):
         assert key in summary["timings_s"]

@@ -69,6 +69,8 @@ def bench_tracker(series_dirs: dict[str, Path], hands: list[str]) -> list[dict]:
             series, scene, reach = prepare(folder, hand)
             result = track(scene, series, DlsTracker(scene))
             figs = figures_of(result, reach)
+            per_label = {lab: np.array([f.distance[lab] for f in result.frames if lab in f.distance]) * 1e3
+                         for lab in result.labels}
             steps = result.step_seconds * 1e6
             rows.append({"trial": trial, "hand": hand, "frames": figs.frames, "lost": figs.frames_lost,
                          "step_us_median": float(np.median(steps)), "step_us_p99": float(np.percentile(steps, 99)),
@@ -76,20 +78,24 @@ def bench_tracker(series_dirs: dict[str, Path], hands: list[str]) -> list[dict]:
                          "steps": int(len(steps)),
                          "realtime_factor": (len(result.frames) * result.frame_period) / result.sim_seconds,
                          "distance_mm": figs.mean_distance_mm, "reach": figs.reach_fraction,
+                         "distance_p95_mm": {lab: float(np.percentile(v, 95)) for lab, v in per_label.items()},
+                         "distance_max_mm": {lab: float(v.max()) for lab, v in per_label.items()},
                          "iou": figs.mean_iou, "centroid_mm": figs.mean_centroid_distance_mm})
     return rows
 
 
 def tracker_table(rows: list[dict]) -> str:
-    """Per trial, hand and label: distance, reach, IoU, centroid distance; per run: step time, lost frames."""
-    out = ["trial                       hand    label    dist mm  reach %  IoU   centroid mm",
-           "--------------------------  ------  -------  -------  -------  ----  -----------"]
+    """Per trial, hand and label: distance (mean, p95, max), reach, IoU, centroid distance; per run: step time,
+    lost frames."""
+    out = ["trial                       hand    label    mean mm  p95 mm  max mm  reach %  IoU   centroid mm",
+           "--------------------------  ------  -------  -------  ------  ------  -------  ----  -----------"]
     for r in rows:
         for label, d in r["distance_mm"].items():
             iou = r["iou"].get(label)
             cd = r["centroid_mm"].get(label)
             reach = 100 * r["reach"].get(label, 0)
-            out.append(f"{r['trial']:26s}  {r['hand']:6s}  {label:7s}  {d:7.1f}  {reach:7.0f}  "
+            out.append(f"{r['trial']:26s}  {r['hand']:6s}  {label:7s}  {d:7.1f}  {r['distance_p95_mm'][label]:6.1f}  "
+                       f"{r['distance_max_mm'][label]:6.1f}  {reach:7.0f}  "
                        f"{'-' if iou is None else f'{iou:.2f}':>4s}  {'-' if cd is None else f'{cd:.1f}':>11s}")
     out.append("")
     out.append("trial                       hand    frames  lost  us median   p99   max  steps > 1 ms  real-time x")

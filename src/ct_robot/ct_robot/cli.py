@@ -84,8 +84,9 @@ def default_out(series: RobotSeries, hand: str) -> Path:
 
 def track_series(series_path_or_bag: str | Path, hand: str = DEFAULT_HAND, out_dir: str | Path | None = None,
                  mesh_path: str | Path | None = None, ignore_labels: tuple[str, ...] = (),
-                 pictures: bool = True) -> RobotFigures:
-    """Run the model-based tracker on a series file or bag; its figures (and pictures in out_dir)."""
+                 pictures: bool = True, video: bool = True) -> RobotFigures:
+    """Run the model-based tracker on a series file or bag; its figures (and pictures in out_dir; the GIF
+    only with `video`)."""
     series, scene, reach = prepare(series_path_or_bag, hand, mesh_path, ignore_labels)
     result = track(scene, series, DlsTracker(scene))
     files: dict[str, str] = {}
@@ -95,7 +96,7 @@ def track_series(series_path_or_bag: str | Path, hand: str = DEFAULT_HAND, out_d
         out = Path(out_dir) if out_dir else default_out(series, hand)
         out.mkdir(parents=True, exist_ok=True)
         files["tracking_plot"] = str(plot_tracking(result, out / "tracking.png"))
-        files.update({k: str(v) for k, v in render_run(scene, result, out).items()})
+        files.update({k: str(v) for k, v in render_run(scene, result, out, video_frames=40 if video else 0).items()})
         figs = figures_of(result, reach, files)
         (out / "figures.json").write_text(json.dumps(figs.__dict__, indent=1) + "\n")
         files["figures"] = str(out / "figures.json")

@@ -129,9 +129,10 @@ def tracker_policy(env: ContactTraceEnv, tracker: DlsTracker | None = None):
         if env._t == 0:
             tracker.reset()
         targets = env.targets()
+        normals = env.scene.target_normals(env.series, env.frame_index())
         # As many IK iterations as the tracker gets at its 500 Hz rate during one env step.
-        tracker.solve_ik(targets, iterations=env.physics_steps - 1)
-        return env.ctrl_to_action(tracker.step(targets))
+        tracker.solve_ik(targets, iterations=env.physics_steps - 1, normals=normals)
+        return env.ctrl_to_action(tracker.step(targets, normals))
 
     return act
 

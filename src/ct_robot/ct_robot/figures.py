@@ -44,7 +44,7 @@ def render_frame(renderer: mujoco.Renderer, scene, targets: dict[str, np.ndarray
 
 def render_run(scene, result, out_dir: str | Path, panels: int = 6, size: tuple[int, int] = (240, 320),
                video_frames: int = 40) -> dict[str, Path]:
-    """time_sequence.png (panels across the run) and run.gif (short video) of a TrackResult."""
+    """time_sequence.png (panels across the run) and run.gif (short video; video_frames=0: none) of a TrackResult."""
     from PIL import Image, ImageDraw
 
     out = Path(out_dir)
@@ -70,6 +70,8 @@ def render_run(scene, result, out_dir: str | Path, panels: int = 6, size: tuple[
             sheet.paste(t, (k * size[1], 0))
         png = out / "time_sequence.png"
         sheet.save(png)
+        if video_frames < 1:
+            return {"time_sequence": png}
         vids = sorted(set(int(round(x)) for x in np.linspace(0, n - 1, min(video_frames, n))))
         gif_frames = [Image.fromarray(image_of(result.frames[i])) for i in vids]
         gif = out / "run.gif"

@@ -35,7 +35,7 @@ from .contact import achieved_contacts, patch_iou
 from .reach import ReachError, check_reach
 from .scene import HAND_NAMES, Scene, SceneError, build_scene, load_hand_spec, load_series_mesh
 from .series import RobotSeries, SeriesError, series_from_frames
-from .tracker import DlsTracker, control_substeps, reward
+from .tracker import DlsTracker, control_substeps, reward, start_in_grasp
 
 NODE_NAME = "hand_controller"
 JOINT_STATES_TOPIC = "joint_states"
@@ -75,6 +75,7 @@ class _Run:
         self.frame_started = 0.0  # monotonic time the frame arrived
         self.period = 0.1  # s between the series' frames
         self.targets: dict[str, np.ndarray] = {}
+        self.normals: dict[str, np.ndarray] = {}  # world outward surface normals at the targets
         self.last_index = -1
 
 
@@ -145,6 +146,7 @@ class HandControllerNode(CtNode):
         single = series_from_frames(run.series.series_id, msg.mesh_hash, run.series.mesh_uri,
                                     run.series.frame_rate, run.series.labels, [msg])
         run.targets = run.scene.targets(single, 0)
+        run.normals = run.scene.target_normals(single, 0)
         run.frame_series = single
 
     def _start_series(self, msg: ContactFrameMsg) -> bool:
@@ -178,6 +180,8 @@ class HandControllerNode(CtNode):
         period = 1.0 / info.frame_rate if info.frame_rate > 0 else 0.1
         _, per_ctrl = control_substeps(scene, period, 1.0 / self.params["control_rate"])
         controller = DlsTracker(scene) if self.policy is None else self.policy
+        if self.policy is None:
+            start_in_grasp(scene, series, controller)  # the tracker does not plan its way round the object
         self.run = _Run(scene, series, controller, per_ctrl)
         self.run.period = period
         self._sim_wall = time.monotonic()
@@ -217,7 +221,7 @@ class HandControllerNode(CtNode):
 
     def _control(self, run: _Run) -> None:
         if self.policy is None:
-            run.controller.step(run.targets)
+            run.controller.step(run.targets, run.normals)
             return
         from .env import observe
 

@@ -143,9 +143,10 @@ def ik_placement_cost(scene: Scene, series: RobotSeries, pose: ObjectPose, every
     """Mean over every `every`-th frame and label of (IK residual^2 + penetration^2) (m^2), object at `pose`.
 
     The tracker's IK (approach rows included) on the whole hand, warm-started frame to frame from
-    the hand's initial posture; penetration: how far the label's pad geoms lie inside the object,
-    and, per frame, the deepest overlap of two hand links (a finger the IK sends through its
-    neighbour is stopped by it: the Shadow hand's index against the middle finger).
+    the hand's initial posture; penetration: how far each followed pad's geoms lie inside the
+    object (also a pad without a target then: it collides all the same), and, per frame, the
+    deepest overlap of two hand links (a finger the IK sends through its neighbour is stopped by
+    it: the Shadow hand's index against the middle finger).
     """
     from .tracker import DlsTracker
 
@@ -159,12 +160,11 @@ def ik_placement_cost(scene: Scene, series: RobotSeries, pose: ObjectPose, every
         d.qpos[:] = scene.data.qpos
         d.qpos[scene.qpos_index] = tracker.q_cmd
         mujoco.mj_kinematics(m, d)
-        for label, c in targets.items():
-            res = float(np.sum((d.site_xpos[scene.site[label]] - c) ** 2))
-            geoms = scene.tip_geoms.get(label, np.zeros(0, int))
+        for label, geoms in scene.tip_geoms.items():  # every followed pad, with a target now or not
+            res = float(np.sum((d.site_xpos[scene.site[label]] - targets[label]) ** 2)) if label in targets else 0.0
             depth = max([0.0] + [-scene.object_distance(int(g), 0.01, d)[0] for g in geoms[scene.colliding(geoms)]])
             total += res + depth ** 2
-            count += 1
+            count += label in targets
         mujoco.mj_collision(m, d)
         obj = set(scene.object_geoms.tolist())
         hand = [-c.dist for c in d.contact[:d.ncon] if c.geom1 not in obj and c.geom2 not in obj]

@@ -30,6 +30,7 @@ IK_TOLERANCE = 2e-4  # m: stop iterating when every fingertip is this close (kin
 SAG_GAIN = 0.02  # fraction of the length error added to the offset per control step (~50 steps)
 MAX_SAG = 0.3  # rad (or m of tendon): bound of the sag offset
 COUPLING_RANGE = 0.005  # m: a limited fixed tendon whose range is narrower than this couples joints
+START_ITERATIONS = 300  # IK iterations from the rest posture to the first frame's grasp
 RELEASE_EVERY = 8  # IK solves between the ones that start with no joint held at its limit
 COUPLING_FOLLOW = 5e-5  # m of coupling tendon: a measured slack beyond this is taken into the posture
 APPROACH = 0.26  # sin 15 deg: the pad axis must point at least this much into the surface (a . n <= -APPROACH)
@@ -340,11 +341,28 @@ def control_substeps(scene: Scene, frame_period: float, control_period: float) -
     return per_frame, per_ctrl
 
 
+def start_in_grasp(scene: Scene, series: RobotSeries, tracker: DlsTracker, iterations: int = START_ITERATIONS) -> None:
+    """Put the hand at the IK posture of the series' first frame (the tracker then starts from there).
+
+    The tracker follows targets on the surface, it does not plan a way to them: from the rest
+    posture a fingertip moving straight at its first target meets the object on the wrong face
+    and is held there (on the example trial the Shadow hand stayed 36-58 mm off). How the hand
+    gets into the first grasp around the object is reach planning, outside this tracker.
+    """
+    scene.reset()
+    tracker.reset()
+    tracker.solve_ik(scene.targets(series, 0), iterations=iterations, normals=scene.target_normals(series, 0))
+    scene.reset(tracker.q_cmd)
+    tracker.reset()
+
+
 def track(scene: Scene, series: RobotSeries, tracker: DlsTracker | None = None,
           control_period: float = 0.002, settle: float = 0.5) -> TrackResult:
-    """Follow the series frame by frame (after `settle` s reaching the first targets); every frame recorded."""
+    """Follow the series frame by frame from the first frame's grasp (start_in_grasp, then `settle` s
+    holding the first targets); every frame recorded."""
     tracker = tracker or DlsTracker(scene)
     m, d = scene.model, scene.data
+    start_in_grasp(scene, series, tracker)
     period = 1.0 / series.frame_rate if series.frame_rate > 0 else 0.1
     per_frame, per_ctrl = control_substeps(scene, period, control_period)
     steps: list[float] = []
