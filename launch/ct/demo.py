@@ -71,6 +71,7 @@ class Run:
     files: list[tuple[str, str]] = field(default_factory=list)
     facts: list[str] = field(default_factory=list)
     accuracy: list[str] = field(default_factory=list)
+    robot: list[str] = field(default_factory=list)  # the tracker's figures, the summary's last block
     data: dict = field(default_factory=dict)
 
     def timed(self, name: str, seconds: float) -> None:
@@ -188,10 +189,10 @@ def track_with_robot(run: Run) -> None:
     f = tracked.figures
     run.timed(f"robot: {f.hand} hand follows the series", tracked.seconds)
     run.files += [(f"robot {k.replace('_', ' ')}", v) for k, v in f.files.items()]
-    run.accuracy.append(f"robot {f.hand} hand (model-based tracker), fingertip-to-target mean: "
-                        + ", ".join(f"{k} {v:.1f} mm" for k, v in f.mean_distance_mm.items())
-                        + f"; {f.frames_lost}/{f.frames} frames lost, controller step {f.controller_step_us:.0f} us")
-    run.data["robot"] = {k: getattr(f, k) for k in ("hand", "frames", "frames_lost", "mean_distance_mm", "files")}
+    run.robot = [line for line in f.lines() if not line.lstrip().startswith(tuple(f"{k}:" for k in f.files))]
+    run.data["robot"] = {k: getattr(f, k) for k in ("hand", "frames", "frames_lost", "mean_distance_mm", "files",
+                                                    "reach_fraction", "mean_iou", "controller_step_us",
+                                                    "not_followed")}
 
 
 def scan_and_reconstruct(run: Run, ros: RosClient, children: Children, reconstructor, trial: steps.Trial,
@@ -271,6 +272,9 @@ def print_summary(run: Run) -> str:
     lines.append("  by stage: " + ", ".join(f"{k} {v:.1f}" for k, v in stage_totals(run.timings).items()))
     lines.append("accuracy:")
     lines += [f"  {x}" for x in run.accuracy]
+    if run.robot:  # the consumer's figures last: what the series did for the robot
+        lines.append("robot (the model-based tracker followed the exported series):")
+        lines += [f"  {x}" for x in run.robot]
     lines.append("=" * 100)
     text = "\n".join(lines)
     print(text, flush=True)
@@ -346,7 +350,6 @@ def main(argv: list[str] | None = None) -> int:
         keyframes = trial.keyframe_paths if args.quick else \
             scan_and_reconstruct(run, ros, children, reconstructor, trial, args, (w, h))
         interpolate_through_graph(run, ros, children, interpolator, trial, keyframes)
-        track_with_robot(run)
         if not args.quick:
             # What the interpolation alone loses: the true keyframes through the same core, in-process.
             t = time.monotonic()
@@ -355,6 +358,7 @@ def main(argv: list[str] | None = None) -> int:
             run.accuracy.append(f"for reference, the trial's true keyframes interpolated by the same core "
                                 f"({describe_score(score)})")
             run.data["reference_accuracy"] = {"mean_iou": score.mean_iou, "boundary_mean_mm": score.boundary_mean_mm}
+        track_with_robot(run)  # the last step: the series' consumer
         run.files.append(("child logs", str(out / "logs")))
         run.timed("total", time.monotonic() - t_start)
     except KeyboardInterrupt:

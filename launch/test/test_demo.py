@@ -94,9 +94,22 @@ def check_robot_outputs(out: Path, summary: dict, text: str) -> None:
     assert robot["hand"] == "foam" and robot["frames"] == 31
     # The foam hand maps every label of the trial (the palm too) and reports each one's distance.
     assert set(robot["mean_distance_mm"]) == {"thumb", "index", "middle", "ring", "palm"}
-    m = re.search(r"robot foam hand \(model-based tracker\), fingertip-to-target mean: thumb (\d+\.\d) mm", text)
-    assert m, text
-    assert float(m.group(1)) == pytest.approx(robot["mean_distance_mm"]["thumb"], abs=0.051)
+    # The summary ends with the tracker's figures: one line per label, every distance as measured.
+    block = text[text.index("robot (the model-based tracker followed the exported series):"):]
+    assert block.rstrip().endswith("=" * 100) and "accuracy:" not in block, block
+    m = re.search(r"foam hand on .*: 31 frames, (\d+) lost, controller step (\d+) us", block)
+    assert m, block
+    assert int(m.group(1)) == robot["frames_lost"] and int(m.group(2)) == round(robot["controller_step_us"])
+    for label, mm in robot["mean_distance_mm"].items():
+        m = re.search(rf"\n  +{label} +fingertip-target +(\d+\.\d) mm +reachable +(\d+\.\d) %", block)
+        assert m, (label, block)
+        assert float(m.group(1)) == pytest.approx(mm, abs=0.051)
+        assert float(m.group(2)) == pytest.approx(100 * robot["reach_fraction"][label], abs=0.051)
+    followed = [lab for lab in robot["mean_distance_mm"] if lab not in robot["not_followed"]]
+    # The tracker follows: its best finger is within a few mm (docs/robot.md), not wandering off.
+    assert followed and min(robot["mean_distance_mm"][lab] for lab in followed) < 5.0, robot
+    for label in robot["not_followed"]:
+        assert label in block.split("not followed")[1], block
     figures = json.loads(Path(robot["files"]["figures"]).read_text())
     assert figures["mean_distance_mm"] == pytest.approx(robot["mean_distance_mm"])
     for key in ("time_sequence", "tracking_plot"):

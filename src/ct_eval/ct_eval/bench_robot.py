@@ -73,11 +73,13 @@ def bench_tracker(series_dirs: dict[str, Path], hands: list[str]) -> list[dict]:
                          for lab in result.labels}
             steps = result.step_seconds * 1e6
             rows.append({"trial": trial, "hand": hand, "frames": figs.frames, "lost": figs.frames_lost,
+                         "lost_cpu": result.late_frames_cpu,
                          "step_us_median": float(np.median(steps)), "step_us_p99": float(np.percentile(steps, 99)),
                          "step_us_max": float(steps.max()), "steps_over_1ms": int((steps > 1000).sum()),
                          "steps": int(len(steps)),
                          "realtime_factor": (len(result.frames) * result.frame_period) / result.sim_seconds,
                          "distance_mm": figs.mean_distance_mm, "reach": figs.reach_fraction,
+                         "not_followed": figs.not_followed,
                          "distance_p95_mm": {lab: float(np.percentile(v, 95)) for lab, v in per_label.items()},
                          "distance_max_mm": {lab: float(v.max()) for lab, v in per_label.items()},
                          "iou": figs.mean_iou, "centroid_mm": figs.mean_centroid_distance_mm})
@@ -94,20 +96,26 @@ def tracker_table(rows: list[dict]) -> str:
             iou = r["iou"].get(label)
             cd = r["centroid_mm"].get(label)
             reach = 100 * r["reach"].get(label, 0)
-            out.append(f"{r['trial']:26s}  {r['hand']:6s}  {label:7s}  {d:7.1f}  {r['distance_p95_mm'][label]:6.1f}  "
+            shown = label + ("*" if label in r.get("not_followed", ()) else "")
+            out.append(f"{r['trial']:26s}  {r['hand']:6s}  {shown:7s}  {d:7.1f}  {r['distance_p95_mm'][label]:6.1f}  "
                        f"{r['distance_max_mm'][label]:6.1f}  {reach:7.0f}  "
                        f"{'-' if iou is None else f'{iou:.2f}':>4s}  {'-' if cd is None else f'{cd:.1f}':>11s}")
+    out.append("* not followed: out of reach together with the other fingers at the fitted object pose (it holds)")
     out.append("")
-    out.append("trial                       hand    frames  lost  us median   p99   max  steps > 1 ms  real-time x")
-    out.append("--------------------------  ------  ------  ----  ---------  ----  ----  ------------  -----------")
+    out.append("trial                       hand    frames  lost  lost CPU  us median   p99   max  steps > 1 ms  "
+               "real-time x")
+    out.append("--------------------------  ------  ------  ----  --------  ---------  ----  ----  ------------  "
+               "-----------")
     for r in rows:
         over = f"{r['steps_over_1ms']}/{r['steps']}"
-        out.append(f"{r['trial']:26s}  {r['hand']:6s}  {r['frames']:6d}  {r['lost']:4d}  {r['step_us_median']:9.0f}  "
+        out.append(f"{r['trial']:26s}  {r['hand']:6s}  {r['frames']:6d}  {r['lost']:4d}  {r['lost_cpu']:8d}  "
+                   f"{r['step_us_median']:9.0f}  "
                    f"{r['step_us_p99']:4.0f}  {r['step_us_max']:4.0f}  {over:>12s}  {r['realtime_factor']:11.1f}")
     return "\n".join(out)
 
 
-REACHABLE = 0.9  # a label whose target is in its finger's sampled workspace at >= 90 % of frames
+REACHABLE = 0.9  # a label whose target is in its finger's sampled workspace at >= 90 % of frames (and that
+# the placement did not leave out as out of reach together with the other fingers)
 
 
 def targets_table(rows: list[dict], ppo: dict | None) -> str:
@@ -118,7 +126,7 @@ def targets_table(rows: list[dict], ppo: dict | None) -> str:
         lines.append(f"{name:80s}  {measured:>9s}  {required:>8s}  {'MET' if ok else 'NOT MET'}")
 
     for r in rows:
-        reach = [lab for lab, f in r["reach"].items() if f >= REACHABLE]
+        reach = [lab for lab, f in r["reach"].items() if f >= REACHABLE and lab not in r.get("not_followed", ())]
         worst = max(reach, key=lambda lab: r["distance_mm"][lab]) if reach else None
         if worst is not None:
             d = r["distance_mm"][worst]
@@ -128,6 +136,8 @@ def targets_table(rows: list[dict], ppo: dict | None) -> str:
         if unreachable:
             lines.append(f"  (cannot reach: {', '.join(unreachable)})")
         row(f"{r['trial']} {r['hand']}: frames lost at the series' rate", str(r["lost"]), "0", r["lost"] == 0)
+        row(f"{r['trial']} {r['hand']}: frames over their period in CPU time (on a core of its own)",
+            str(r["lost_cpu"]), "0", r["lost_cpu"] == 0)
         row(f"{r['trial']} {r['hand']}: controller step CPU, p99", f"{r['step_us_p99']:.0f} us", "<= 1 ms",
             r["step_us_p99"] <= 1000)
     if ppo is not None:

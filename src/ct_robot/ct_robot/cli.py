@@ -37,6 +37,7 @@ class RobotFigures:
     controller_step_us: float  # median CPU time of one controller step
     frames_lost: int
     files: dict[str, str] = field(default_factory=dict)
+    not_followed: list[str] = field(default_factory=list)  # mapped labels out of reach with the other fingers
 
     def lines(self) -> list[str]:
         """Human-readable summary, one label per line."""
@@ -49,6 +50,8 @@ class RobotFigures:
             out.append(f"  {label:7s} fingertip-target {d:6.1f} mm  reachable {100 * reach:5.1f} % of frames  "
                        f"contact IoU {'-' if iou is None else f'{iou:.2f}'}  "
                        f"contact centroid {'-' if cd is None else f'{cd:.1f} mm'}")
+        if self.not_followed:
+            out.append(f"  not followed (out of reach together with the other fingers): {', '.join(self.not_followed)}")
         for name, path in self.files.items():
             out.append(f"  {name}: {path}")
         return out
@@ -63,7 +66,7 @@ def figures_of(result: TrackResult, reach: dict[str, float], files: dict[str, st
         mean_centroid_distance_mm={k: v * 1e3 for k, v in result.mean_centroid_distance().items()},
         episode_reward=result.total_reward(),
         controller_step_us=float(np.median(result.step_seconds) * 1e6) if len(result.step_seconds) else 0.0,
-        frames_lost=result.frames_lost(), files=dict(files or {}))
+        frames_lost=result.frames_lost(), files=dict(files or {}), not_followed=list(result.not_followed))
 
 
 def prepare(series_path: str | Path, hand: str = DEFAULT_HAND, mesh_path: str | Path | None = None,

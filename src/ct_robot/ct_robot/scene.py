@@ -320,11 +320,13 @@ class Scene:
             self.object_geoms = self.object_geoms[self.object_geoms != self.object_geom]
         self.site = _site_ids(self.model, hand)
         # Geoms of each followed fingertip's body (all mapped labels unless `follow` names them):
-        # their contacts with the object are the achieved contact.
+        # their contacts with the object are the achieved contact. The tracker follows these labels
+        # only (one out of its finger's reach is left out by the placement: reach.Placement).
         followed = self.site if follow is None else [lab for lab in follow if lab in self.site]
         self.tip_geoms = {label: np.flatnonzero(self.model.geom_bodyid == self.model.site_bodyid[self.site[label]])
                           for label in followed}
         self.pad_axis = pad_axes(self.model, self.site)
+        self.grasp: np.ndarray | None = None  # hand posture at the first frame, if the placement found one
         # The object collides with the followed fingertips only: the series says where the pads
         # touch, not where the rest of the hand is, so other links pass through instead of blocking.
         self.model.geom_contype[self.object_geom] = self.model.geom_conaffinity[self.object_geom] = 0
@@ -437,5 +439,9 @@ def build_scene(hand: HandSpec | str, series: RobotSeries, mesh: ObjectMesh,
     if pose is None:
         from .reach import place_object
 
-        pose = place_object(spec, series, labels, mesh=mesh)
+        placement = place_object(spec, series, labels, mesh=mesh)
+        scene = Scene(spec, mesh, placement.pose,
+                      follow=[lab for lab in labels if lab not in placement.unreachable] or labels)
+        scene.grasp = placement.grasp
+        return scene
     return Scene(spec, mesh, pose, follow=labels)

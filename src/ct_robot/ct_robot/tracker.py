@@ -32,6 +32,7 @@ MAX_SAG = 0.3  # rad (or m of tendon): bound of the sag offset
 COUPLING_RANGE = 0.005  # m: a limited fixed tendon whose range is narrower than this couples joints
 START_ITERATIONS = 300  # IK iterations from the rest posture to the first frame's grasp
 RELEASE_EVERY = 8  # IK solves between the ones that start with no joint held at its limit
+IK_STALL = 2e-6  # m: an IK iteration that changes the norm of all its rows' errors less than this has stalled
 COUPLING_FOLLOW = 5e-5  # m of coupling tendon: a measured slack beyond this is taken into the posture
 APPROACH = 0.26  # sin 15 deg: the pad axis must point at least this much into the surface (a . n <= -APPROACH)
 APPROACH_WEIGHT = 0.01  # m per unit of a . n: the approach row's weight next to the position rows (m)
@@ -99,6 +100,7 @@ class DlsTracker:
         self._key: tuple | None = None
         self._converged = False
         self.ik_error = 0.0
+        self.ik_residual = np.inf  # norm of every row's error (positions and approach bounds) at the last iterate
         self.settled = False  # the last IK iterate met the tolerance and every approach bound
 
     def holding_force(self, q: np.ndarray) -> np.ndarray:
@@ -195,7 +197,7 @@ class DlsTracker:
         from outside the surface (_approach_row)."""
         sc = self.scene
         m, d = sc.model, self._scratch
-        labels = [lab for lab in targets if lab in sc.site]
+        labels = [lab for lab in targets if lab in sc.tip_geoms]  # followed labels only (Scene follow)
         q = self.q_cmd.copy()
         worst, self.settled = 0.0, True
         for _ in range(self.iterations if iterations is None else iterations):
@@ -220,6 +222,7 @@ class DlsTracker:
                 break
             jac = np.vstack(rows + [r for r, _ in extra])
             err = np.concatenate([err, [e for _, e in extra]])
+            self.ik_residual = float(np.linalg.norm(err))
             q = np.clip(q + self._solve(jac, err, q), sc.lower, sc.upper)
         self.q_cmd = q
         return worst
@@ -229,7 +232,7 @@ class DlsTracker:
         sc = self.scene
         key = tuple(sorted((lab, tuple(np.round(p, 9))) for lab, p in targets.items()))
         if key != self._key:
-            self._key, self._converged = key, False
+            self._key, self._converged, self.ik_residual = key, False, np.inf
         if self._coupling_pinv is not None:
             # A coupling tendon has slack (the Shadow hand's J0/J1: +-1 mm, about +-0.14 rad of J0)
             # that no servo drives: the split the simulation settles at is taken as it is, and
@@ -239,8 +242,11 @@ class DlsTracker:
                 self.q_cmd = np.clip(self.q_cmd + self._coupling_pinv @ slack, sc.lower, sc.upper)
                 self._converged = False
         if not self._converged:
+            before = self.ik_residual
             self.ik_error = self.solve_ik(targets, normals=normals)
-            self._converged = self.settled
+            # Converged, or stalled: targets the hand cannot meet together (a pad whose position and
+            # approach bound conflict) would otherwise cost an IK iteration every step for nothing.
+            self._converged = self.settled or abs(before - self.ik_residual) < IK_STALL
         q = sc.data.qpos[sc.qpos_index]
         want = sc.actuator_matrix @ self.q_cmd
         self.sag = np.clip(self.sag + SAG_GAIN * (want - sc.actuator_matrix @ q), -MAX_SAG, MAX_SAG)
@@ -277,6 +283,8 @@ class TrackResult:
     sim_seconds: float  # wall time of the whole run (simulation included)
     frame_period: float
     late_frames: int = 0  # frames whose control + simulation took longer than the frame period
+    late_frames_cpu: int = 0  # frames whose control + simulation took more CPU time than the frame period
+    not_followed: tuple[str, ...] = ()  # labels with targets that the placement found out of reach (they hold)
 
     @property
     def labels(self) -> list[str]:
@@ -351,6 +359,8 @@ def start_in_grasp(scene: Scene, series: RobotSeries, tracker: DlsTracker, itera
     """
     scene.reset()
     tracker.reset()
+    if scene.grasp is not None:  # the placement's own posture for the first frame (reach.fit_object_pose)
+        tracker.q_cmd = scene.grasp.copy()
     tracker.solve_ik(scene.targets(series, 0), iterations=iterations, normals=scene.target_normals(series, 0))
     scene.reset(tracker.q_cmd)
     tracker.reset()
@@ -370,10 +380,10 @@ def track(scene: Scene, series: RobotSeries, tracker: DlsTracker | None = None,
     for _ in range(int(round(settle / (per_ctrl * scene.dt)))):
         tracker.step(first, first_n)
         mujoco.mj_step(m, d, nstep=per_ctrl)
-    frames, late = [], 0
+    frames, late, late_cpu = [], 0, 0
     t_run = time.perf_counter()
     for i in range(series.frame_count):
-        t_frame = time.perf_counter()
+        t_frame, c_frame = time.perf_counter(), time.process_time()
         targets, normals = scene.targets(series, i), scene.target_normals(series, i)
         for _ in range(per_frame):
             t0 = time.process_time()
@@ -382,7 +392,11 @@ def track(scene: Scene, series: RobotSeries, tracker: DlsTracker | None = None,
             mujoco.mj_step(m, d, nstep=per_ctrl)
         if time.perf_counter() - t_frame > period:
             late += 1
+        if time.process_time() - c_frame > period:
+            late_cpu += 1
         frames.append(record_frame(scene, series, i, targets))
     return TrackResult(hand=scene.hand.name, series_id=series.series_id, frames=frames,
                        step_seconds=np.array(steps), sim_seconds=time.perf_counter() - t_run, frame_period=period,
-                       late_frames=late)
+                       late_frames=late, late_frames_cpu=late_cpu,
+                       not_followed=tuple(lab for lab in series.labels
+                                          if lab in scene.site and lab not in scene.tip_geoms))

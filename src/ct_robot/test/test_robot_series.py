@@ -73,7 +73,12 @@ def test_track_series_writes_figures_and_pictures(recorded, tmp_path):
     with Image.open(figs.files["time_sequence"]) as im:
         assert im.size[0] > im.size[1] and np.asarray(im.convert("L")).std() > 5  # rendered, not blank
     with Image.open(figs.files["video"]) as im:
-        assert im.n_frames == 11
+        # One picture per series frame (the GIF writer merges identical neighbours, adding their durations).
+        durations = []
+        for k in range(im.n_frames):
+            im.seek(k)
+            durations.append(im.info["duration"])
+        assert im.n_frames > 5 and sum(durations) == 11 * 100
     saved = json.loads(Path(figs.files["figures"]).read_text())
     assert saved["mean_distance_mm"]["thumb"] == pytest.approx(figs.mean_distance_mm["thumb"])
 
