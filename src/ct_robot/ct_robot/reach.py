@@ -121,7 +121,7 @@ def place_object(hand: HandSpec, series: RobotSeries, labels: list[str], rotatio
     p, n = np.concatenate(pts), np.concatenate(nrm)
     owner_arr = np.array(owner)
     trees = {lab: cKDTree(space[lab]) for lab in space}
-    groups = {lab: np.flatnonzero(owner_arr == lab) for lab in space}
+    groups = {lab: idx for lab in space if len(idx := np.flatnonzero(owner_arr == lab))}  # labels with targets
     centre = np.mean(np.concatenate(list(space.values())), axis=0)
     k = min(NEIGHBOURS, min(len(v) for v in space.values()))
 
@@ -157,7 +157,7 @@ def place_object(hand: HandSpec, series: RobotSeries, labels: list[str], rotatio
     # of the fit and not followed.
     scene.move_object(poses[int(order[0])])
     fractions = reach_fractions(scene, series)
-    unreachable = tuple(lab for lab in labels if fractions.get(lab, 0.0) < REACHABLE)
+    unreachable = tuple(lab for lab in labels if fractions.get(lab, 1.0) < REACHABLE)  # with targets only
     if unreachable and len(unreachable) < len(labels):
         scene = Scene(hand, mesh, poses[0], follow=[lab for lab in labels if lab not in unreachable])
         costs = [ik_placement_cost(scene, series, pose) for pose in poses]

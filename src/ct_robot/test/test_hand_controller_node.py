@@ -57,7 +57,12 @@ def test_node_follows_recorded_series_in_order_and_switches_series(processes, ro
         assert proc.wait(timeout=60) == 0, processes.output(proc)
 
     replay(first)
-    ros.wait_until(lambda: sum(m.series_id == "first" for m in got) >= 11, timeout=60, what="11 errors of 'first'")
+    try:
+        ros.wait_until(lambda: sum(m.series_id == "first" for m in got) >= 11, timeout=60,
+                       what="11 errors of 'first'")
+    except AssertionError as e:
+        raise AssertionError(f"{e}; got {[(m.series_id, m.frame_index) for m in got]}; node log:\n"
+                             f"{processes.output(node)}") from None
     replay(second)
     ros.wait_until(lambda: sum(m.series_id == "second" for m in got) >= 11, timeout=60,
                    what="11 errors of 'second'")
