@@ -88,6 +88,40 @@ def check_series_outputs(out: Path, frames: int) -> dict:
     return summary
 
 
+def check_robot_outputs(out: Path, summary: dict, text: str) -> None:
+    """The demo ends with the foam hand following the exported series: its distances, figures and pictures."""
+    robot = summary["robot"]
+    assert robot["hand"] == "foam" and robot["frames"] == 31
+    # The foam hand maps every label of the trial (the palm too) and reports each one's distance.
+    assert set(robot["mean_distance_mm"]) == {"thumb", "index", "middle", "ring", "palm"}
+    # The summary ends with the tracker's figures: one line per label, every distance as measured.
+    block = text[text.index("robot (the model-based tracker followed the exported series):"):]
+    assert block.rstrip().endswith("=" * 100) and "accuracy:" not in block, block
+    m = re.search(r"foam hand on .*: 31 frames, (\d+) lost, controller step (\d+) us", block)
+    assert m, block
+    assert int(m.group(1)) == robot["frames_lost"] and int(m.group(2)) == round(robot["controller_step_us"])
+    for label, mm in robot["mean_distance_mm"].items():
+        m = re.search(rf"\n  +{label} +fingertip-target +(\d+\.\d) mm +reachable +(\d+\.\d) %", block)
+        assert m, (label, block)
+        assert float(m.group(1)) == pytest.approx(mm, abs=0.051)
+        assert float(m.group(2)) == pytest.approx(100 * robot["reach_fraction"][label], abs=0.051)
+    followed = [lab for lab in robot["mean_distance_mm"] if lab not in robot["not_followed"]]
+    # The tracker follows: its best finger is within a few mm (docs/robot.md), not wandering off.
+    assert followed and min(robot["mean_distance_mm"][lab] for lab in followed) < 5.0, robot
+    for label in robot["not_followed"]:
+        assert label in block.split("not followed")[1], block
+    figures = json.loads(Path(robot["files"]["figures"]).read_text())
+    assert figures["mean_distance_mm"] == pytest.approx(robot["mean_distance_mm"])
+    for key in ("time_sequence", "tracking_plot"):
+        path = Path(robot["files"][key])
+        assert path.parent == out / "robot"
+        with Image.open(path) as im:
+            im.verify()
+            assert im.format == "PNG" and im.size[0] > 200 and im.size[1] > 200
+    assert "video" not in robot["files"]  # ct-robot-track makes it; the demo keeps its time down
+    assert "robot: foam hand follows the series" in summary["timings_s"]
+
+
 def test_quick_demo_runs_through_the_ros_graph(tmp_path: Path, processes) -> None:
     out = tmp_path / "demo"
     proc = processes.start(demo_argv("--quick", "--out", str(out)), name="ct-demo", env=demo_env())
@@ -110,6 +144,7 @@ def test_quick_demo_runs_through_the_ros_graph(tmp_path: Path, processes) -> Non
     # The interpolation of the true keyframes is good (docs/interpolation.md: about 0.93 on this trial).
     assert acc["mean_iou"] > 0.85 and acc["boundary_mean_mm"] < 1.0
     assert summary["frames_received"] == 31
+    check_robot_outputs(out, summary, text)
     assert (out / "summary.txt").read_text().startswith("=" * 20)
     for key in ("example trial written", "interpolate (service round trip)", "total"):
         assert key in summary["timings_s"]

@@ -37,6 +37,7 @@ class RobotFigures:
     controller_step_us: float  # median CPU time of one controller step
     frames_lost: int
     files: dict[str, str] = field(default_factory=dict)
+    not_followed: list[str] = field(default_factory=list)  # mapped labels out of reach with the other fingers
 
     def lines(self) -> list[str]:
         """Human-readable summary, one label per line."""
@@ -49,6 +50,8 @@ class RobotFigures:
             out.append(f"  {label:7s} fingertip-target {d:6.1f} mm  reachable {100 * reach:5.1f} % of frames  "
                        f"contact IoU {'-' if iou is None else f'{iou:.2f}'}  "
                        f"contact centroid {'-' if cd is None else f'{cd:.1f} mm'}")
+        if self.not_followed:
+            out.append(f"  not followed (out of reach together with the other fingers): {', '.join(self.not_followed)}")
         for name, path in self.files.items():
             out.append(f"  {name}: {path}")
         return out
@@ -63,7 +66,7 @@ def figures_of(result: TrackResult, reach: dict[str, float], files: dict[str, st
         mean_centroid_distance_mm={k: v * 1e3 for k, v in result.mean_centroid_distance().items()},
         episode_reward=result.total_reward(),
         controller_step_us=float(np.median(result.step_seconds) * 1e6) if len(result.step_seconds) else 0.0,
-        frames_lost=result.frames_lost(), files=dict(files or {}))
+        frames_lost=result.frames_lost(), files=dict(files or {}), not_followed=list(result.not_followed))
 
 
 def prepare(series_path: str | Path, hand: str = DEFAULT_HAND, mesh_path: str | Path | None = None,
@@ -84,8 +87,9 @@ def default_out(series: RobotSeries, hand: str) -> Path:
 
 def track_series(series_path_or_bag: str | Path, hand: str = DEFAULT_HAND, out_dir: str | Path | None = None,
                  mesh_path: str | Path | None = None, ignore_labels: tuple[str, ...] = (),
-                 pictures: bool = True) -> RobotFigures:
-    """Run the model-based tracker on a series file or bag; its figures (and pictures in out_dir)."""
+                 pictures: bool = True, video: bool = True) -> RobotFigures:
+    """Run the model-based tracker on a series file or bag; its figures (and pictures in out_dir; the GIF
+    only with `video`)."""
     series, scene, reach = prepare(series_path_or_bag, hand, mesh_path, ignore_labels)
     result = track(scene, series, DlsTracker(scene))
     files: dict[str, str] = {}
@@ -95,7 +99,7 @@ def track_series(series_path_or_bag: str | Path, hand: str = DEFAULT_HAND, out_d
         out = Path(out_dir) if out_dir else default_out(series, hand)
         out.mkdir(parents=True, exist_ok=True)
         files["tracking_plot"] = str(plot_tracking(result, out / "tracking.png"))
-        files.update({k: str(v) for k, v in render_run(scene, result, out).items()})
+        files.update({k: str(v) for k, v in render_run(scene, result, out, video_frames=40 if video else 0).items()})
         figs = figures_of(result, reach, files)
         (out / "figures.json").write_text(json.dumps(figs.__dict__, indent=1) + "\n")
         files["figures"] = str(out / "figures.json")
