@@ -41,7 +41,7 @@ class ScanClient:
         self.feedback: list = []
 
     def wait_ready(self, timeout: float = 30.0) -> None:
-        assert self.client.wait_for_server(timeout_sec=timeout), f"no {SCAN_ACTION} action server"
+        assert self.client.wait_until_answering(timeout), f"no {SCAN_ACTION} action server answering"
 
     def send(self, trial_id="t1", keyframe_name="initial", view_count=0, frames_per_view=0, settle_time=-1.0):
         goal = self.Scan.Goal(trial_id=trial_id, keyframe_name=keyframe_name, view_count=view_count,

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import math
 import sys
+import time
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -176,6 +177,9 @@ def test_cancel_and_missing_camera(tmp_path, processes, ros) -> None:
         assert sum(f.view_index is not None for f in frames) == 2 * len(views)
 
     rig.camera_on = False
+    # A frame published just before may still be on its way (1 of 20 runs: it started the scan, whose
+    # view then got nothing): let it land before the goal, so only the preflight can see the camera gone.
+    time.sleep(1.0)
     r = client.run(trial_id="t1", keyframe_name="final", view_count=2, frames_per_view=1).result
     assert not r.success and "camera missing" in r.message and "/camera/camera/color/image_raw" in r.message
     # A scan that never started leaves no (empty) bag folder behind (issue 8).

@@ -39,7 +39,7 @@ class Client:
         self.joint_states: list[tuple[float, float, float]] = []  # (receive time, position, velocity)
         self._lock = threading.Lock()
         ros.node.create_subscription(JointState, "/turntable/joint_states", self._on_joint_state, 10)
-        ros.wait_until(lambda: self.action.server_is_ready(), what="/turntable/rotate server")
+        assert self.action.wait_until_answering(20.0), "/turntable/rotate server not answering"
 
     def _on_joint_state(self, msg) -> None:
         assert list(msg.name) == ["turntable"]

@@ -119,7 +119,10 @@ def test_one_goal_at_a_time_cancel_faults_and_shutdown(processes, ros) -> None:
     proc = _start(processes)
     processes.wait_for_output(proc, "demo ready")
     client = ActionClient(ros.node, Rotate, "/demo/rotate")
-    assert client.wait_for_server(timeout_sec=20)
+    nobody = ActionClient(ros.node, Rotate, "/nobody/rotate")
+    assert client.wait_until_answering(20.0)  # the probe: a result request for a goal nobody sent
+    assert not nobody.wait_until_answering(0.5)  # no server: False once the timeout is over
+    assert not client._pending_result_requests  # the answered probe left nothing pending
 
     def send(angle: float, seconds: float):
         future = client.send_goal_async(Rotate.Goal(angle=angle, timeout=seconds))
