@@ -328,6 +328,12 @@ def main(argv: list[str] | None = None) -> int:
     def on_signal(signum, frame):
         interrupted.append(signum)
         raise KeyboardInterrupt
+    def checkpoint() -> None:
+        # A library may swallow the KeyboardInterrupt (an import that falls back on ImportError):
+        # the signal is still on record, so the next step does not start (the CI saw a quick demo
+        # run to its end after a Ctrl-C during the trial's writing).
+        if interrupted:
+            raise KeyboardInterrupt
     previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, on_signal),
                 signal.SIGINT: signal.signal(signal.SIGINT, on_signal)}
     children = Children(out / "logs")
@@ -345,11 +351,14 @@ def main(argv: list[str] | None = None) -> int:
         say("writing the example trial (box, 3 keyframes, palm created mid-way, truth at every frame) ...")
         trial = steps.write_trial(out / "trial")
         record_trial(run, trial)
+        checkpoint()
 
         ros = RosClient()
         keyframes = trial.keyframe_paths if args.quick else \
             scan_and_reconstruct(run, ros, children, reconstructor, trial, args, (w, h))
+        checkpoint()
         interpolate_through_graph(run, ros, children, interpolator, trial, keyframes)
+        checkpoint()
         if not args.quick:
             # What the interpolation alone loses: the true keyframes through the same core, in-process.
             t = time.monotonic()
@@ -358,7 +367,9 @@ def main(argv: list[str] | None = None) -> int:
             run.accuracy.append(f"for reference, the trial's true keyframes interpolated by the same core "
                                 f"({describe_score(score)})")
             run.data["reference_accuracy"] = {"mean_iou": score.mean_iou, "boundary_mean_mm": score.boundary_mean_mm}
+        checkpoint()
         track_with_robot(run)  # the last step: the series' consumer
+        checkpoint()
         run.files.append(("child logs", str(out / "logs")))
         run.timed("total", time.monotonic() - t_start)
     except KeyboardInterrupt:
