@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from ct_dataset.layout import Dataset, init_dataset
+from ct_interpolate.patches import PatchError, extract_patches
 from ct_mesh.keyframe import save_keyframe
 from ct_mesh.mesh import ObjectMesh, save_mesh
 from ct_mesh.pads import PadTrajectory, surface_fields, waypoint
@@ -64,6 +65,29 @@ def random_manipulation(mesh: ObjectMesh, rng: np.random.Generator, name: str, s
     return Scenario(name, mesh, pads, duration, keyframe_times, description="random manipulation")
 
 
+DRAWS = 20  # manipulations drawn per trial before giving up on valid keyframes
+
+
+def _valid_manipulation(mesh: ObjectMesh, rng: np.random.Generator, name: str,
+                        scanned: bool) -> tuple[Scenario, list]:
+    """A random manipulation whose keyframes the core accepts, and those keyframes.
+
+    A small pad on a coarse mesh can cover a few vertices and no whole triangle at a keyframe (17 of
+    1,000 trials at 4 mm edges): no boundary cycle. Such a draw is drawn again, so the dataset holds
+    valid trials only and stays a function of the seed.
+    """
+    for _ in range(DRAWS):
+        scenario = random_manipulation(mesh, rng, name, scanned=scanned)
+        keyframes = scenario.keyframes()
+        try:
+            for kf in keyframes:
+                extract_patches(mesh, kf)
+        except PatchError:
+            continue
+        return scenario, keyframes
+    raise ValueError(f"trial {name}: no valid manipulation in {DRAWS} draws on this mesh (too coarse?)")
+
+
 def dataset_objects(edge_length: float, real_cache: Path | None,
                     bundled: Sequence[str] = BUNDLED_OBJECTS) -> tuple[dict[str, ObjectMesh], str]:
     """The objects (name -> mesh) and a note on the real meshes (used, or why skipped)."""
@@ -99,8 +123,7 @@ def write_synthetic_dataset(root: str | Path, trials: int, seed: int = 0, edge_l
     for i in range(trials):
         obj = names[i % len(names)]
         trial_id = f"t{i:05d}_{obj}"
-        scenario = random_manipulation(meshes[obj], rng, trial_id, scanned=i < bag_trials)
-        keyframes = scenario.keyframes()
+        scenario, keyframes = _valid_manipulation(meshes[obj], rng, trial_id, scanned=i < bag_trials)
         events = [{"label": lab, "kind": kind, "time": t} for lab, kind, t in scenario.events()]
         if i < bag_trials:
             _file_bags(ds, trial_id, obj, scenario, bag_size, bag_views)

@@ -54,3 +54,16 @@ def test_bag_trials_are_simulated_rig_scans_with_a_labels_file(tmp_path):
         bag = scanned.folder / str(k.bag)
         meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         assert meta["message_count"] > 0
+
+
+def test_every_keyframe_is_one_the_core_accepts(tmp_path):
+    """Seed 0's trial 78 drew a 5-vertex pad with no whole triangle on the box: it is drawn again."""
+    from ct_interpolate.patches import extract_patches
+    from ct_mesh.mesh import load_mesh
+
+    ds, _ = write_synthetic_dataset(tmp_path / "ds", trials=80, seed=0)
+    meshes = {name: load_mesh(ds.mesh_path(name)) for name in ds.object_names()}
+    for tid in ds.trial_ids():
+        trial = ds.trial(tid)
+        for k in trial.keyframes:
+            extract_patches(meshes[tid.split("_", 1)[1]], load_keyframe(trial.folder / str(k.keyframe)))
