@@ -246,19 +246,6 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def stage_totals(timings: list[tuple[str, float]]) -> dict[str, float]:
-    """Seconds per pipeline stage (trial, scan, reconstruct, interpolate, stream, export), from the step timings."""
-    groups = (("trial", ("example trial",)), ("scan", ("scan ",)), ("reconstruct", ("reconstruct ",)),
-              ("interpolate", ("interpolate (",)), ("stream", ("stream ",)), ("export", ("export", "pictures")),
-              ("robot", ("robot",)))
-    out = {}
-    for stage, prefixes in groups:
-        values = [v for k, v in timings if k.startswith(prefixes)]
-        if values:
-            out[stage] = float(sum(values))
-    return out
-
-
 def print_summary(run: Run) -> str:
     """The summary block (also written to summary.txt)."""
     lines = ["", "=" * 100, f"ct-demo summary: {run.mode}", f"output folder: {run.out}", "outputs:"]
@@ -269,7 +256,7 @@ def print_summary(run: Run) -> str:
     lines.append("timings (s, wall clock on this machine):")
     tw = max((len(k) for k, _ in run.timings), default=10)
     lines += [f"  {k:<{tw}}  {v:7.2f}" for k, v in run.timings]
-    lines.append("  by stage: " + ", ".join(f"{k} {v:.1f}" for k, v in stage_totals(run.timings).items()))
+    lines.append("  by stage: " + ", ".join(f"{k} {v:.1f}" for k, v in steps.stage_totals(run.timings).items()))
     lines.append("accuracy:")
     lines += [f"  {x}" for x in run.accuracy]
     if run.robot:  # the consumer's figures last: what the series did for the robot
@@ -328,10 +315,7 @@ def main(argv: list[str] | None = None) -> int:
     def on_signal(signum, frame):
         interrupted.append(signum)
         raise KeyboardInterrupt
-    def checkpoint() -> None:
-        # A library may swallow the KeyboardInterrupt (an import that falls back on ImportError):
-        # the signal is still on record, so the next step does not start (the CI saw a quick demo
-        # run to its end after a Ctrl-C during the trial's writing).
+    def checkpoint() -> None:  # a library may swallow the KeyboardInterrupt; the signal is on record
         if interrupted:
             raise KeyboardInterrupt
     previous = {signal.SIGTERM: signal.signal(signal.SIGTERM, on_signal),
@@ -400,7 +384,7 @@ def main(argv: list[str] | None = None) -> int:
         (out / "summary.txt").write_text(text.strip() + "\n")
         data = dict(run.data)
         data.update(mode=run.mode, output_folder=str(out), timings_s=dict(run.timings),
-                    stage_timings_s=stage_totals(run.timings), files=dict(run.files))
+                    stage_timings_s=steps.stage_totals(run.timings), files=dict(run.files))
         (out / "summary.json").write_text(json.dumps(data, indent=1, default=float) + "\n")
         if run.data.get("interpolator_exit", 0) != 0:
             code = EXIT_FAILED

@@ -830,3 +830,16 @@ def reference_accuracy(trial: Trial) -> MethodScore:
     ideal = interpolate(trial.mesh, trial.keyframes,
                         InterpolationOptions(events=trial.events, path_method=path_method_of_params()))
     return interpolation_accuracy(ideal, trial.truth_path, "true keyframes")
+
+
+def stage_totals(timings: list[tuple[str, float]]) -> dict[str, float]:
+    """Seconds per pipeline stage (trial, scan, reconstruct, interpolate, stream, export), from the step timings."""
+    groups = (("trial", ("example trial",)), ("scan", ("scan ",)), ("reconstruct", ("reconstruct ",)),
+              ("interpolate", ("interpolate (",)), ("stream", ("stream ",)), ("export", ("export", "pictures")),
+              ("robot", ("robot",)))
+    out = {}
+    for stage, prefixes in groups:
+        values = [v for k, v in timings if k.startswith(prefixes)]
+        if values:
+            out[stage] = float(sum(values))
+    return out
