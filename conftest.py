@@ -173,6 +173,23 @@ class RosHarness:
             time.sleep(0.02)
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
+    def wait_answering(self, client, request, timeout: float = 30.0) -> None:
+        """Wait until `client`'s service has answered it once: `request` (one it answers at once and
+        harmlessly) is sent again when its answer is lost. rmw_fastrtps drops a response to a client
+        whose reader the server has not matched yet, though the service looks ready (ros2/rmw_fastrtps#842).
+        """
+        deadline = time.monotonic() + timeout
+        assert client.wait_for_service(timeout_sec=timeout), f"service {client.srv_name} not available"
+        while time.monotonic() < deadline:
+            future = client.call_async(request)
+            resend = min(deadline, time.monotonic() + 1.0)
+            while time.monotonic() < resend:
+                if future.done():
+                    return
+                time.sleep(0.02)
+            client.remove_pending_request(future)
+        raise AssertionError(f"timed out after {timeout} s waiting for {client.srv_name} to answer")
+
     def close(self) -> None:
         """Shut down in the order that does not abort (executor, thread, node, context)."""
         import rclpy

@@ -16,7 +16,7 @@ from rclpy.parameter import Parameter
 from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
-from ct_interfaces.srv import GetContactFrame
+from ct_interfaces.srv import GetContactFrame, Interpolate
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_interpolation_node import Case, call, clients, start_node  # noqa: E402
@@ -86,7 +86,7 @@ def test_a_burst_of_interpolates_gets_every_answer(processes, ros, case):
     # 16 requests sent at once: rclpy's default service history (10) dropped 6 of them unanswered.
     start_node(processes, "publish_markers:=false", "autostart:=false")
     interp, _ = clients(ros)
-    assert interp.wait_for_service(timeout_sec=20.0)
+    ros.wait_answering(interp, Interpolate.Request())  # refused at once (no mesh); a lost first answer would hang
     futures = [interp.call_async(case.request(series_id=f"burst{i}")) for i in range(16)]
     ros.wait_until(lambda: all(f.done() for f in futures), 90.0, "16 answers")
     answers = [f.result() for f in futures]
