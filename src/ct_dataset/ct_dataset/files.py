@@ -21,6 +21,20 @@ from typing import Any
 NAME_DIGITS = 16
 
 
+def read_format_json(path: Path, format_name: str, error: type[Exception], missing: str,
+                     kind: str = "file") -> dict[str, Any]:
+    """A JSON document whose "format" is `format_name`; `error` naming the file otherwise (`missing` if absent)."""
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise error(missing) from None
+    except (OSError, ValueError) as exc:
+        raise error(f"{path}: cannot read ({exc})") from None
+    if doc.get("format") != format_name:
+        raise error(f"{path}: not a {format_name} {kind} (format {doc.get('format')!r})")
+    return doc
+
+
 def _tmp_beside(path: Path) -> Path:
     """A unique temp name in the same folder (same file system, so os.replace is atomic)."""
     return path.with_name(f".{path.name}.tmp-{os.getpid()}-{uuid.uuid4().hex[:8]}")

@@ -25,7 +25,7 @@ from typing import Any
 from ct_mesh.keyframe import load_keyframe
 from ct_mesh.mesh import load_mesh
 
-from .files import atomic_write_json
+from .files import atomic_write_json, read_format_json
 
 FORMAT_NAME = "ct-dataset"
 FORMAT_VERSION = 1
@@ -88,15 +88,8 @@ class Dataset:
 
     def __init__(self, root: str | Path) -> None:
         self.root = Path(root).resolve()
-        doc_path = self.root / DATASET_FILE
-        try:
-            doc = json.loads(doc_path.read_text())
-        except FileNotFoundError:
-            raise DatasetError(f"{self.root}: not a dataset (no {DATASET_FILE}; `ct-dataset init {root}`)") from None
-        except (OSError, ValueError) as exc:
-            raise DatasetError(f"{doc_path}: cannot read ({exc})") from None
-        if doc.get("format") != FORMAT_NAME:
-            raise DatasetError(f"{doc_path}: not a {FORMAT_NAME} file (format {doc.get('format')!r})")
+        doc = read_format_json(self.root / DATASET_FILE, FORMAT_NAME, DatasetError,
+                               f"{self.root}: not a dataset (no {DATASET_FILE}; `ct-dataset init {root}`)")
         self.options: dict[str, dict[str, Any]] = {
             stage: {**defaults, **(doc.get("options", {}).get(stage) or {})}
             for stage, defaults in DEFAULT_OPTIONS.items()}

@@ -32,7 +32,7 @@ import numpy as np
 
 from ct_mesh.mesh import ObjectMesh
 
-from .files import atomic_write_bytes, atomic_write_json, short
+from .files import atomic_write_bytes, atomic_write_json, read_format_json, short
 
 SHARD_FORMAT = "ct-dataset-series"
 SHARD_VERSION = 1
@@ -343,15 +343,8 @@ class Store:
 
     def __init__(self, root: str | os.PathLike) -> None:
         self.root = Path(root).resolve()
-        path = self.root / INDEX_NAME
-        try:
-            doc = json.loads(path.read_text())
-        except FileNotFoundError:
-            raise StoreError(f"{self.root}: no {INDEX_NAME} (not a store, or no build has finished)") from None
-        except (OSError, ValueError) as exc:
-            raise StoreError(f"{path}: cannot read ({exc})") from None
-        if doc.get("format") != STORE_FORMAT:
-            raise StoreError(f"{path}: not a {STORE_FORMAT} index (format {doc.get('format')!r})")
+        doc = read_format_json(self.root / INDEX_NAME, STORE_FORMAT, StoreError,
+                               f"{self.root}: no {INDEX_NAME} (not a store, or no build has finished)", kind="index")
         self.entries: dict[str, dict] = dict(doc["trials"])
         self._meshes: dict[str, ObjectMesh] = {}
 
