@@ -77,7 +77,7 @@ def test_action_server_process_gives_feedback_succeeds_and_honours_cancel(proces
     peer = processes.start([sys.executable, PEERS, "action"], name="action")
     processes.wait_for_output(peer, "action ready")
     client = ActionClient(ros.node, Rotate, "rotate")
-    assert client.wait_for_server(timeout_sec=20), "Rotate action server did not appear"
+    assert client.wait_until_answering(20.0), "Rotate action server did not answer"  # rmw_fastrtps#842
 
     feedback: list[float] = []
     sent = client.send_goal_async(Rotate.Goal(angle=0.5),
@@ -132,7 +132,8 @@ def test_goal_response_taken_while_the_request_is_recorded_still_completes(proce
     peer = processes.start([sys.executable, PEERS, "action"], name="action")
     processes.wait_for_output(peer, "action ready")
     client = ActionClient(ros.node, Rotate, "rotate")
-    assert client.wait_for_server(timeout_sec=20), "Rotate action server did not appear"
+    # a first response lost to discovery (rmw_fastrtps#842) would look like the race tested here
+    assert client.wait_until_answering(20.0), "Rotate action server did not answer"
     client._client_handle = PausingHandle(client._client_handle)
     for i in range(3):
         sent = client.send_goal_async(Rotate.Goal(angle=0.0))  # already there: the server answers at once
