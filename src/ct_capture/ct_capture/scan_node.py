@@ -105,7 +105,7 @@ class ScanNode(CtNode):
         self._infos: dict[str, tuple[int, bytes]] = {}
         self._joint: tuple[int, float, float] | None = None  # (receive ns, position rad, velocity rad/s)
         self._joint_during_capture: list[float] = []
-        self._camera_seen = {"color": 0, "depth": 0}
+        self._camera_stamp = {"color": 0, "depth": 0}  # newest image stamp (ns) of each kind
         self._capture_windows: list[list[int]] = []  # [first, last] stamps (ns) of each view's recorded pairs
 
         group = ReentrantCallbackGroup()
@@ -133,15 +133,15 @@ class ScanNode(CtNode):
     # -- subscriptions (hot path: no deserialisation of images) ----------------------------------
     def _on_image(self, kind: str, raw: bytes) -> None:
         recv = time.time_ns()
-        self._camera_seen[kind] += 1
+        try:
+            stamp = cdr_header_stamp(raw)
+        except ScanBagError as exc:  # a malformed message must not take the node down
+            self.get_logger().warn(f"ignoring a {kind} image: {exc}", throttle_duration_sec=5.0)
+            return
+        self._camera_stamp[kind] = max(self._camera_stamp[kind], stamp)
         with self._lock:
             pairer, writer = self._pairer, self._writer
             if pairer is None or writer is None:
-                return
-            try:
-                stamp = cdr_header_stamp(raw)
-            except ScanBagError as exc:  # a malformed message must not take the node down
-                self.get_logger().warn(f"ignoring a {kind} image: {exc}", throttle_duration_sec=5.0)
                 return
             pair = pairer.offer(kind, stamp, (recv, raw))
             if pair is None:
@@ -283,13 +283,17 @@ class _NodeRig:
     def preflight(self) -> None:
         """Fail fast when the camera or the turntable is missing, before anything moves or is created."""
         node, timeout = self._node, float(self._p["capture_timeout"])
-        seen = dict(node._camera_seen)
-        if not self._wait(lambda: all(node._camera_seen[k] > seen[k] for k in seen), timeout):
+        # Images stamped from now on, as captures take them: ones still queued in our reader from a
+        # camera that has since stopped arrive after the goal but are not proof of a live camera.
+        since = time.time_ns()
+        if not self._wait(lambda: all(s >= since for s in node._camera_stamp.values()), timeout):
             missing = [t for k, t in (("color", node.camera.color), ("depth", node.camera.depth))
-                       if node._camera_seen[k] == seen[k]]
+                       if node._camera_stamp[k] < since]
             raise ScanStopped("aborted", f"camera missing: no images on {', '.join(missing)} for {timeout:.1f} s "
                                          "(is camera_node running?)")
-        if not node._rotate.wait_for_server(timeout_sec=min(timeout, 5.0)):
+        # Answered once, not only discovered: a first goal sent too early can lose its response
+        # (ros2/rmw_fastrtps#842) and the scan would abort at view 0.
+        if not node._rotate.wait_until_answering(min(timeout, 5.0), wait=self._wait):
             raise ScanStopped("aborted", f"turntable missing: no {ROTATE_ACTION} action server "
                                          "(is turntable_node running?)")
 

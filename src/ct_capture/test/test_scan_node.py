@@ -110,10 +110,7 @@ def set_output_dir(ros, path: Path):
 def set_parameter(ros, name: str, value):
     """Try to set one /scanner parameter; the SetParametersResult."""
     from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
-
-    params = AsyncParameterClient(ros.node, "/scanner")
-    assert params.wait_for_services(timeout_sec=10.0)
+    params = ros.parameter_client("/scanner")
     future = params.set_parameters([Parameter(name, value=value)])
     ros.wait_until(future.done, 10.0, f"set {name}")
     return future.result().results[0]
@@ -178,14 +175,11 @@ def test_cancel_and_missing_camera(tmp_path, processes, ros) -> None:
     rig.camera_on = False
     r = client.run(trial_id="t1", keyframe_name="final", view_count=2, frames_per_view=1).result
     assert not r.success and r.view_count == 0, r.message
-    if "camera missing" in r.message:
-        assert "/camera/camera/color/image_raw" in r.message
-        # A scan that never started leaves no (empty) bag folder behind (issue 8).
-        assert r.bag_path == "" and not list((tmp_path / "scans").glob("t1_final_*")), r.message
-    else:
-        # 2 of 40 runs: images from before the camera went off passed the preflight (even with 1 s of
-        # quiet before the goal; not understood yet): then the view finds the camera gone.
-        assert "then none for" in r.message and "readable" in r.message, r.message
+    # Images still queued from before the camera went off do not count (the preflight wants images
+    # stamped after the goal): 2 of 40 runs once started the scan on them.
+    assert "camera missing" in r.message and "/camera/camera/color/image_raw" in r.message, r.message
+    # A scan that never started leaves no (empty) bag folder behind (issue 8).
+    assert r.bag_path == "" and not list((tmp_path / "scans").glob("t1_final_*")), r.message
 
 
 def test_ctrl_c_mid_scan_leaves_a_readable_bag(tmp_path, processes, ros) -> None:
