@@ -159,8 +159,11 @@ def send_scan(trial_id: str, keyframe_name: str, view_count: int, frames_per_vie
     try:
         # The scanner checks for the camera when the goal arrives: wait until frames flow (the sim
         # camera's first frame can take seconds to render).
-        if not spin_until(lambda: client.server_is_ready() and images, 120.0):
-            what = f"no {SCAN_ACTION} action server" if not client.server_is_ready() else "no camera images"
+        # Answered once, not only discovered (ros2/rmw_fastrtps#842: an early first goal can lose its response).
+        ready = (spin_until(lambda: client.server_is_ready() and images, 120.0)
+                 and client.wait_until_answering(30.0, wait=spin_until))
+        if not ready:
+            what = f"no {SCAN_ACTION} action server answering" if images else "no camera images"
             print(f"[ct-scan-rig] {what} ({'interrupted' if stop.is_set() else 'gave up'})", file=sys.stderr)
             return 1
         goal = Scan.Goal(trial_id=trial_id, keyframe_name=keyframe_name, view_count=view_count,

@@ -193,6 +193,21 @@ class RosClient:
                 raise StepError(f"timed out after {timeout:.0f} s waiting for {what}")
             time.sleep(0.02)
 
+    def wait_answering(self, client, what: str, check: Callable[[], None] | None = None,
+                       probe_request=None, timeout: float = 60.0) -> None:
+        """Wait until `client` (an action client, or a service client given a harmless `probe_request`)
+        has been answered once; StepError naming `what` on timeout (ct_ros.answering)."""
+        from ct_ros.answering import poll, wait_until_service_answers
+
+        def wait(done: Callable[[], bool], seconds: float) -> bool:
+            if check is not None:
+                check()
+            return poll(done, seconds)
+        answered = (client.wait_until_answering(timeout, wait=wait) if probe_request is None
+                    else wait_until_service_answers(client, probe_request, timeout, wait=wait))
+        if not answered:
+            raise StepError(f"timed out after {timeout:.0f} s waiting for {what} to answer")
+
     def close(self) -> None:
         """Shut down in the order that does not abort: executor, thread, node, context."""
         import rclpy
@@ -379,6 +394,7 @@ def scan_keyframe(ros: RosClient, children: Children, name: str, mesh_path: Path
     # camera's first frame can take seconds to render).
     ros.wait(lambda: client.server_is_ready() and images() > images_before, 120.0,
              f"the {SCAN_ACTION} action server and camera images", alive)
+    ros.wait_answering(client, f"the {SCAN_ACTION} action server", alive)
     progress = {"shown": 0, "up": False}
     t_accepted = [t]
 
@@ -468,6 +484,7 @@ def reconstruct_scan(ros: RosClient, children: Children, node: subprocess.Popen,
     alive = lambda: children.check_alive(node)  # noqa: E731
     client = ros.action_client(Reconstruct, RECONSTRUCT_ACTION)
     ros.wait(client.server_is_ready, 120.0, f"the {RECONSTRUCT_ACTION} action server", alive)
+    ros.wait_answering(client, f"the {RECONSTRUCT_ACTION} action server", alive)
     goal = Reconstruct.Goal(scan_bag_path=str(bag), cad_mesh_path=str(mesh_path), labels_path=str(labels),
                             output_dir=str(out_dir), view_count=0, keyframe_time=float(keyframe_time))
     t = time.monotonic()
@@ -584,6 +601,11 @@ def interpolate_trial(ros: RosClient, children: Children, node: subprocess.Popen
     log.info(f"waiting for the interpolator ({INTERPOLATE_SERVICE}; log {children.log_of(node)})")
     ros.wait(lambda: interp_client.service_is_ready() and frame_client.service_is_ready()
              and ros.node.count_publishers(FRAMES_TOPIC) > 0, 120.0, f"the {INTERPOLATE_SERVICE} service", alive)
+    # Requests answered at once (and logged as refused by the node): a first request sent before
+    # the server has matched our reader would lose its answer (ros2/rmw_fastrtps#842).
+    ros.wait_answering(interp_client, f"the {INTERPOLATE_SERVICE} service", alive, Interpolate.Request())
+    ros.wait_answering(frame_client, f"the {GET_FRAME_SERVICE} service", alive,
+                       GetContactFrame.Request(series_id="ct-probe", by_index=True))
     t_wait = time.monotonic() - t
     req = Interpolate.Request(mesh_path=str(mesh_path), keyframe_paths=[str(p) for p in keyframe_paths],
                               keyframe_times=[float(x) for x in times], events=[event_to_msg(e) for e in events],

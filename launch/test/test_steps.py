@@ -103,7 +103,9 @@ def test_interpolate_step_takes_the_series_bag_from_its_field(ros, client_and_ch
     assert (served.frame_count, served.frame_rate, served.series_id) == (3, 10.0, "s1")
     assert served.labels == ["thumb", "index"]
     assert 0.0 <= served.seconds <= time.monotonic() - t0
-    r = requests[0]
+    # First the reachability probes (empty requests, which the real node refuses at once), then the trial.
+    assert all(p.mesh_path == "" and p.series_id == "" for p in requests[:-1]) and len(requests) >= 2
+    r = requests[-1]
     assert (r.mesh_path, list(r.keyframe_paths), list(r.keyframe_times), r.series_id) == (
         "/m/box.ply", ["/k/a.ply", "/k/b.ply"], [0.0, 1.5], "s1")
 
