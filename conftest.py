@@ -174,21 +174,24 @@ class RosHarness:
         raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
     def wait_answering(self, client, request, timeout: float = 30.0) -> None:
-        """Wait until `client`'s service has answered it once: `request` (one it answers at once and
-        harmlessly) is sent again when its answer is lost. rmw_fastrtps drops a response to a client
-        whose reader the server has not matched yet, though the service looks ready (ros2/rmw_fastrtps#842).
-        """
-        deadline = time.monotonic() + timeout
-        assert client.wait_for_service(timeout_sec=timeout), f"service {client.srv_name} not available"
-        while time.monotonic() < deadline:
-            future = client.call_async(request)
-            resend = min(deadline, time.monotonic() + 1.0)
-            while time.monotonic() < resend:
-                if future.done():
-                    return
-                time.sleep(0.02)
-            client.remove_pending_request(future)
-        raise AssertionError(f"timed out after {timeout} s waiting for {client.srv_name} to answer")
+        """Wait until `client`'s service has answered `request` (harmless, answered at once) once:
+        rmw_fastrtps drops a response to a client whose reader the server has not matched yet
+        (ros2/rmw_fastrtps#842; `ct_ros.answering`)."""
+        from ct_ros.answering import wait_until_service_answers
+
+        assert wait_until_service_answers(client, request, timeout), \
+            f"timed out after {timeout} s waiting for {client.srv_name} to answer"
+
+    def parameter_client(self, node_name: str, timeout: float = 30.0):
+        """An AsyncParameterClient of `node_name` whose get, list and set services have each answered
+        once (empty requests, answered at once and changing nothing; ros2/rmw_fastrtps#842)."""
+        from rclpy.parameter_client import AsyncParameterClient
+
+        client = AsyncParameterClient(self.node, node_name)
+        assert client.wait_for_services(timeout_sec=timeout), f"no parameter services of {node_name}"
+        for service in (client._get_parameter_client, client._list_parameter_client, client._set_parameter_client):
+            self.wait_answering(service, service.srv_type.Request(), timeout)
+        return client
 
     def close(self) -> None:
         """Shut down in the order that does not abort (executor, thread, node, context)."""

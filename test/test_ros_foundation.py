@@ -56,7 +56,7 @@ def test_service_server_process_answers_get_contact_frame(processes, ros):
     peer = processes.start([sys.executable, PEERS, "service"], name="service")
     processes.wait_for_output(peer, "service ready")
     client = ros.node.create_client(GetContactFrame, "get_contact_frame")
-    assert client.wait_for_service(timeout_sec=20), "GetContactFrame service did not appear"
+    ros.wait_answering(client, GetContactFrame.Request(by_index=True, frame_index=0), 20.0)
 
     def call(**fields) -> GetContactFrame.Response:
         future = client.call_async(GetContactFrame.Request(**fields))

@@ -84,10 +84,7 @@ CASES = {"scan.launch.py": scan_case, "interpolate.launch.py": interpolate_case,
 def node_parameters(ros, node_name: str, names: list[str]) -> dict:
     """Current values of some parameters of a node (named: a node's uninitialised parameters fail a full get)."""
     from rclpy.parameter import parameter_value_to_python
-    from rclpy.parameter_client import AsyncParameterClient
-
-    client = AsyncParameterClient(ros.node, node_name)
-    assert client.wait_for_services(timeout_sec=30.0), f"no parameter services of {node_name}"
+    client = ros.parameter_client(node_name)
     future = client.get_parameters(names)
     ros.wait_until(future.done, 10.0, f"{node_name} parameters {names}")
     values = future.result().values

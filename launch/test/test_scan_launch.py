@@ -132,10 +132,7 @@ def test_launch_and_rig_override_the_same_parameters(tmp_path) -> None:
 
 def _declared_parameters(ros, node_name: str) -> dict:
     from rclpy.parameter import parameter_value_to_python
-    from rclpy.parameter_client import AsyncParameterClient
-
-    client = AsyncParameterClient(ros.node, node_name)
-    assert client.wait_for_services(timeout_sec=30.0), f"no parameter services of {node_name}"
+    client = ros.parameter_client(node_name)
     future = client.list_parameters()
     ros.wait_until(future.done, 10.0, f"{node_name} parameters")
     names = list(future.result().result.names)

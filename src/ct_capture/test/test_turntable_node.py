@@ -39,6 +39,10 @@ class Client:
         self.joint_states: list[tuple[float, float, float]] = []  # (receive time, position, velocity)
         self._lock = threading.Lock()
         ros.node.create_subscription(JointState, "/turntable/joint_states", self._on_joint_state, 10)
+        from std_srvs.srv import Trigger
+
+        # Created now, so discovery has matched it by the time a test reboots (rmw_fastrtps#842).
+        self._reboot = ros.node.create_client(Trigger, "/turntable/reboot")
         assert self.action.wait_until_answering(20.0), "/turntable/rotate server not answering"
 
     def _on_joint_state(self, msg) -> None:
@@ -61,7 +65,7 @@ class Client:
         """Call /turntable/reboot; returns the Trigger response."""
         from std_srvs.srv import Trigger
 
-        client = self.ros.node.create_client(Trigger, "/turntable/reboot")
+        client = self._reboot
         self.ros.wait_until(client.service_is_ready, what="/turntable/reboot service")
         future = client.call_async(Trigger.Request())
         self.ros.wait_until(future.done, timeout=timeout, what="reboot response")

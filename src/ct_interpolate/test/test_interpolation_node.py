@@ -97,8 +97,13 @@ def start_node(processes, *params: str, console_script: bool = False):
 
 
 def clients(ros):
-    return (ros.node.create_client(Interpolate, "/interpolator/interpolate"),
-            ros.node.create_client(GetContactFrame, "/interpolator/get_contact_frame"))
+    """Interpolate and GetContactFrame clients, each answered once by the running node (a refused
+    empty Interpolate, an unknown series; ros2/rmw_fastrtps#842)."""
+    interp = ros.node.create_client(Interpolate, "/interpolator/interpolate")
+    get = ros.node.create_client(GetContactFrame, "/interpolator/get_contact_frame")
+    ros.wait_answering(interp, Interpolate.Request())
+    ros.wait_answering(get, GetContactFrame.Request(series_id="no-such-series", by_index=True))
+    return interp, get
 
 
 def test_interpolate_stream_get_frame_markers_and_bag(processes, ros, case, tmp_path):
@@ -392,8 +397,9 @@ def test_series_ids_eviction_play_and_stop(processes, ros, case):
 
     proc = start_node(processes, "max_series:=2", "autostart:=false", "loop:=true", "publish_rate_scale:=5.0")
     interp, get = clients(ros)
-    play = ros.node.create_client(Trigger, "/interpolator/play")
+    play = ros.node.create_client(Trigger, "/interpolator/play")  # matched during the Interpolates below
     stop = ros.node.create_client(Trigger, "/interpolator/stop")
+    ros.wait_answering(stop, Trigger.Request())  # nothing plays yet (autostart false): changes nothing
     frames = []
     ros.node.create_subscription(ContactFrame, "/contact_frames", lambda m: frames.append(m.frame_index), 50)
     for series_id, fps in (("a", 5.0), ("b", 10.0), ("c", 2.0)):

@@ -13,10 +13,9 @@ from pathlib import Path
 
 import pytest
 from rclpy.parameter import Parameter
-from rclpy.parameter_client import AsyncParameterClient
 from std_srvs.srv import Trigger
 
-from ct_interfaces.srv import GetContactFrame, Interpolate
+from ct_interfaces.srv import GetContactFrame
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_interpolation_node import Case, call, clients, start_node  # noqa: E402
@@ -34,11 +33,12 @@ def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_a_stop_signal(pr
     queued_count = 6  # with the running one: 7 Interpolates waiting, more than the node's 4 executor threads
     proc = start_node(processes, "publish_markers:=false", "autostart:=false", f"max_queued:={queued_count}")
     interp, get = clients(ros)
+    play_client, stop_client = (ros.node.create_client(Trigger, f"/interpolator/{name}") for name in ("play", "stop"))
+    ros.wait_answering(stop_client, Trigger.Request())  # nothing plays (autostart false): changes nothing
     assert call(ros, interp, case.request(series_id="small")).success
 
     # Parameters that redirect files or widen limits are read-only after start.
-    params = AsyncParameterClient(ros.node, "/interpolator")
-    assert params.wait_for_services(timeout_sec=10.0)
+    params = ros.parameter_client("/interpolator")
     for name, value in (("series_bag_dir", str(tmp_path)), ("data_roots", ["/"]), ("max_frames", 10**7),
                         ("memory_budget_mb", 10**6), ("mesh_path", "/etc/shadow")):
         future = params.set_parameters([Parameter(name, value=value)])
@@ -56,7 +56,6 @@ def test_a_huge_interpolate_neither_blocks_serving_nor_outlives_a_stop_signal(pr
     assert not busy.success and busy.message.startswith(
         f"busy: {limit} Interpolate requests running or queued (limit {limit}"), busy.message
 
-    play_client, stop_client = (ros.node.create_client(Trigger, f"/interpolator/{name}") for name in ("play", "stop"))
     latencies = []
     for i in range(40):
         t0 = time.monotonic()
@@ -86,7 +85,6 @@ def test_a_burst_of_interpolates_gets_every_answer(processes, ros, case):
     # 16 requests sent at once: rclpy's default service history (10) dropped 6 of them unanswered.
     start_node(processes, "publish_markers:=false", "autostart:=false")
     interp, _ = clients(ros)
-    ros.wait_answering(interp, Interpolate.Request())  # refused at once (no mesh); a lost first answer would hang
     futures = [interp.call_async(case.request(series_id=f"burst{i}")) for i in range(16)]
     ros.wait_until(lambda: all(f.done() for f in futures), 90.0, "16 answers")
     answers = [f.result() for f in futures]

@@ -39,7 +39,7 @@ class ReconstructClient:
         self.feedback: list = []
 
     def wait_ready(self, timeout: float = 60.0) -> None:
-        assert self.client.wait_for_server(timeout_sec=timeout), f"no {ACTION} action server"
+        assert self.client.wait_until_answering(timeout), f"no {ACTION} action server answering"
 
     def send(self, **goal):
         self.feedback = feedback = []
@@ -243,13 +243,11 @@ def test_ctrl_c_mid_run_stops_cleanly_without_output(tmp_path, processes, ros, s
 def test_parameters_default_to_the_core_and_bad_values_are_refused(tmp_path, processes, ros, box_ply,
                                                                     scan_bag) -> None:
     from rclpy.parameter import Parameter
-    from rclpy.parameter_client import AsyncParameterClient
 
     from ct_reconstruct.node import CORE_PARAMETERS, core_default
 
     start_node(processes)
-    params = AsyncParameterClient(ros.node, "/reconstructor")
-    assert params.wait_for_services(timeout_sec=30.0)
+    params = ros.parameter_client("/reconstructor")
     names = [p[0] for p in CORE_PARAMETERS]
     future = params.get_parameters(names)
     ros.wait_until(future.done, 10.0, "parameter values")
