@@ -13,6 +13,7 @@
   <exec_depend>ct_interpolate</exec_depend>
   <exec_depend>ct_robot</exec_depend>
   <exec_depend>ct_dataset</exec_depend>
+  <exec_depend>ct_ros</exec_depend>
   <exec_depend>ct_interfaces</exec_depend>
   <exec_depend>rclpy</exec_depend>
   <exec_depend>std_srvs</exec_depend>

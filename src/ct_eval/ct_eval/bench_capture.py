@@ -173,6 +173,7 @@ def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> 
 
     from ct_interfaces.action import Scan
     from ct_ros.action_client import ActionClient
+    from ct_ros.answering import spinning
 
     out = Path(tempfile.mkdtemp(prefix="ct-bench-scan-"))
     env = dict(os.environ)
@@ -211,6 +212,8 @@ def bench_scan(views: int, frames: int, width: int, height: int, keep: bool) -> 
                 raise RuntimeError(f"{dead} exited; see logs in {out}")
         if not seen:
             raise RuntimeError(f"the sim rig did not come up within 180 s; logs in {out}")
+        if not client.wait_until_answering(60.0, wait=spinning(executor)):  # ros2/rmw_fastrtps#842
+            raise RuntimeError(f"the {SCAN_ACTION} action server did not answer within 60 s; logs in {out}")
         print(f"\nScan: {views} views x {frames} frame pairs on the simulated rig (camera {width}x{height}) ...",
               flush=True)
         t0 = time.monotonic()

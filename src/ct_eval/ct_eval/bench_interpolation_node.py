@@ -101,6 +101,17 @@ class _Client:
             time.sleep(0.0005)
         return future.result(), time.perf_counter() - t0
 
+    def wait_answering(self, timeout: float = 60.0) -> None:
+        """Wait until the interpolator has answered our Interpolate and GetContactFrame clients once
+        (refused at once; a first call sent before it matched our readers is lost: rmw_fastrtps#842)."""
+        from ct_interfaces.srv import GetContactFrame, Interpolate
+        from ct_ros.answering import wait_until_service_answers
+
+        for client, probe in ((self.interpolate, Interpolate.Request()),
+                              (self.get, GetContactFrame.Request(series_id="ct-probe", by_index=True))):
+            if not wait_until_service_answers(client, probe, timeout):
+                raise RuntimeError(f"service {client.srv_name} did not answer within {timeout} s")
+
     def close(self) -> None:
         import rclpy
 
@@ -140,6 +151,7 @@ def run(cases: list[str], calls: int, get_calls: int) -> int:
     client = _Client()
     rows_interp, rows_get, rows_size, rows_stream = [], [], [], []
     try:
+        client.wait_answering()
         for name in cases:
             mesh_path, paths, events, what = written[name]
             req = Interpolate.Request(mesh_path=str(mesh_path), keyframe_paths=[str(p) for p in paths],

@@ -46,6 +46,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ct_ros.answering import spinning, wait_until_service_answers
+
 POLLERS = 4
 POLL_RATE_HZ = 100.0
 SUBSCRIBERS = 2
@@ -87,8 +89,11 @@ def _poller(duration: float, rate: float, timeout: float, seed: int) -> dict:
 
     rclpy, node, executor = _worker_init(f"ct_soak_poller_{seed}")
     client = node.create_client(GetContactFrame, "/interpolator/get_contact_frame")
-    if not client.wait_for_service(timeout_sec=60.0):
-        raise SoakError("poller: /interpolator/get_contact_frame not available within 60 s")
+    # Answered once before the clock starts: a first call sent before the server matched this
+    # client's reader would never be answered (ros2/rmw_fastrtps#842).
+    probe = GetContactFrame.Request(series_id="ct-probe", by_index=True)
+    if not wait_until_service_answers(client, probe, 60.0, wait=spinning(executor)):
+        raise SoakError("poller: /interpolator/get_contact_frame did not answer within 60 s")
     print("ready", flush=True)
     rng = random.Random(seed)
     latencies: list[float] = []
@@ -516,8 +521,8 @@ class Soak:
         interp = node.create_client(Interpolate, "/interpolator/interpolate")
         scan_client = ActionClient(node, Scan, SCAN_ACTION) if args.scan else None
         try:
-            if not interp.wait_for_service(timeout_sec=60.0):
-                raise SoakError("/interpolator/interpolate not available within 60 s")
+            if not wait_until_service_answers(interp, Interpolate.Request(), 60.0, wait=spinning(executor)):
+                raise SoakError("/interpolator/interpolate did not answer within 60 s")
             count = [0]
 
             def request() -> Interpolate.Request:
@@ -533,8 +538,8 @@ class Soak:
             if not first.done() or not first.result().success:
                 why = first.result().message if first.done() else "no answer"
                 raise SoakError(f"the first Interpolate failed: {why}")
-            if scan_client is not None and not scan_client.wait_for_server(timeout_sec=60.0):
-                raise SoakError("no /scan action server within 60 s")
+            if scan_client is not None and not scan_client.wait_until_answering(60.0, wait=spinning(executor)):
+                raise SoakError("no /scan action server answering within 60 s")
             self.wall_start = time.time()  # the pollers call from their start, before the timeline's
             self.start_workers(args.duration)
             self._timeline(node, executor, interp, scan_client, request, Scan)
