@@ -13,11 +13,14 @@ say() { printf '[bootstrap] %s\n' "$*"; }
 # --- Debian packages: libusb for open3d and pyrealsense2; cmake and g++ to build ct_interfaces;
 #     Mesa's EGL (libegl1 + libegl-mesa0 + the DRI drivers) for MuJoCo's headless renderer (ct_robot).
 missing=()
-ldconfig -p 2>/dev/null | grep -q 'libusb-1.0.so.0' || missing+=(libusb-1.0-0)
+# The library list read once: `ldconfig -p | grep -q` under pipefail fails whenever grep exits before
+# ldconfig has written everything (SIGPIPE), which reported installed libraries as missing.
+libs=$(ldconfig -p 2>/dev/null || true)
+grep -q 'libusb-1.0.so.0' <<<"$libs" || missing+=(libusb-1.0-0)
 command -v cmake >/dev/null || missing+=(cmake)
 command -v g++ >/dev/null || missing+=(g++)
-ldconfig -p 2>/dev/null | grep -q 'libEGL.so.1 ' || missing+=(libegl1)
-ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so.0' || missing+=(libegl-mesa0 libgl1-mesa-dri)
+grep -q 'libEGL.so.1 ' <<<"$libs" || missing+=(libegl1)
+grep -q 'libEGL_mesa.so.0' <<<"$libs" || missing+=(libegl-mesa0 libgl1-mesa-dri)
 if [ ${#missing[@]} -gt 0 ]; then
   if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
     say "installing Debian packages: ${missing[*]}"
