@@ -56,6 +56,8 @@ from ct_ros.paths import DATA_ROOTS, PathRefused, data_roots_param, resolve_unde
 from ct_ros.rosbag2_format import qos_profile
 from ct_ros.runtime import CtNode, run_node
 
+# How long a failed rotation waits for a stop of the scanner's own before it is reported as a fault (s).
+TURNTABLE_FAULT_GRACE_S = 1.0
 # How a scan's status maps onto the action's terminal state.
 _OUTCOMES = {"complete": Outcome.SUCCEEDED, "cancelled": Outcome.CANCELED}
 
@@ -302,11 +304,10 @@ class _NodeRig:
         timeout = float(self._p["rotate_timeout"])
         future = self._node._rotate.send_goal_async(Rotate.Goal(angle=target, timeout=timeout))
         if not self._wait(future.done, 5.0):
-            raise ScanStopped("aborted", f"view {k}: the turntable did not answer the rotate goal within 5 s")
+            raise self._turntable_fault(f"view {k}: the turntable did not answer the rotate goal within 5 s")
         handle = future.result()
         if handle is None or not handle.accepted:
-            raise ScanStopped("aborted", f"view {k}: the turntable rejected rotating to "
-                                         f"{math.degrees(target):.1f} deg")
+            raise self._turntable_fault(f"view {k}: the turntable rejected rotating to {math.degrees(target):.1f} deg")
         result_future = handle.get_result_async()
         try:
             finished = self._wait(result_future.done, timeout + 5.0)
@@ -319,8 +320,15 @@ class _NodeRig:
                                          f"{timeout + 5.0:.1f} s")
         res = result_future.result().result
         if not res.success:
-            raise ScanStopped("aborted", f"view {k}: turntable fault while rotating to "
-                                         f"{math.degrees(target):.1f} deg: {res.message}")
+            raise self._turntable_fault(f"view {k}: turntable fault while rotating to "
+                                        f"{math.degrees(target):.1f} deg: {res.message}")
+
+    def _turntable_fault(self, text: str) -> ScanStopped:
+        """The scan's stop for a failed rotation, unless a stop of our own lands meanwhile (that one is raised)."""
+        # Under ros2 launch every node gets Ctrl-C at once, and the turntable, shutting down, can reject
+        # the next goal before this process has noticed its own signal: the scan was interrupted then.
+        self._wait(lambda: False, TURNTABLE_FAULT_GRACE_S)
+        return ScanStopped("aborted", text)
 
     def capture(self, k: int, target: float, frames: int) -> ViewCapture:
         """Collect the view's frame pairs (stamped after now) and the turntable's angles meanwhile."""

@@ -82,7 +82,7 @@ class FakeRig:
     """
 
     def __init__(self, node, rotate_time: float = 0.15, camera_rate: float = 30.0) -> None:
-        from rclpy.action import ActionServer, CancelResponse, GoalResponse
+        from rclpy.action import ActionServer, CancelResponse
         from rclpy.callback_groups import ReentrantCallbackGroup
         from sensor_msgs.msg import CameraInfo, Image, JointState
 
@@ -94,12 +94,15 @@ class FakeRig:
         self.moving = False
         self.camera_on = True
         self.fail_at_goal: int | None = None  # 0-based rotate goal index that aborts like an unplugged servo
+        self.reject_from_goal: int | None = None  # goals from this 0-based index on are rejected
+        self.on_reject = lambda: None  # called (in the executor) when a goal is rejected
+        self.goal_requests = 0
         self.goals: list[float] = []
         self.lock = threading.Lock()
         group = ReentrantCallbackGroup()
         self.Rotate = Rotate
         self.server = ActionServer(node, Rotate, ROTATE_ACTION, self._execute, callback_group=group,
-                                   goal_callback=lambda g: GoalResponse.ACCEPT,
+                                   goal_callback=self._accept,
                                    cancel_callback=lambda g: CancelResponse.ACCEPT)
         self.js_pub = node.create_publisher(JointState, JOINT_STATES_TOPIC, 10)
         live = camera_topics()  # the names realsense-ros and camera_node publish by default
@@ -114,6 +117,15 @@ class FakeRig:
         self.frames_published = 0
         node.create_timer(0.02, self._publish_joint_state, callback_group=group)
         node.create_timer(1.0 / camera_rate, self._publish_frame, callback_group=group)
+
+    def _accept(self, goal):
+        from rclpy.action import GoalResponse
+
+        self.goal_requests += 1
+        if self.reject_from_goal is not None and self.goal_requests > self.reject_from_goal:
+            self.on_reject()
+            return GoalResponse.REJECT
+        return GoalResponse.ACCEPT
 
     def _execute(self, handle):
         index = len(self.goals)

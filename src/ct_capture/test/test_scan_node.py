@@ -6,7 +6,9 @@ tests pin the scan node's own behaviour, including faults the real nodes cannot 
 from __future__ import annotations
 
 import math
+import signal
 import sys
+import threading
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 
@@ -180,6 +182,22 @@ def test_cancel_and_missing_camera(tmp_path, processes, ros) -> None:
     assert "camera missing" in r.message and "/camera/camera/color/image_raw" in r.message, r.message
     # A scan that never started leaves no (empty) bag folder behind (issue 8).
     assert r.bag_path == "" and not list((tmp_path / "scans").glob("t1_final_*")), r.message
+
+
+def test_a_rotation_refused_just_before_the_scanner_is_stopped_is_an_interruption(tmp_path, processes, ros) -> None:
+    # Under ros2 launch every node gets Ctrl-C at once; the turntable, shutting down first, rejects the
+    # next goal before the scanner notices its own signal (seen once in a fresh clone's CI).
+    rig = FakeRig(ros.node, rotate_time=0.2)
+    proc = start_scanner(processes, tmp_path)
+    client = ScanClient(ros)
+    client.wait_ready()
+    rig.reject_from_goal = 2
+    rig.on_reject = lambda: threading.Timer(0.3, proc.send_signal, (signal.SIGINT,)).start()
+    r = client.run(trial_id="t1", keyframe_name="initial", view_count=6, frames_per_view=1).result
+    assert proc.wait(timeout=15) == 0, processes.output(proc)
+    assert not r.success and "interrupted" in r.message and "rejected" not in r.message, r.message
+    with ScanBagReader(r.bag_path) as reader:
+        assert reader.status == "interrupted" and len(reader.views()) == r.view_count >= 1
 
 
 def test_ctrl_c_mid_scan_leaves_a_readable_bag(tmp_path, processes, ros) -> None:
