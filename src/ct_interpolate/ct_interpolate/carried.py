@@ -167,6 +167,81 @@ def centre_vertex(mesh: ObjectMesh, patch: Patch) -> int:
     return int(v[int(np.argmin(np.linalg.norm(mesh.vertices[v] - c, axis=1)))])
 
 
+#: Rounds of the centre's refinement (`geodesic_centre`); 0 keeps the vertex nearest the centroid.
+CENTRE_ROUNDS = 2
+
+
+def _centre_offset(r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """Offset (2,) of the centre, in the polar frame, of a loop of polar points (r_j, phi_j).
+
+    (1/pi) x the integral of r(phi) u(phi) dphi, each point weighted by its share of the angle:
+    0 about a geodesic disk's centre (r constant) and an ellipse's (r(phi) = r(phi + pi)) however
+    curved the surface (the directions at the centre cover the circle whatever the boundary's
+    arc lengths; weights by arc length put a cap over a horn tip 6 mm off), and the offset of a
+    flat circle's centre to first order.
+    """
+    order = np.argsort(phi)
+    a = phi[order]
+    gap = np.diff(np.concatenate([a, a[:1] + 2 * np.pi]))
+    share = np.empty(len(a))
+    share[order] = 0.5 * (gap + np.roll(gap, 1))
+    return (share[:, None] * _polar_xy(r, phi)).sum(axis=0) / np.pi
+
+
+def geodesic_centre(mesh: ObjectMesh, tracer: PathTracer, starts: list[int], cycle: np.ndarray,
+                    local: LocalSurface | None = None) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
+    """(centre vertex, r, phi, reference) of a patch whose boundary is `cycle`: the vertex its boundary surrounds evenly.
+
+    Neither the patch root PR (deepest by edge-graph distance) nor the vertex nearest the 3-D
+    centroid (which lies below a curved patch) is reliably the pad's geodesic centre: 2-5 mm off
+    on the armadillo, the duck and the bull (issue 11), and two geodesics a few mm apart at their
+    ends part further in between, which carried whole patches 5 mm off. From each of `starts`
+    the centre steps CENTRE_ROUNDS times to the exp map of `_centre_offset` (zero at a geodesic
+    disk's or ellipse's centre), stopping when the step is under half an edge or returns to a
+    vertex seen; of every vertex visited the one whose boundary distances r spread least (standard
+    deviation) is taken, which rejects the steps a thin part's sparse boundary directions bias.
+    Returns the polar coordinates of `cycle` about it against the unit tangent `reference` too,
+    so they are not traced twice.
+    """
+    x = mesh.vertices
+    found: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+
+    def visit(v: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if v not in found:
+            ref = _tangent(mesh, v, x[int(cycle[0])] - x[v])
+            found[v] = (*polar_coordinates(mesh, tracer, v, cycle, ref, local), ref)
+        return found[v]
+
+    for start in dict.fromkeys(int(s) for s in starts):
+        centre = start
+        for _ in range(CENTRE_ROUNDS + 1):
+            r, phi, ref = visit(centre)
+            shift = _centre_offset(r, phi)
+            if float(np.linalg.norm(shift)) < 0.5 * mesh.mean_edge_length:
+                break
+            step = shift[0] * ref + shift[1] * np.cross(mesh.vertex_normals[centre], ref)
+            if local is not None:
+                end = np.asarray(local.tracer.trace_geodesic_from_vertex(local.local_vertex(centre), step))[-1]
+            else:
+                end = np.asarray(geodesic_tracer(mesh).trace_geodesic_from_vertex(centre, step))[-1]
+            moved = int(mesh.kdtree.query(end)[1])
+            if moved in found or (local is not None and not np.isin(moved, local.vertices)):
+                break
+            centre = moved
+        else:
+            visit(centre)
+    best = min(found, key=lambda v: float(np.std(found[v][0])))
+    r, phi, ref = found[best]
+    return best, r, phi, ref
+
+
+def _turned(mesh: ObjectMesh, vertex: int, phi: np.ndarray, ref: np.ndarray, new_ref: np.ndarray) -> np.ndarray:
+    """Angles `phi` measured from tangent `ref` at `vertex`, re-measured from tangent `new_ref`."""
+    side = np.cross(mesh.vertex_normals[vertex], ref)
+    delta = float(np.arctan2(np.dot(new_ref, side), np.dot(new_ref, ref)))
+    return (phi - delta + np.pi) % (2 * np.pi) - np.pi
+
+
 def polar_coordinates(mesh: ObjectMesh, tracer: PathTracer, root: int, vertices: np.ndarray,
                       reference: np.ndarray, local: LocalSurface | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(r, phi) of each vertex about `root`: geodesic length and first direction's angle from `reference`.
@@ -258,6 +333,10 @@ def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, coun
     # along an ellipse's major axis and may sit off-centre differently in the two keyframes.
     ca, cb = centre_vertex(mesh, pa), centre_vertex(mesh, pb)
     local = LocalSurface.build(mesh, ca, cb, pa.boundary, pb.boundary) if tracer.method == "flip" else None
+    ci = orient_cycle(mesh, pa.boundary, *(start_a or (None, None)))
+    cf = orient_cycle(mesh, pb.boundary, *(start_b or (None, None)))
+    ca, ra, pha, ref0_a = geodesic_centre(mesh, tracer, [pa.root, ca], ci, local)
+    cb, rb, phb, ref0_b = geodesic_centre(mesh, tracer, [pb.root, cb], cf, local)
     line = local.polyline(tracer, ca, cb) if local is not None else tracer.polyline(ca, cb)
     tracer.paths += 1
     samples = resample_polyline(line, frames)
@@ -265,8 +344,6 @@ def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, coun
     root_track[0], root_track[-1] = pa.root, pb.root  # the keyframes' own PR at their frames
     length = float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum())
     still = length < STILL_EDGES * mesh.mean_edge_length
-    ci = orient_cycle(mesh, pa.boundary, *(start_a or (None, None)))
-    cf = orient_cycle(mesh, pb.boundary, *(start_b or (None, None)))
     if still:
         # Same place: one fixed world direction at the shared centre serves both keyframes.
         ref = _tangent(mesh, ca, x[int(ci[0])] - x[ca])
@@ -276,9 +353,10 @@ def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, coun
         travel = np.gradient(samples, axis=0)
         ref_a = _tangent(mesh, ca, travel[0])
         ref_b = _tangent(mesh, cb, travel[-1])
-    # Polar coordinates of every PB vertex of both keyframes (the IB samples are PB vertices).
-    ra, pha = polar_coordinates(mesh, tracer, ca, ci, ref_a, local)
-    rb, phb = polar_coordinates(mesh, tracer, cb, cf, ref_b, local)
+    # Polar coordinates of every PB vertex of both keyframes (the IB samples are PB vertices),
+    # re-measured from the directions of travel.
+    pha = _turned(mesh, ca, pha, ref0_a, ref_a)
+    phb = _turned(mesh, cb, phb, ref0_b, ref_b)
     polar_a = {int(v): (r, p) for v, r, p in zip(ci.tolist(), ra, pha)}
     polar_b = {int(v): (r, p) for v, r, p in zip(cf.tolist(), rb, phb)}
     if start_a is not None and start_b is not None:

@@ -459,3 +459,31 @@ def test_an_ellipse_stretching_one_axis_and_shrinking_the_other_is_not_read_as_a
            keyframe(sphere, 1.0, index=_ellipse(sphere, [1, 0, 0], 0.006, 0.010))]
     twist = interpolate(sphere, kfs).tracks[0].twist_deg
     assert (twist > 60) if turned else (twist < 30), twist
+
+
+@pytest.mark.parametrize("minor", [0.010, 0.005])
+def test_the_carried_centre_is_found_from_a_start_off_centre(minor):
+    """Issue 11: the vertex nearest the 3-D centroid (or PR) sat 2-5 mm off a curved pad's centre and
+    the carried patch followed a geodesic up to 5 mm off the truth's; the refinement finds the
+    centre of a disk and of an ellipse (10 x `minor` mm) from a start 4 mm off along its long axis."""
+    from ct_interpolate import carried
+    from ct_interpolate.geodesics import PathTracer
+    from ct_interpolate.interpolation_boundary import orient_cycle
+
+    m = make_object("sphere", edge_length=0.002)
+    x = m.vertices
+    c = surface_point(m, [1, 0, 0])
+    local = x - c  # near the pole (1, 0, 0) the y and z axes span the tangent plane
+    mask = (local[:, 1] / 0.010) ** 2 + (local[:, 2] / minor) ** 2 <= 1.0
+    mask &= local[:, 0] > -0.01
+    patch = extract_patch(m, "index", mask)
+    cycle = orient_cycle(m, patch.boundary, None, None)
+    centre = int(np.argmin(np.linalg.norm(x - c, axis=1)))
+    start = int(np.argmin(np.linalg.norm(x - surface_point(m, [1, 0.15, 0]), axis=1)))
+    assert np.linalg.norm(x[start] - c) > 0.004
+    found, r, phi, ref = carried.geodesic_centre(m, PathTracer(m), [start], cycle)
+    assert np.linalg.norm(x[found] - x[centre]) <= 1.01 * m.mean_edge_length
+    assert len(r) == len(cycle) and abs(float(ref @ m.vertex_normals[found])) < 1e-9
+    # The polar coordinates returned are those about the vertex found.
+    again, _ = carried.polar_coordinates(m, PathTracer(m), found, cycle, ref)
+    assert np.allclose(again, r)
