@@ -26,6 +26,7 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
+from .graph import connected_components
 from .keyframe import Keyframe, PatchEvent
 from .mesh import ObjectMesh
 from .render import o3d_tensor
@@ -310,6 +311,33 @@ def _normalised_distance(fields: SurfaceFields, state: _PadState) -> tuple[np.nd
     return rho / total, fields.nearest_vertex(point)
 
 
+def _keep_centre_piece(mesh: ObjectMesh, labels: np.ndarray, i: int, centre: int) -> None:
+    """Unlabel (in place) every piece of label i but the one holding its centre vertex."""
+    parts = connected_components(mesh, labels == i)
+    for part in parts if len(parts) > 1 else ():
+        if not np.isin(centre, part):
+            labels[part] = -1
+
+
+def _one_disk(mesh: ObjectMesh, labels: np.ndarray, i: int, centre: int) -> None:
+    """Make pad i's vertices (in place) one disk round its centre, as a finger pad's contact is.
+
+    The blended distance field can dip below 1 on a stray vertex beyond a fold (ellipses on the
+    bull: a one-vertex second component, which every method's keyframe check refuses): only the
+    piece holding the centre is in contact. And a geodesic disk wider than a thin part (a leg, a
+    blade) rings it into a band no fingertip makes: there the pad touches only the side facing it
+    (vertex normals within 90 deg of the centre's). A ring round a protrusion that sticks out
+    along the centre's normal (three keyframes on the bull: an 11 mm pad round the base of a
+    horn) faces the finger all round and stays a band; such a keyframe's patch takes the horn in.
+    """
+    _keep_centre_piece(mesh, labels, i, centre)
+    mask = labels == i
+    if len(connected_components(mesh, ~mask)) > 1:
+        away = mask & (mesh.vertex_normals @ mesh.vertex_normals[centre] <= 0.0)
+        labels[away] = -1
+        _keep_centre_piece(mesh, labels, i, centre)
+
+
 def waypoint(t: float, v: int, r: float, minor: float | None = None,
              axis: Sequence[float] | None = None) -> PadWaypoint:
     """PadWaypoint at time t (s) on vertex v, radius r (m), optional minor radius and major axis."""
@@ -373,9 +401,12 @@ class PadTruth:
             labels[inside] = i
             best[inside] = rho[inside]
             centres.append((i, centre))
-        # A pad in contact always holds at least the vertex at its centre, however small.
+        # A pad in contact always holds at least the vertex at its centre, however small, and is
+        # one disk round it.
         for i, centre in centres:
             labels[centre] = i
+        for i, centre in centres:
+            _one_disk(self.mesh, labels, i, centre)
         if len(self._truth_cache) > 256:
             self._truth_cache.clear()
         self._truth_cache[key] = labels
