@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from ct_interpolate.core import InterpolationOptions, interpolate, reconstruct_patch
+from ct_mesh.mesh import ObjectMesh
 from ct_mesh.pads import _pad_state, _point_along
 
 from . import bench_interpolate as bench
@@ -90,7 +91,7 @@ def diagnose(scenario: synthetic.Scenario, motion: str) -> list[dict]:
     return out
 
 
-def _near_polyline(mesh, line: np.ndarray, tol: float) -> np.ndarray:
+def _near_polyline(mesh: ObjectMesh, line: np.ndarray, tol: float) -> np.ndarray:
     """(V,) bool: vertices within `tol` metres of a polyline (sampled at a fifth of `tol`)."""
     n = max(2, int(np.ceil(float(np.linalg.norm(np.diff(line, axis=0), axis=1).sum()) / (0.2 * tol))))
     pts = np.array([_point_along(line, f) for f in np.linspace(0.0, 1.0, n)])
@@ -126,7 +127,8 @@ def render_case(scenario: synthetic.Scenario, motion: str, label: str, frame: in
     tol = 0.45 * float(mesh.mean_edge_length)
     for a, b in zip(pad.waypoints, pad.waypoints[1:]):
         colours[_near_polyline(mesh, scenario.fields.geodesic_path(a.vertex, b.vertex), tol)] = (0.15, 0.3, 0.9)
-    track = next(tr for tr in result.tracks if tr.label == label and tr.first_frame <= frame <= tr.first_frame + tr.ib.shape[1] - 1)
+    track = next(tr for tr in result.tracks
+                 if tr.label == label and tr.first_frame <= frame <= tr.first_frame + tr.ib.shape[1] - 1)
     colours[_near_polyline(mesh, x[track.root], tol)] = (0.8, 0.2, 0.8)
     focus = truth | pred
     centre = x[focus].mean(axis=0) if focus.any() else x.mean(axis=0)
@@ -141,7 +143,7 @@ def render_case(scenario: synthetic.Scenario, motion: str, label: str, frame: in
         d = np.cos(tilt) * normal + np.sin(tilt) * np.cross(up, normal)
         f = 0.5 * size / np.tan(0.35)
         cam = PinholeCamera(size, size, f, f, (size - 1) / 2, (size - 1) / 2,
-                            look_at(centre + d * 1.4 * reach / np.tan(0.35), centre, up))
+                            look_at(centre + d * 1.4 * reach / np.tan(0.35), centre, up.tolist()))
         images.append(render(mesh, cam, [colours], smooth=True))
         captions.append(f"{scenario.name} {label} #{frame} {motion}" if tilt == 0 else "tilted 50 deg")
     return contact_sheet(images, cols=2, labels=captions)
@@ -188,6 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--primitives", action="store_true", help="the bundled scenarios instead")
     parser.add_argument("--render", type=Path, help="write close-ups of each motion's worst patch-frames here")
     parser.add_argument("--worst", type=int, default=3, help="how many worst patch-frames to render (default 3)")
+    parser.add_argument("--case", action="append", default=[], metavar="SCENARIO:LABEL:FRAME",
+                        help="with --render: render only this patch-frame (carried motion), e.g. "
+                             "sliding_disks/armadillo:thumb:14; repeatable; no tables")
     args = parser.parse_args(argv)
     kinds = [k.strip() for k in args.scenarios.split(",") if k.strip()]
     scenarios: list[synthetic.Scenario] = []
@@ -212,6 +217,25 @@ def main(argv: list[str] | None = None) -> int:
                     scenarios.append(builders[k](mesh, f"{k}/{m.name}"))
                 except Exception as exc:  # noqa: BLE001  (a truth the mesh cannot pose)
                     print(f"skipped {k}/{m.name}: {exc}", file=sys.stderr)
+    if args.case:
+        if args.render is None:
+            parser.error("--case needs --render DIR")
+        args.render.mkdir(parents=True, exist_ok=True)
+        by_name = {sc.name: sc for sc in scenarios}
+        for case in args.case:
+            try:
+                name, label, frame = case.rsplit(":", 2)
+                scenario = by_name[name]
+                index = int(frame)
+            except (ValueError, KeyError):
+                parser.error(f"--case {case!r}: expected SCENARIO:LABEL:FRAME with a scenario of "
+                             f"{', '.join(by_name) or '(none chosen)'}")
+            path = args.render / f"carried_{name.replace('/', '_')}_{label}_{index}.png"
+            from ct_mesh.render import save_png
+
+            save_png(render_case(scenario, "carried", label, index, size=200), path)
+            print(path)
+        return 0
     for motion in ("paper", "carried"):
         records: list[dict] = []
         for sc in scenarios:

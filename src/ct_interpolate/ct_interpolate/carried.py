@@ -190,7 +190,7 @@ def _centre_offset(r: np.ndarray, phi: np.ndarray) -> np.ndarray:
 
 def geodesic_centre(mesh: ObjectMesh, tracer: PathTracer, starts: list[int], cycle: np.ndarray,
                     local: LocalSurface | None = None) -> tuple[int, np.ndarray, np.ndarray, np.ndarray]:
-    """(centre vertex, r, phi, reference) of a patch whose boundary is `cycle`: the vertex its boundary surrounds evenly.
+    """(centre vertex, r, phi, reference) of a patch bounded by `cycle`: the vertex its boundary surrounds evenly.
 
     Neither the patch root PR (deepest by edge-graph distance) nor the vertex nearest the 3-D
     centroid (which lies below a curved patch) is reliably the pad's geodesic centre: 2-5 mm off
