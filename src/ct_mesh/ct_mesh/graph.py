@@ -71,8 +71,20 @@ def connected_components(mesh: ObjectMesh, vertex_mask: npt.ArrayLike) -> list[n
     idx = np.flatnonzero(mask)
     if idx.size == 0:
         return []
-    sub = vertex_adjacency(mesh)[idx][:, idx]
-    n, lab = _cc(sub, directed=False)
+    if idx.size * 8 > mask.size:
+        # A large selection (the unlabelled rest of a mesh, for the exterior fill): slicing the
+        # adjacency sorts its column indices (30 ms at 41k vertices); the graph of the mesh edges
+        # with both ends selected, built in O(V + E), gives the same groups in a few ms.
+        e = mesh.edges
+        keep = mask[e[:, 0]] & mask[e[:, 1]]
+        graph = sp.csr_matrix((np.ones(int(keep.sum()), dtype=np.int8), (e[keep, 0], e[keep, 1])),
+                              shape=(mask.size, mask.size))
+        _, full = _cc(graph, directed=False)
+        _, lab = np.unique(full[idx], return_inverse=True)
+        n = int(lab.max()) + 1
+    else:
+        sub = vertex_adjacency(mesh)[idx][:, idx]
+        n, lab = _cc(sub, directed=False)
     order = np.argsort(lab, kind="stable")
     groups = np.split(idx[order], np.cumsum(np.bincount(lab, minlength=n))[:-1])
     groups.sort(key=lambda g: (-len(g), int(g[0])))

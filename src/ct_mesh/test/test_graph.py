@@ -106,3 +106,26 @@ def test_multi_seed_flood_fill_and_paths_on_box():
     assert len(hop) <= len(dij) and path_length(m, dij) <= path_length(m, hop) + 1e-12
     with pytest.raises(GraphError, match="out of range"):
         neighbours(m, m.vertex_count)
+
+
+def test_connected_components_of_a_large_selection_match_the_subgraph_ones():
+    """A selection over an eighth of the mesh takes the edge-list route; same groups, same order."""
+    import scipy.sparse.csgraph as csgraph
+
+    from ct_mesh.graph import vertex_adjacency
+    from ct_mesh.objects import make_object
+
+    mesh = make_object("sphere", edge_length=0.004)
+    rng = np.random.default_rng(3)
+    counts = []
+    for fraction in (0.3, 0.6, 0.95):
+        mask = rng.random(mesh.vertex_count) < fraction
+        assert mask.sum() * 8 > mask.size
+        idx = np.flatnonzero(mask)
+        n, lab = csgraph.connected_components(vertex_adjacency(mesh)[idx][:, idx], directed=False)
+        expected = sorted((idx[lab == k] for k in range(n)), key=lambda g: (-len(g), int(g[0])))
+        got = connected_components(mesh, mask)
+        assert len(got) == len(expected)
+        assert all(np.array_equal(a, b) for a, b in zip(got, expected))
+        counts.append(len(got))
+    assert max(counts) > 10 and min(counts) == 1  # many pieces and one
