@@ -32,9 +32,9 @@ from ct_mesh.topology import (
     vertex_faces,
 )
 
-from .carried import carry_patch
+from .carried import carry_patch, centre_vertex, geodesic_centre
 from .geodesics import PATH_METHODS, PathTracer
-from .interpolation_boundary import boundary_point_count, correspondence, interpolation_boundary
+from .interpolation_boundary import boundary_point_count, correspondence, interpolation_boundary, orient_cycle
 from .patches import Patch, PatchError, extract_patches
 
 EVENT_KINDS = ("create", "delete")
@@ -205,11 +205,11 @@ def interpolate(mesh: ObjectMesh, keyframes: list[Keyframe], options: Interpolat
                 # Never root-only on a keyframe's own frame: that frame shows the keyframe exactly.
                 ev_frame = min(max(ev_frame, i0 + 1), i1)
                 tracks.append(create_patch(mesh, tracer, patches[k + 1][label], counts[label],
-                                           kb.starts.get(label), k, ev_frame, i1, timings))
+                                           kb.starts.get(label), k, ev_frame, i1, timings, options.boundary_motion))
             else:
                 ev_frame = min(max(ev_frame, i0), i1 - 1)
                 tracks.append(delete_patch(mesh, tracer, patches[k][label], counts[label],
-                                           ka.starts.get(label), k, i0, ev_frame, timings))
+                                           ka.starts.get(label), k, i0, ev_frame, timings, options.boundary_motion))
             resolved_events.append(PatchEvent(label, kind, float(t0 + ev_frame / fps)))
         if progress is not None:
             progress(n + 1, len(plans))
@@ -305,34 +305,54 @@ def correspondence_turn(mesh: ObjectMesh, ib_a: np.ndarray, ib_b: np.ndarray) ->
     return float(np.degrees(np.mean(np.arccos(np.clip(cos, -1.0, 1.0)))))
 
 
-def create_patch(mesh: ObjectMesh, tracer: PathTracer, pb: Patch, count: int, start_b: tuple[int, int] | None,
-                 interval: int, event_frame: int, last_frame: int, timings: dict[str, float]) -> PatchTrack:
-    """Creation (paper III.C): the patch grows from its root PR, a source with no area, from `event_frame`.
+def _event_source(mesh: ObjectMesh, tracer: PathTracer, patch: Patch, motion: str) -> int:
+    """Where a created patch grows from (a deleted one shrinks to): PR (paper), its refined centre (carried).
 
-    Every IB point starts at PR and follows the geodesic to its IB_f point; the root stays put.
+    A geodesic from the centre to a boundary point, cut at a fraction s, ends at the exp map of s
+    times its length: growth from the centre is the radial growth of a pad pressed there, while PR
+    may sit 1-3 mm off a curved pad's centre (issue 11).
+    """
+    if motion != "carried" or tracer.method != "flip":
+        return int(patch.root)
+    cycle = orient_cycle(mesh, patch.boundary, None, None)
+    return geodesic_centre(mesh, tracer, [patch.root, centre_vertex(mesh, patch)], cycle)[0]
+
+
+def create_patch(mesh: ObjectMesh, tracer: PathTracer, pb: Patch, count: int, start_b: tuple[int, int] | None,
+                 interval: int, event_frame: int, last_frame: int, timings: dict[str, float],
+                 motion: str = "paper") -> PatchTrack:
+    """Creation (paper III.C): the patch grows from a source with no area, from `event_frame`.
+
+    Every IB point starts at the source (`_event_source`: PR, or the refined centre for the carried
+    motion) and follows the geodesic to its IB_f point; the root stays there (PR at the keyframe).
     """
     with _timed(timings, "correspondence"):
         ib_b = interpolation_boundary(mesh, pb.boundary, count, start_b)
+        source = _event_source(mesh, tracer, pb, motion)
     with _timed(timings, "paths"):
         frames = last_frame - event_frame + 1
-        ib = tracer.geodesic_matrix(np.full(len(ib_b), pb.root), ib_b, frames)
-    return PatchTrack(pb.label, "create", interval, event_frame, ib, np.full(frames, pb.root), 0.0,
-                      _area(mesh, pb.vertices))
+        ib = tracer.geodesic_matrix(np.full(len(ib_b), source), ib_b, frames)
+    root = np.full(frames, source)
+    root[-1] = pb.root
+    return PatchTrack(pb.label, "create", interval, event_frame, ib, root, 0.0, _area(mesh, pb.vertices))
 
 
 def delete_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, count: int, start_a: tuple[int, int] | None,
-                 interval: int, first_frame: int, event_frame: int, timings: dict[str, float]) -> PatchTrack:
-    """Deletion (paper III.C): the patch collapses into its root PR, a sink with no area, by `event_frame`.
+                 interval: int, first_frame: int, event_frame: int, timings: dict[str, float],
+                 motion: str = "paper") -> PatchTrack:
+    """Deletion (paper III.C): the patch collapses into a sink with no area by `event_frame`.
 
-    Every IB_i point follows the geodesic to PR; the root stays put.
+    Every IB_i point follows the geodesic to the sink (`_event_source`); the root stays there.
     """
     with _timed(timings, "correspondence"):
         ib_a = interpolation_boundary(mesh, pa.boundary, count, start_a)
+        sink = _event_source(mesh, tracer, pa, motion)
     with _timed(timings, "paths"):
         frames = event_frame - first_frame + 1
-        ib = tracer.geodesic_matrix(ib_a, np.full(len(ib_a), pa.root), frames)
-    return PatchTrack(pa.label, "delete", interval, first_frame, ib, np.full(frames, pa.root),
-                      _area(mesh, pa.vertices), 0.0)
+        ib = tracer.geodesic_matrix(ib_a, np.full(len(ib_a), sink), frames)
+    root = np.full(frames, sink)
+    root[0] = pa.root
+    return PatchTrack(pa.label, "delete", interval, first_frame, ib, root, _area(mesh, pa.vertices), 0.0)
 
 
 class Interpolation:

@@ -487,3 +487,23 @@ def test_the_carried_centre_is_found_from_a_start_off_centre(minor):
     # The polar coordinates returned are those about the vertex found.
     again, _ = carried.polar_coordinates(m, PathTracer(m), found, cycle, ref)
     assert np.allclose(again, r)
+
+
+@pytest.mark.parametrize("kind", ["create", "delete"])
+def test_created_and_deleted_patches_grow_from_the_refined_centre_not_an_off_centre_root(sphere, kind):
+    """Issue 11: a created palm grew from PR, 1-3 mm off a curved pad's centre (the camel: 0.000 IoU
+    frames); the carried motion grows it from the centre `geodesic_centre` finds, the paper's from PR."""
+    x = sphere.vertices
+    palm = disk(sphere, [-1, 0, 0], 0.012)
+    centre = int(np.argmin(np.linalg.norm(x - surface_point(sphere, [-1, 0, 0]), axis=1)))
+    off = int(np.argmin(np.linalg.norm(x - surface_point(sphere, [-1, 0.15, 0]), axis=1)))
+    assert palm[off] and np.linalg.norm(x[off] - x[centre]) > 0.004
+    with_palm = dataclasses.replace(keyframe(sphere, 0.0 if kind == "delete" else 2.0, palm=palm,
+                                             index=disk(sphere, [1, 0, 0], 0.008)), roots={"palm": off})
+    without = keyframe(sphere, 2.0 if kind == "delete" else 0.0, index=disk(sphere, [1, 0, 0], 0.008))
+    kfs = [with_palm, without] if kind == "delete" else [without, with_palm]
+    for motion, expected in (("carried", centre), ("paper", off)):
+        it = interpolate(sphere, kfs, InterpolationOptions(boundary_motion=motion))
+        event = next(p for i in range(it.frame_count) if (p := it.frame(i).patch("palm")) is not None
+                     and p.root_only)
+        assert np.linalg.norm(x[event.root_vertex] - x[expected]) <= 1.01 * sphere.mean_edge_length, motion
