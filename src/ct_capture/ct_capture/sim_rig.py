@@ -71,7 +71,36 @@ REALISM_DEFAULTS: dict[str, Any] = {
     # Motion blur: horizontal box blur (pixels at camera.width) of the object window, as from a turntable
     # still settling during the exposure (blur = image velocity x exposure time).
     "motion_blur": 0,
+    # Rounded edges: the true object's edges and corners along its bounding box rounded to this radius (m);
+    # a printed or milled part's edge is a fillet of about the nozzle width or the tool radius, its CAD sharp.
+    "edge_radius": 0.0,
+    # Lens distortion of the colour camera, Brown-Conrady [k1, k2, p1, p2, k3] (normalised image
+    # coordinates, OpenCV's plumb_bob order). The D415 reports zero colour coefficients (librealsense
+    # issue #1430: "projection without coefficients is the most accurate", the residual "about 1 pixel at
+    # extremes"), so the reconstruction gets no coefficients and the aligned depth, projected with the
+    # reported pinhole, does not follow the colour image's distortion.
+    "lens_distortion": [0.0, 0.0, 0.0, 0.0, 0.0],
+    # Glossy paint: a Blinn-Phong highlight (Blinn, SIGGRAPH 1977) in the light's colour, as the
+    # dichromatic reflection model has it (Shafer, Color Res. Appl. 1985: the interface reflection
+    # carries the illuminant's colour, not the pigment's); peak strength (fraction of white), exponent.
+    "specular": 0.0, "shininess": 40.0,
+    # The room's ambient light changing between views (daylight, people moving, other lamps): per view, a
+    # log-normal gain of the ambient part of the shading (std dev of log gain); the lamp's part is unchanged.
+    "ambient_sigma": 0.0,
+    # Cast shadows of the lamp: where the object (or the clamp) blocks the ray to the lamp, this fraction of
+    # the direct light is missing (1 = a point lamp's hard shadow, less for a large diffuse lamp).
+    "shadow": 0.0,
+    # A holder jaw (clamp) on the turntable pressed against the object's side, turning with it, this tall
+    # (m; 2 cm wide, 1 cm thick, grey): it occludes part of the object and touches its point cloud.
+    "clamp_height": 0.0,
+    # Background clutter: this many random boxes and cylinders (2-6 cm, random colours) on the table around
+    # the turntable, off the camera's line of sight to it.
+    "clutter": 0,
 }
+# Realism keys whose value is a list of numbers, with their length.
+_REALISM_VECTORS = {"cad_scale": 3, "depth_color_shift": 2, "lens_distortion": 5}
+_CLAMP_SIZE = (0.01, 0.02)  # m: thickness (radial), width (tangential)
+_CLAMP_COLOR = np.array([128, 128, 132], np.uint8)
 
 REALISM_PRESETS: dict[str, dict[str, Any]] = {
     "none": {},
@@ -163,6 +192,71 @@ def _color(value: Any, key: str, source: str) -> np.ndarray:
     return np.round(arr).astype(np.uint8)  # uint8: ct_mesh.render.shade reads floats <= 1 as 0..1
 
 
+def _clutter(count: int, seed: int, table_size: Sequence[float], keep_out: float,
+             camera_azimuth: float) -> list[tuple[ObjectMesh, np.ndarray]]:
+    """`count` random boxes and cylinders on the table top, outside `keep_out` (m) of the axis and off the
+    camera's side (within 40 deg of its azimuth they would hide the turntable), with random colours."""
+    rng = np.random.default_rng([seed, 0xC1077E])
+    out: list[tuple[ObjectMesh, np.ndarray]] = []
+    half = np.asarray(table_size[:2], dtype=np.float64) / 2 - 0.04
+    placed: list[tuple[np.ndarray, float]] = []
+    for _attempt in range(400):
+        if len(out) == count:
+            break
+        size = rng.uniform([0.02, 0.02, 0.03], [0.06, 0.06, 0.10])
+        radius = float(np.hypot(size[0], size[1]) / 2)
+        xy = rng.uniform(-half, half)
+        az = math.atan2(xy[1], xy[0])
+        off_camera = abs((az - camera_azimuth + math.pi) % (2 * math.pi) - math.pi) > math.radians(40)
+        clear = np.linalg.norm(xy) > keep_out + radius + 0.01 and all(
+            np.linalg.norm(xy - c) > r + radius + 0.005 for c, r in placed)
+        if not (off_camera and clear):
+            continue
+        if rng.random() < 0.5:
+            shape = objects.box(tuple(size), edge_length=0.01)
+        else:
+            shape = objects.cylinder(float(min(size[:2]) / 2), float(size[2]), edge_length=0.01)
+        pose = _rotation_z(float(rng.uniform(0, math.pi)))
+        pose[:3, 3] = [xy[0], xy[1], -shape.vertices[:, 2].min()]
+        out.append((_transformed(shape, pose, f"clutter_{len(out)}"), rng.integers(0, 256, 3).astype(np.uint8)))
+        placed.append((xy, radius))
+    if len(out) < count:
+        raise RigError(f"cannot place {count} clutter objects on the table")
+    return out
+
+
+def lens_source_pixels(intr: Intrinsics, coeffs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per pixel of the distorted image, (H,W) float32 u and v of the pinhole image it sees.
+
+    Brown-Conrady maps an undistorted normalised point x to x (1 + k1 r^2 + k2 r^4 + k3 r^6) + tangential
+    terms; a distorted pixel's undistorted point is found by fixed-point iteration (as librealsense's
+    rs2_deproject_pixel_to_point does, 10 rounds).
+    """
+    k1, k2, p1, p2, k3 = (float(c) for c in coeffs)
+    xd = ((np.arange(intr.width, dtype=np.float64) - intr.cx) / intr.fx)[None, :].repeat(intr.height, axis=0)
+    yd = ((np.arange(intr.height, dtype=np.float64) - intr.cy) / intr.fy)[:, None].repeat(intr.width, axis=1)
+    x, y = xd.copy(), yd.copy()
+    for _ in range(10):
+        r2 = x * x + y * y
+        radial = 1 + ((k3 * r2 + k2) * r2 + k1) * r2
+        dx = 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        dy = p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        x, y = (xd - dx) / radial, (yd - dy) / radial
+    return (x * intr.fx + intr.cx).astype(np.float32), (y * intr.fy + intr.cy).astype(np.float32)
+
+
+def _sample_bilinear(image: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(H,W,C) float32 `image` sampled at float pixel coordinates (edge pixels repeat outside)."""
+    h, w = image.shape[:2]
+    u = np.clip(u, 0, w - 1.001)
+    v = np.clip(v, 0, h - 1.001)
+    u0, v0 = u.astype(np.int64), v.astype(np.int64)
+    fu, fv = (u - u0)[..., None], (v - v0)[..., None]
+    top = image[v0, u0] * (1 - fu) + image[v0, u0 + 1] * fu
+    bottom = image[v0 + 1, u0] * (1 - fu) + image[v0 + 1, u0 + 1] * fu
+    return (top * (1 - fv) + bottom * fv).astype(np.float32)
+
+
 @dataclass
 class _Geometry:
     """What one turntable angle costs to compute once: the ray cast and the per-pixel terms derived from it."""
@@ -176,6 +270,7 @@ class _Geometry:
     window: tuple[slice, slice]  # rows, cols of the image that the object can cover
     noise_gain: np.ndarray | None = None  # (h,w) depth noise factor at grazing angles inside `window`
     mixed: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (h,w) edge mask, near and far depth
+    ambient_share: np.ndarray | None = None  # (H,W) float32 part of each pixel's light that is ambient
 
 
 class SimRig:
@@ -234,6 +329,10 @@ class SimRig:
         # The object: placement rotation, then lowest point on the turntable top, bbox centre on the axis.
         self.object_mesh = object_mesh
         self._read_realism(config.get("realism") or {}, full.width)
+        if self.clutter:
+            for mesh, color in _clutter(self.clutter, int(g("noise.seed")), table_size, tt_radius, azimuth):
+                self.props.append(mesh)
+                self._prop_colors.append(color)
         # What the camera sees: the true object (CAD scaled / dented), same vertices and faces as the CAD.
         self.true_mesh = self._true_object(object_mesh)
         rot = Rotation.from_euler("xyz", [float(v) for v in g("object.rotation_deg")], degrees=True).as_matrix()
@@ -242,6 +341,13 @@ class SimRig:
         self.placement = np.eye(4)
         self.placement[:3, :3] = rot
         self.placement[:3, 3] = [-(lo[0] + hi[0]) / 2, -(lo[1] + hi[1]) / 2, tt_height - lo[2]]
+        # The clamp turns with the turntable: its mesh is in the turntable's frame (the world at angle 0).
+        self.clamp: ObjectMesh | None = None
+        if self.clamp_height > 0:
+            t, w = _CLAMP_SIZE
+            jaw = objects.box((t, w, self.clamp_height), edge_length=min(0.004, t / 2))
+            self.clamp = _translated(jaw, ((hi[0] - lo[0]) / 2 + t / 2, 0.0, tt_height + self.clamp_height / 2),
+                                     "clamp")
 
         if keyframe is None:
             sp = g("object.synthetic_patches")
@@ -279,6 +385,7 @@ class SimRig:
         self._cache: _Geometry | None = None
         self._static_cache: _Geometry | None = None
         self._noise_bank: tuple[np.ndarray, np.ndarray] | None = None
+        self._lens_map: tuple[np.ndarray, np.ndarray] | None = None
 
     def _read_realism(self, section: dict, full_width: int) -> None:
         """The `realism:` section (REALISM_DEFAULTS for what is missing), checked."""
@@ -291,7 +398,8 @@ class SimRig:
         try:
             scale = np.asarray(r["cad_scale"], dtype=np.float64).reshape(-1)
             shift = np.asarray(r["depth_color_shift"], dtype=np.float64).reshape(-1)
-            numbers = {k: float(r[k]) for k in REALISM_DEFAULTS if k not in ("cad_scale", "depth_color_shift")}
+            lens = np.asarray(r["lens_distortion"], dtype=np.float64).reshape(-1)
+            numbers = {k: float(r[k]) for k in REALISM_DEFAULTS if k not in _REALISM_VECTORS}
         except (TypeError, ValueError) as exc:
             raise RigError(f"{self.source}: realism values must be numbers ({exc})") from None
         if scale.shape == (1,):
@@ -303,9 +411,18 @@ class SimRig:
         negative = [k for k, v in numbers.items() if v < 0]
         if negative:
             raise RigError(f"{self.source}: realism {negative} must be >= 0")
-        if numbers["flying_pixels"] > 1 or numbers["paint_variation"] > 1:
-            raise RigError(f"{self.source}: realism.flying_pixels and paint_variation are fractions in 0..1")
-        self.realism = {**numbers, "cad_scale": scale.tolist(), "depth_color_shift": shift.tolist()}
+        fractions = ("flying_pixels", "paint_variation", "specular", "shadow")
+        if any(numbers[k] > 1 for k in fractions):
+            raise RigError(f"{self.source}: realism.{', '.join(fractions)} are fractions in 0..1")
+        if lens.shape != (5,) or np.abs(lens).max() > 1:
+            raise RigError(f"{self.source}: realism.lens_distortion must be [k1, k2, p1, p2, k3] within +-1, "
+                           f"got {lens.tolist()}")
+        if numbers["shininess"] < 1 or numbers["edge_radius"] > 0.02 or numbers["clamp_height"] > 0.3 \
+                or not float(numbers["clutter"]).is_integer() or numbers["clutter"] > 12:
+            raise RigError(f"{self.source}: realism needs shininess >= 1, edge_radius <= 0.02 m, clamp_height "
+                           f"<= 0.3 m and clutter a count 0..12")
+        self.realism = {**numbers, "cad_scale": scale.tolist(), "depth_color_shift": shift.tolist(),
+                        "lens_distortion": lens.tolist()}
         self.cad_scale = scale
         self.dent_depth, self.dent_radius = numbers["dent_depth"], numbers["dent_radius"]
         self.dent_seed = int(numbers["dent_seed"])
@@ -315,10 +432,24 @@ class SimRig:
         self.exposure_sigma, self.white_balance_sigma = numbers["exposure_sigma"], numbers["white_balance_sigma"]
         self.paint_variation = numbers["paint_variation"]
         self.motion_blur = int(round(numbers["motion_blur"] * px))
+        self.edge_radius = numbers["edge_radius"]
+        self.lens_distortion = lens
+        self.specular, self.shininess = numbers["specular"], numbers["shininess"]
+        self.ambient_sigma, self.shadow = numbers["ambient_sigma"], numbers["shadow"]
+        self.clamp_height, self.clutter = numbers["clamp_height"], int(numbers["clutter"])
 
     def _true_object(self, cad: ObjectMesh) -> ObjectMesh:
-        """The object the camera sees: the CAD dented, then scaled per axis about its bbox centre."""
+        """The object the camera sees: the CAD's edges rounded, dented, then scaled per axis about its bbox centre."""
         v = cad.vertices.copy()
+        if self.edge_radius > 0:
+            # A vertex within the radius of two or three bounding-box faces lies on an edge or corner: it moves
+            # onto the fillet, a quarter circle (sphere) about the inset box; nothing moves outward.
+            lo, hi = v.min(axis=0) + self.edge_radius, v.max(axis=0) - self.edge_radius
+            q = np.clip(v, lo, hi)
+            off = v - q
+            dist = np.linalg.norm(off, axis=1)
+            edge = np.count_nonzero(np.abs(off) > 1e-12, axis=1) >= 2
+            v[edge] = q[edge] + off[edge] * (np.minimum(dist[edge], self.edge_radius) / dist[edge])[:, None]
         if self.dent_depth > 0:
             centre = cad.vertices[np.random.default_rng(self.dent_seed).integers(cad.vertex_count)]
             d2 = np.sum((cad.vertices - centre) ** 2, axis=1)
@@ -326,7 +457,7 @@ class SimRig:
         if np.any(self.cad_scale != 1.0):
             c = (cad.vertices.min(axis=0) + cad.vertices.max(axis=0)) / 2
             v = c + (v - c) * self.cad_scale
-        if self.dent_depth <= 0 and np.all(self.cad_scale == 1.0):
+        if self.dent_depth <= 0 and np.all(self.cad_scale == 1.0) and self.edge_radius <= 0:
             return cad
         return ObjectMesh(v, cad.faces, cad.uri)
 
@@ -413,18 +544,104 @@ class SimRig:
             depth = self._in_range(result.depth)
             base = shade(result, self._prop_colors, self.light_direction, self.ambient,
                          self.background).astype(np.float32)
+            share = self._ambient_share(result) if self.ambient_sigma > 0 or self.shadow > 0 else None
             self._static_cache = _Geometry(math.nan, result, depth, self._dropout_probability(depth), base,
-                                           np.zeros((0, 0, 3), np.float32), (slice(0, 0), slice(0, 0)))
+                                           np.zeros((0, 0, 3), np.float32), (slice(0, 0), slice(0, 0)),
+                                           ambient_share=share)
         return self._static_cache
+
+    def _ambient_share(self, result: Any, shadowed: np.ndarray | None = None) -> np.ndarray:
+        """(H,W) float32 part of each pixel's Lambert + ambient light that is ambient (1 where no hit).
+
+        shade() lights a face by ambient + (1 - ambient) * max(0, n . l); a shadowed pixel (`shadowed`:
+        its fraction of the lamp blocked) keeps the ambient part only.
+        """
+        lam = np.clip(result.normals @ self.light_direction.astype(np.float32), 0, 1)
+        direct = np.float32(1 - self.ambient) * lam
+        if shadowed is not None:
+            direct = direct * (1 - shadowed)
+        share = np.float32(self.ambient) / (np.float32(self.ambient) + direct)
+        return np.where(result.hit, share, np.float32(1)).astype(np.float32)
+
+    def _highlight(self, result: Any, object_id: int) -> np.ndarray:
+        """(h,w,3) float32 Blinn-Phong highlight (0-255, the lamp's white) on the object's pixels of `result`."""
+        out = np.zeros(result.hit.shape + (3,), np.float32)
+        sel = result.mesh_ids == object_id
+        if not sel.any():
+            return out
+        n = result.normals[sel]
+        view = -result.world_rays()[sel][:, 3:]
+        view /= np.linalg.norm(view, axis=1, keepdims=True)
+        light = self.light_direction.astype(np.float32)
+        half = view + light
+        half /= np.maximum(np.linalg.norm(half, axis=1, keepdims=True), 1e-9)
+        lobe = np.clip(np.sum(n * half, axis=1), 0, 1) ** np.float32(self.shininess)
+        out[sel] = (np.float32(255 * self.specular) * np.where(n @ light > 0, lobe, 0))[:, None]
+        return out
+
+    def _lamp_and_shadow(self, result: Any, angle: float, margin: int, base: np.ndarray, signature: np.ndarray,
+                         win: tuple[slice, slice], share: np.ndarray | None) -> np.ndarray:
+        """Darken, in place, what the turning meshes shadow from the lamp; the new (H,W) ambient share.
+
+        Shadow rays from every surface point in the window of the object and its shadow on the table
+        towards the lamp (a directional light, as shade() has it), cast against the object and clamp.
+        """
+        import open3d as o3d
+
+        share = np.ones(result.hit.shape, np.float32) if share is None else share.copy()
+        rows, cols = sw = self._object_window(angle, margin, with_shadow=True)
+        h, w = rows.stop - rows.start, cols.stop - cols.start
+        if h <= 0 or w <= 0:
+            return share
+        crop = PinholeCamera(w, h, self.camera.fx, self.camera.fy, self.camera.cx - cols.start,
+                             self.camera.cy - rows.start, self.camera.world_from_camera)
+        local = replace(result, depth=result.depth[sw], hit=result.hit[sw], mesh_ids=result.mesh_ids[sw],
+                        triangle_ids=result.triangle_ids[sw], barycentrics=result.barycentrics[sw], camera=crop,
+                        rays=camera_rays(crop))
+        blocked = np.zeros((h, w), np.float32)
+        if self.shadow > 0:
+            scene = o3d.t.geometry.RaycastingScene()
+            for m, p in zip(*self._movers(angle)):
+                v = (m.vertices @ p[:3, :3].T + p[:3, 3]).astype(np.float32)
+                scene.add_triangles(o3d.core.Tensor.from_numpy(v),
+                                    o3d.core.Tensor.from_numpy(m.faces.astype(np.uint32)))
+            idx = np.flatnonzero(local.hit)
+            normals = local.normals.reshape(-1, 3)[idx]
+            origins = local.points.reshape(-1, 3)[idx] + 2e-4 * normals  # off the surface: no self-hit
+            rays = np.hstack([origins, np.broadcast_to(self.light_direction.astype(np.float32), origins.shape)])
+            lit_side = normals @ self.light_direction.astype(np.float32) > 0  # the far side is dark anyway
+            hits = scene.test_occlusions(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32))).numpy()
+            blocked.reshape(-1)[idx] = np.where(hits & lit_side, np.float32(self.shadow), 0)
+        new_share = self._ambient_share(local, blocked)
+        # The shaded colour scales by (ambient + direct left) / (ambient + direct) = share_before / share_after.
+        factor = (self._ambient_share(local) / new_share)[..., None]
+        base[sw] *= factor
+        if signature.size:
+            r0, c0 = win[0].start - rows.start, win[1].start - cols.start
+            signature *= factor[r0:r0 + signature.shape[0], c0:c0 + signature.shape[1]]
+        share[sw] = new_share
+        return share
 
     def _in_range(self, depth: np.ndarray) -> np.ndarray:
         out = depth.astype(np.float32, copy=True)
         out[(out < self.min_depth) | (out > self.max_depth)] = 0.0
         return out
 
-    def _object_window(self, pose: np.ndarray, margin: int) -> tuple[slice, slice]:
-        """Image rows/cols covering the object's projection at `pose`, grown by `margin` pixels."""
-        pts = self.true_mesh.vertices @ pose[:3, :3].T + pose[:3, 3]
+    def _movers(self, angle: float) -> tuple[list[ObjectMesh], list[np.ndarray]]:
+        """The meshes that turn with the turntable (the object, then the clamp if any) and their world poses."""
+        meshes, poses = [self.true_mesh], [self.object_pose(angle)]
+        if self.clamp is not None:
+            meshes.append(self.clamp)
+            poses.append(_rotation_z(angle))
+        return meshes, poses
+
+    def _object_window(self, angle: float, margin: int, with_shadow: bool = False) -> tuple[slice, slice]:
+        """Image rows/cols covering the turning meshes' projection at `angle` (and their shadows on the
+        table plane), grown by `margin` pixels."""
+        meshes, poses = self._movers(angle)
+        pts = np.vstack([m.vertices @ p[:3, :3].T + p[:3, 3] for m, p in zip(meshes, poses)])
+        if with_shadow and self.light_direction[2] > 0.05:
+            pts = np.vstack([pts, pts - np.outer(pts[:, 2] / self.light_direction[2], self.light_direction)])
         uv, z = self.camera.project(pts)
         i = self.intrinsics
         if not np.all(z > 1e-6):  # the object reaches behind the camera: cast everything
@@ -446,10 +663,10 @@ class SimRig:
         if self._cache is not None and self._cache.angle == angle:
             return self._cache
         static = self._static()
-        pose = self.object_pose(angle)
+        movers, mover_poses = self._movers(angle)
         n_props = len(self.props)
         margin = self.edge_band + 2  # the edge band and gradients reach this far outside the object
-        rows, cols = win = self._object_window(pose, margin)
+        rows, cols = win = self._object_window(angle, margin)
         s = static.result
         depth_ray = s.depth.copy()
         hit, mesh_ids, tri, bary = s.hit.copy(), s.mesh_ids.copy(), s.triangle_ids.copy(), s.barycentrics.copy()
@@ -457,15 +674,15 @@ class SimRig:
         if h > 0 and w > 0:
             crop = PinholeCamera(w, h, self.camera.fx, self.camera.fy, self.camera.cx - cols.start,
                                  self.camera.cy - rows.start, self.camera.world_from_camera)
-            obj = raycast([self.true_mesh], crop, poses=[pose])
+            obj = raycast(movers, crop, poses=mover_poses)
             wins = obj.hit & (~s.hit[win] | (obj.depth < s.depth[win]))
             depth_ray[win] = np.where(wins, obj.depth, s.depth[win])
             hit[win] |= obj.hit
-            mesh_ids[win] = np.where(wins, n_props, s.mesh_ids[win])
+            mesh_ids[win] = np.where(wins, n_props + obj.mesh_ids, s.mesh_ids[win])
             tri[win] = np.where(wins, obj.triangle_ids, s.triangle_ids[win])
             bary[win] = np.where(wins[..., None], obj.barycentrics, s.barycentrics[win])
         result = replace(s, depth=depth_ray, hit=hit, mesh_ids=mesh_ids, triangle_ids=tri, barycentrics=bary,
-                         meshes=tuple(self.props) + (self.true_mesh,), poses=tuple(s.poses) + (pose,))
+                         meshes=tuple(self.props) + tuple(movers), poses=tuple(s.poses) + tuple(mover_poses))
         depth = self._in_range(depth_ray)
         base = static.base.copy()
         dropout = static.dropout_probability.copy()
@@ -477,11 +694,14 @@ class SimRig:
             window_result = replace(result, depth=depth_ray[win], hit=hit[win], mesh_ids=mesh_ids[win],
                                     triangle_ids=tri[win], barycentrics=bary[win], camera=crop,
                                     rays=camera_rays(crop))
-            shaded = lambda obj_colors: shade(window_result, self._prop_colors + [obj_colors],  # noqa: E731
+            clamp_color = [_CLAMP_COLOR] if self.clamp is not None else []
+            shaded = lambda obj_colors: shade(window_result, self._prop_colors + [obj_colors] + clamp_color,  # noqa: E731
                                               self.light_direction, self.ambient, self.background).astype(np.float32)
             black = shaded(np.tile(self._black, (self.true_mesh.vertex_count, 1)))
             signature = shaded(self._paint()) - black
             base[win] = black
+            if self.specular > 0:  # the interface reflection: on top of the pigment's colour, faded or not
+                base[win] += self._highlight(window_result, n_props)
             # Dropouts near the object from a slightly larger window, so edge bands and gradients see
             # the neighbours; pasted back without that border (unless it is the image border).
             # The stereo shadow of the object falls up to `reach` pixels left of it and depends on
@@ -509,7 +729,10 @@ class SimRig:
             far = maximum_filter(d, size=size)
             edge = (d > 0) & np.isfinite(near) & (far - near > self.edge_jump)
             mixed = (edge, np.where(edge, near, 0).astype(np.float32), far.astype(np.float32))
-        self._cache = _Geometry(angle, result, depth, dropout, base, signature, win, gain, mixed)
+        share = static.ambient_share
+        if self.shadow > 0 or self.ambient_sigma > 0:
+            share = self._lamp_and_shadow(result, angle, margin, base, signature, win, share)
+        self._cache = _Geometry(angle, result, depth, dropout, base, signature, win, gain, mixed, share)
         return self._cache
 
     def _dropout_probability(self, depth: np.ndarray, origin: tuple[int, int] = (0, 0)) -> np.ndarray:
@@ -600,6 +823,15 @@ class SimRig:
             from scipy.ndimage import uniform_filter1d
 
             color[geo.window] = uniform_filter1d(color[geo.window], self.motion_blur, axis=1)
+        ambient = self.view_ambient(angle)
+        if ambient != 1.0 and geo.ambient_share is not None:
+            color *= (1 + np.float32(ambient - 1) * geo.ambient_share)[..., None]
+        if np.any(self.lens_distortion):
+            # The lens bends the colour image only: the aligned depth is projected into it with the reported
+            # (pinhole) intrinsics, so it stays where the pinhole puts it.
+            if self._lens_map is None:
+                self._lens_map = lens_source_pixels(self.intrinsics, self.lens_distortion)
+            color = _sample_bilinear(color, *self._lens_map)
         color_noise, depth_noise = self._noise(rng)
         if self.color_sigma > 0:
             color += color_noise
@@ -629,7 +861,7 @@ class SimRig:
             depth = shifted
         return Frame(color, depth, t, int(frame_index),
                      {"angle": float(angle), "signature_strength": strength, "brightness": brightness,
-                      "view_gains": gains.tolist()})
+                      "view_gains": gains.tolist(), "ambient_gain": ambient})
 
     def view_gains(self, angle: float) -> np.ndarray:
         """(3,) float32 colour gains of the view at `angle`: auto exposure times auto white balance."""
@@ -639,6 +871,13 @@ class SimRig:
         exposure = math.exp(self.exposure_sigma * float(rng.standard_normal()))
         wb = np.clip(1 + self.white_balance_sigma * rng.standard_normal(3), 0.5, 1.5)
         return (exposure * wb).astype(np.float32)
+
+    def view_ambient(self, angle: float) -> float:
+        """The ambient light's gain in the view at `angle` (1 without `ambient_sigma`)."""
+        if self.ambient_sigma <= 0:
+            return 1.0
+        rng = np.random.default_rng([self.seed, 0xA3B, int(round(math.degrees(angle) * 1000)) % (2 ** 32)])
+        return math.exp(self.ambient_sigma * float(rng.standard_normal()))
 
     def render_views(self, angles: Iterable[float], frames_per_view: int = 1, first_index: int = 0) -> list[Frame]:
         """Frames at each angle (radians), `frames_per_view` consecutive frame indices per angle."""
