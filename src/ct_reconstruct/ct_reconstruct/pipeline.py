@@ -30,6 +30,7 @@ from .register import (
     ViewRegistration,
     check_mesh_size,
     fit_shape,
+    pose_error,
     refine_view,
     register_view,
     residual_stats,
@@ -58,6 +59,10 @@ class ReconstructOptions:
     # warn when the fitted object differs from its CAD by more (per axis): 0.7 %, so that a true 1 % is
     # caught with the fit's error of about 0.3 % (ct-bench-reconstruct --stress; matched CADs fit within 0.2 %)
     warn_cad_mismatch: float = 0.007
+    # a view whose ICP pose moves the CAD's vertices by more than this (RMS, m) from where the joint fit
+    # of all views on the turntable puts them converged in a wrong minimum (a clamp's points biased its
+    # start): it is re-registered from the joint pose, with a note
+    max_view_disagreement: float = 0.003
     # warn when a view that sees a patch calls less than this fraction of it activated (its colour
     # disagrees with the consensus that made the patch)
     min_patch_agreement: float = 0.5
@@ -365,6 +370,8 @@ def reconstruct(scan_bag: str | os.PathLike, cad_mesh: str | os.PathLike | Objec
                                                                    for v in processed) else None)
         except ReconstructionError as exc:
             notes.append(f"CAD-object mismatch not estimated: {exc}")
+    if shape is not None:
+        processed = _reconcile_views(mesh, processed, shape, intr, opts, notes)
     if shape is not None and shape.mismatch > opts.register.apply_scale_above:
         seen_mesh = shape.scaled(mesh)
         notes.append("coloured with the CAD scaled by " + " / ".join(f"{x:.4f}" for x in shape.scale)
@@ -463,6 +470,29 @@ def _found_yaw(prior: RigPrior, reg: ViewRegistration, seg: SegmentedView, angle
         if err < best_err:
             best, best_err = float(y), err
     return best
+
+
+def _reconcile_views(mesh: ObjectMesh, views: list[ProcessedView], shape: ShapeFit, intr: Intrinsics,
+                     opts: ReconstructOptions, notes: list[str]) -> list[ProcessedView]:
+    """Views whose ICP pose disagrees with the joint turntable fit, re-registered from the joint pose."""
+    out = []
+    for v, joint in zip(views, shape.camera_from_object):
+        off = pose_error(v.registration.camera_from_object, joint, mesh.vertices)[0]
+        if off <= opts.max_view_disagreement:
+            out.append(v)
+            continue
+        try:
+            reg = refine_view(mesh, v.segmented, intr, joint, opts.register)
+        except ReconstructionError:
+            reg = None
+        if reg is not None and reg.converged and \
+                pose_error(reg.camera_from_object, joint, mesh.vertices)[0] < off:
+            notes.append(f"view {v.index}: its ICP pose was {off * 1000:.1f} mm off the joint fit of all views "
+                         f"on the turntable; re-registered from the joint pose")
+            out.append(ProcessedView(v.frame, v.segmented, reg))
+        else:
+            out.append(v)
+    return out
 
 
 def _color(mesh: ObjectMesh, views: list[ProcessedView], intr: Intrinsics, opts: ReconstructOptions) -> ColoredMesh:

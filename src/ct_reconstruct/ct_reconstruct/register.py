@@ -119,6 +119,13 @@ class RegisterOptions:
     # colouring when it differs from 1 by more than `apply_scale_above`.
     estimate_scale: str = "per_axis"
     apply_scale_above: float = 0.0025
+    # Points that are not the object's surface: after ICP, a point farther than `trim_distance` from the
+    # CAD's visible samples or whose normal is more than `trim_normal_deg` off its match (a clamp or holder
+    # touching the object, a flying pixel, a neighbour merged by DBSCAN) is left out and the finest ICP
+    # stage re-run, `trim_rounds` times; 0 rounds = off.
+    trim_distance: float = 0.003
+    trim_normal_deg: float = 45.0
+    trim_rounds: int = 2
 
 
 @dataclass
@@ -135,6 +142,7 @@ class ViewRegistration:
     stages: list[tuple[float, float, float]] = field(default_factory=list)  # (distance, fitness, rmse)
     twist_locked: bool = False       # a rotation ICP could not see was kept from the initial guess
     locked_axes: list[np.ndarray] = field(default_factory=list)  # those rotation axes (object frame)
+    trimmed: int = 0                 # object-cloud points left out as not the object's surface (trim_*)
 
 
 def scaled_camera(intr: Intrinsics, object_from_camera: np.ndarray, scale: float) -> PinholeCamera:
@@ -185,19 +193,59 @@ def _initial_pose(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, R: np
 
 
 def _icp(mesh: ObjectMesh, view: SegmentedView, T0: np.ndarray, pts: np.ndarray, nrm: np.ndarray,
-         opts: RegisterOptions) -> tuple[np.ndarray, list[tuple[float, float, float]]]:
+         opts: RegisterOptions, keep: np.ndarray | None = None,
+         distances: tuple[float, ...] | None = None) -> tuple[np.ndarray, list[tuple[float, float, float]]]:
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
     target.normals = o3d.utility.Vector3dVector(nrm)
-    source = o3d.geometry.PointCloud(view.object_cloud.points)
+    cloud = np.asarray(view.object_cloud.points)
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cloud if keep is None else cloud[keep]))
     T = invert(T0)  # ICP moves the source (camera frame) onto the target (object frame)
     stages = []
-    for dist in opts.distances:
+    for dist in opts.distances if distances is None else distances:
         est = _reg.TransformationEstimationPointToPlane(_reg.TukeyLoss(k=dist))
         res = _reg.registration_icp(source, target, dist, T, est,
                                     _reg.ICPConvergenceCriteria(max_iteration=opts.iterations))
         T = np.asarray(res.transformation)
         stages.append((dist, float(res.fitness), float(res.inlier_rmse)))
     return invert(T), stages
+
+
+def _trimmed_icp(mesh: ObjectMesh, view: SegmentedView, T: np.ndarray, pts: np.ndarray, nrm: np.ndarray,
+                 opts: RegisterOptions, stages: list[tuple[float, float, float]]) -> tuple[np.ndarray, int]:
+    """The finest ICP stage again without the points that are not the object's surface; (T, points left out).
+
+    Appends its stages; the last is the whole cloud's fitness and RMSE, as without trimming.
+    """
+    trimmed = 0
+    for _round in range(opts.trim_rounds):
+        keep = _surface_points(view, T, pts, nrm, opts)
+        trimmed = int((~keep).sum())
+        if trimmed == 0 or keep.sum() < 0.5 * len(keep):  # nothing to drop, or the pose is too far off
+            break
+        T, more = _icp(mesh, view, T, pts, nrm, opts, keep=keep, distances=opts.distances[-1:])
+        stages += more
+    if trimmed:
+        stages.append((opts.distances[-1], *_evaluate(view, T, pts, nrm, opts.distances[-1])))
+    return T, trimmed
+
+
+def _surface_points(view: SegmentedView, T: np.ndarray, pts: np.ndarray, nrm: np.ndarray,
+                    opts: RegisterOptions) -> np.ndarray:
+    """(N,) bool: the object-cloud points that lie on the CAD's visible surface at camera_from_object T.
+
+    Within `trim_distance` of a surface sample, and the cloud's own normal (PCA of 16 neighbours) within
+    `trim_normal_deg` of that sample's face normal: a clamp's face ending at the object's face is near
+    it in distance but not in direction.
+    """
+    from scipy.spatial import cKDTree
+
+    cloud = np.asarray(view.object_cloud.points)
+    obj = cloud @ invert(T)[:3, :3].T + invert(T)[:3, 3]
+    dist, idx = cKDTree(pts).query(obj, k=1)
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(obj))
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(16))
+    cos = np.abs(np.sum(np.asarray(pc.normals) * nrm[idx], axis=1))  # PCA normals have no sign
+    return (dist <= opts.trim_distance) & (cos >= np.cos(np.radians(opts.trim_normal_deg)))
 
 
 def weak_rotation_axes(pts: np.ndarray, nrm: np.ndarray, centre: np.ndarray,
@@ -263,6 +311,7 @@ def register_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, angle
         # visibility again from the refined pose would change little; the initial one is the paper's
         pts, nrm = sample_faces(mesh, faces, opts.mesh_samples, opts.seed)
         T, stages = _icp(mesh, view, T0, pts, nrm, opts)
+        T, trimmed = _trimmed_icp(mesh, view, T, pts, nrm, opts, stages)
         centre = mesh.vertices.mean(axis=0)
         weak = weak_rotation_axes(pts, nrm, centre, opts.twist_observability)
         for axis_obj, _ in weak:  # keep what the surface cannot tell from the initial guess
@@ -275,7 +324,7 @@ def register_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, angle
         reg = ViewRegistration(view_index=view.view_index, camera_from_object=T, fitness=fit, inlier_rmse=rmse,
                                converged=bool(fit >= opts.min_fitness and rmse <= opts.max_rmse),
                                initial_camera_from_object=T0, visible_faces=len(faces), stages=stages,
-                               twist_locked=locked, locked_axes=[a for a, _ in weak])
+                               twist_locked=locked, locked_axes=[a for a, _ in weak], trimmed=trimmed)
         if best is None or (reg.fitness, -reg.inlier_rmse) > (best.fitness, -best.inlier_rmse):
             best = reg
     if best is None:
@@ -536,6 +585,7 @@ def refine_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, T_init:
     pts, nrm = sample_faces(mesh, faces, opts.mesh_samples, opts.seed)
     fine = RegisterOptions(**{**opts.__dict__, "distances": tuple(opts.distances[-1:])})
     T, stages = _icp(mesh, view, T_init, pts, nrm, fine)
+    T, trimmed = _trimmed_icp(mesh, view, T, pts, nrm, fine, stages)
     centre = mesh.vertices.mean(axis=0)
     weak = weak_rotation_axes(pts, nrm, centre, opts.twist_observability)
     for axis_obj, _ in weak:
@@ -546,4 +596,4 @@ def refine_view(mesh: ObjectMesh, view: SegmentedView, intr: Intrinsics, T_init:
     return ViewRegistration(view_index=view.view_index, camera_from_object=T, fitness=fit, inlier_rmse=rmse,
                             converged=bool(fit >= opts.min_fitness and rmse <= opts.max_rmse),
                             initial_camera_from_object=T_init, visible_faces=len(faces), stages=stages,
-                            twist_locked=bool(weak), locked_axes=[a for a, _ in weak])
+                            twist_locked=bool(weak), locked_axes=[a for a, _ in weak], trimmed=trimmed)

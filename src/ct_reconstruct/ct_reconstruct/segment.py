@@ -237,15 +237,16 @@ def segment_view(color: np.ndarray, depth_m: np.ndarray, intrinsics: Intrinsics,
     if opts.outlier_neighbours > 0 and len(cloud.points) > opts.outlier_neighbours:
         cloud, _ = cloud.remove_statistical_outlier(opts.outlier_neighbours, opts.outlier_std_ratio)
     if opts.cluster_distance > 0 and len(cloud.points) > 0:
-        # keep the object: of the clusters with a quarter of min_object_points or more, the one nearest the
-        # optical axis (the camera is aimed at the object; a strip of wall or clutter lies off-centre)
+        # keep the object: of the clusters with min_object_points or more (else the largest), the one nearest
+        # the optical axis (the camera is aimed at the object; a strip of wall or clutter lies off-centre;
+        # a clamp in front of a thin object is nearer the axis but smaller)
         eps = max(opts.cluster_distance, 4.0 * stride * z_typ / intrinsics.fx, 1.5 * opts.voxel_size)
         lab = np.asarray(cloud.cluster_dbscan(eps, 5))
         if (lab >= 0).any():
             sizes = np.bincount(lab[lab >= 0])
             pts_c = np.asarray(cloud.points)
             best, best_angle = -1, np.inf
-            for k in np.flatnonzero(sizes >= min(sizes.max(), opts.min_object_points / 4)):
+            for k in np.flatnonzero(sizes >= min(sizes.max(), opts.min_object_points)):
                 c = pts_c[lab == k].mean(axis=0)
                 angle = np.arccos(np.clip(c[2] / np.linalg.norm(c), -1, 1))
                 if angle < best_angle:
