@@ -108,7 +108,8 @@ REALISM_PRESETS: dict[str, dict[str, Any]] = {
     "realistic": {"cad_scale": [1.02, 0.985, 1.01], "dent_depth": 0.0015, "dent_radius": 0.008,
                   "grazing_noise": 0.05, "flying_pixels": 0.5, "depth_color_shift": [1.5, 1.0],
                   "exposure_sigma": 0.10, "white_balance_sigma": 0.04, "paint_variation": 0.3,
-                  "motion_blur": 2},
+                  "motion_blur": 2, "edge_radius": 0.001, "lens_distortion": [0.002, 0.0, 0.0, 0.0, 0.0],
+                  "specular": 0.2, "shadow": 0.8, "ambient_sigma": 0.1, "clamp_height": 0.02, "clutter": 4},
 }
 
 

@@ -151,7 +151,17 @@ STRESS_FACTORS: dict[str, tuple[list[dict], int]] = {
     "exposure_sigma": ([{"exposure_sigma": 0.3}], 1),
     "white_balance_sigma": ([{"white_balance_sigma": 0.12}], 1),
     "paint_variation": ([{"paint_variation": 0.6}], 1),
-    "motion_blur": ([{"motion_blur": 6}], 1),
+    "motion_blur": ([{"motion_blur": b} for b in (2, 6)], 1),
+    "edge_radius": ([{"edge_radius": r} for r in (0.001, 0.003)], 1),
+    # k1 = 0.002: the D415's unreported residual, about 1 px at the 720p image's corner (librealsense #1430);
+    # then a D455's reported colour coefficients (librealsense #9551) ignored as the D415's are.
+    "lens_distortion": ([{"lens_distortion": [0.002, 0.0, 0.0, 0.0, 0.0]},
+                         {"lens_distortion": [-0.0565, 0.0682, 0.00037, 0.00069, -0.0218]}], 1),
+    "specular": ([{"specular": a} for a in (0.2, 0.6)], 1),
+    "shadow": ([{"shadow": 0.8}], 1),
+    "ambient_sigma": ([{"ambient_sigma": a} for a in (0.1, 0.3)], 1),
+    "clamp_height": ([{"clamp_height": h} for h in (0.02, 0.04)], 1),
+    "clutter": ([{"clutter": n} for n in (4, 8)], 1),
     "realistic": ([{}], 1),
 }
 STRESS_OBJECTS = ("box", "lemon", "flashlight")
@@ -161,6 +171,8 @@ def _level(factor: str, level: dict) -> str:
     if factor == "realistic":
         return "preset"
     v = next(iter(level.values()))
+    if factor == "lens_distortion":
+        return f"k1 {v[0]:g}"  # the rest is in STRESS_FACTORS
     return "/".join(f"{x:g}" for x in v) if isinstance(v, list) else f"{v:g}"
 
 
