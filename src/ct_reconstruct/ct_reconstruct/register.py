@@ -122,10 +122,12 @@ class RegisterOptions:
     # Points that are not the object's surface: after ICP, a point farther than `trim_distance` from the
     # CAD's visible samples or whose normal is more than `trim_normal_deg` off its match (a clamp or holder
     # touching the object, a flying pixel, a neighbour merged by DBSCAN) is left out and the finest ICP
-    # stage re-run, `trim_rounds` times; 0 rounds = off.
+    # stage re-run, `trim_rounds` times (0 = off). A second round bought nothing measurable (box 640x360
+    # with a clamp: IoU 0.969 with two, 0.950 with one, within the spread between runs) for one more
+    # finest ICP stage per view.
     trim_distance: float = 0.003
     trim_normal_deg: float = 45.0
-    trim_rounds: int = 2
+    trim_rounds: int = 1
 
 
 @dataclass
