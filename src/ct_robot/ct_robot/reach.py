@@ -9,7 +9,7 @@ from scipy.spatial import cKDTree
 
 from ct_mesh.mesh import ObjectMesh
 
-from .scene import HandSpec, ObjectPose, Scene, actuated_postures, actuator_lengths, hand_model, pad_axes
+from .scene import OBJECT_BODY, HandSpec, ObjectPose, Scene, actuated_postures, actuator_lengths, hand_model, pad_axes
 from .series import RobotSeries
 
 REACH_TOLERANCE = 0.01  # m: a target this close to a sampled fingertip position counts as reachable
@@ -186,21 +186,24 @@ def _rotate(rot: np.ndarray, w: np.ndarray) -> np.ndarray:
 
 
 def fit_object_pose(scene: Scene, series: RobotSeries, pose: ObjectPose, every: int = 3,
-                    iterations: int = FIT_ITERATIONS) -> tuple[ObjectPose, list[int], list[np.ndarray]]:
+                    iterations: int = FIT_ITERATIONS,
+                    penetration: bool = True) -> tuple[ObjectPose, list[int], list[np.ndarray]]:
     """The object pose refined together with the hand's posture at every `every`-th frame (one DLS).
 
     The per-finger workspaces cannot tell that the fingers share the wrist; this fit can: the
     unknowns are one hand posture per sampled frame (in the tracker's free joint coordinates) and
     the object's pose (a world twist about its origin), the rows every target's position error and
     every approach bound of those frames (tracker.DlsTracker._approach_row, with the normal turning
-    with the object), solved by damped least squares (lambda 5 mm) from the tracker's postures at
+    with the object) and, with `penetration`, every followed pad geom's depth inside the object
+    (tracker.penetration_row: the pad moves with the hand, the surface with the object), solved by
+    damped least squares (lambda 5 mm) from the tracker's postures at
     `pose`. A joint at a limit that a step pushes further is held (as in the tracker), and each
     object step is bounded (MAX_FIT_MOVE, MAX_FIT_TURN). Returns the pose, the sampled frames and
     the hand's posture at each (the first is where the tracker starts: start_in_grasp)."""
-    from .tracker import APPROACH, APPROACH_WEIGHT, DEFAULT_DAMPING, DlsTracker
+    from .tracker import APPROACH, APPROACH_WEIGHT, DEFAULT_DAMPING, DlsTracker, pad_penetrations, penetration_row
 
     scene.move_object(pose)
-    tracker = DlsTracker(scene)
+    tracker = DlsTracker(scene, penetration=penetration)
     m, d, basis = scene.model, tracker._scratch, tracker.basis
     frames = sorted(set(range(0, series.frame_count, every)) | {series.frame_count - 1})
     local_c, local_n = [], []
@@ -215,8 +218,13 @@ def fit_object_pose(scene: Scene, series: RobotSeries, pose: ObjectPose, every: 
         postures.append(tracker.q_cmd.copy())
     rot, pos = pose.rotation(), np.asarray(pose.position, float)
     jac, jacr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+    body = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, OBJECT_BODY)
+    quat = np.zeros(4)
     for _ in range(iterations):
         blocks: list[tuple[int, np.ndarray, np.ndarray, float]] = []  # (frame slot, q row, pose row, rhs)
+        # The object's geoms where the fit has it now (the penetration rows measure against them).
+        mujoco.mju_mat2Quat(quat, rot.reshape(-1))
+        m.body_pos[body], m.body_quat[body] = pos, quat
         for f, q in enumerate(postures):
             d.qpos[:] = scene.data.qpos
             d.qpos[scene.qpos_index] = q
@@ -241,6 +249,13 @@ def fit_object_pose(scene: Scene, series: RobotSeries, pose: ObjectPose, every: 
                     row_p = np.concatenate([np.zeros(3), np.cross(n, a)])
                     blocks.append((f, APPROACH_WEIGHT * row_q, APPROACH_WEIGHT * row_p,
                                    APPROACH_WEIGHT * (-APPROACH - dot)))
+            if penetration:
+                # Every followed pad collides, with a target in this frame or not: a pad inside the
+                # object at the fitted posture is where the simulated box would stop the finger.
+                for lab in scene.tip_geoms:
+                    for hit in pad_penetrations(scene, d, lab):
+                        row_q, row_p, rhs = penetration_row(scene, d, pos, *hit)
+                        blocks.append((f, row_q @ basis, row_p, rhs))
         if not blocks:
             break
         rhs = np.array([b[3] for b in blocks])

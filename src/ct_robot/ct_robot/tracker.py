@@ -36,6 +36,43 @@ IK_STALL = 2e-6  # m: an IK iteration that changes the norm of all its rows' err
 COUPLING_FOLLOW = 5e-5  # m of coupling tendon: a measured slack beyond this is taken into the posture
 APPROACH = 0.26  # sin 15 deg: the pad axis must point at least this much into the surface (a . n <= -APPROACH)
 APPROACH_WEIGHT = 0.01  # m per unit of a . n: the approach row's weight next to the position rows (m)
+# m per m: a pad geom's depth inside the object weighs twice a position error. The simulated object
+# lets no pad in, so an IK posture with its pad inside is one the finger cannot take; on the example
+# trial (Shadow) weights 1 / 2 / 3 left the worst finger at 6.9 / 6.1 / 7.2 mm (docs/robot.md).
+PENETRATION_WEIGHT = 2.0
+PENETRATION_MARGIN = 0.005  # m: pad geoms farther out than this give no penetration row (not evaluated)
+
+
+def pad_penetrations(scene: Scene, data: mujoco.MjData, label: str) -> list[tuple[float, np.ndarray, np.ndarray, int]]:
+    """(signed distance (m), outward normal, pad point, geom) of each colliding pad geom of `label` inside the object.
+
+    Only geoms with a negative signed distance to the object's collision geoms are listed; the
+    outward normal points from the object toward the pad (from mj_geomDistance's fromto: from - to
+    is dist times it, both inside and outside), the pad point is the geom's deepest point."""
+    geoms = scene.tip_geoms[label]
+    out = []
+    for g in geoms[scene.colliding(geoms)]:
+        dist, fromto = scene.object_distance(int(g), PENETRATION_MARGIN, data)
+        if dist >= 0.0:
+            continue
+        gap = fromto[:3] - fromto[3:]
+        if abs(dist) < 1e-7 or not np.linalg.norm(gap) > 0:
+            continue  # touching: no direction to push along, and no depth to remove
+        out.append((float(dist), gap / dist, fromto[:3].copy(), int(g)))
+    return out
+
+
+def penetration_row(scene: Scene, data: mujoco.MjData, pos: np.ndarray, dist: float, outward: np.ndarray,
+                    point: np.ndarray, geom: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """(row in the hand's joint velocities, row in the object twist, rhs) that pushes a pad point out to the surface.
+
+    d(dist) = outward . (J_point dq) - outward . (dv + dw x (point - pos)): the pad point moves with
+    its body, the surface with the object (a twist about the object origin `pos`)."""
+    jac = np.zeros((3, scene.model.nv))
+    mujoco.mj_jac(scene.model, data, jac, None, point, int(scene.model.geom_bodyid[geom]))
+    row_q = outward @ jac[:, scene.dof_index]
+    row_p = -np.concatenate([outward, np.cross(point - pos, outward)])
+    return PENETRATION_WEIGHT * row_q, PENETRATION_WEIGHT * row_p, PENETRATION_WEIGHT * -dist
 
 
 def coupling_rows(scene: Scene) -> np.ndarray:
@@ -75,10 +112,12 @@ class DlsTracker:
     """Damped-least-squares fingertip tracker for one scene."""
 
     def __init__(self, scene: Scene, damping: float = DEFAULT_DAMPING,
-                 iterations: int = IK_ITERATIONS_PER_STEP) -> None:
+                 iterations: int = IK_ITERATIONS_PER_STEP, penetration: bool = True) -> None:
         if not damping > 0 or iterations < 1:
             raise ValueError(f"tracker: damping {damping} must be > 0 and iterations {iterations} >= 1")
         self.scene, self.damping, self.iterations = scene, damping, iterations
+        self.penetration = penetration  # pads pushed out of the object (penetration_row)
+        self._origin = np.zeros(3)  # the object twist rows are not used here (the object is fixed)
         self.basis = free_basis(scene)
         self.coupling = coupling_rows(scene)
         self._moment_pinv = np.linalg.pinv(scene.actuator_matrix.T)  # least-squares actuator forces of joint torques
@@ -217,6 +256,14 @@ class DlsTracker:
             worst = float(np.max(np.linalg.norm(err.reshape(-1, 3), axis=1)))
             extra = [r for r in (self._approach_row(lab, normals[lab]) for lab in labels if lab in normals)
                      if r is not None] if normals else []
+            if self.penetration:
+                # A pad inside the object is where the simulated object stops the finger short of
+                # its target: every followed pad (a target now or not: it collides all the same)
+                # is pushed out to the surface, weighed like a position error.
+                for lab in sc.tip_geoms:
+                    for hit in pad_penetrations(sc, d, lab):
+                        row, _, rhs = penetration_row(sc, d, self._origin, *hit)
+                        extra.append((row, rhs))
             self.settled = worst < IK_TOLERANCE and not extra
             if self.settled:
                 break

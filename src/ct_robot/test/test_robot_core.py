@@ -135,3 +135,95 @@ def test_shipped_hands_load_and_map_every_hand_label():
         spec = load_hand_spec(name)
         assert {"thumb", "index", "middle", "ring", "palm"} <= set(spec.fingertips), name
     assert "gymnasium_robotics" in str(load_hand_spec("shadow").model_path)
+
+
+def _pad_in_sphere(tmp_path, mesh, tip_radius: float, q=(0.3, 0.3)):
+    """Scene with the sphere where thumb pad at posture q touches it (tip_radius 5 mm) or, with a smaller
+    mapped tip_radius, lies inside it by 5 mm - tip_radius when its site is on target."""
+    hand = write_hand(tmp_path, {"position": [1.0, 1.0, 1.0]})
+    hand.write_text(hand.read_text().replace("tip_radius: 0.005", f"tip_radius: {tip_radius}"))
+    series0 = one_label_series(mesh)
+    scene = build_scene(hand, series0, mesh)
+    d = mujoco.MjData(scene.model)
+    d.qpos[:2] = q
+    mujoco.mj_kinematics(scene.model, d)
+    tip = d.site_xpos[scene.site["thumb"]].copy()
+    axis = d.site_xmat[scene.site["thumb"]].reshape(3, 3)[:, 2]  # the distal link's direction
+    local = mesh.vertices[int(mesh.closest_vertices((-0.03 * axis)[None])[0])]
+    normal = local / np.linalg.norm(local)
+    series = hand_series(mesh, ["thumb"], np.tile(local, (2, 1, 1)), np.tile(normal, (2, 1, 1)))
+    pose = ObjectPose(tuple(tip - local - tip_radius * normal))  # the site's target c + r n is at the tip
+    scene = build_scene(hand, series, mesh, pose=pose)
+    d = mujoco.MjData(scene.model)
+    d.qpos[:2] = q
+    mujoco.mj_kinematics(scene.model, d)
+    return scene, series, d
+
+
+def test_penetration_rows_match_finite_differences(tmp_path, mesh):
+    from ct_robot.tracker import PENETRATION_WEIGHT, pad_penetrations, penetration_row
+
+    scene, _, d = _pad_in_sphere(tmp_path, mesh, 0.003)
+    hits = pad_penetrations(scene, d, "thumb")
+    assert len(hits) == 1  # the pad sphere; the link capsule stays outside
+    dist, outward, point, geom = hits[0]
+    assert -0.0025 < dist < -0.0015  # 5 mm pad, site 3 mm off the surface (facets: up to 0.3 mm)
+    axis = d.site_xmat[scene.site["thumb"]].reshape(3, 3)[:, 2]
+    assert float(outward @ -axis) > 0.95  # from the object toward the pad
+    tracker = DlsTracker(scene)
+    pos = np.asarray(scene.pose.position)
+    row_q, row_p, rhs = penetration_row(scene, d, pos, dist, outward, point, geom)
+    row_q = row_q @ tracker.basis
+    assert rhs == pytest.approx(-dist * PENETRATION_WEIGHT)
+
+    def depth_after(dz=None, move=None, turn=None):
+        e = mujoco.MjData(scene.model)
+        e.qpos[:] = d.qpos
+        if dz is not None:
+            e.qpos[scene.qpos_index] += tracker.basis @ dz
+        body = scene.model.geom_bodyid[scene.object_geoms[0]]
+        old = scene.model.body_pos[body].copy(), scene.model.body_quat[body].copy()
+        if move is not None:
+            scene.model.body_pos[body] = pos + move
+        if turn is not None:  # about the object origin: the body's position does not move
+            quat = np.zeros(4)
+            mujoco.mju_axisAngle2Quat(quat, turn / np.linalg.norm(turn), np.linalg.norm(turn))
+            mujoco.mju_mulQuat(quat, quat, old[1])
+            scene.model.body_quat[body] = quat
+        mujoco.mj_kinematics(scene.model, e)
+        out = pad_penetrations(scene, e, "thumb")[0][0]
+        scene.model.body_pos[body], scene.model.body_quat[body] = old
+        return out
+
+    h = 2e-4
+    for k in range(tracker.basis.shape[1]):
+        dz = np.zeros(tracker.basis.shape[1])
+        dz[k] = h
+        assert (depth_after(dz=dz) - dist) / h == pytest.approx(row_q[k] / PENETRATION_WEIGHT, abs=0.05)
+    for k in range(3):
+        step = np.zeros(3)
+        step[k] = h
+        assert (depth_after(move=step) - dist) / h == pytest.approx(row_p[k] / PENETRATION_WEIGHT, abs=0.05)
+        assert (depth_after(turn=step * 0.1) - dist) / (h * 0.1) == pytest.approx(
+            row_p[3 + k] / PENETRATION_WEIGHT, abs=0.01)
+
+
+def test_object_fit_trades_target_error_for_penetration(tmp_path, mesh):
+    from ct_robot.reach import fit_object_pose
+    from ct_robot.tracker import PENETRATION_WEIGHT, pad_penetrations
+
+    # Mapped 1 mm tip radius on a 5 mm pad: on target, the pad lies 4 mm inside the sphere.
+    depths = {}
+    for penetration in (False, True):
+        scene, series, _ = _pad_in_sphere(tmp_path / str(penetration), mesh, 0.001)
+        _, _, postures = fit_object_pose(scene, series, scene.pose, every=1, iterations=40,
+                                         penetration=penetration)
+        d = mujoco.MjData(scene.model)
+        d.qpos[scene.qpos_index] = postures[0]
+        mujoco.mj_kinematics(scene.model, d)
+        hits = pad_penetrations(scene, d, "thumb")
+        depths[penetration] = -min([h[0] for h in hits] + [0.0])
+    assert depths[False] > 0.0035
+    # Least squares of the target error e and the weighted depth w (4 mm - e): the depth left is
+    # 4 mm / (1 + w^2).
+    assert depths[True] == pytest.approx(depths[False] / (1 + PENETRATION_WEIGHT ** 2), rel=0.15)
