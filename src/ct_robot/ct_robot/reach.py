@@ -16,7 +16,8 @@ REACH_TOLERANCE = 0.01  # m: a target this close to a sampled fingertip position
 APPROACH_COST = 0.02  # m per unit of a . n above -APPROACH: a posture reaching a target from inside costs this
 NEIGHBOURS = 8  # sampled postures per target among which the placement picks the one approaching best
 CANDIDATES = 12  # best placements (by sampled workspace) re-ranked by the IK on the whole hand
-REFINED = 3  # best re-ranked placements refined by the joint hand-object fit (fit_object_pose)
+REFINED = 8  # best re-ranked placements refined by the joint hand-object fit (fit_object_pose; 3 left the
+# Shadow hand 3.6-6.1 mm off on the example trial, 8 brought it to 0.9-2.1 mm)
 FIT_ITERATIONS = 60  # DLS iterations of that fit
 MAX_FIT_MOVE = 0.003  # m: largest object translation per fit iteration
 MAX_FIT_TURN = 0.05  # rad: largest object rotation per fit iteration

@@ -38,7 +38,7 @@ APPROACH = 0.26  # sin 15 deg: the pad axis must point at least this much into t
 APPROACH_WEIGHT = 0.01  # m per unit of a . n: the approach row's weight next to the position rows (m)
 # m per m: a pad geom's depth inside the object weighs twice a position error. The simulated object
 # lets no pad in, so an IK posture with its pad inside is one the finger cannot take; on the example
-# trial (Shadow) weights 1 / 2 / 3 left the worst finger at 6.9 / 6.1 / 7.2 mm (docs/robot.md).
+# trial (Shadow, 3 refined placements) weights 1 / 2 / 3 left the worst finger at 6.9 / 6.1 / 7.2 mm (docs/robot.md).
 PENETRATION_WEIGHT = 2.0
 PENETRATION_MARGIN = 0.005  # m: pad geoms farther out than this give no penetration row (not evaluated)
 
