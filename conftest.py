@@ -161,8 +161,20 @@ class RosHarness:
         # of one thread per core (2 here) let those starve the fake camera's timers.
         self.executor = MultiThreadedExecutor(num_threads=8, context=self.context)
         self.executor.add_node(self.node)
-        self._thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self._closing = False
+        self._thread = threading.Thread(target=self._spin, daemon=True)
         self._thread.start()
+
+    def _spin(self) -> None:
+        """Spin until close(). A task still running while the executor shuts down can meet the
+        executor's destroyed guard condition (rclpy 7.1: InvalidHandle); that is closing, not a fault."""
+        from rclpy._rclpy_pybind11 import InvalidHandle
+
+        try:
+            self.executor.spin()
+        except InvalidHandle:
+            if not self._closing:
+                raise
 
     def wait_until(self, predicate, timeout: float = 20.0, what: str = "condition") -> None:
         """Poll `predicate` until true or fail naming `what`."""
@@ -197,6 +209,7 @@ class RosHarness:
         """Shut down in the order that does not abort (executor, thread, node, context)."""
         import rclpy
 
+        self._closing = True
         self.executor.shutdown()
         self._thread.join(timeout=5.0)
         self.node.destroy_node()
