@@ -34,7 +34,7 @@ from ct_mesh.keyframe import NO_CONTACT, Keyframe, load_keyframe
 from ct_mesh.mesh import ObjectMesh, load_mesh
 
 # Names, not the module: ct_mesh/__init__ exports a function `render` that shadows the submodule.
-from ct_mesh.render import PinholeCamera, camera_rays, look_at, raycast, shade
+from ct_mesh.render import PinholeCamera, camera_rays, look_at, occluded, raycast, shade
 from ct_ros.paths import resolve_under
 from ct_ros.resources import ResourceError, share_file
 
@@ -587,8 +587,6 @@ class SimRig:
         Shadow rays from every surface point in the window of the object and its shadow on the table
         towards the lamp (a directional light, as shade() has it), cast against the object and clamp.
         """
-        import open3d as o3d
-
         share = np.ones(result.hit.shape, np.float32) if share is None else share.copy()
         rows, cols = sw = self._object_window(angle, margin, with_shadow=True)
         h, w = rows.stop - rows.start, cols.stop - cols.start
@@ -601,17 +599,12 @@ class SimRig:
                         rays=camera_rays(crop))
         blocked = np.zeros((h, w), np.float32)
         if self.shadow > 0:
-            scene = o3d.t.geometry.RaycastingScene()
-            for m, p in zip(*self._movers(angle)):
-                v = (m.vertices @ p[:3, :3].T + p[:3, 3]).astype(np.float32)
-                scene.add_triangles(o3d.core.Tensor.from_numpy(v),
-                                    o3d.core.Tensor.from_numpy(m.faces.astype(np.uint32)))
             idx = np.flatnonzero(local.hit)
             normals = local.normals.reshape(-1, 3)[idx]
             origins = local.points.reshape(-1, 3)[idx] + 2e-4 * normals  # off the surface: no self-hit
             rays = np.hstack([origins, np.broadcast_to(self.light_direction.astype(np.float32), origins.shape)])
             lit_side = normals @ self.light_direction.astype(np.float32) > 0  # the far side is dark anyway
-            hits = scene.test_occlusions(o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays, np.float32))).numpy()
+            hits = occluded(*self._movers(angle), rays)  # the scene the view's raycast built, cached
             blocked.reshape(-1)[idx] = np.where(hits & lit_side, np.float32(self.shadow), 0)
         new_share = self._ambient_share(local, blocked)
         # The shaded colour scales by (ambient + direct left) / (ambient + direct) = share_before / share_after.

@@ -346,7 +346,7 @@ def carry_patch(mesh: ObjectMesh, tracer: PathTracer, pa: Patch, pb: Patch, coun
     still = length < STILL_EDGES * mesh.mean_edge_length
     if still:
         # Same place: one fixed world direction at the shared centre serves both keyframes.
-        ref = _tangent(mesh, ca, x[int(ci[0])] - x[ca])
+        ref = ref0_a
         travel = np.repeat(ref[None], frames, axis=0)
         ref_a, ref_b = ref, _tangent(mesh, cb, ref)
     else:

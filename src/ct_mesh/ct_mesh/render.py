@@ -235,6 +235,13 @@ def raycast(mesh_or_meshes: ObjectMesh | Sequence[ObjectMesh], camera: PinholeCa
     return RaycastResult(depth, hit, mesh_ids, tri, bary, meshes, placed, camera, rays)
 
 
+def occluded(meshes: Sequence[ObjectMesh], poses: Sequence[np.ndarray], rays: np.ndarray) -> np.ndarray:
+    """(N,) bool: whether each ray (N,6 origin, direction) meets one of the posed meshes (raycast's cached scene)."""
+    placed = tuple(np.asarray(p, dtype=np.float64).reshape(4, 4) for p in poses)
+    scene, _ = _scene_for(tuple(meshes), placed)
+    return scene.test_occlusions(o3d_tensor(np.ascontiguousarray(rays, np.float32))).numpy()
+
+
 def _as_colors(c: npt.ArrayLike | None, n: int) -> np.ndarray:
     """float32 colours in 0..1: (3,) for None (grey) or one colour, else (n,3) per-vertex colours."""
     if c is None:
